@@ -18,13 +18,30 @@ try:
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0+unknown"
 
-_LAZY = {"ClosedCurve": "subdiv_jax.evaluation", "Surface": "subdiv_jax.evaluation"}
+_LAZY = {
+    "ClosedCurve": "subdiv_jax.evaluation",
+    "Surface": "subdiv_jax.evaluation",
+    "Camera": "subdiv_jax.tessellation",
+    "adaptive_levels": "subdiv_jax.tessellation",
+    "fit": "subdiv_jax.fitting",
+    "FitReport": "subdiv_jax.fitting",
+    "FitResult": "subdiv_jax.fitting",
+    "load_target": "subdiv_jax.fitting",
+    "write_cage": "subdiv_jax.fitting",
+}
 
 __all__ = [
+    "Camera",
+    "adaptive_levels",
     "Cage",
     "ClosedCurve",
     "Surface",
+    "FitReport",
+    "FitResult",
+    "fit",
     "load_cage",
+    "load_target",
+    "write_cage",
     "CurveScheme",
     "CurveTable",
     "FaceRows",

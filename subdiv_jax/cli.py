@@ -129,15 +129,64 @@ def _evaluate(args: argparse.Namespace) -> int:
         face=layout.patch_face[layout.sample_patch].astype(np.int64),
         subface=layout.patch_subface[layout.sample_patch].astype(np.int64),
         ij=layout.sample_ij.astype(np.int64),
-        n=layout.patch_n[layout.sample_patch].astype(np.int64),
+        n=layout.sample_n.astype(np.int64),
         points=points, du=du, dv=dv, normals=normals,
     )
     print(f"wrote {args.output}: {len(points)} samples of {len(cage.faces)} faces ({args.scheme}, n = {args.n})")
     return 0
 
 
+def _tolerance_argument(text: str) -> tuple[float, bool]:
+    """'0.002' (model units) or '0.1%' (of the cage's bounding-box diagonal)."""
+    relative = text.endswith("%")
+    try:
+        value = float(text[:-1] if relative else text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or a percentage like 0.1%, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"tolerance must be positive, got {text!r}")
+    return value, relative
+
+
 def _tessellate(args: argparse.Namespace) -> int:
-    cage, surface = _surface(args)
+    import time
+
+    import numpy as np
+
+    adaptive = args.tolerance is not None or args.pixels is not None or args.levels is not None
+    if adaptive == (args.n is not None):
+        raise ValueError("give either --n (uniform) or adaptive criteria (--tolerance, --pixels with --camera, --levels)")
+    if (args.pixels is None) != (args.camera is None):
+        raise ValueError("--pixels and --camera go together")
+    if not adaptive:
+        cage, surface = _surface(args)
+    else:
+        import jax
+
+        jax.config.update("jax_enable_x64", True)  # the CLI writes float64; the library never flips this
+        from subdiv_jax.evaluation.surface import Surface
+        from subdiv_jax.tessellation.adaptive import Camera, adaptive_levels
+        from subdiv_jax.topology.cage import load_cage
+
+        cage = load_cage(args.cage)
+        tolerance = None
+        if args.tolerance is not None:
+            value, relative = args.tolerance
+            diagonal = float(np.linalg.norm(np.ptp(cage.vertices, axis=0)))
+            tolerance = value / 100 * diagonal if relative else value
+        levels = None
+        if args.levels is not None:
+            try:
+                levels = np.load(args.levels, allow_pickle=False)
+            except (OSError, ValueError) as error:
+                raise ValueError(f"cannot read --levels {args.levels}: {error}") from None
+        camera = None if args.camera is None else Camera.from_json(args.camera)
+        start = time.perf_counter()
+        counts = adaptive_levels(cage, args.scheme, tolerance=tolerance, pixels=args.pixels, camera=camera,
+                                 levels=levels, max_level=args.max_level)
+        surface = Surface(cage, args.scheme, counts)
+        print(f"per-face counts {counts.min()}..{counts.max()} (mean {counts.mean():.1f}) "
+              f"in {time.perf_counter() - start:.1f} s")
     mesh = surface.to_trimesh(cage.vertices)
     mesh.export(args.output)
     print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, watertight: {mesh.is_watertight}")
@@ -173,6 +222,46 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fit(args: argparse.Namespace) -> int:
+    import warnings
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the CLI fits and writes float64; the library never flips this
+    from subdiv_jax.fitting import fit, load_target, write_cage
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(args.cage)
+    target = load_target(args.target, samples=args.samples)
+    kind = "point cloud" if target.triangles is None else "mesh"
+    print(f"fitting {len(cage.vertices)} control points ({len(cage.faces)} faces, {args.scheme}) to "
+          f"{len(target.points)} target points ({kind}{', with normals' if target.normals is not None else ''})",
+          file=sys.stderr)
+    with warnings.catch_warnings():
+        warnings.simplefilter("always")
+        warnings.showwarning = lambda message, *rest: print(f"warning: {message}", file=sys.stderr)
+        result = fit(
+            cage, args.scheme, target.points, None if args.no_normals else target.normals,
+            levels=args.n, iterations=args.iterations, solver=args.solver, huber=args.huber,
+            point_weight=args.point_weight, plane_weight=args.plane_weight, smoothness=args.smoothness,
+            directions=args.directions.split(","), progress=not args.quiet,
+            target_mesh=None if target.triangles is None else (target.vertices, target.triangles),
+        )
+    write_cage(args.output, result.control, cage.faces)
+    message = f"wrote {args.output}: {len(cage.vertices)} vertices, {len(cage.faces)} faces (polygons kept)"
+    if args.surface:
+        result.surface.to_trimesh(result.control).export(args.surface)
+        message += f"; limit surface at n = {result.surface.layout.n} in {args.surface}"
+    if args.report:
+        with open(args.report, "w") as handle:
+            json.dump(result.report.to_dict(), handle, indent=1)
+        message += f"; report in {args.report}"
+    print(message)
+    if args.quiet:
+        print(result.report.summary())
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="subdiv-jax", description="Exact, differentiable evaluation of subdivision curves and surfaces."
@@ -198,24 +287,53 @@ def build_parser() -> argparse.ArgumentParser:
     tables.add_argument("--n", type=_integer_range, default=_integer_range("1-16"), help="resolutions, e.g. 1-16")
     tables.set_defaults(handler=_tables)
 
-    def cage_command(name: str, help: str) -> argparse.ArgumentParser:
+    def cage_command(name: str, help: str, n_required: bool = True) -> argparse.ArgumentParser:
         command = commands.add_parser(name, help=help)
         command.add_argument("cage", help="OBJ, OFF or PLY control cage (closed)")
         command.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
-        command.add_argument("--n", type=int, required=True, help="samples per face edge")
+        command.add_argument("--n", type=int, required=n_required, help="samples per face edge (uniform)")
         return command
 
     evaluate = cage_command("evaluate", "sample the exact limit surface of a cage into an .npz")
     evaluate.add_argument("-o", "--output", required=True, help="output .npz (arrays as in conventions.md)")
     evaluate.set_defaults(handler=_evaluate)
 
-    tessellate = cage_command("tessellate", "write the watertight tessellation of a cage's limit surface")
+    tessellate = cage_command("tessellate", "write the watertight tessellation of a cage's limit surface",
+                              n_required=False)
     tessellate.add_argument("-o", "--output", required=True, help="any format trimesh writes (.ply, .obj, .stl, ...)")
+    tessellate.add_argument("--tolerance", type=_tolerance_argument, default=None,
+                            help="adaptive: max distance to the limit surface, in model units or as a percentage "
+                                 "of the cage's bounding-box diagonal (e.g. 0.1%%)")
+    tessellate.add_argument("--pixels", type=float, default=None, help="adaptive: segment length on screen, in pixels")
+    tessellate.add_argument("--camera", default=None,
+                            help="camera JSON for --pixels: {view: 4x4 world-to-camera, focal, width, height}")
+    tessellate.add_argument("--levels", default=None, help="adaptive: .npy of per-face integer counts")
+    tessellate.add_argument("--max-level", type=int, default=64, help="largest count a criterion may choose")
     tessellate.set_defaults(handler=_tessellate)
 
     bench = cage_command("bench", "time uniform evaluation (points and normals, float32)")
     bench.add_argument("--repeats", type=int, default=7, help="timed runs after compilation (at least 5)")
     bench.set_defaults(handler=_bench)
+
+    fit = commands.add_parser("fit", help="fit a cage's control points so its exact limit surface fits a target")
+    fit.add_argument("cage", help="OBJ, OFF or PLY control cage (closed): the topology and the starting positions")
+    fit.add_argument("target", help="any mesh or point cloud trimesh reads (mesh: welded vertices and their normals)")
+    fit.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
+    fit.add_argument("-o", "--output", required=True, help="fitted cage: .obj, .off or .ply (polygons kept)")
+    fit.add_argument("--report", default=None, help="write the report (history, timings, distances) as JSON")
+    fit.add_argument("--surface", default=None, help="also write the fitted limit surface (any format trimesh writes)")
+    fit.add_argument("--n", type=_integer_range, default=[1, 2], help="resolutions coarse to fine, e.g. 1,2 (default)")
+    fit.add_argument("--solver", default="gauss-newton", help="gauss-newton (default), levenberg-marquardt or bfgs")
+    fit.add_argument("--iterations", type=int, default=30, help="most correspondence updates per resolution")
+    fit.add_argument("--directions", default="target-to-surface,surface-to-target", help="data-term directions")
+    fit.add_argument("--point-weight", type=float, default=0.02, help="point-to-point weight (default 0.02)")
+    fit.add_argument("--plane-weight", type=float, default=1.0, help="point-to-plane weight (default 1)")
+    fit.add_argument("--smoothness", type=float, default=1e-4, help="Laplacian-of-displacement weight (default 1e-4)")
+    fit.add_argument("--huber", type=float, default=None, help="Huber delta as a fraction of the diagonal (robust)")
+    fit.add_argument("--samples", type=int, default=0, help="extra target points sampled on a mesh target's area")
+    fit.add_argument("--no-normals", action="store_true", help="ignore the target's normals")
+    fit.add_argument("--quiet", action="store_true", help="no per-iteration lines, only the summary")
+    fit.set_defaults(handler=_fit)
 
     demo = commands.add_parser("demo", help="plot exact limit curves of five schemes to a PNG")
     demo.add_argument("-o", "--output", default=None, help="PNG path (default: a file in the temp folder)")

@@ -83,3 +83,57 @@ def test_tessellate_and_bench(tmp_path):
     result = _json.loads(line)
     assert {"triangles_per_second", "points_per_second", "faces", "n", "threads"} <= set(result)
     assert result["faces"] == 25 and result["n"] == 4 and result["triangles_per_second"] > 0
+
+
+def test_fit_writes_polygon_cage_report_and_surface(tmp_path):
+    import json as _json
+
+    import numpy as np
+    import trimesh
+
+    from conftest import SHARED
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.fitting import write_cage
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SHARED / "data" / "cages" / "torus_quad_cgal.off")
+    target = tmp_path / "target.ply"
+    Surface(cage, "catmull-clark", 2, progress=False).to_trimesh(cage.vertices).export(target)
+    moved = cage.vertices + np.random.default_rng(0).normal(scale=0.02, size=cage.vertices.shape)
+    start = tmp_path / "start.obj"
+    write_cage(start, moved, cage.faces)
+    fitted, report, surface = tmp_path / "fitted.obj", tmp_path / "report.json", tmp_path / "surface.ply"
+    result = _run("fit", str(start), str(target), "--scheme", "catmull-clark", "--n", "2", "-o", str(fitted),
+                  "--report", str(report), "--surface", str(surface))
+    assert "iter   0  energy" in result.stderr and "fit catmull-clark (gauss-newton, n = 2)" in result.stderr
+    assert "wrote" in result.stdout and "polygons kept" in result.stdout
+    again = load_cage(fitted)
+    assert again.faces == cage.faces  # quads written as quads
+    assert np.abs(again.vertices - cage.vertices).max() < np.abs(moved - cage.vertices).max() / 10
+    data = _json.loads(report.read_text())
+    assert data["scheme"] == "catmull-clark" and data["history"][0]["rms_percent"] > data["rms_percent"]
+    assert trimesh.load(surface, process=False).is_watertight
+
+
+def test_fit_refusals_and_scale_warning(tmp_path):
+    from conftest import SHARED
+
+    cage = str(SHARED / "data" / "cages" / "torus_quad_cgal.off")
+    empty = tmp_path / "empty.off"
+    empty.write_text("OFF\n0 0 0\n")
+    result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", "fit", cage, str(empty), "--scheme", "catmull-clark",
+                             "-o", str(tmp_path / "out.obj")], capture_output=True, text=True)
+    assert result.returncode == 2 and "subdiv-jax fit: error: the target has no points" in result.stderr
+    kitten = SHARED / "data" / "targets" / "kitten_points_cgal.off"  # a point set (no faces)
+    result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", "fit", cage, str(kitten), "--scheme", "loop",
+                             "-o", str(tmp_path / "out.obj")], capture_output=True, text=True)
+    assert result.returncode == 2 and "needs a triangle mesh" in result.stderr
+    lines = kitten.read_text().splitlines()
+    header, count = lines[1].split(), int(lines[1].split()[0])
+    points = [" ".join(str(100 * float(x)) for x in line.split()) for line in lines[2:] if line.strip()][:count]
+    huge = tmp_path / "kitten_in_centimetres.off"  # 100 times the torus' size
+    huge.write_text("OFF\n" + " ".join(header) + "\n" + "\n".join(points) + "\n")
+    result = _run("fit", cage, str(huge), "--scheme", "catmull-clark", "--n", "1", "--iterations", "1", "--quiet",
+                  "-o", str(tmp_path / "out.off"))
+    assert "(point cloud)" in result.stderr and "warning: the cage and the target are at wildly different scales" in result.stderr
+    assert "fit catmull-clark" in result.stdout

@@ -189,15 +189,6 @@ def test_field_axioms(K):
         assert all(isinstance(a, Fraction) for a in x.coefficients()) and len(x.coefficients()) == F.degree
 
 
-def test_mixed_fields_raise():
-    with pytest.raises(ValueError):
-        field(5).cos(1) + field(7).cos(1)
-    with pytest.raises(ValueError):
-        field(5).cos(1) * field(8).cos(1)
-    with pytest.raises(ValueError):
-        field(5).cos(1) / field(10).cos(1)
-
-
 def test_division_by_zero():
     F = field(7)
     with pytest.raises(ZeroDivisionError):
@@ -358,3 +349,18 @@ def test_field_nullspace_of_rank_deficient_matrix():
     # Independent: the basis vectors stacked as rows have a trivial null space complement.
     assert len(field_nullspace(basis)) == 5 - 3
     assert field_nullspace([[F.one, F.zero], [F.zero, F.one]]) == []
+
+
+def test_elements_of_different_fields_combine_in_the_compositum():
+    # Rows of a face near two EVs of valences 8 and 9 mix Q(cos 2pi/8) and Q(cos 2pi/9).
+    a, b = field(8).generator, field(9).generator
+    for value, expected in ((a + b, math.cos(math.pi / 4) + math.cos(2 * math.pi / 9)),
+                            (a * b, math.cos(math.pi / 4) * math.cos(2 * math.pi / 9)),
+                            (a / b, math.cos(math.pi / 4) / math.cos(2 * math.pi / 9)),
+                            (b - a, math.cos(2 * math.pi / 9) - math.cos(math.pi / 4))):
+        assert value.field == field(72)
+        assert abs(float(value) - expected) < 1e-15
+    assert a.lift(field(72)) == a and (a + b) - b == a
+    assert field(8).element(Fraction(1, 3)) == field(9).element(Fraction(1, 3))
+    with pytest.raises(ValueError, match="does not contain"):
+        a.lift(field(12))

@@ -34,7 +34,7 @@ def _exact_matrix(surface: Surface, cage: Cage) -> np.ndarray:
     matrix = np.zeros((len(layout.sample_patch), len(cage.vertices)))
     cache = {}
     for s, (p, (i, j)) in enumerate(zip(layout.sample_patch, layout.sample_ij)):
-        f, c, r = int(layout.patch_face[p]), int(layout.patch_subface[p]), int(layout.patch_n[p])
+        f, c, r = int(layout.patch_face[p]), int(layout.patch_subface[p]), int(layout.sample_n[s])
         key = (f, c, r)
         if key not in cache:
             rows = mesh_face_rows(cage.mesh, layout.scheme, f, r, None if c < 0 else c)
@@ -192,3 +192,14 @@ def test_spot_limit_surface_matches_the_published_dense_mesh():
     distance, _ = cKDTree(ours).query(target)
     diagonal = np.linalg.norm(np.ptp(target, axis=0))
     assert distance.mean() < 0.002 * diagonal and distance.max() < 0.01 * diagonal
+
+
+def test_loop_on_a_cage_with_neighbouring_evs_of_different_valences():
+    # The fan-triangulated Spot cage has EVs of valences 8 and 9 side by side: their rows mix two fields.
+    quads = load_cage(CAGES / "spot_control_mesh.obj")
+    triangles = np.array([(f[0], f[i], f[i + 1]) for f in quads.faces for i in range(1, len(f) - 1)])
+    cage = Cage.from_arrays(quads.vertices, triangles)
+    valences = np.bincount(triangles.ravel())
+    assert {8, 9} <= set(valences.tolist())
+    mesh = Surface(cage, "loop", 1, progress=False).to_trimesh(cage.vertices)
+    assert mesh.is_watertight and mesh.euler_number == 2

@@ -12,7 +12,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, ArrayLike, Float
+from jaxtyping import Array, ArrayLike, Float, Int
 
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.topology.layout import SurfaceLayout, surface_layout
@@ -27,6 +27,10 @@ class Surface(eqx.Module):
 
     Built once per topology, scheme and n; call its methods on control points
     of shape (V, 3) (any float32/float64 array; batches through ``jax.vmap``).
+    ``n`` is an integer (uniform) or an integer array with one count per face
+    (adaptive: edges shared by faces of different counts are sampled at the
+    larger count and stitched, see :mod:`subdiv_jax.topology.layout`; counts
+    from :func:`subdiv_jax.tessellation.adaptive_levels`).
 
     Attributes:
         layout: patches, shared points, triangles and the float tables.
@@ -34,7 +38,7 @@ class Surface(eqx.Module):
 
     layout: SurfaceLayout = eqx.field(static=True)
 
-    def __init__(self, cage: Cage, scheme: str, n: int, *, progress: bool = True):
+    def __init__(self, cage: Cage, scheme: str, n: int | Int[ArrayLike, " faces"], *, progress: bool = True):
         self.layout = surface_layout(cage, scheme, n, progress=progress)
 
     @property

@@ -3,6 +3,7 @@
 from subdiv_jax.exact.curves import ResidueVectors, curve_basis, dense_curve_basis, residue_vectors
 from subdiv_jax.exact.extraordinary import ev_disk
 from subdiv_jax.exact.fields import CosineField, FieldElement, field
+from subdiv_jax.exact._rationals import coprime_fraction, nearest_float
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import Refinement, refine
 from subdiv_jax.exact.smoothness import certified_smoothness
@@ -14,10 +15,12 @@ __all__ = [
     "Refinement",
     "ResidueVectors",
     "certified_smoothness",
+    "coprime_fraction",
     "curve_basis",
     "dense_curve_basis",
     "ev_disk",
     "field",
+    "nearest_float",
     "refine",
     "residue_vectors",
 ]

@@ -6,18 +6,61 @@ import inspect
 from fractions import Fraction
 
 import flint
+import numpy as np
 
 # flint keeps fmpq in lowest terms, so the gcd in Fraction's constructor is wasted work;
 # Python <= 3.11 lets us skip it, later versions have Fraction._from_coprime_ints.
 if hasattr(Fraction, "_from_coprime_ints"):
-    def fraction(value: flint.fmpq) -> Fraction:
-        """The Fraction equal to an fmpq (already in lowest terms)."""
-        return Fraction._from_coprime_ints(int(value.p), int(value.q))
+    def coprime_fraction(numerator: int, denominator: int) -> Fraction:
+        """``Fraction(numerator, denominator)`` for coprime integers, denominator > 0, without the gcd."""
+        return Fraction._from_coprime_ints(numerator, denominator)
 elif "_normalize" in inspect.signature(Fraction.__new__).parameters:
-    def fraction(value: flint.fmpq) -> Fraction:
-        """The Fraction equal to an fmpq (already in lowest terms)."""
-        return Fraction(int(value.p), int(value.q), _normalize=False)
+    def coprime_fraction(numerator: int, denominator: int) -> Fraction:
+        """``Fraction(numerator, denominator)`` for coprime integers, denominator > 0, without the gcd."""
+        return Fraction(numerator, denominator, _normalize=False)
 else:  # pragma: no cover - other Python versions
-    def fraction(value: flint.fmpq) -> Fraction:
-        """The Fraction equal to an fmpq."""
-        return Fraction(int(value.p), int(value.q))
+    def coprime_fraction(numerator: int, denominator: int) -> Fraction:
+        """``Fraction(numerator, denominator)`` for coprime integers, denominator > 0."""
+        return Fraction(numerator, denominator)
+
+
+def fraction(value: flint.fmpq) -> Fraction:
+    """The Fraction equal to an fmpq (flint keeps it in lowest terms)."""
+    return coprime_fraction(int(value.p), int(value.q))
+
+
+def nearest_float(x: Fraction, dtype=np.float64) -> float:
+    """The float64 or float32 value nearest to the rational x (ties to even), as a Python float.
+
+    CPython's int / int true division is correctly rounded to float64. Rounding
+    that to float32 is wrong only when it lands exactly on a float32 midpoint
+    (a midpoint is a float64, so rounding x to float64 cannot cross one): that
+    case alone is decided on x itself.
+
+    Raises:
+        OverflowError: if x rounds beyond the largest finite value of dtype.
+    """
+    dtype = np.dtype(dtype)
+    try:
+        double = x.numerator / x.denominator
+    except OverflowError:
+        raise OverflowError(f"{x} is too large for {dtype.name}") from None
+    if dtype == np.float64:
+        return double
+    if dtype != np.float32:
+        raise ValueError(f"dtype must be float32 or float64, got {dtype!r}")
+    with np.errstate(over="ignore"):
+        single = np.float32(double)
+    if float(single) != double:
+        towards = np.float32(np.inf) if float(single) < double else np.float32(-np.inf)
+        other = np.nextafter(single, towards)
+        if np.isfinite(other) and (float(single) + float(other)) / 2 == double:  # a tie at float64: decide on x
+            low, high = sorted((single, other))
+            exact = Fraction(double)
+            if x != exact:
+                single = high if x > exact else low
+            else:
+                single = low if int(low.view(np.uint32)) % 2 == 0 else high
+    if not np.isfinite(single):
+        raise OverflowError(f"{x} is too large for float32")
+    return float(single)

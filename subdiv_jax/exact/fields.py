@@ -22,6 +22,7 @@ minimal polynomial of ``c`` is ``cos_minpoly(K)(2 x) / 2^degree``.
 
 from __future__ import annotations
 
+import math
 import operator
 from fractions import Fraction
 from functools import lru_cache
@@ -30,6 +31,8 @@ from typing import Optional, Sequence, Union
 
 import flint
 import numpy as np
+
+from subdiv_jax.exact._rationals import nearest_float
 
 __all__ = [
     "CosineField",
@@ -102,28 +105,12 @@ def _float_format(dtype) -> tuple[int, int, int]:
 
 
 def _round_fraction(x: Fraction, fmt: tuple[int, int, int]) -> Fraction:
-    """The binary float nearest to x (ties to even) as an exact rational.
-
-    Args:
-        x: the rational to round.
-        fmt: ``(precision, min_exponent, max_exponent)`` of the format.
+    """The binary float nearest to x (ties to even) as an exact rational (see :func:`nearest_float`).
 
     Raises:
         OverflowError: if x rounds beyond the largest finite value.
     """
-    precision, min_exponent, max_exponent = fmt
-    if x == 0:
-        return Fraction(0)
-    magnitude = abs(x)
-    exponent = magnitude.numerator.bit_length() - magnitude.denominator.bit_length()
-    # 2^(exponent-1) < |x| < 2^(exponent+1); pin exponent = floor(log2 |x|).
-    if Fraction(2) ** exponent > magnitude:
-        exponent -= 1
-    quantum = Fraction(2) ** (max(exponent, min_exponent) - (precision - 1))
-    value = round(magnitude / quantum) * quantum  # Fraction.__round__ rounds half to even
-    if value >= Fraction(2) ** (max_exponent + 1):
-        raise OverflowError(f"{x} is too large for a {precision}-bit float")
-    return -value if x < 0 else value
+    return Fraction(nearest_float(x, np.float64 if fmt[0] == 53 else np.float32))
 
 
 def _numpy_float(value: Fraction, x_negative: bool, dtype) -> np.floating:
@@ -318,11 +305,33 @@ class FieldElement:
 
     # -- coercion -----------------------------------------------------------------
 
+    def lift(self, target: CosineField) -> FieldElement:
+        """This element in a larger field ``Q(cos 2 pi / L)``, L a multiple of K.
+
+        ``cos(2 pi / K) = cos(2 pi (L / K) / L)``, so ``p(c_K) = p(T_(L/K)(c_L))``.
+        """
+        if target == self._field:
+            return self
+        if target.K % self._field.K:
+            raise ValueError(f"{target!r} does not contain {self._field!r}")
+        generator = target.cos(target.K // self._field.K)
+        result = target.zero
+        for coefficient in reversed(self._poly.coeffs()):
+            result = result * generator + coefficient
+        return result
+
+    def _in_common_field(self, other) -> Optional[tuple["FieldElement", "FieldElement"]]:
+        """``(self, other)`` lifted to the smallest cosine field containing both, if their fields differ."""
+        if isinstance(other, FieldElement) and other._field != self._field:
+            common = field(math.lcm(self._field.K, other._field.K))
+            return self.lift(common), other.lift(common)
+        return None
+
     def _coerce(self, other) -> Optional[flint.fmpq_poly]:
         """Polynomial of ``other`` in this field, None if the type is not supported."""
         if isinstance(other, FieldElement):
             if other._field != self._field:
-                raise ValueError(f"cannot combine elements of {self._field!r} and {other._field!r}")
+                raise ValueError(f"cannot combine elements of {self._field!r} and {other._field!r} here")
             return other._poly
         if isinstance(other, (int, Fraction, flint.fmpz, flint.fmpq)) or (
             isinstance(other, Rational) and not isinstance(other, float)
@@ -333,20 +342,36 @@ class FieldElement:
     # -- arithmetic ---------------------------------------------------------------
 
     def __add__(self, other: Scalar) -> FieldElement:
+        common = self._in_common_field(other)
+        if common is not None:
+            a, b = common
+            return a + b
         poly = self._coerce(other)
         return NotImplemented if poly is None else self._field._wrap(self._poly + poly)
 
     __radd__ = __add__
 
     def __sub__(self, other: Scalar) -> FieldElement:
+        common = self._in_common_field(other)
+        if common is not None:
+            a, b = common
+            return a - b
         poly = self._coerce(other)
         return NotImplemented if poly is None else self._field._wrap(self._poly - poly)
 
     def __rsub__(self, other: Scalar) -> FieldElement:
+        common = self._in_common_field(other)
+        if common is not None:
+            a, b = common
+            return b - a
         poly = self._coerce(other)
         return NotImplemented if poly is None else self._field._wrap(poly - self._poly)
 
     def __mul__(self, other: Scalar) -> FieldElement:
+        common = self._in_common_field(other)
+        if common is not None:
+            a, b = common
+            return a * b
         poly = self._coerce(other)
         return NotImplemented if poly is None else self._field._wrap(self._field._reduce(self._poly * poly))
 
@@ -374,12 +399,20 @@ class FieldElement:
         return self._field._wrap(self._field._reduce(s * (1 / g[0])))
 
     def __truediv__(self, other: Scalar) -> FieldElement:
+        common = self._in_common_field(other)
+        if common is not None:
+            a, b = common
+            return a / b
         poly = self._coerce(other)
         if poly is None:
             return NotImplemented
         return self * self._field._wrap(poly).inverse()
 
     def __rtruediv__(self, other: Scalar) -> FieldElement:
+        common = self._in_common_field(other)
+        if common is not None:
+            a, b = common
+            return b / a
         poly = self._coerce(other)
         if poly is None:
             return NotImplemented
@@ -403,7 +436,10 @@ class FieldElement:
 
     def __eq__(self, other: object) -> bool:
         if isinstance(other, FieldElement):
-            return self._field == other._field and self._poly == other._poly
+            common = self._in_common_field(other)
+            if common is not None:
+                return common[0]._poly == common[1]._poly
+            return self._poly == other._poly
         if isinstance(other, float):
             return NotImplemented
         try:

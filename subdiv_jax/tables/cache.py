@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import re
 import sys
@@ -29,6 +30,8 @@ import warnings
 from fractions import Fraction
 from pathlib import Path
 from typing import Any, Callable, Mapping, Union
+
+from subdiv_jax.exact import coprime_fraction
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "Payload", "TableCache", "cache_directory"]
 
@@ -131,7 +134,11 @@ def _decode(value: Any) -> Any:
             match = _FRACTION_TEXT.fullmatch(text) if len(value) == 1 and type(text) is str else None
             if match is None:
                 raise ValueError(f"malformed fraction {value!r}")
-            return Fraction(int(match[1]), int(match[2]))
+            numerator, denominator = int(match[1]), int(match[2])
+            # We only ever write lowest terms; checking that is cheaper than Fraction normalising.
+            if denominator == 0 or math.gcd(numerator, denominator) != 1:
+                raise ValueError(f"fraction {text!r} is not in lowest terms")
+            return coprime_fraction(numerator, denominator)
         return {name: _decode(item) for name, item in value.items()}
     if kind is list:
         return [_decode(item) for item in value]

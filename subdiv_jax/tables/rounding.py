@@ -2,7 +2,7 @@
 
 ``round_to_float(x, dtype)`` returns the float of that dtype nearest to x,
 ties to even, computed on integers so that no intermediate rounding (such as
-float64 then float32) can move it.
+float64 then float32) can move it (see :func:`subdiv_jax.exact.nearest_float`).
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from fractions import Fraction
 from typing import Iterable
 
 import numpy as np
+
+from subdiv_jax.exact import nearest_float
 
 __all__ = ["round_to_float", "round_array"]
 
@@ -29,29 +31,8 @@ def round_to_float(x: Fraction, dtype=np.float64) -> np.floating:
 
     Raises ``OverflowError`` when x rounds beyond the largest finite value.
     """
-    precision, min_exponent, max_exponent = _format(dtype)
-    x = Fraction(x)
-    if precision == 53:
-        # CPython's int / int true division is correctly rounded (half to even).
-        try:
-            return np.float64(x.numerator / x.denominator)
-        except OverflowError:
-            raise OverflowError(f"{x} is too large for float64") from None
-    if x == 0:
-        return np.dtype(dtype).type(0.0)
-    magnitude = abs(x)
-    exponent = magnitude.numerator.bit_length() - magnitude.denominator.bit_length()
-    # Now 2^(exponent-1) < |x| < 2^(exponent+1); pin exponent = floor(log2 |x|).
-    if Fraction(2) ** exponent > magnitude:
-        exponent -= 1
-    quantum = max(exponent, min_exponent) - (precision - 1)
-    mantissa = round(magnitude / Fraction(2) ** quantum)  # Fraction.__round__ is half-to-even
-    value = mantissa * Fraction(2) ** quantum
-    if value >= Fraction(2) ** (max_exponent + 1):
-        raise OverflowError(f"{x} is too large for {np.dtype(dtype).name}")
-    # value is exactly representable in dtype (and so in float64): no rounding here.
-    result = np.dtype(dtype).type(float(value))
-    return -result if x < 0 else result
+    _format(dtype)
+    return np.dtype(dtype).type(nearest_float(Fraction(x), dtype))
 
 
 def round_array(values: Iterable[Iterable[Fraction]], dtype=np.float64) -> np.ndarray:

@@ -11,6 +11,8 @@ quads ``d/du = D1, d/dv = D2``; triangles ``d/du = D1, d/dv = D1 + D2``.
 
 from __future__ import annotations
 
+import base64
+import json
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
@@ -178,23 +180,65 @@ class EVFaceTable:
     values: tuple[tuple, ...]
     du: tuple[tuple | None, ...]
     dv: tuple[tuple | None, ...]
+    cache_key: str = ""
 
     def array(self, kind: str = "values", dtype=np.float64) -> np.ndarray:
-        """Correctly rounded float matrix of ``values``, ``du`` or ``dv`` (NaN rows where undefined)."""
+        """Correctly rounded float matrix of ``values``, ``du`` or ``dv`` (NaN rows where undefined).
+
+        Certified rounding of field elements is slow, so the rounded matrix of a
+        cached table is itself kept in the disk cache, next to the exact table.
+        """
         if kind != "values" and surface_rules(self.scheme).REGULAR_SMOOTHNESS < 1:
             raise ValueError(f"scheme {self.scheme!r} is only C^0: no derivative tables")
+        if kind not in ("values", "du", "dv"):
+            raise ValueError(f"kind must be 'values', 'du' or 'dv', got {kind!r}")
         return _ev_array(self, kind, np.dtype(dtype).name)
 
 
 @lru_cache(maxsize=4096)
 def _ev_array(table: "EVFaceTable", kind: str, dtype_name: str) -> np.ndarray:
-    rows = getattr(table, kind)
-    out = np.full((len(rows), len(table.support)), np.nan, dtype=dtype_name)
-    for r, row in enumerate(rows):
-        if row is not None:
-            out[r] = [_round_exact(x, dtype_name) for x in row]
+    def compute() -> np.ndarray:
+        rows = getattr(table, kind)
+        out = np.full((len(rows), len(table.support)), np.nan, dtype=dtype_name)
+        for r, row in enumerate(rows):
+            if row is not None:
+                out[r] = [_round_exact(x, dtype_name) for x in row]
+        return out
+
+    out = None
+    if table.cache_key:
+        key = dict(json.loads(table.cache_key), kind=kind, dtype=dtype_name)
+        cache = TableCache()
+        payload = cache.load("face-array", key)
+        if payload is not None:
+            out = _decode_array(payload, dtype_name, (len(table.samples), len(table.support)))
+        if out is None:
+            out = compute()
+            try:
+                cache.store("face-array", key, _encode_array(out))
+            except OSError:
+                pass  # a read-only cache still gives correct (recomputed) arrays
+    else:
+        out = compute()
     out.setflags(write=False)
     return out
+
+
+def _encode_array(array: np.ndarray) -> dict:
+    """A float array as its exact bits (payloads hold no floats)."""
+    return {"shape": list(array.shape), "bits": base64.b64encode(np.ascontiguousarray(array).tobytes()).decode("ascii")}
+
+
+def _decode_array(payload, dtype_name: str, shape: tuple[int, int]) -> np.ndarray | None:
+    """The array, or None when the payload is not one we wrote for this shape (then it is recomputed)."""
+    try:
+        bits = base64.b64decode(payload["bits"], validate=True)
+        array = np.frombuffer(bits, dtype=np.dtype(dtype_name).newbyteorder("<")).astype(dtype_name)
+        if list(payload["shape"]) != list(shape) or array.size != shape[0] * shape[1]:
+            return None
+    except (KeyError, TypeError, ValueError):
+        return None
+    return array.reshape(shape)
 
 
 def _round_exact(x, dtype):
@@ -225,12 +269,12 @@ def _encode_table(table: "EVFaceTable") -> dict:
             "values": rows("values"), "du": rows("du"), "dv": rows("dv")}
 
 
-def _decode_table(scheme: str, valence: int, n: int, payload: dict) -> "EVFaceTable":
+def _decode_table(scheme: str, valence: int, n: int, payload: dict, key: str = "") -> "EVFaceTable":
     def rows(kind):
         return tuple(None if row is None else tuple(_decode(x) for x in row) for row in payload[kind])
 
     return EVFaceTable(scheme, valence, n, tuple(tuple(s) for s in payload["samples"]),
-                       tuple(tuple(c) for c in payload["support"]), rows("values"), rows("du"), rows("dv"))
+                       tuple(tuple(c) for c in payload["support"]), rows("values"), rows("du"), rows("dv"), key)
 
 
 @lru_cache(maxsize=256)
@@ -258,7 +302,7 @@ def ev_face_table(
     payload = TableCache().get_or_compute(
         "face-table", key, lambda: _encode_table(_compute_ev_face_table(scheme, valence, n, corners))
     )
-    return _decode_table(scheme, valence, n, payload)
+    return _decode_table(scheme, valence, n, payload, json.dumps(key, sort_keys=True))
 
 
 def _disk_face(disk, corners) -> tuple[int, ...]:

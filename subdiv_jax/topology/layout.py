@@ -1,10 +1,17 @@
 """The sample layout of a whole cage: patches, shared points, triangles, float tables.
 
 A *patch* is a face, or a corner sub-face of a non-quad face in a quad
-scheme (conventions.md). Resolution: every patch of a triangle scheme and of
-an all-quad cage uses n; when a quad scheme's cage has non-quads, sub-faces
-use n and whole quads 2n, so that every cage edge gets 2n segments from both
-sides and the tessellation stays watertight.
+scheme (conventions.md). Uniform resolution n: every patch of a triangle
+scheme and of an all-quad cage uses n; when a quad scheme's cage has
+non-quads, sub-faces use n and whole quads 2n, so that every cage edge gets
+2n segments from both sides and the tessellation stays watertight.
+
+Adaptive resolution (one count per face): a face's patches use its own count
+for their interior grids; every cage edge carries the largest count its two
+faces ask for (see :func:`_patch_sides`), so both faces sample it at the same
+exact parameters k/e; a strip of triangles joins each side to the interior
+grid (see :func:`_patch_samples`). A patch's samples then come from tables at
+several resolutions (its own, and each side's), all exact limit points.
 
 Every sample gets a key that names its limit point exactly (a cage vertex, a
 rational position on a cage edge or on a spoke of an n-gon, the centre of an
@@ -20,6 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
+from functools import lru_cache
 
 import numpy as np
 from tqdm import tqdm
@@ -37,8 +45,9 @@ class Group:
     """Patches evaluated by one batched product.
 
     Either a shared matrix ``values`` (S, m) with ``gather`` (F, m), or one
-    matrix per patch ``values`` (F, S, m). ``du``/``dv`` likewise (NaN rows
-    where undefined). ``patches`` are the patch indices, in order.
+    matrix per member ``values`` (F, S, m), zero-padded. ``du``/``dv``
+    likewise (NaN rows where undefined). ``patches`` are the members' patch
+    indices, in order; ``valid`` picks the real rows of the flattened output.
     """
 
     patches: np.ndarray
@@ -50,14 +59,19 @@ class Group:
     valid: np.ndarray
     table: object = None
     rows: tuple = ()
+    single: dict | None = None
 
     def matrix(self, kind: str, dtype) -> np.ndarray:
         """The group's matrix of ``values``, ``du`` or ``dv`` in float32 or float64.
 
-        Shared matrices are the correctly rounded exact tables in that dtype.
+        Rows taken straight from a table are its correctly rounded values in
+        that dtype; rows composed with refinement steps are float64 products.
         """
-        if self.shared and np.dtype(dtype) == np.float32:
-            return self.table.array(kind, np.float32)[list(self.rows)]
+        if np.dtype(dtype) == np.float32:
+            if self.shared:
+                return self.table.array(kind, np.float32)[list(self.rows)]
+            if self.single is not None:
+                return self.single[kind]
         return np.asarray(getattr(self, kind), dtype=dtype)
 
 
@@ -66,13 +80,17 @@ class SurfaceLayout:
     """Everything about a cage's tessellation that does not depend on positions.
 
     Attributes:
-        scheme, n: the scheme and nominal resolution.
+        scheme, n: the scheme and nominal resolution (the largest per-face count when adaptive).
         patch_face, patch_subface, patch_n: per patch, the input face, the sub-face (-1 for
-            whole faces) and the resolution used.
-        sample_patch, sample_ij: per output sample (patch order), its patch and numerators.
+            whole faces) and the resolution of its interior grid.
+        patch_sides: per patch, the segments on each of its sides (counter-clockwise from
+            side j = 0), equal to ``patch_n`` everywhere in a uniform layout.
+        sample_patch, sample_ij, sample_n: per output sample (patch order), its patch and
+            its parameter ``(i, j) / n``.
         sample_point: per output sample, its global point.
         point_source: per global point, the output sample it is evaluated from.
         triangles: (T, 3) global point indices, counter-clockwise.
+        triangle_patch: per triangle, its patch.
         groups: the batched products; their outputs concatenated, in group order, are the
             samples ``group_order`` (a permutation of output samples).
         group_order: output sample index of each row of the concatenated group outputs.
@@ -81,6 +99,7 @@ class SurfaceLayout:
         undefined: global points whose derivatives do not exist in their patches' parameters (EVs).
         fallback_triangles: triangles around those points, the point first, for their normals.
         fallback_owner: for each fallback triangle, its row in ``undefined``.
+        adaptive: True when built from per-face counts.
     """
 
     scheme: str
@@ -88,11 +107,14 @@ class SurfaceLayout:
     patch_face: np.ndarray
     patch_subface: np.ndarray
     patch_n: np.ndarray
+    patch_sides: np.ndarray
     sample_patch: np.ndarray
     sample_ij: np.ndarray
+    sample_n: np.ndarray
     sample_point: np.ndarray
     point_source: np.ndarray
     triangles: np.ndarray
+    triangle_patch: np.ndarray
     groups: tuple[Group, ...]
     group_order: np.ndarray
     num_vertices: int
@@ -100,6 +122,7 @@ class SurfaceLayout:
     undefined: np.ndarray
     fallback_triangles: np.ndarray
     fallback_owner: np.ndarray
+    adaptive: bool = False
 
     @property
     def num_points(self) -> int:
@@ -165,87 +188,269 @@ def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: str, r: 
     return key
 
 
-def _grid_triangles(lattice: str, r: int, index) -> list[tuple[int, int, int]]:
+def _grid_triangles(lattice: str, r: int, index, offset: int = 0) -> list[tuple[int, int, int]]:
+    """The regular triangulation of a size-r grid whose point (i, j) is ``index[(i + offset, j + offset)]``."""
     out = []
+
+    def at(i, j):
+        return index[(i + offset, j + offset)]
+
     for j in range(r):
         for i in range(r if lattice == "quad" else r - j):
             if lattice == "quad":
-                out += [(index[(i, j)], index[(i + 1, j)], index[(i + 1, j + 1)]),
-                        (index[(i, j)], index[(i + 1, j + 1)], index[(i, j + 1)])]
+                out += [(at(i, j), at(i + 1, j), at(i + 1, j + 1)), (at(i, j), at(i + 1, j + 1), at(i, j + 1))]
             else:
-                out.append((index[(i, j)], index[(i + 1, j)], index[(i, j + 1)]))
+                out.append((at(i, j), at(i + 1, j), at(i, j + 1)))
                 if i + j + 2 <= r:
-                    out.append((index[(i + 1, j)], index[(i + 1, j + 1)], index[(i, j + 1)]))
+                    out.append((at(i + 1, j), at(i + 1, j + 1), at(i, j + 1)))
     return out
+
+
+# Side k of a patch, in counter-clockwise order: its samples at resolution s, from its first corner.
+_SIDES = {
+    "quad": (lambda s, t: (t, 0), lambda s, t: (s, t), lambda s, t: (s - t, s), lambda s, t: (0, s - t)),
+    "triangle": (lambda s, t: (t, 0), lambda s, t: (s - t, t), lambda s, t: (0, s - t)),
+}
+
+
+def _inner_ring(lattice: str, r: int) -> tuple[list[list[tuple[int, int, int]]], int]:
+    """Per side, the inner ring's samples ``(resolution, i, j)`` that a stitching strip joins to the side.
+
+    The ring is the patch grid one step in from the boundary; when the grid has no
+    such ring (quads with r = 1, triangles with r <= 2) it is the patch centre.
+    """
+    if lattice == "quad":
+        if r <= 2:
+            return [[(2, 1, 1)]] * 4, 0
+        m = r - 2
+        sides = [[(1 + t, 1) for t in range(m + 1)], [(r - 1, 1 + t) for t in range(m + 1)],
+                 [(r - 1 - t, r - 1) for t in range(m + 1)], [(1, r - 1 - t) for t in range(m + 1)]]
+    else:
+        if r <= 3:
+            return [[(3, 1, 1)]] * 3, 0
+        m = r - 3
+        sides = [[(1 + t, 1) for t in range(m + 1)], [(r - 2 - t, 1 + t) for t in range(m + 1)],
+                 [(1, r - 2 - t) for t in range(m + 1)]]
+    return [[(r, i, j) for i, j in side] for side in sides], m
+
+
+def _metric(lattice: str, sample_a, sample_b) -> Fraction:
+    """Squared parameter distance; the triangle lattice is measured as equilateral (its grid edges all 1/r)."""
+    du = Fraction(sample_a[1], sample_a[0]) - Fraction(sample_b[1], sample_b[0])
+    dv = Fraction(sample_a[2], sample_a[0]) - Fraction(sample_b[2], sample_b[0])
+    return du * du + dv * dv + (du * dv if lattice == "triangle" else 0)
+
+
+def _strip(lattice: str, outer, inner) -> list[tuple]:
+    """Triangles joining two parallel polylines (outer on a patch side, inner one ring in).
+
+    Both run the same way. Each step adds the triangle whose new edge across the
+    strip is shorter (:func:`_metric`); every triangle has one edge on one
+    polyline and its third corner on the other, so none is degenerate.
+    """
+    out, a, b = [], 0, 0
+    while a < len(outer) - 1 or b < len(inner) - 1:
+        if b == len(inner) - 1 or (
+            a < len(outer) - 1 and _metric(lattice, outer[a + 1], inner[b]) <= _metric(lattice, outer[a], inner[b + 1])
+        ):
+            out.append((outer[a], outer[a + 1], inner[b]))
+            a += 1
+        else:
+            out.append((outer[a], inner[b + 1], inner[b]))
+            b += 1
+    return out
+
+
+def _patch_samples(lattice: str, r: int, sides: tuple[int, ...]):
+    """A patch's samples ``(resolution, i, j)`` and its triangles over them.
+
+    With every side at r this is the regular grid. Otherwise the grid keeps its
+    interior at r, side k carries ``sides[k]`` segments, and a strip joins each
+    side to the grid's inner ring (:func:`_strip`). At a corner C, with A and
+    B the side samples about 1/r from C on its two sides and I the inner
+    ring's corner, a strip fills the wedge C-A-B and (A, B, I) joins it to the
+    ring: no edge is much longer than the grid's own 1/r, and with equal
+    counts these are the grid's corner triangles.
+    """
+    if all(s == r for s in sides):
+        samples = [(r, i, j) for i, j in face_samples(lattice, r)]
+        return samples, _grid_triangles(lattice, r, {(i, j): (r, i, j) for i, j in face_samples(lattice, r)})
+    ring, m = _inner_ring(lattice, r)
+    if m == 0:
+        interior, triangles = ring[0], []
+    else:
+        interior = [(r, i, j) for i, j in face_samples(lattice, r) if _strictly_inside(lattice, r, i, j)]
+        triangles = _grid_triangles(lattice, m, {(i, j): (r, i, j) for _, i, j in interior}, offset=1)
+    count = len(sides)
+    outer = []
+    for k, s in enumerate(sides):
+        # A corner is named by the side that starts there, so both sides meeting there use one sample.
+        following = sides[(k + 1) % count]
+        outer.append([(s, *_SIDES[lattice][k](s, t)) for t in range(s)]
+                     + [(following, *_SIDES[lattice][(k + 1) % count](following, 0))])
+    if m == 0:
+        for k in range(count):
+            triangles += _strip(lattice, outer[k], ring[k])
+    else:
+        # On each side, the samples about 1/r from its corners; sides have at least r >= 3 segments.
+        step = [max(1, round(Fraction(s, r))) for s in sides]
+        for k in range(count):
+            before = outer[k - 1][::-1][: step[k - 1] + 1]  # from the corner back along the previous side
+            after = outer[k][: step[k] + 1]
+            triangles.append((after[0], after[1], before[1]))
+            triangles += _strip(lattice, after[1:], before[1:])
+            triangles.append((before[-1], after[-1], ring[k][0]))
+            triangles += _strip(lattice, outer[k][step[k]: sides[k] - step[k] + 1], ring[k])
+    return interior + [sample for side in outer for sample in side[:-1]], triangles
+
+
+def _strictly_inside(lattice: str, r: int, i: int, j: int) -> bool:
+    return i > 0 and j > 0 and (i + j < r if lattice == "triangle" else i < r and j < r)
+
+
+def _patch_sides(cage: Cage, patches, lattice: str) -> list[tuple[int, ...]]:
+    """Segments on every patch side; a cage edge takes the largest demand of its two faces.
+
+    A whole face at r asks for r segments on each of its edges; a split non-quad
+    face at r has two sub-face sides on each edge and asks for 2r, and an edge
+    next to a split face gets an even count so that its midpoint is a sample.
+    Spokes inside a split face carry the sub-faces' own r.
+    """
+    demand: dict = {}
+    split: set = set()
+    for f, c, r in patches:
+        face = cage.faces[f]
+        k = len(face)
+        for e in range(k) if c is None else (c, (c - 1) % k):
+            edge = frozenset((face[e], face[(e + 1) % k]))
+            demand[edge] = max(demand.get(edge, 0), r if c is None else 2 * r)
+            if c is not None:
+                split.add(edge)
+    count = {edge: d + d % 2 if edge in split else d for edge, d in demand.items()}
+    sides = []
+    for f, c, r in patches:
+        face = cage.faces[f]
+        k = len(face)
+        if c is None:
+            sides.append(tuple(count[frozenset((face[e], face[(e + 1) % k]))] for e in range(k)))
+        else:
+            first = count[frozenset((face[c], face[(c + 1) % k]))] // 2
+            last = count[frozenset((face[c - 1], face[c]))] // 2
+            sides.append((first, r, r, last))
+    return sides
 
 
 def _tile_arrays(table, rows: list[int], kind: str) -> np.ndarray:
     return table.array(kind, np.float64)[rows]
 
 
-def surface_layout(cage: Cage, scheme: str, n: int, progress: bool = True) -> SurfaceLayout:
-    """Build the layout of a cage's limit surface at resolution n (exact tables, then floats)."""
-    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ValueError(f"n must be an integer >= 1, got {n!r}")
-    n = int(n)
-    cage.check(scheme)
+def _face_levels(cage: Cage, n, lattice: str) -> tuple[int, np.ndarray | None]:
+    """Validate n: an integer, or one integer >= 1 per cage face."""
+    if isinstance(n, (int, np.integer)) and not isinstance(n, bool):
+        if n < 1:
+            raise ValueError(f"n must be an integer >= 1, got {n!r}")
+        return int(n), None
+    levels = np.asarray(n)
+    if levels.shape != (len(cage.faces),) or not np.issubdtype(levels.dtype, np.integer):
+        raise ValueError(
+            f"n must be an integer or an integer array with one count per face ({len(cage.faces)},), "
+            f"got {getattr(levels, 'dtype', type(n))} of shape {levels.shape}"
+        )
+    if (levels < 1).any():
+        raise ValueError(f"per-face counts must be >= 1; face {int(np.argmin(levels))} has {int(levels.min())}")
+    return int(levels.max()), levels.astype(np.int64)
+
+
+def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> SurfaceLayout:
+    """Build the layout of a cage's limit surface (exact tables, then floats).
+
+    ``n`` is an integer (uniform resolution) or one integer per face (adaptive:
+    each face's patches at their own count, edges shared as in :func:`_patch_sides`).
+    """
     rules = surface_rules(scheme)
     lattice = rules.LATTICE
+    nominal, levels = _face_levels(cage, n, lattice)
+    cage.check(scheme)
     size = 3 if lattice == "triangle" else 4
     mixed = lattice == "quad" and any(len(f) != 4 for f in cage.faces)
     patches = []
     for f, face in enumerate(cage.faces):
+        r = nominal if levels is None else int(levels[f])
         if len(face) == size:
-            patches.append((f, None, 2 * n if mixed else n))
+            patches.append((f, None, 2 * r if mixed and levels is None else r))
         else:
-            patches += [(f, c, n) for c in range(len(face))]
+            patches += [(f, c, r) for c in range(len(face))]
+    sides = _patch_sides(cage, patches, lattice)
     hierarchy = _hierarchy(cage.mesh, scheme)
     keys: dict = {}
-    sample_patch, sample_ij, sample_point = [], [], []
-    triangles = []
+    sample_patch, sample_ij, sample_n, sample_point = [], [], [], []
+    triangles, triangle_patch = [], []
     shared: dict = {}
-    unique = []
-    for p, (f, c, r) in enumerate(tqdm(patches, desc=f"{scheme} patches", unit="patch", disable=not progress)):
+    unique, work = [], []
+    for p, (f, c, r) in enumerate(patches):
         face = cage.faces[f]
-        samples = face_samples(lattice, r)
-        boundary = _boundary_keys(face, c, lattice, r)
+        samples, patch_triangles = _patch_samples(lattice, r, sides[p])
+        boundaries = {}
         local = {}
-        first = len(sample_patch)
-        for s, (i, j) in enumerate(samples):
-            key = boundary(i, j)
+        pieces: dict[int, list] = {}
+        for s, i, j in samples:
+            if s not in boundaries:
+                boundaries[s] = _boundary_keys(face, c, lattice, s)
+            key = boundaries[s](i, j)
             if key is None:
-                key = ("i", p, i, j)
+                key = ("i", p, Fraction(i, s), Fraction(j, s))
             point = keys.setdefault(key, len(keys))
-            local[(i, j)] = point
+            local[(s, i, j)] = point
+            pieces.setdefault(s, []).append((len(sample_patch), (i, j)))
             sample_patch.append(p)
             sample_ij.append((i, j))
+            sample_n.append(s)
             sample_point.append(point)
-        triangles += _grid_triangles(lattice, r, local)
-        tiles, count = face_tiles(cage.mesh, scheme, f, r, c)
-        if len(tiles) == 1 and tiles[0].level == 0 and len(tiles[0].items) == count:
+        triangles += [tuple(local[x] for x in t) for t in patch_triangles]
+        triangle_patch += [p] * len(patch_triangles)
+        for s, members in pieces.items():
+            index = _sample_index(lattice, s)
+            work.append((s, p, [o for o, _ in members], [index[ij] for _, ij in members]))
+    # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
+    work.sort(key=lambda piece: piece[0])
+    for s, p, outputs, chosen in tqdm(work, desc=f"{scheme} patch tables", unit="piece", disable=not progress):
+        f, c, _ = patches[p]
+        tiles, _ = face_tiles(cage.mesh, scheme, f, s, c)
+        if len(tiles) == 1 and tiles[0].level == 0:
             tile = tiles[0]
-            order = [row for _, row, _ in sorted(tile.items)]
-            if all(jac == ((1, 0), (0, 1)) for _, _, jac in tile.items):
-                key = (id(tile.table), tuple(order))
-                entry = shared.setdefault(key, (tile.table, order, [], []))
+            row_of = {k: (row, jac) for k, row, jac in tile.items}
+            identity = ((1, 0), (0, 1))
+            if all(k in row_of and row_of[k][1] == identity for k in chosen):
+                order = tuple(row_of[k][0] for k in chosen)
+                entry = shared.setdefault((id(tile.table), order), (tile.table, list(order), [], [], []))
                 entry[2].append(p)
                 entry[3].append(tile.columns)
+                entry[4].extend(outputs)
                 continue
-        unique.append((p, first, count, tiles))
+        unique.append((p, outputs, chosen, tiles))
     groups, group_order = [], []
-    sample_start = np.cumsum([0] + [len(face_samples(lattice, r)) for _, _, r in patches])
     derivative = rules.REGULAR_SMOOTHNESS >= 1
-    for table, order, members, columns in shared.values():
-        groups.append(Group(np.array(members), np.array(columns, dtype=np.int64), _tile_arrays(table, order, "values"),
-                            _tile_arrays(table, order, "du") if derivative else None,
-                            _tile_arrays(table, order, "dv") if derivative else None, True,
-                            np.arange(len(members) * len(order)), table, tuple(order)))
-        for p in members:
-            group_order += list(range(sample_start[p], sample_start[p + 1]))
-    if unique:
-        groups.append(_unique_group(unique, hierarchy, derivative))
-        for p, first, count, _ in unique:
-            group_order += list(range(first, first + count))
+    kinds = ("values", "du", "dv") if derivative else ("values",)
+    blocks = []  # pieces with a matrix of their own: (patch, outputs, support, {kind: (float64, float32)})
+    for table, order, members, columns, outputs in shared.values():
+        if len(members) >= _SHARED_MEMBERS:
+            groups.append(Group(np.array(members), np.array(columns, dtype=np.int64),
+                                *(_tile_arrays(table, order, kind) if kind in kinds else None for kind in ("values", "du", "dv")),
+                                True, np.arange(len(members) * len(order)), table, tuple(order)))
+            group_order += outputs
+            continue
+        matrices = {kind: (table.array(kind, np.float64)[order], table.array(kind, np.float32)[order]) for kind in kinds}
+        size = len(order)
+        for k, (p, support) in enumerate(zip(members, columns)):
+            blocks.append((p, outputs[k * size:(k + 1) * size], list(support), matrices))
+    blocks += _refined_blocks(unique, hierarchy, kinds)
+    buckets: dict = {}
+    for block in blocks:
+        rows, width = len(block[1]), len(block[2])
+        buckets.setdefault((_padded(rows), _padded(width)), []).append(block)
+    for (rows, width), members in sorted(buckets.items()):
+        groups.append(_stacked_group(members, rows, width, kinds))
+        group_order += [o for block in members for o in block[1]]
     source = np.full(len(keys), -1, dtype=np.int64)
     sample_point = np.array(sample_point, dtype=np.int64)
     for s in range(len(sample_point) - 1, -1, -1):
@@ -261,12 +466,19 @@ def surface_layout(cage: Cage, scheme: str, n: int, progress: bool = True) -> Su
                 fallback.append(np.roll(triangle, -corner))
                 owners.append(owner_of[int(triangle[corner])])
     return SurfaceLayout(
-        scheme, n, np.array([f for f, _, _ in patches]), np.array([-1 if c is None else c for _, c, _ in patches]),
-        np.array([r for _, _, r in patches]), np.array(sample_patch), np.array(sample_ij, dtype=np.int64),
-        sample_point, source, triangles, tuple(groups),
+        scheme, nominal, np.array([f for f, _, _ in patches]), np.array([-1 if c is None else c for _, c, _ in patches]),
+        np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
+        np.array(sample_patch), np.array(sample_ij, dtype=np.int64), np.array(sample_n, dtype=np.int64),
+        sample_point, source, triangles, np.array(triangle_patch, dtype=np.int64), tuple(groups),
         np.array(group_order, dtype=np.int64), len(cage.vertices), sample_undefined, undefined,
         np.array(fallback, dtype=np.int64).reshape(-1, 3), np.array(owners, dtype=np.int64),
+        levels is not None,
     )
+
+
+@lru_cache(maxsize=128)
+def _sample_index(lattice: str, n: int) -> dict[tuple[int, int], int]:
+    return {ij: k for k, ij in enumerate(face_samples(lattice, n))}
 
 
 def _undefined_samples(groups, group_order, count: int, derivative: bool) -> np.ndarray:
@@ -282,37 +494,54 @@ def _undefined_samples(groups, group_order, count: int, derivative: bool) -> np.
     return undefined
 
 
-def _unique_group(unique, hierarchy, derivative: bool) -> Group:
-    """One matrix per patch over the patch's own level-0 support (float64 products)."""
+# Shared groups with fewer members are stacked with other small pieces, to keep the number of products small.
+_SHARED_MEMBERS = 8
+
+
+def _padded(size: int) -> int:
+    """Bucket sizes: powers of two, so that stacked pieces waste at most half their rows and columns."""
+    return 1 << max(0, size - 1).bit_length()
+
+
+def _refined_blocks(unique, hierarchy, kinds) -> list:
+    """Pieces that needed refinement steps: the table rows times the exact refinement rows (float64)."""
     blocks = []
-    for p, first, count, tiles in unique:
-        support = sorted({t for tile in tiles for v in tile.columns for t in hierarchy.to_base(tile.level, v)})
+    for p, outputs, chosen, tiles in unique:
+        position_of = {k: row for row, k in enumerate(chosen)}
+        tiles = [(tile, [(position_of[k], r, jac) for k, r, jac in tile.items if k in position_of]) for tile in tiles]
+        tiles = [(tile, items) for tile, items in tiles if items]
+        count = len(chosen)
+        support = sorted({t for tile, _ in tiles for v in tile.columns for t in hierarchy.to_base(tile.level, v)})
         position = {t: i for i, t in enumerate(support)}
-        matrices = {kind: np.full((count, len(support)), np.nan) for kind in ("values", "du", "dv")}
+        matrices = {kind: np.full((count, len(support)), np.nan) for kind in kinds}
         matrices["values"][:] = 0
-        for tile in tiles:
+        for tile, items in tiles:
             compose = np.zeros((len(tile.columns), len(support)))
             for row, v in enumerate(tile.columns):
                 for t, x in hierarchy.to_base(tile.level, v).items():
                     compose[row, position[t]] = float(x.to_float()) if hasattr(x, "to_float") else float(x)
-            values = tile.table.array("values", np.float64)
-            du = tile.table.array("du", np.float64) if derivative else None
-            dv = tile.table.array("dv", np.float64) if derivative else None
-            for k, r, jac in tile.items:
-                matrices["values"][k] = values[r] @ compose
-                if derivative:
-                    gu, gv = du[r] @ compose, dv[r] @ compose
+            arrays = {kind: tile.table.array(kind, np.float64) for kind in kinds}
+            for k, r, jac in items:
+                matrices["values"][k] = arrays["values"][r] @ compose
+                if "du" in kinds:
+                    gu, gv = arrays["du"][r] @ compose, arrays["dv"][r] @ compose
                     matrices["du"][k] = jac[0][0] * gu + jac[1][0] * gv
                     matrices["dv"][k] = jac[0][1] * gu + jac[1][1] * gv
-        blocks.append((p, support, matrices))
-    width = max(len(support) for _, support, _ in blocks)
-    rows = max(m["values"].shape[0] for _, _, m in blocks)
+        blocks.append((p, outputs, support, {kind: (m, m.astype(np.float32)) for kind, m in matrices.items()}))
+    return blocks
+
+
+def _stacked_group(blocks, rows: int, width: int, kinds) -> Group:
+    """One zero-padded matrix per piece, all evaluated by one batched product."""
     gather = np.zeros((len(blocks), width), dtype=np.int64)
-    tables = {kind: np.zeros((len(blocks), rows, width)) for kind in ("values", "du", "dv")}
-    for b, (p, support, matrices) in enumerate(blocks):
+    tables = {kind: np.zeros((len(blocks), rows, width)) for kind in kinds}
+    single = {kind: np.zeros((len(blocks), rows, width), dtype=np.float32) for kind in kinds}
+    for b, (_, outputs, support, matrices) in enumerate(blocks):
         gather[b, : len(support)] = support
-        for kind in tables:
-            tables[kind][b, : matrices[kind].shape[0], : len(support)] = matrices[kind]
-    valid = np.concatenate([b * rows + np.arange(m["values"].shape[0]) for b, (_, _, m) in enumerate(blocks)])
-    return Group(np.array([p for p, _, _ in blocks]), gather, tables["values"],
-                 tables["du"] if derivative else None, tables["dv"] if derivative else None, False, valid)
+        for kind in kinds:
+            double, float32 = matrices[kind]
+            tables[kind][b, : len(outputs), : len(support)] = double
+            single[kind][b, : len(outputs), : len(support)] = float32
+    valid = np.concatenate([b * rows + np.arange(len(block[1])) for b, block in enumerate(blocks)])
+    return Group(np.array([block[0] for block in blocks]), gather, tables["values"], tables.get("du"), tables.get("dv"),
+                 False, valid, single=single)

@@ -301,23 +301,31 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     return tiles, len(samples)
 
 
-def mesh_face_rows(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | None = None) -> FaceRows:
-    """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`)."""
+def mesh_face_rows(
+    mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | None = None, only: set | None = None
+) -> FaceRows:
+    """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`).
+
+    ``only`` (a set of sample numerators (i, j)) restricts the work to those
+    samples; the others get ``{}`` rows (values) and None (derivatives).
+    """
     tiles, count = face_tiles(mesh, scheme, f, n, subface)
     hierarchy = _hierarchy(mesh, scheme)
-    values: list = [None] * count
+    samples = face_samples(surface_rules(scheme).LATTICE, n)
+    values: list = [{}] * count
     du: list = [None] * count
     dv: list = [None] * count
     for tile in tiles:
         table, columns = tile.table, list(tile.columns)
         for k, r, jac in tile.items:
+            if only is not None and samples[k] not in only:
+                continue
             values[k] = _to_base(hierarchy, tile.level, columns, table.values[r])
             if table.du[r] is not None:
                 gu = _to_base(hierarchy, tile.level, columns, table.du[r])
                 gv = _to_base(hierarchy, tile.level, columns, table.dv[r])
                 du[k] = _mix(jac[0][0], gu, jac[1][0], gv)
                 dv[k] = _mix(jac[0][1], gu, jac[1][1], gv)
-    samples = face_samples(surface_rules(scheme).LATTICE, n)
     return FaceRows(tuple(samples), tuple(values), tuple(du), tuple(dv), max(t.level for t in tiles))
 
 

@@ -1,0 +1,32 @@
+"""Fitting control cages to point clouds and scans: exact limit surfaces, optimistix solves.
+
+``fit(cage, scheme, target)`` returns the fitted control points and a report;
+:mod:`~subdiv_jax.fitting.energy` states the energy,
+:mod:`~subdiv_jax.fitting.correspondences` the matching and the distances,
+:mod:`~subdiv_jax.fitting.targets` reading targets and writing polygon cages.
+"""
+
+from subdiv_jax.fitting.correspondences import Correspondences, nearest_correspondences, point_mesh_distance
+from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
+from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit
+from subdiv_jax.fitting.targets import Target, load_target, write_cage
+
+__all__ = [
+    "Correspondences",
+    "EnergyWeights",
+    "FitArgs",
+    "FitEnergy",
+    "FitReport",
+    "FitResult",
+    "IterationRecord",
+    "SOLVERS",
+    "Target",
+    "check_target",
+    "fit",
+    "huber",
+    "load_target",
+    "nearest_correspondences",
+    "point_mesh_distance",
+    "uniform_laplacian",
+    "write_cage",
+]

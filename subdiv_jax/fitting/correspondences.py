@@ -1,0 +1,137 @@
+"""Correspondences between a limit surface's exact samples and target points, and mesh distances.
+
+Plain NumPy arrays in and out (libigl style). Nearest neighbours come from
+``scipy.spatial.cKDTree``:
+
+* target -> surface: for every target point ``t_j`` the index ``s(j)`` of
+  the nearest exact limit sample ``x_s(j)``;
+* surface -> target: for every limit sample ``x_i`` the index ``t(i)`` of
+  the nearest target point.
+
+Using one direction alone lets the surface shrink (surface -> target: every
+sample finds *some* target point, parts of the target may stay uncovered) or
+fold (target -> surface: samples no target point chooses are free), so the
+fit uses both by default.
+
+``point_mesh_distance`` gives the exact distance from points to a triangle
+mesh (closest point on triangles, candidates from a KD-tree of triangle
+centroids); it is the measure behind the reported RMS and Hausdorff figures.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from jaxtyping import Float, Int
+from scipy.spatial import cKDTree
+
+__all__ = ["Correspondences", "nearest_correspondences", "point_mesh_distance"]
+
+DIRECTIONS = ("target-to-surface", "surface-to-target")
+
+
+@dataclass(frozen=True)
+class Correspondences:
+    """Index pairs for both directions (either may be None when unused).
+
+    Attributes:
+        surface_of_target: (N_t,) for each target point, its nearest surface point.
+        target_of_surface: (N_s,) for each surface point, its nearest target point.
+        target_distance: (N_t,) the distances |t_j - x_s(j)|.
+        surface_distance: (N_s,) the distances |x_i - t_t(i)|.
+    """
+
+    surface_of_target: Int[np.ndarray, " targets"] | None
+    target_of_surface: Int[np.ndarray, " points"] | None
+    target_distance: Float[np.ndarray, " targets"] | None
+    surface_distance: Float[np.ndarray, " points"] | None
+
+
+def nearest_correspondences(
+    surface_points: Float[np.ndarray, "points 3"],
+    target: Float[np.ndarray, "targets 3"],
+    directions: tuple[str, ...] = DIRECTIONS,
+    target_tree: cKDTree | None = None,
+    workers: int = 1,
+) -> Correspondences:
+    """Nearest exact samples for target points and nearest target points for samples.
+
+    Args:
+        surface_points: (N_s, 3) the current global limit points.
+        target: (N_t, 3) the target points.
+        directions: any of ``"target-to-surface"``, ``"surface-to-target"``.
+        target_tree: a ``cKDTree(target)`` to reuse (the target does not move).
+        workers: threads for the queries (``-1``: all cores).
+    """
+    unknown = set(directions) - set(DIRECTIONS)
+    if unknown or not directions:
+        raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {directions}")
+    surface_points = np.asarray(surface_points, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    s_of_t = t_of_s = d_t = d_s = None
+    if "target-to-surface" in directions:
+        d_t, s_of_t = cKDTree(surface_points).query(target, workers=workers)
+    if "surface-to-target" in directions:
+        tree = target_tree if target_tree is not None else cKDTree(target)
+        d_s, t_of_s = tree.query(surface_points, workers=workers)
+    return Correspondences(s_of_t, t_of_s, d_t, d_s)
+
+
+def _closest_on_triangles(p, a, b, c):
+    """Closest points to p on triangles (a, b, c), row by row (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ab, ac, ap = b - a, c - a, p - a
+    d1, d2 = np.einsum("ij,ij->i", ab, ap), np.einsum("ij,ij->i", ac, ap)
+    bp = p - b
+    d3, d4 = np.einsum("ij,ij->i", ab, bp), np.einsum("ij,ij->i", ac, bp)
+    cp = p - c
+    d5, d6 = np.einsum("ij,ij->i", ab, cp), np.einsum("ij,ij->i", ac, cp)
+    va, vb, vc = d3 * d6 - d5 * d4, d5 * d2 - d1 * d6, d1 * d4 - d3 * d2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        denom = va + vb + vc
+        v, w = vb / denom, vc / denom  # interior
+        # Ericson's regions are tested in order a, b, ab, c, ac, bc, inside; assigning in reverse, the first wins.
+        t_ab = d1 / (d1 - d3)
+        t_ac = d2 / (d2 - d6)
+        t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+    out = a + ab * v[:, None] + ac * w[:, None]
+    edge_bc = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    out[edge_bc] = (b + (c - b) * t_bc[:, None])[edge_bc]
+    edge_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    out[edge_ac] = (a + ac * t_ac[:, None])[edge_ac]
+    corner_c = (d6 >= 0) & (d5 <= d6)
+    out[corner_c] = c[corner_c]
+    edge_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    out[edge_ab] = (a + ab * t_ab[:, None])[edge_ab]
+    corner_b = (d3 >= 0) & (d4 <= d3)
+    out[corner_b] = b[corner_b]
+    corner_a = (d1 <= 0) & (d2 <= 0)
+    out[corner_a] = a[corner_a]
+    return out
+
+
+def point_mesh_distance(
+    points: Float[np.ndarray, "n 3"],
+    vertices: Float[np.ndarray, "V 3"],
+    triangles: Int[np.ndarray, "T 3"],
+    candidates: int = 16,
+) -> Float[np.ndarray, " n"]:
+    """Distance from each point to a triangle mesh: ``min_T |p - closest(p, T)|``.
+
+    Candidate triangles are the ``candidates`` nearest by centroid; the true
+    nearest triangle is among them unless triangles are very uneven in size
+    (the result is then an upper bound, never an underestimate of accuracy).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    triangles = np.asarray(triangles)
+    corners = vertices[triangles]  # (T, 3, 3)
+    k = min(candidates, len(triangles))
+    _, nearest = cKDTree(corners.mean(axis=1)).query(points, k=k)
+    nearest = nearest.reshape(len(points), k)
+    best = np.full(len(points), np.inf)
+    for column in range(k):
+        tri = corners[nearest[:, column]]
+        closest = _closest_on_triangles(points, tri[:, 0], tri[:, 1], tri[:, 2])
+        best = np.minimum(best, np.linalg.norm(points - closest, axis=1))
+    return best

@@ -1,0 +1,108 @@
+"""Reading fitting targets (any mesh or point cloud trimesh reads) and writing polygon cages.
+
+``load_target(path)`` gives target points and, for meshes, vertex normals
+and the triangles. OBJ files with texture coordinates are read by trimesh
+with vertices split along seams; the split copies are welded again (same
+position), so every surface point is one target point. A file with
+vertices and no faces (e.g. an OFF point set) is a point cloud, without
+normals unless the file carries them.
+
+``write_cage(path, vertices, faces)`` writes OBJ, OFF or PLY with the faces
+as given (quads and n-gons kept; trimesh would triangulate them).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from jaxtyping import Float, Int
+
+__all__ = ["Target", "load_target", "write_cage"]
+
+
+@dataclass(frozen=True)
+class Target:
+    """Target points, optional unit normals, and the mesh they came from (if any).
+
+    Attributes:
+        points: (N, 3) float64.
+        normals: (N, 3) unit normals, or None for a point cloud without normals.
+        vertices, triangles: the target mesh (None for a point cloud), for distance measures.
+    """
+
+    points: Float[np.ndarray, "N 3"]
+    normals: Float[np.ndarray, "N 3"] | None
+    vertices: Float[np.ndarray, "V 3"] | None = None
+    triangles: Int[np.ndarray, "T 3"] | None = None
+
+
+def load_target(path: str | Path, samples: int = 0, seed: int = 0) -> Target:
+    """Read a target: the vertices of a mesh (welded) with their normals, or the points of a point cloud.
+
+    Args:
+        path: any file trimesh reads (OBJ, OFF, PLY, STL, ...); a scene is merged into one mesh.
+        samples: for a mesh, this many extra points drawn uniformly on its area (with face normals).
+        seed: the random seed of those samples.
+    """
+    import trimesh
+
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"no such file: {path}")
+    try:
+        loaded = trimesh.load(str(path), process=False)
+    except Exception as error:  # trimesh raises many types for unreadable files
+        raise ValueError(f"{path}: trimesh cannot read it ({error})") from error
+    if isinstance(loaded, trimesh.Scene):
+        geometry = list(loaded.geometry.values())
+        if not geometry:
+            raise ValueError(f"{path}: the file holds no geometry")
+        meshes = [g for g in geometry if isinstance(g, trimesh.Trimesh)]
+        loaded = trimesh.util.concatenate(meshes) if meshes else geometry[0]
+    vertices = np.asarray(getattr(loaded, "vertices", np.zeros((0, 3))), dtype=np.float64).reshape(-1, 3)
+    faces = np.asarray(getattr(loaded, "faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    if len(faces) == 0:
+        normals = None
+        if isinstance(loaded, trimesh.PointCloud) and "vertex_normals" in getattr(loaded, "metadata", {}):
+            normals = np.asarray(loaded.metadata["vertex_normals"], dtype=np.float64)
+        return Target(vertices, normals)
+    mesh = trimesh.Trimesh(vertices, faces, process=False)
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)  # weld the copies an OBJ's vt split off
+    mesh.remove_unreferenced_vertices()
+    points, normals = np.asarray(mesh.vertices, np.float64), np.asarray(mesh.vertex_normals, np.float64)
+    if samples > 0:
+        extra, face = trimesh.sample.sample_surface(mesh, samples, seed=seed)
+        points = np.concatenate([points, np.asarray(extra, np.float64)])
+        normals = np.concatenate([normals, np.asarray(mesh.face_normals[face], np.float64)])
+    good = np.linalg.norm(normals, axis=1) > 0
+    return Target(points, normals if good.all() else None, np.asarray(mesh.vertices, np.float64),
+                  np.asarray(mesh.faces, np.int64))
+
+
+def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"], faces: Sequence[Sequence[int]]) -> None:
+    """Write a polygon mesh as OBJ, OFF or PLY, faces exactly as given (counter-clockwise, 0-based in)."""
+    path = Path(path)
+    vertices = np.asarray(vertices, dtype=np.float64)
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        lines = ["# written by subdiv-jax fit"]
+        lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in vertices]
+        lines += ["f " + " ".join(str(v + 1) for v in face) for face in faces]
+    elif suffix == ".off":
+        lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
+        lines += [f"{x:.17g} {y:.17g} {z:.17g}" for x, y, z in vertices]
+        lines += [f"{len(face)} " + " ".join(str(v) for v in face) for face in faces]
+    elif suffix == ".ply":
+        from plyfile import PlyData, PlyElement
+
+        vertex = np.array([tuple(v) for v in vertices], dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
+        face = np.empty(len(faces), dtype=[("vertex_indices", "O")])
+        face["vertex_indices"] = [np.asarray(f, dtype=np.int32) for f in faces]
+        PlyData([PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")]).write(str(path))
+        return
+    else:
+        raise ValueError(f"unsupported cage format {path.suffix!r}; use .obj, .off or .ply (polygons kept)")
+    path.write_text("\n".join(lines) + "\n")

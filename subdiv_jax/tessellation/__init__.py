@@ -1,0 +1,6 @@
+"""Tessellation: per-face sample counts (tolerance, screen space, explicit) for adaptive surfaces."""
+
+from subdiv_jax.tessellation.adaptive import Camera, adaptive_levels, screen_levels, tolerance_levels
+from subdiv_jax.tessellation.error import interpolation_error
+
+__all__ = ["Camera", "adaptive_levels", "interpolation_error", "screen_levels", "tolerance_levels"]

@@ -1,0 +1,313 @@
+"""Fitting cages to targets: recovery of a known cage, gradients and Jacobians, bad input, I/O."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+from conftest import SHARED
+
+CAGES = SHARED / "data" / "cages"
+TARGETS = SHARED / "data" / "targets"
+
+
+@pytest.fixture(scope="module")
+def torus():
+    """The 5x5 quad torus under Catmull-Clark at n = 2 (no EVs; built once, float tables both dtypes)."""
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    return cage, Surface(cage, "catmull-clark", 2, progress=False)
+
+
+@pytest.fixture(scope="module")
+def pyramid():
+    """A small cage with extraordinary vertices and non-quads (4 triangles, 1 quad)."""
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SHARED / "data" / "opensubdiv" / "shapes" / "catmark_pyramid.obj")
+    return cage, Surface(cage, "catmull-clark", 2, progress=False)
+
+
+def _assembled_points_matrix(surface) -> np.ndarray:
+    """A (points, V) with points = A @ P, scattered from the layout's group tables (independent of the einsums)."""
+    layout = surface.layout
+    samples = np.zeros((len(layout.sample_point), layout.num_vertices))
+    row = 0
+    for group in layout.groups:
+        values = np.asarray(group.values, np.float64)
+        per_face = values.shape[-2]
+        for flat in np.arange(len(group.gather) * per_face)[group.valid]:  # rows kept, in output order
+            f, s = divmod(int(flat), per_face)
+            matrix = values if group.shared else values[f]
+            np.add.at(samples[layout.group_order[row]], group.gather[f], matrix[s])
+            row += 1
+    return samples[layout.point_source]
+
+
+def _args(surface, control, target, target_normals=None, reference=None):
+    import jax.numpy as jnp
+
+    from subdiv_jax.fitting import FitArgs, nearest_correspondences
+
+    points = np.asarray(surface.points(control))
+    corr = nearest_correspondences(points, target)
+    normals = np.asarray(surface.normals(control))
+    return FitArgs(
+        target=jnp.asarray(target), target_normals=jnp.asarray(target_normals if target_normals is not None else 0 * target),
+        has_target_normals=jnp.asarray(target_normals is not None),
+        surface_of_target=jnp.asarray(corr.surface_of_target), target_of_surface=jnp.asarray(corr.target_of_surface),
+        normals=jnp.asarray(normals), reference=jnp.asarray(control if reference is None else reference),
+        scale=jnp.asarray(float(np.linalg.norm(np.ptp(target, axis=0)))),
+    )
+
+
+def test_recovers_a_known_cage_exactly(x64, torus):
+    """Samples of a cage's limit surface as the target; a perturbed cage converges back to it."""
+    from subdiv_jax.fitting import fit
+    from subdiv_jax.topology.cage import Cage
+
+    cage, surface = torus
+    truth = cage.vertices
+    target = np.asarray(surface.points(truth))
+    normals = np.asarray(surface.normals(truth))
+    diagonal = np.linalg.norm(np.ptp(target, axis=0))
+    rng = np.random.default_rng(1)
+    start = Cage(truth + rng.normal(scale=0.01 * diagonal, size=truth.shape), cage.mesh)
+    result = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, solver="gauss-newton",
+                 iterations=20, tol=0.0, progress=False)
+    assert np.abs(result.control - truth).max() < 1e-6 * diagonal
+    assert result.report.max_percent < 1e-5 and result.report.history[0].rms_percent > 0.1
+    assert result.report.final.result in ("iteration limit", "converged", "best iterate")
+
+
+@pytest.mark.parametrize("solver", ["levenberg-marquardt", "bfgs"])
+def test_fixed_correspondences_are_a_linear_problem(x64, torus, solver):
+    """Known correspondences (the true samples): one inner solve recovers the cage from far away."""
+    import jax.numpy as jnp
+
+    from subdiv_jax.fitting import EnergyWeights, FitEnergy
+    from subdiv_jax.fitting.solve import _inner, _solver
+
+    cage, surface = torus
+    truth = jnp.asarray(cage.vertices)
+    target = np.asarray(surface.points(truth))
+    args = _args(surface, truth, target)  # correspondences of the truth: i <-> i
+    assert np.array_equal(np.asarray(args.surface_of_target), np.arange(len(target)))
+    energy = FitEnergy(surface, EnergyWeights(smoothness=0.0))
+    start = truth + 0.3 * jnp.sin(7.0 * truth[:, ::-1])
+    control, solution = _inner(energy, _solver(solver, 1e-12, 1e-14, "cg"), start, args, 200)  # unpreconditioned
+    assert np.abs(np.asarray(control) - np.asarray(truth)).max() < 1e-6
+
+
+def test_huber_resists_outliers_and_one_direction_works(x64, torus):
+    """5% of the target replaced by far outliers: Huber's fit stays close, least squares is pulled away."""
+    from subdiv_jax.fitting import fit
+    from subdiv_jax.topology.cage import Cage
+
+    cage, surface = torus
+    truth = cage.vertices
+    target = np.asarray(surface.points(truth)).copy()
+    diagonal = np.linalg.norm(np.ptp(target, axis=0))
+    rng = np.random.default_rng(5)
+    outliers = rng.choice(len(target), size=len(target) // 20, replace=False)
+    target[outliers] += rng.normal(scale=0.2 * diagonal, size=(len(outliers), 3))
+    start = Cage(truth + rng.normal(scale=0.005 * diagonal, size=truth.shape), cage.mesh)
+    errors = {}
+    for delta in (None, 0.002):
+        result = fit(start, "catmull-clark", target, surfaces={2: surface}, huber=delta, iterations=15,
+                     directions=("target-to-surface",), progress=False)
+        errors[delta] = np.abs(result.control - truth).max() / diagonal
+        assert result.report.weights["directions"] == ["target-to-surface"]
+    assert errors[0.002] < 0.1 * errors[None] and errors[0.002] < 0.02
+
+
+def test_energy_gradients(x64, pyramid):
+    """jax.test_util.check_grads on the energy, normals differentiated, Huber and smoothness on."""
+    import jax
+    import jax.numpy as jnp
+    from jax.test_util import check_grads
+
+    from subdiv_jax.fitting import EnergyWeights, FitEnergy
+
+    cage, surface = pyramid
+    rng = np.random.default_rng(2)
+    truth = jnp.asarray(cage.vertices)
+    target = np.asarray(surface.points(truth)) + rng.normal(scale=0.05, size=(surface.layout.num_points, 3))
+    control = truth + 0.1 * jnp.asarray(rng.normal(size=truth.shape))
+    args = _args(surface, control, target, target_normals=rng.normal(size=target.shape), reference=truth)
+    weights = EnergyWeights(point_weight=0.3, plane_weight=1.0, smoothness=0.5, huber=0.02)
+    energy = FitEnergy(surface, weights, differentiate_normals=True, faces=cage.faces)
+    residual = energy.residuals(control, args)
+    assert set(residual) == {"target_to_surface_point", "target_to_surface_plane", "surface_to_target_point",
+                             "surface_to_target_plane", "smoothness"}
+    value = jax.jit(lambda p: energy.value(p, args))
+    check_grads(value, (control,), order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
+
+
+def test_residual_jacobian_is_the_assembled_matrix(x64, pyramid):
+    """Point-to-point and smoothness residuals are affine: their Jacobian is kron(A, I_3) and kron(L, I_3)."""
+    import jax
+    import jax.numpy as jnp
+
+    from subdiv_jax.fitting import EnergyWeights, FitEnergy
+
+    cage, surface = pyramid
+    V = surface.layout.num_vertices
+    control = jnp.asarray(cage.vertices)
+    rng = np.random.default_rng(3)
+    target = np.asarray(surface.points(control)) + rng.normal(scale=0.1, size=(surface.layout.num_points, 3))
+    args = _args(surface, control, target)
+    alpha, lam = 0.4, 0.7
+    energy = FitEnergy(surface, EnergyWeights(point_weight=alpha, plane_weight=0.0, smoothness=lam), faces=cage.faces)
+    jacobian = jax.jacfwd(energy.residuals)(control, args)
+
+    A = _assembled_points_matrix(surface)
+    assert np.abs(A @ cage.vertices - np.asarray(surface.points(control))).max() < 1e-12
+    scale = float(args.scale)
+    n_t, n_s = len(target), len(A)
+    rows = {
+        "target_to_surface_point": np.sqrt(alpha / n_t) / scale * A[np.asarray(args.surface_of_target)],
+        "surface_to_target_point": np.sqrt(alpha / n_s) / scale * A,
+    }
+    L = np.eye(V)
+    for face in cage.faces:
+        for k in range(len(face)):
+            L[face[k], face[(k + 1) % len(face)]] = L[face[(k + 1) % len(face)], face[k]] = 1  # mark edges
+    neighbours = (L - np.eye(V)) > 0
+    L = np.eye(V) - neighbours / neighbours.sum(axis=1, keepdims=True)
+    rows["smoothness"] = np.sqrt(lam / V) / scale * L
+    assert set(jacobian) == set(rows)
+    for name, matrix in rows.items():
+        expected = np.einsum("ij,kl->ikjl", matrix, np.eye(3))  # d r[i, k] / d P[j, l]
+        assert np.abs(np.asarray(jacobian[name]) - expected).max() < 1e-12, name
+
+
+def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
+    """The sparse-assembled preconditioner H equals J^T J of the solver-unit residuals (frozen normals, no Huber)."""
+    import jax
+    import jax.numpy as jnp
+
+    from subdiv_jax.fitting import EnergyWeights, FitEnergy
+    from subdiv_jax.fitting.solve import _gauss_newton_matrix, _points_matrix, _Scaled
+
+    cage, surface = pyramid
+    control = jnp.asarray(cage.vertices)
+    rng = np.random.default_rng(6)
+    target = np.asarray(surface.points(control)) + rng.normal(scale=0.1, size=(surface.layout.num_points, 3))
+    for target_normals in (None, rng.normal(size=target.shape)):
+        args = _args(surface, control, target, target_normals=target_normals)
+        energy = FitEnergy(surface, EnergyWeights(point_weight=0.3, plane_weight=0.8, smoothness=0.2), faces=cage.faces)
+        H = _gauss_newton_matrix(energy, _points_matrix(surface), args)
+        y = control / args.scale
+        jacobian = jax.jacfwd(_Scaled(energy).residuals)(y, (args, None))
+        J = np.concatenate([np.asarray(j).reshape(-1, y.size) for j in jax.tree_util.tree_leaves(jacobian)])
+        assert np.abs(H - J.T @ J).max() < 1e-9 * np.abs(H).max()
+
+
+def test_huber_is_quadratic_then_linear(x64):
+    import jax.numpy as jnp
+
+    from subdiv_jax.fitting import huber
+
+    r = jnp.array([[0.5, 0.0], [3.0, 4.0]])
+    out = np.asarray(huber(r, 1.0))
+    assert np.allclose(out[0], [0.5, 0.0])
+    assert np.isclose(0.5 * np.sum(out[1] ** 2), 1.0 * (5.0 - 0.5))
+    assert huber(r, None) is r
+
+
+def test_point_mesh_distance_matches_dense_sampling():
+    from scipy.spatial import cKDTree
+
+    from subdiv_jax.fitting import point_mesh_distance
+
+    vertices = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+    triangles = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    rng = np.random.default_rng(4)
+    points = rng.normal(size=(500, 3))
+    u = rng.random((200_000, 2))
+    u[u.sum(1) > 1] = 1 - u[u.sum(1) > 1]
+    corners = vertices[triangles]
+    dense = np.concatenate([c[0] + u[:, :1] * (c[1] - c[0]) + u[:, 1:] * (c[2] - c[0]) for c in corners])
+    reference, _ = cKDTree(dense).query(points)
+    exact = point_mesh_distance(points, vertices, triangles)
+    assert np.all(exact <= reference + 1e-12) and np.all(reference - exact < 5e-3)
+
+
+def test_bad_inputs_are_clear_errors(x64, torus):
+    from subdiv_jax.fitting import fit
+    from subdiv_jax.topology.cage import Cage
+
+    cage, surface = torus
+    target = np.asarray(surface.points(cage.vertices), np.float64)
+    with pytest.raises(ValueError, match="no points"):
+        fit(cage, "catmull-clark", np.zeros((0, 3)), progress=False)
+    bad = target.copy()
+    bad[7, 1] = np.nan
+    with pytest.raises(ValueError, match="target point 7 is not finite"):
+        fit(cage, "catmull-clark", bad, progress=False)
+    with pytest.raises(ValueError, match=r"shape \(N, 3\)"):
+        fit(cage, "catmull-clark", target[:, :2], progress=False)
+    with pytest.raises(ValueError, match="normal 0 is zero"):
+        fit(cage, "catmull-clark", target, np.zeros_like(target), progress=False)
+    with pytest.raises(ValueError, match="needs a triangle mesh"):
+        fit(cage, "loop", target, progress=False)
+    with pytest.raises(ValueError, match="unknown solver"):
+        fit(cage, "catmull-clark", target, solver="adam", progress=False)
+    with pytest.raises(ValueError, match="both 0"):
+        fit(cage, "catmull-clark", target, point_weight=0, plane_weight=0, progress=False)
+    open_cage = Cage.from_arrays([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2, 3]])
+    with pytest.raises(ValueError, match="boundary"):
+        fit(open_cage, "catmull-clark", target, progress=False)
+    with pytest.raises(ValueError, match="iterations"):
+        fit(cage, "catmull-clark", target, iterations=0, progress=False)
+
+
+def test_scale_warning_and_progress_lines(x64, torus, capsys):
+    from subdiv_jax.fitting import fit
+
+    cage, surface = torus
+    target = np.asarray(surface.points(cage.vertices), np.float64)
+    with pytest.warns(UserWarning, match="wildly different scales"):
+        fit(cage, "catmull-clark", 100 * target, surfaces={2: surface}, iterations=1, progress=False)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = fit(cage, "catmull-clark", target, surfaces={2: surface}, iterations=2)
+    err = capsys.readouterr().err
+    assert "iter   0  energy" in err and "RMS" in err and err.strip().splitlines()[-1].startswith("fit catmull-clark")
+    data = result.report.to_dict()
+    assert data["history"][0]["level"] == 2 and data["rms_percent"] < 1e-6
+    fit(cage, "catmull-clark", target, surfaces={2: surface}, iterations=1, progress=False)
+    assert capsys.readouterr().err == ""
+
+
+def test_targets_and_polygon_cages_round_trip(tmp_path):
+    from subdiv_jax.fitting import load_target, write_cage
+    from subdiv_jax.topology.cage import load_cage
+
+    mesh = load_target(TARGETS / "spot_triangulated.obj")  # has vt: welded back to 2930 vertices
+    assert mesh.points.shape == (2930, 3) and mesh.normals.shape == (2930, 3) and mesh.triangles.shape == (5856, 3)
+    cloud = load_target(TARGETS / "kitten_points_cgal.off")
+    assert cloud.points.shape == (5210, 3) and cloud.normals is None and cloud.triangles is None
+    sampled = load_target(TARGETS / "spot_triangulated.obj", samples=100)
+    assert sampled.points.shape == (3030, 3)
+    cage = load_cage(CAGES / "spot_control_mesh.obj")
+    for suffix in (".obj", ".off", ".ply"):
+        write_cage(tmp_path / f"cage{suffix}", cage.vertices, cage.faces)
+        again = load_cage(tmp_path / f"cage{suffix}")
+        assert again.faces == cage.faces and np.array_equal(again.vertices, cage.vertices)
+    with pytest.raises(ValueError, match="unsupported cage format"):
+        write_cage(tmp_path / "cage.stl", cage.vertices, cage.faces)
+    with pytest.raises(ValueError, match="no such file"):
+        load_target(tmp_path / "missing.ply")
+
+
+def test_lazy_public_name():
+    import subdiv_jax
+
+    assert subdiv_jax.fit is __import__("subdiv_jax.fitting", fromlist=["fit"]).fit
