@@ -245,3 +245,20 @@ def test_tessellate_cli_with_each_criterion(x64, tmp_path, capsys):  # x64: the 
     assert main(["tessellate", cage, "--scheme", "catmull-clark", "--n", "2", "--levels", str(levels),
                  "-o", str(out)]) == 2
     assert "either --n" in capsys.readouterr().err
+
+
+def test_stitching_strips_are_as_accurate_as_the_grid(x64):
+    # Half the faces at r, half at 2r: stitched patches stay within 15% of the uniform-r error
+    # (a strip with a long corner edge doubled it).
+    cage = load_cage(CAGES / "cube_tri_odedstein.obj")
+    reference = Surface(cage, "loop", 24, progress=False)
+    control = jnp.asarray(cage.vertices)
+    for r in (4, 8):
+        uniform = interpolation_error(Surface(cage, "loop", r, progress=False), reference, control)
+        levels = np.full(len(cage.faces), r)
+        levels[::2] = 2 * r
+        surface = Surface(cage, "loop", levels, progress=False)
+        error = interpolation_error(surface, reference, control)
+        stitched = (surface.layout.patch_sides.max(axis=1) > r) & (surface.layout.patch_n == r)
+        assert stitched.sum() > 10
+        assert (error[stitched] <= 1.15 * uniform[stitched]).all()
