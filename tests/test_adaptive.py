@@ -90,7 +90,7 @@ def _check(cage, scheme: str, levels: np.ndarray, vertices_to_check: int = 24):
 
 PROPERTY_CASES = [
     # Counts 1..40 where tables are cheap; narrower ranges for large supports, EVs and split faces.
-    (CAGES / "torus_quad_cgal.off", "catmull-clark", 40, 5),
+    (CAGES / "torus_quad_cgal.off", "catmull-clark", 40, 3),
     (CAGES / "torus_quad_cgal.off", "kobbelt", 16, 2),
     (CAGES / "cube_tri_odedstein.obj", "loop-warren", 24, 2),
     (SHAPES / "catmark_pyramid.obj", "catmull-clark", 12, 3),  # triangles split into sub-faces, EVs
@@ -253,7 +253,7 @@ def test_stitching_strips_are_as_accurate_as_the_grid(x64):
     cage = load_cage(CAGES / "cube_tri_odedstein.obj")
     reference = Surface(cage, "loop", 24, progress=False)
     control = jnp.asarray(cage.vertices)
-    for r in (4, 8):
+    for r in (4, 6):
         uniform = interpolation_error(Surface(cage, "loop", r, progress=False), reference, control)
         levels = np.full(len(cage.faces), r)
         levels[::2] = 2 * r

@@ -360,7 +360,7 @@ def test_elements_of_different_fields_combine_in_the_compositum():
                             (b - a, math.cos(2 * math.pi / 9) - math.cos(math.pi / 4))):
         assert value.field == field(72)
         assert abs(float(value) - expected) < 1e-15
-    assert a.lift(field(72)) == a and (a + b) - b == a
+    assert a.lift(field(72)) == a and (a + b) - b == a and hash(a.lift(field(72))) == hash(a)
     assert field(8).element(Fraction(1, 3)) == field(9).element(Fraction(1, 3))
     with pytest.raises(ValueError, match="does not contain"):
         a.lift(field(12))

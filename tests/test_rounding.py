@@ -78,3 +78,16 @@ def test_curve_tables_are_correctly_rounded(name, dtype):
                 for c, value in enumerate(row):
                     assert _is_correctly_rounded(value, array[r, c])
                     assert array[r, c] == round_to_float(value, dtype)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.floats(min_value=-1e30, max_value=1e30, allow_nan=False, allow_infinity=False).map(np.float32), st.sampled_from([-1, 0, 1]),
+       st.integers(1, 200))
+def test_float32_rounding_at_and_near_midpoints(a, side, exponent):
+    # Rounding through float64 can only go wrong on an exact float32 midpoint: decided on x itself.
+    low = np.float32(a)
+    high = np.nextafter(low, np.float32(np.inf))
+    midpoint = (Fraction(float(low)) + Fraction(float(high))) / 2
+    x = midpoint + side * Fraction(1, 2**exponent) * abs(midpoint - Fraction(float(low)))
+    f = round_to_float(x, np.float32)
+    assert type(f) is np.float32 and _is_correctly_rounded(x, f)

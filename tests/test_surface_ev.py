@@ -205,9 +205,10 @@ def test_disk_cache_round_trips_exact_tables(tmp_path, monkeypatch):
     assert any(isinstance(w, FieldElement) for row in second.values for w in row)
     files[0].write_text(files[0].read_text().replace('"n":3', '"n":4'))  # a foreign key: never trusted
     ev_face_table.cache_clear()
-    with pytest.warns(RuntimeWarning):
-        third = ev_face_table("loop", 7, 3)
-    assert third.values == computed.values
+    third = ev_face_table("loop", 7, 3)  # support and samples from the small header entry
+    assert third.support == computed.support
+    with pytest.warns(RuntimeWarning):  # the exact rows are read when first used, and the file refused
+        assert third.values == computed.values
 
 
 def test_face_table_checks_the_face_type():

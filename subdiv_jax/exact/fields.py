@@ -453,7 +453,8 @@ class FieldElement:
     def __hash__(self) -> int:
         if self.is_rational():
             return hash(self.as_fraction())
-        return hash((self._field.K, self.coefficients()))
+        # Equal elements of different fields (one lifted into the other) have the same correctly rounded value.
+        return hash(float(self.to_float(np.float64)))
 
     def is_zero(self) -> bool:
         """Whether the element is 0."""

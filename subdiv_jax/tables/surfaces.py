@@ -170,6 +170,10 @@ class EVFaceTable:
     ``(i/n, j/n)`` as in :func:`face_samples`. ``du``/``dv`` rows are None at
     the EV itself, where the face's parameterisation has no derivative unless
     the subdominant eigenvalue is 1/2.
+
+    ``exact_rows`` is ``(values, du, dv)``, or a function returning them: a
+    table read from the disk cache decodes its exact rows only when they are
+    first used (layouts need only the support and the float matrices).
     """
 
     scheme: str
@@ -177,10 +181,30 @@ class EVFaceTable:
     n: int
     samples: tuple[Point, ...]
     support: tuple[tuple[int, int, int], ...]
-    values: tuple[tuple, ...]
-    du: tuple[tuple | None, ...]
-    dv: tuple[tuple | None, ...]
+    exact_rows: object
     cache_key: str = ""
+
+    def _rows(self) -> tuple:
+        rows = self.__dict__.get("_loaded")
+        if rows is None:
+            rows = self.exact_rows() if callable(self.exact_rows) else self.exact_rows
+            object.__setattr__(self, "_loaded", rows)
+        return rows
+
+    @property
+    def values(self) -> tuple[tuple, ...]:
+        """Exact value rows, one per sample, over :attr:`support`."""
+        return self._rows()[0]
+
+    @property
+    def du(self) -> tuple[tuple | None, ...]:
+        """Exact d/du rows (None where undefined)."""
+        return self._rows()[1]
+
+    @property
+    def dv(self) -> tuple[tuple | None, ...]:
+        """Exact d/dv rows (None where undefined)."""
+        return self._rows()[2]
 
     def array(self, kind: str = "values", dtype=np.float64) -> np.ndarray:
         """Correctly rounded float matrix of ``values``, ``du`` or ``dv`` (NaN rows where undefined).
@@ -274,7 +298,7 @@ def _decode_table(scheme: str, valence: int, n: int, payload: dict, key: str = "
         return tuple(None if row is None else tuple(_decode(x) for x in row) for row in payload[kind])
 
     return EVFaceTable(scheme, valence, n, tuple(tuple(s) for s in payload["samples"]),
-                       tuple(tuple(c) for c in payload["support"]), rows("values"), rows("du"), rows("dv"), key)
+                       tuple(tuple(c) for c in payload["support"]), (rows("values"), rows("du"), rows("dv")), key)
 
 
 @lru_cache(maxsize=256)
@@ -299,10 +323,36 @@ def ev_face_table(
         return _compute_ev_face_table(scheme, valence, n, corners)
     configuration = "ev-corner" if corners is None else [list(c) for c in corners]
     key = {"scheme": scheme, "configuration": configuration, "valence": valence, "n": n, "version": TABLE_VERSION}
-    payload = TableCache().get_or_compute(
-        "face-table", key, lambda: _encode_table(_compute_ev_face_table(scheme, valence, n, corners))
-    )
-    return _decode_table(scheme, valence, n, payload, json.dumps(key, sort_keys=True))
+    cache, name = TableCache(), json.dumps(key, sort_keys=True)
+
+    def load() -> EVFaceTable:
+        payload = cache.get_or_compute(
+            "face-table", key, lambda: _encode_table(_compute_ev_face_table(scheme, valence, n, corners))
+        )
+        return _decode_table(scheme, valence, n, payload, name)
+
+    header = cache.load("face-header", key)
+    try:
+        samples = tuple(tuple(int(x) for x in s) for s in header["samples"])
+        support = tuple(tuple(int(x) for x in c) for c in header["support"])
+    except (KeyError, TypeError, ValueError):
+        header = None
+    if header is None:
+        table = load()
+        try:
+            cache.store("face-header", key, {"samples": [list(s) for s in table.samples],
+                                             "support": [list(c) for c in table.support]})
+        except OSError:
+            pass  # a read-only cache: the next call decodes the whole table again
+        return table
+
+    def rows() -> tuple:
+        table = load()
+        if (table.samples, table.support) != (samples, support):
+            raise RuntimeError(f"cached table {name} does not match its cached header")
+        return table.exact_rows
+
+    return EVFaceTable(scheme, valence, n, samples, support, rows, name)
 
 
 def _disk_face(disk, corners) -> tuple[int, ...]:
@@ -342,7 +392,7 @@ def _compute_ev_face_table(scheme: str, valence: int, n: int, corners=None) -> E
         du = dv = [None] * len(samples)
     return EVFaceTable(
         scheme, valence, n, tuple(samples), tuple(disk.coordinates[v] for v in used),
-        tuple(dense(r) for r in values), tuple(dense(r) for r in du), tuple(dense(r) for r in dv),
+        (tuple(dense(r) for r in values), tuple(dense(r) for r in du), tuple(dense(r) for r in dv)),
     )
 
 
