@@ -203,3 +203,61 @@ def test_loop_on_a_cage_with_neighbouring_evs_of_different_valences():
     assert {8, 9} <= set(valences.tolist())
     mesh = Surface(cage, "loop", 1, progress=False).to_trimesh(cage.vertices)
     assert mesh.is_watertight and mesh.euler_number == 2
+
+
+def _corner_vertex(surface: Surface, cage: Cage, point: int) -> int:
+    """The cage vertex that a global point at a triangle patch's corner is."""
+    layout = surface.layout
+    s = layout.point_source[point]
+    p, n = layout.sample_patch[s], layout.sample_n[s]
+    corner = {(0, 0): 0, (n, 0): 1, (0, n): 2}[tuple(int(x) for x in layout.sample_ij[s])]
+    return cage.faces[int(layout.patch_face[p])][corner]
+
+
+def test_loop_normals_at_evs_equal_the_closed_form_tangent_masks(x64):
+    # Loop's limit tangents at a vertex of valence K: sum_i cos(2 pi i / K) p_i and sum_i sin(2 pi i / K) p_i
+    # over its ring in order (Hoppe et al. 1994), independent of the eigenvector computation.
+    cage = load_cage(CAGES / "cube_tri_odedstein.obj")
+    control = cage.vertices + np.random.default_rng(3).normal(scale=0.05, size=cage.vertices.shape)
+    surface = Surface(cage, "loop", 2, progress=False)
+    layout = surface.layout
+    normals = np.asarray(surface.normals(jnp.asarray(control)))
+    assert layout.tangent_rows is not None and len(layout.tangent_rows) == len(layout.undefined) == 8
+    for point in layout.undefined:
+        vertex = _corner_vertex(surface, cage, int(point))
+        following = {}
+        for f in cage.mesh.vertex_faces[vertex]:
+            face = cage.mesh.faces[f]
+            k = face.index(vertex)
+            following[face[(k + 1) % 3]] = face[(k + 2) % 3]
+        ring = [next(iter(following))]
+        while len(ring) < len(following):
+            ring.append(following[ring[-1]])
+        angles = 2 * np.pi * np.arange(len(ring)) / len(ring)
+        expected = np.cross(np.cos(angles) @ control[ring], np.sin(angles) @ control[ring])
+        assert abs(abs(expected @ normals[point]) / np.linalg.norm(expected) - 1) < 1e-12
+
+
+def test_catmull_clark_normals_at_evs_are_the_limit_of_nearby_normals(x64):
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    control = jnp.asarray(cage.vertices + np.random.default_rng(4).normal(scale=0.1, size=cage.vertices.shape))
+    coarse = Surface(cage, "catmull-clark", 1, progress=False)
+    assert len(coarse.layout.tangent_rows) == len(coarse.layout.undefined) == 8
+    at_ev = np.asarray(coarse.normals(control))[coarse.layout.undefined]
+    gaps = []
+    for n in (8, 32):
+        fine = Surface(cage, "catmull-clark", n, progress=False)
+        layout = fine.layout
+        normals = np.asarray(fine.normals(control))
+        # The sample one step from each face corner along the face's edge: derivatives exist there.
+        near_corner = {(1, 0): 0, (n, 1): 1, (n - 1, n): 2, (0, n - 1): 3}
+        corner = {}
+        for s, ij in enumerate(layout.sample_ij):
+            c = near_corner.get(tuple(int(x) for x in ij))
+            if c is not None:
+                corner[cage.faces[int(layout.patch_face[layout.sample_patch[s]])][c]] = layout.sample_point[s]
+        vertex_of = [cage.faces[int(coarse.layout.patch_face[coarse.layout.sample_patch[coarse.layout.point_source[q]]])][
+            {(0, 0): 0, (1, 0): 1, (1, 1): 2, (0, 1): 3}[tuple(int(x) for x in coarse.layout.sample_ij[coarse.layout.point_source[q]])]]
+            for q in coarse.layout.undefined]
+        gaps.append(max(np.arccos(np.clip(at_ev[k] @ normals[corner[v]], -1, 1)) for k, v in enumerate(vertex_of)))
+    assert gaps[1] < gaps[0] / 2 and gaps[1] < 0.05

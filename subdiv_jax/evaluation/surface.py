@@ -105,10 +105,16 @@ class Surface(eqx.Module):
     def normals(self, control: Float[ArrayLike, "V 3"]) -> Float[Array, "points 3"]:
         """Unit normals ``du x dv / |du x dv|`` at the global points.
 
-        At extraordinary vertices, where the patch parameters have no
-        derivative, and everywhere for C^0 schemes (bilinear), the normal is
-        the area-weighted normal of the sample triangles around the point (a
-        float estimate, not an exact limit normal).
+        At extraordinary cage vertices of approximating schemes (Loop,
+        Catmull-Clark), where the patch parameters have no derivative, the
+        normal is ``t1 x t2`` of the limit tangents ``t_k = l_k . P`` (the
+        subdominant left eigenvectors of the local subdivision matrix, see
+        :func:`subdiv_jax.tables.tangents.ev_tangent_masks`), on the side of
+        the surrounding triangles. At other points without derivatives (EVs of
+        interpolatory schemes, EVs whose neighbourhood needs refinement, n-gon
+        centres) and everywhere for C^0 schemes (bilinear), it is the
+        area-weighted normal of the sample triangles around the point (a float
+        estimate).
         """
         control = self._controls(control)
         if control.shape[1] != 3:
@@ -126,6 +132,13 @@ class Surface(eqx.Module):
             t = layout.fallback_triangles
             cross = jnp.cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
             estimate = jax.ops.segment_sum(cross, layout.fallback_owner, num_segments=len(layout.undefined))
+            if layout.tangent_rows is not None:
+                weights = jnp.asarray(layout.tangent_weights, control.dtype)
+                tangents = jnp.einsum("ukm,umd->ukd", weights, control[layout.tangent_gather], precision=_HIGHEST)
+                limit = jnp.cross(tangents[:, 0], tangents[:, 1])
+                # The masks fix the plane, not its side: take the side of the surrounding triangles.
+                side = jnp.where(jnp.sum(limit * estimate[layout.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
+                estimate = estimate.at[layout.tangent_rows].set(side * limit)
             normal = normal.at[layout.undefined].set(estimate)
         length = jnp.linalg.norm(normal, axis=-1, keepdims=True)
         return normal / length

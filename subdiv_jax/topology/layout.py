@@ -35,7 +35,8 @@ from tqdm import tqdm
 from subdiv_jax.rules.surfaces import surface_rules
 from subdiv_jax.tables.surfaces import face_samples
 from subdiv_jax.topology.cage import Cage
-from subdiv_jax.topology.patches import _hierarchy, face_tiles
+from subdiv_jax.tables.tangents import ev_tangent_masks
+from subdiv_jax.topology.patches import _hierarchy, ev_neighbourhood, face_tiles
 
 __all__ = ["Group", "SurfaceLayout", "surface_layout"]
 
@@ -100,6 +101,10 @@ class SurfaceLayout:
         fallback_triangles: triangles around those points, the point first, for their normals.
         fallback_owner: for each fallback triangle, its row in ``undefined``.
         adaptive: True when built from per-face counts.
+        tangent_rows, tangent_gather, tangent_weights: for the rows of ``undefined`` that are
+            extraordinary cage vertices of an approximating scheme, their two limit tangent
+            masks (U, 2, m) over the cage vertices ``tangent_gather`` (U, m); see
+            :func:`subdiv_jax.tables.tangents.ev_tangent_masks`.
     """
 
     scheme: str
@@ -123,6 +128,9 @@ class SurfaceLayout:
     fallback_triangles: np.ndarray
     fallback_owner: np.ndarray
     adaptive: bool = False
+    tangent_rows: np.ndarray | None = None
+    tangent_gather: np.ndarray | None = None
+    tangent_weights: np.ndarray | None = None
 
     @property
     def num_points(self) -> int:
@@ -465,6 +473,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
             if int(triangle[corner]) in owner_of:
                 fallback.append(np.roll(triangle, -corner))
                 owners.append(owner_of[int(triangle[corner])])
+    tangents = _ev_tangents(cage, scheme, keys, undefined)
     return SurfaceLayout(
         scheme, nominal, np.array([f for f, _, _ in patches]), np.array([-1 if c is None else c for _, c, _ in patches]),
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
@@ -472,8 +481,37 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
         sample_point, source, triangles, np.array(triangle_patch, dtype=np.int64), tuple(groups),
         np.array(group_order, dtype=np.int64), len(cage.vertices), sample_undefined, undefined,
         np.array(fallback, dtype=np.int64).reshape(-1, 3), np.array(owners, dtype=np.int64),
-        levels is not None,
+        levels is not None, *tangents,
     )
+
+
+def _ev_tangents(cage: Cage, scheme: str, keys: dict, undefined: np.ndarray):
+    """Limit tangent masks of the undefined points that are EVs matched at level 0 (others keep None)."""
+    lattice = surface_rules(scheme).LATTICE
+    vertex_of = {point: key[1] for key, point in keys.items() if key[0] == "v"}
+    found = []
+    for row, point in enumerate(undefined):
+        v = vertex_of.get(int(point))
+        if v is None:
+            continue
+        valence = len(cage.mesh.vertex_faces[v])
+        masks = ev_tangent_masks(scheme, valence) if valence >= 3 else None
+        if masks is None:
+            continue
+        mapping = ev_neighbourhood(cage.mesh, scheme, v)
+        coordinates, weights = masks
+        if mapping is None or not all(c in mapping for c in coordinates):
+            continue
+        found.append((row, [mapping[c] for c in coordinates], weights))
+    if not found:
+        return None, None, None
+    width = max(len(g) for _, g, _ in found)
+    gather = np.zeros((len(found), width), dtype=np.int64)
+    weights = np.zeros((len(found), 2, width))
+    for k, (_, g, w) in enumerate(found):
+        gather[k, : len(g)] = g
+        weights[k, :, : len(g)] = w
+    return np.array([row for row, _, _ in found], dtype=np.int64), gather, weights
 
 
 @lru_cache(maxsize=128)

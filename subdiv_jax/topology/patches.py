@@ -127,6 +127,26 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
     return pairs
 
 
+def ev_neighbourhood(mesh: PolygonMesh, scheme: str, vertex: int) -> dict[tuple[int, int, int], int] | None:
+    """Disk coordinate -> mesh vertex for the faces around ``vertex``, or None if they are not the scheme's faces.
+
+    Only the faces touching the vertex are matched (any valences beyond them):
+    enough for masks supported there, such as the limit tangents.
+    """
+    lattice = surface_rules(scheme).LATTICE
+    size = 3 if lattice == "triangle" else 4
+    faces = mesh.vertex_faces[vertex]
+    if vertex in mesh.boundary_vertices or len(faces) < 3 or any(len(mesh.faces[f]) != size for f in faces):
+        return None
+    disk = ev_disk(scheme, len(faces))
+    face = _cycle_from(mesh.faces[faces[0]], vertex)
+    needed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
+    pairs = _walk(disk, disk.corner_face, mesh, face, needed)
+    if pairs is None or not needed <= set(pairs):
+        return None
+    return {disk.coordinates[d]: m for d, m in pairs.items() if d in needed}
+
+
 def _ring(lattice: str, coordinate: tuple[int, int, int]) -> int:
     _, i, j = coordinate
     return i + j if lattice == "triangle" else max(i, j)
