@@ -98,7 +98,8 @@ def _tables(args: argparse.Namespace) -> int:
     return 0
 
 
-def _surface(args: argparse.Namespace, float64: bool = True):
+def _surface(args: argparse.Namespace, float64: bool = True, resolution=None):
+    """The cage and its Surface at ``args.n``, or at ``resolution(cage)`` (per-face counts) when given."""
     import jax
 
     if float64:
@@ -107,7 +108,7 @@ def _surface(args: argparse.Namespace, float64: bool = True):
     from subdiv_jax.topology.cage import load_cage
 
     cage = load_cage(args.cage)
-    return cage, Surface(cage, args.scheme, args.n)
+    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage))
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -148,32 +149,19 @@ def _tolerance_argument(text: str) -> tuple[float, bool]:
     return value, relative
 
 
-def _tessellate(args: argparse.Namespace) -> int:
+def _adaptive_counts(args: argparse.Namespace):
+    """A function cage -> per-face counts from the tessellate command's criteria."""
     import time
 
     import numpy as np
 
-    adaptive = args.tolerance is not None or args.pixels is not None or args.levels is not None
-    if adaptive == (args.n is not None):
-        raise ValueError("give either --n (uniform) or adaptive criteria (--tolerance, --pixels with --camera, --levels)")
-    if (args.pixels is None) != (args.camera is None):
-        raise ValueError("--pixels and --camera go together")
-    if not adaptive:
-        cage, surface = _surface(args)
-    else:
-        import jax
+    from subdiv_jax.tessellation.adaptive import Camera, adaptive_levels
 
-        jax.config.update("jax_enable_x64", True)  # the CLI writes float64; the library never flips this
-        from subdiv_jax.evaluation.surface import Surface
-        from subdiv_jax.tessellation.adaptive import Camera, adaptive_levels
-        from subdiv_jax.topology.cage import load_cage
-
-        cage = load_cage(args.cage)
+    def counts(cage):
         tolerance = None
         if args.tolerance is not None:
             value, relative = args.tolerance
-            diagonal = float(np.linalg.norm(np.ptp(cage.vertices, axis=0)))
-            tolerance = value / 100 * diagonal if relative else value
+            tolerance = value / 100 * float(np.linalg.norm(np.ptp(cage.vertices, axis=0))) if relative else value
         levels = None
         if args.levels is not None:
             try:
@@ -182,11 +170,22 @@ def _tessellate(args: argparse.Namespace) -> int:
                 raise ValueError(f"cannot read --levels {args.levels}: {error}") from None
         camera = None if args.camera is None else Camera.from_json(args.camera)
         start = time.perf_counter()
-        counts = adaptive_levels(cage, args.scheme, tolerance=tolerance, pixels=args.pixels, camera=camera,
+        chosen = adaptive_levels(cage, args.scheme, tolerance=tolerance, pixels=args.pixels, camera=camera,
                                  levels=levels, max_level=args.max_level)
-        surface = Surface(cage, args.scheme, counts)
-        print(f"per-face counts {counts.min()}..{counts.max()} (mean {counts.mean():.1f}) "
+        print(f"per-face counts {chosen.min()}..{chosen.max()} (mean {chosen.mean():.1f}) "
               f"in {time.perf_counter() - start:.1f} s")
+        return chosen
+
+    return counts
+
+
+def _tessellate(args: argparse.Namespace) -> int:
+    adaptive = args.tolerance is not None or args.pixels is not None or args.levels is not None
+    if adaptive == (args.n is not None):
+        raise ValueError("give either --n (uniform) or adaptive criteria (--tolerance, --pixels with --camera, --levels)")
+    if (args.pixels is None) != (args.camera is None):
+        raise ValueError("--pixels and --camera go together")
+    cage, surface = _surface(args, resolution=_adaptive_counts(args) if adaptive else None)
     mesh = surface.to_trimesh(cage.vertices)
     mesh.export(args.output)
     print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, watertight: {mesh.is_watertight}")

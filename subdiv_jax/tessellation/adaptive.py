@@ -108,10 +108,11 @@ def _probe(cage: Cage, scheme: str, control, probe: int, progress: bool):
     return layout, by_resolution
 
 
-def _per_face(layout, patch_values: np.ndarray, faces: int) -> np.ndarray:
+def _clamped_counts(layout, patch_counts: np.ndarray, faces: int, max_level: int) -> np.ndarray:
+    """Per face, the largest count its patches ask for (rounded up), clamped to 1..max_level."""
     out = np.zeros(faces)
-    np.maximum.at(out, layout.patch_face, patch_values)
-    return out
+    np.maximum.at(out, layout.patch_face, patch_counts)
+    return np.clip(np.ceil(out), 1, max_level).astype(np.int64)
 
 
 def _check_control(cage: Cage, control) -> np.ndarray:
@@ -135,8 +136,12 @@ def tolerance_levels(
     See the module docstring for the estimate. Counts are clamped to ``1..max_level``.
     """
     _check_budget("tolerance", tolerance)
-    control = _check_control(cage, control)
-    layout, by_resolution = _probe(cage, scheme, control, probe, progress)
+    probed = _probe(cage, scheme, _check_control(cage, control), probe, progress)
+    return _tolerance_counts(probed, scheme, tolerance, len(cage.faces), max_level)
+
+
+def _tolerance_counts(probed, scheme: str, tolerance: float, faces: int, max_level: int) -> np.ndarray:
+    layout, by_resolution = probed
     lattice = surface_rules(scheme).LATTICE
     needed = np.zeros(len(layout.patch_n))
     for r, (members, values) in by_resolution.items():
@@ -152,8 +157,7 @@ def tolerance_levels(
             worst = np.maximum(worst, second.max(axis=1))
         # Probed at spacing 1/r: second differences scale as 1/r^2, so this does not depend on r.
         needed[members] = r * np.sqrt(worst / (6 * tolerance))
-    counts = np.ceil(_per_face(layout, needed, len(cage.faces)))
-    return np.clip(counts, 1, max_level).astype(np.int64)
+    return _clamped_counts(layout, needed, faces, max_level)
 
 
 def screen_levels(
@@ -161,11 +165,19 @@ def screen_levels(
     probe: int = 8, max_level: int = 64, progress: bool = True,
 ) -> np.ndarray:
     """Per-face counts whose grid segments span at most about ``pixels`` pixels on screen."""
+    _check_screen(camera, pixels)
+    probed = _probe(cage, scheme, _check_control(cage, control), probe, progress)
+    return _screen_counts(probed, scheme, camera, pixels, len(cage.faces), max_level)
+
+
+def _check_screen(camera, pixels) -> None:
     _check_budget("pixels", pixels)
     if not isinstance(camera, Camera):
         raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
-    control = _check_control(cage, control)
-    layout, by_resolution = _probe(cage, scheme, control, probe, progress)
+
+
+def _screen_counts(probed, scheme: str, camera: Camera, pixels: float, faces: int, max_level: int) -> np.ndarray:
+    layout, by_resolution = probed
     lattice = surface_rules(scheme).LATTICE
     needed = np.ones(len(layout.patch_n))
     size = np.array([camera.width, camera.height])
@@ -181,8 +193,7 @@ def screen_levels(
         length = np.where(front[:, a] & front[:, b], length, 0.0)
         visible = inside.any(axis=1)
         needed[members] = np.where(visible, r * length.max(axis=1) / pixels, 1.0)
-    counts = np.ceil(_per_face(layout, needed, len(cage.faces)))
-    return np.clip(counts, 1, max_level).astype(np.int64)
+    return _clamped_counts(layout, needed, faces, max_level)
 
 
 def adaptive_levels(
@@ -215,10 +226,15 @@ def adaptive_levels(
         if explicit.shape != (len(cage.faces),) or not np.issubdtype(explicit.dtype, np.integer) or (explicit < 1).any():
             raise ValueError(f"levels must be {len(cage.faces)} integers >= 1, one per face; got {explicit.dtype} {explicit.shape}")
         out = np.maximum(out, explicit)
+    if tolerance is None and pixels is None:
+        return out
     if tolerance is not None:
-        out = np.maximum(out, tolerance_levels(cage, scheme, control, tolerance, probe=probe,
-                                               max_level=max_level, progress=progress))
+        _check_budget("tolerance", tolerance)
     if pixels is not None:
-        out = np.maximum(out, screen_levels(cage, scheme, control, camera, pixels, probe=probe,
-                                            max_level=max_level, progress=progress))
+        _check_screen(camera, pixels)
+    probed = _probe(cage, scheme, _check_control(cage, control), probe, progress)  # one probe for both criteria
+    if tolerance is not None:
+        out = np.maximum(out, _tolerance_counts(probed, scheme, tolerance, len(cage.faces), max_level))
+    if pixels is not None:
+        out = np.maximum(out, _screen_counts(probed, scheme, camera, pixels, len(cage.faces), max_level))
     return out

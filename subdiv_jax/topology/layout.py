@@ -281,8 +281,8 @@ def _patch_samples(lattice: str, r: int, sides: tuple[int, ...]):
     counts these are the grid's corner triangles.
     """
     if all(s == r for s in sides):
-        samples = [(r, i, j) for i, j in face_samples(lattice, r)]
-        return samples, _grid_triangles(lattice, r, {(i, j): (r, i, j) for i, j in face_samples(lattice, r)})
+        grid = {(i, j): (r, i, j) for i, j in face_samples(lattice, r)}
+        return list(grid.values()), _grid_triangles(lattice, r, grid)
     ring, m = _inner_ring(lattice, r)
     if m == 0:
         interior, triangles = ring[0], []
