@@ -151,6 +151,25 @@ def test_gradients_transformations_and_dtypes(x64):
     np.testing.assert_allclose(np.asarray(pushed), np.asarray(surface.points(tangent)), atol=1e-12)
 
 
+def test_eager_calls_trace_the_products_once_per_shape_and_dtype(monkeypatch):
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    surface = Surface(cage, "catmull-clark", 4, progress=False)
+    traces = []
+    evaluate = Surface._evaluate
+    monkeypatch.setattr(Surface, "_evaluate", lambda self, *args, **kw: traces.append(1) or evaluate(self, *args, **kw))
+    control = np.asarray(cage.vertices, np.float32)
+    first = surface.points_and_normals(control)
+    for _ in range(3):
+        again = surface.points_and_normals(control + 1)
+    assert len(traces) == 1
+    np.testing.assert_allclose(np.asarray(again[0]), np.asarray(first[0]) + 1, atol=1e-5)  # new values, not a stale result
+    surface.points(control)
+    surface.points(control[:, :2])  # another shape: traced again
+    assert len(traces) == 3
+    jax.jit(surface.points)(control)  # inside a user's jit: the cached trace is reused
+    assert len(traces) == 3
+
+
 def test_float32_tables_are_correctly_rounded_not_double_rounded(monkeypatch):
     import subdiv_jax.topology.layout as layout_module
 

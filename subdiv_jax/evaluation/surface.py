@@ -37,9 +37,22 @@ class Surface(eqx.Module):
     """
 
     layout: SurfaceLayout = eqx.field(static=True)
+    _compiled: "_Compiled" = eqx.field(static=True, repr=False)
 
     def __init__(self, cage: Cage, scheme: str, n: int | Int[ArrayLike, " faces"], *, progress: bool = True):
         self.layout = surface_layout(cage, scheme, n, progress=progress)
+        self._compiled = _Compiled()
+
+    def _jitted(self, name: str):
+        """The method body ``name`` jitted once per surface (jax then caches per shape and dtype).
+
+        Eager calls would otherwise trace the blockwise products on every call;
+        inside a user's ``jax.jit``, ``vmap`` or ``grad`` the inner jit is inlined.
+        """
+        function = self._compiled.functions.get(name)
+        if function is None:
+            function = self._compiled.functions[name] = jax.jit(getattr(self, name))
+        return function
 
     @property
     def triangles(self) -> np.ndarray:
@@ -115,14 +128,20 @@ class Surface(eqx.Module):
 
     def sample_values(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "samples d"]:
         """Per-patch samples in output order; a limit point shared by patches is bitwise identical in each."""
-        return self.points(control)[self.layout.sample_point]
+        return self._jitted("_sample_values")(self._controls(control))
+
+    def _sample_values(self, control: Array) -> Array:
+        return self._points(control)[self.layout.sample_point]
 
     def sample_derivatives(self, control: Float[ArrayLike, "V d"]) -> tuple[Float[Array, "samples d"], Float[Array, "samples d"]]:
         """d/du and d/dv of every sample in its own patch's parameters (NaN where they do not exist)."""
         control = self._controls(control)
+        if self.layout.groups[0].du is None:
+            raise ValueError(f"scheme {self.layout.scheme!r} is only C^0: no derivative tables")
+        return self._jitted("_sample_derivatives")(control)
+
+    def _sample_derivatives(self, control: Array) -> tuple[Array, Array]:
         layout = self.layout
-        if layout.groups[0].du is None:
-            raise ValueError(f"scheme {layout.scheme!r} is only C^0: no derivative tables")
         parts = self._evaluate(control, layout.groups + layout.repeat_groups, ("du", "dv"))
         # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
         mask = jnp.asarray(layout.sample_undefined)[:, None]
@@ -131,7 +150,9 @@ class Surface(eqx.Module):
 
     def points(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "points d"]:
         """The global limit points, each evaluated once (index them with :attr:`triangles`)."""
-        control = self._controls(control)
+        return self._jitted("_points")(self._controls(control))
+
+    def _points(self, control: Array) -> Array:
         return self._evaluate(control, self.layout.groups, ("values",))[0]
 
     def normals(self, control: Float[ArrayLike, "V 3"]) -> Float[Array, "points 3"]:
@@ -152,13 +173,13 @@ class Surface(eqx.Module):
         area-weighted normal of the sample triangles around the point (a float
         estimate). Where ``du x dv`` vanishes elsewhere (a degenerate cage) the
         normal is NaN, or 0 in patches that also hold an EV.
-
-        Wrap calls in ``jax.jit`` (as the CLI and experiments do): called
-        eagerly, each call traces the blockwise products again.
         """
         control = self._controls(control)
         if control.shape[1] != 3:
             raise ValueError("normals need 3-D control points")
+        return self._jitted("_points_and_normals")(control)
+
+    def _points_and_normals(self, control: Array) -> tuple[Array, Array]:
         layout = self.layout
         if layout.groups[0].du is None:  # a C^0 scheme: no derivative tables
             points = self._evaluate(control, layout.groups, ("values",))[0]
@@ -188,6 +209,13 @@ class Surface(eqx.Module):
 
         points, normals = (np.asarray(x, dtype=np.float64) for x in self.points_and_normals(control))
         return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
+
+
+class _Compiled:
+    """A surface's jitted method bodies by name; hashed by identity, as a static field must be hashable."""
+
+    def __init__(self):
+        self.functions: dict[str, object] = {}
 
 
 def _cross(a: Float[Array, "N 3"], b: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
