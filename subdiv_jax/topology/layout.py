@@ -712,15 +712,14 @@ def _refined_blocks(unique, hierarchy, kinds) -> list:
         tiles = [(tile, [(position_of[k], r, jac) for k, r, jac in tile.items if k in position_of]) for tile in tiles]
         tiles = [(tile, items) for tile, items in tiles if items]
         count = len(chosen)
-        support = sorted({t for tile, _ in tiles for v in tile.columns for t in hierarchy.to_base(tile.level, v)})
-        position = {t: i for i, t in enumerate(support)}
+        bases = [[hierarchy.to_base_float(tile.level, v) for v in tile.columns] for tile, _ in tiles]
+        support = np.unique(np.concatenate([base[0] for columns in bases for base in columns]))
         matrices = {kind: np.full((count, len(support)), np.nan) for kind in kinds}
         matrices["values"][:] = 0
-        for tile, items in tiles:
+        for (tile, items), columns in zip(tiles, bases):
             compose = np.zeros((len(tile.columns), len(support)))
-            for row, v in enumerate(tile.columns):
-                for t, x in hierarchy.to_base(tile.level, v).items():
-                    compose[row, position[t]] = float(x.to_float()) if hasattr(x, "to_float") else float(x)
+            for row, (vertices, weights) in enumerate(columns):
+                compose[row, np.searchsorted(support, vertices)] = weights
             arrays = {kind: tile.table.array(kind, np.float64) for kind in kinds}
             for k, r, jac in items:
                 matrices["values"][k] = arrays["values"][r] @ compose

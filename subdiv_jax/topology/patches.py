@@ -18,8 +18,12 @@ in turn, their rows composed with the refinement matrix.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 from fractions import Fraction
+
+import numpy as np
 
 from subdiv_jax.exact.extraordinary import EVDisk, _child_samples, ev_disk, regular_valence
 from subdiv_jax.exact.meshes import PolygonMesh
@@ -72,6 +76,8 @@ class _Hierarchy:
         self.meshes = [mesh]
         self.steps: list[Refinement] = []
         self._to_base: list[dict[int, Row]] = [{}]
+        self._to_base_float: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
+        self._weight_floats: dict = {}
 
     def mesh(self, level: int) -> PolygonMesh:
         while len(self.meshes) <= level:
@@ -94,19 +100,58 @@ class _Hierarchy:
                 cache[vertex] = {t: x for t, x in row.items() if x != 0}
         return cache[vertex]
 
+    def to_base_float(self, level: int, vertex: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`to_base` in float64: (level-0 vertices, weights), composed once per vertex.
 
-def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face: tuple[int, ...], needed: set[int]) -> dict[int, int] | None:
-    """Map disk vertices to mesh vertices by walking both meshes face by face from a matched face."""
+        The steps' weights are correctly rounded (certified, once per distinct
+        weight) and composed in float64, as the float evaluation matrices are:
+        composing the exact rows and rounding field elements per entry cost
+        most of a Butterfly layout. Exact cancellations may leave weights of
+        order 1e-16 instead of 0.
+        """
+        key = (level, vertex)
+        cached = self._to_base_float.get(key)
+        if cached is None:
+            if level == 0:
+                cached = (np.array([vertex], dtype=np.int64), np.ones(1))
+            else:
+                parts = [(self.to_base_float(level - 1, u), self._float(w)) for u, w in self.steps[level - 1].rows[vertex].items()]
+                vertices = np.concatenate([base[0] for base, _ in parts])
+                weights = np.concatenate([base[1] * w for base, w in parts])
+                unique, inverse = np.unique(vertices, return_inverse=True)
+                cached = (unique, np.bincount(inverse, weights, len(unique)))
+            self._to_base_float[key] = cached
+        return cached
+
+    def _float(self, weight) -> float:
+        value = self._weight_floats.get(weight)
+        if value is None:
+            value = self._weight_floats[weight] = float(weight.to_float()) if hasattr(weight, "to_float") else float(weight)
+        return value
+
+
+def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face: tuple[int, ...], needed: set[int],
+          until: tuple[int, ...] | None = None, admit=None) -> dict[int, int] | None:
+    """Map disk vertices to mesh vertices by walking both meshes face by face from a matched face.
+
+    With ``until`` (mesh vertices), the walk goes breadth first and stops once
+    they are all mapped: enough to locate a face, not to check a region.
+    ``admit(disk vertex, mesh vertex)`` (optional) may reject a pair as soon as
+    it is found (most walks that fail meet another irregular vertex).
+    """
     if len(disk_face) != len(mesh_face):
         return None
     pairs = dict(zip(disk_face, mesh_face))
     back = {m: d for d, m in pairs.items()}
     if len(back) != len(pairs):
         return None
-    queue = [(disk_face, mesh_face)]
+    queue = deque([(disk_face, mesh_face)])
+    take = queue.pop if until is None else queue.popleft
     seen = {frozenset(disk_face)}
     while queue:
-        d_face, m_face = queue.pop()
+        if until is not None and all(v in back for v in until):
+            return pairs
+        d_face, m_face = take()
         size = len(d_face)
         for c in range(size):
             a, b = d_face[c], d_face[(c + 1) % size]
@@ -124,6 +169,8 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
                 return None
             for dv, mv in zip(d_cycle, m_cycle):
                 if pairs.setdefault(dv, mv) != mv or back.setdefault(mv, dv) != dv:
+                    return None
+                if admit is not None and not admit(dv, mv):
                     return None
             seen.add(frozenset(d_cycle))
             queue.append((d_cycle, m_cycle))
@@ -227,46 +274,57 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
     if centre_vertex == face[0]:
         disk_face = corner  # the face is the configuration's corner face: nothing to locate
     else:
-        radius = _SUPPORT_RINGS[scheme] + 1
-        near = {v for v, c in enumerate(disk.coordinates) if _ring(lattice, c) <= radius}
-        pairs = _walk(disk, corner, mesh, start_face, near)
+        near = _disk_within(scheme, valence, _SUPPORT_RINGS[scheme] + 1)
+        # Only locates the face: the walk over the support below checks the whole region.
+        pairs = _walk(disk, corner, mesh, start_face, near, until=face)
         if pairs is None:
             return None
         back = {m: d for d, m in pairs.items()}
         if not all(v in back for v in face):
             return None
         disk_face = tuple(back[v] for v in face)
+        if not any(_cycle_from(disk.mesh.faces[f], disk_face[0]) == disk_face for f in disk.mesh.vertex_faces[disk_face[0]]):
+            return None  # the walk's path to the face crossed another irregularity
     corners = None if disk_face == corner else tuple(disk.coordinates[v] for v in disk_face)
     table = ev_face_table(scheme, valence, n, corners=corners)
     # Map the table's support, walking over the disk's faces out to the support's farthest ring.
-    index = {c: v for v, c in enumerate(disk.coordinates)}
+    index = _disk_index(scheme, valence)
     corners_only = surface_rules(scheme).VALENCE_ONLY_IN_VERTEX_RULE
+    support = {index[c] for c in table.support}
     if corners_only:
         # Valences further out do not matter: walk the support's own faces only.
-        region = {index[c] for c in table.support} | set(disk_face)
+        region = support | set(disk_face)
     else:
-        reach = max(_ring(lattice, c) for c in table.support)
-        region = {v for v, c in enumerate(disk.coordinates) if _ring(lattice, c) <= reach} | set(disk_face)
-    pairs = _walk(disk, disk_face, mesh, face, region)
-    if pairs is None:
-        return None
-    mapping = {}
-    for c in table.support:
-        d = index[c]
-        if d not in pairs:
-            return None
-        m = pairs[d]
+        region = _disk_within(scheme, valence, max(_ring(lattice, c) for c in table.support)) | set(disk_face)
+
+    def admit(d: int, m: int) -> bool:
+        """Whether mesh vertex m can stand for disk vertex d of the support (True off the support)."""
+        if d not in support:
+            return True
         if m in mesh.boundary_vertices:
-            return None
+            return False
         if d == 0:
-            if len(mesh.vertex_faces[m]) != valence or any(len(mesh.faces[f]) != size for f in mesh.vertex_faces[m]):
-                return None
-        elif (not corners_only or d in disk_face) and (
-            _irregular(mesh, m, lattice) if corners_only else len(mesh.vertex_faces[m]) != regular_valence(lattice)
-        ):
-            return None
-        mapping[c] = m
-    return table, mapping
+            return len(mesh.vertex_faces[m]) == valence and all(len(mesh.faces[f]) == size for f in mesh.vertex_faces[m])
+        if corners_only:
+            return d not in disk_face or not _irregular(mesh, m, lattice)
+        return len(mesh.vertex_faces[m]) == regular_valence(lattice)
+
+    pairs = _walk(disk, disk_face, mesh, face, region, admit=admit)
+    if pairs is None or not all(d in pairs and admit(d, pairs[d]) for d in support):
+        return None
+    return table, {c: pairs[index[c]] for c in table.support}
+
+
+@lru_cache(maxsize=256)
+def _disk_index(scheme: str, valence: int) -> dict[tuple[int, int, int], int]:
+    return {c: v for v, c in enumerate(ev_disk(scheme, valence).coordinates)}
+
+
+@lru_cache(maxsize=1024)
+def _disk_within(scheme: str, valence: int, radius: int) -> frozenset[int]:
+    """The disk vertices within ``radius`` rings of the centre."""
+    lattice = surface_rules(scheme).LATTICE
+    return frozenset(v for v, c in enumerate(ev_disk(scheme, valence).coordinates) if _ring(lattice, c) <= radius)
 
 
 def _child_face(step: Refinement, face: tuple[int, ...], lattice: str, child: int) -> tuple[int, ...]:
