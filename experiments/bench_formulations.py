@@ -5,7 +5,7 @@
 Catmull-Clark's regular patch is a tensor product, so its (n-1)^2 interior
 samples can be formed in two passes of 4 control points each (4x fewer
 multiply-adds than the 16-point product Surface uses). This script times, on
-random weights and control points of the benchmark's size (positions + unit
+B-spline weights and random near-planar control points of the benchmark's size (positions + unit
 normals, float32, jitted, median of 9 after compilation):
 
 * ``dense``: the 16-point product shared by all faces, ``einsum("ksm,fmd->ksfd")``,
@@ -17,7 +17,8 @@ normals, float32, jitted, median of 9 after compilation):
 * ``separable, dots``: the two passes as einsums.
 
 Peer in the same run: ``Surface.points_and_normals`` on the benchmark's
-11712-quad cage (all samples, edges and EVs included; blocks in cache).
+11712-quad cage (all samples, edges and EVs included; blocks in cache); the
+default ``--faces`` is that cage's face count, so that the sizes match.
 """
 
 from __future__ import annotations
@@ -26,7 +27,6 @@ import argparse
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 import jax
@@ -107,8 +107,14 @@ def main() -> int:
     print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, jax {jax.__version__} {jax.default_backend()}")
     rng = np.random.default_rng(0)
     m, faces = args.n - 1, args.faces
-    curve = jnp.asarray(rng.standard_normal((2, m, 4)), jnp.float32)
-    P = jnp.asarray(rng.standard_normal((faces, 4, 4, 3)), jnp.float32)
+    # Uniform cubic B-spline weights and derivatives at t = i/n (any weights would time the same).
+    t = np.arange(1, args.n)[:, None] / args.n
+    weights = np.hstack([(1 - t) ** 3, 3 * t**3 - 6 * t**2 + 4, -3 * t**3 + 3 * t**2 + 3 * t + 1, t**3]) / 6
+    slopes = np.hstack([-3 * (1 - t) ** 2, 9 * t**2 - 12 * t, -9 * t**2 + 6 * t + 3, 3 * t**2]) / 6
+    curve = jnp.asarray(np.stack([weights, slopes]), jnp.float32)
+    # Near-planar patches (a grid plus noise), so that du x dv stays away from 0 and the normals compare.
+    grid = np.stack([*np.meshgrid(np.arange(4.0), np.arange(4.0), indexing="ij"), np.zeros((4, 4))], axis=-1)
+    P = jnp.asarray(grid + 0.1 * rng.standard_normal((faces, 4, 4, 3)), jnp.float32)
     PT = jnp.asarray(np.asarray(P).transpose(3, 1, 2, 0))
     interior_triangles = 2 * m * m * faces
     times = {}
@@ -116,12 +122,13 @@ def main() -> int:
     reference = None
     for name, (function, faces_minor) in formulations(curve, faces).items():
         run = jax.jit(function)
-        points = np.asarray(run(PT if faces_minor else P)[0])
-        points = points.reshape(3, -1).T if faces_minor and points.shape[-1] == faces else points.reshape(-1, 3)
+        # Every variant orders the points (i, j, face) with s = i m + j: compare them row by row.
+        outputs = [np.asarray(x) for x in run(PT if faces_minor else P)]
+        outputs = [x.reshape(3, -1).T if faces_minor and x.shape[-1] == faces else x.reshape(-1, 3) for x in outputs]
         if reference is None:
-            reference = points
-        # Same points, up to float32 rounding (orders differ: (s, f) against (i, j, f)).
-        assert np.allclose(np.sort(points, axis=0), np.sort(reference, axis=0), atol=1e-3), name
+            reference = outputs
+        for got, want in zip(outputs, reference):  # points, then normals; equal up to float32 rounding
+            assert np.allclose(got, want, atol=1e-3 * np.abs(want).max()), name
         times[name] = _median(run, PT if faces_minor else P, repeats=9)
         dense = times[next(iter(times))]
         print(f"{name:>42} {times[name] * 1e3:8.1f} {interior_triangles / times[name] / 1e6:8.1f} {dense / times[name]:8.2f}")

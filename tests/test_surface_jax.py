@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import gc
+import pickle
+import weakref
 
 import jax
 import jax.numpy as jnp
@@ -154,9 +157,11 @@ def test_gradients_transformations_and_dtypes(x64):
 def test_eager_calls_trace_the_products_once_per_shape_and_dtype(monkeypatch):
     cage = load_cage(SHAPES / "catmark_cube.obj")
     surface = Surface(cage, "catmull-clark", 4, progress=False)
+    import subdiv_jax.evaluation.surface as surface_module
+
     traces = []
-    evaluate = Surface._evaluate
-    monkeypatch.setattr(Surface, "_evaluate", lambda self, *args, **kw: traces.append(1) or evaluate(self, *args, **kw))
+    evaluate = surface_module._evaluate
+    monkeypatch.setattr(surface_module, "_evaluate", lambda *args, **kw: traces.append(1) or evaluate(*args, **kw))
     control = np.asarray(cage.vertices, np.float32)
     first = surface.points_and_normals(control)
     for _ in range(3):
@@ -168,6 +173,25 @@ def test_eager_calls_trace_the_products_once_per_shape_and_dtype(monkeypatch):
     assert len(traces) == 3
     jax.jit(surface.points)(control)  # inside a user's jit: the cached trace is reused
     assert len(traces) == 3
+    # The compiled functions hold the layout, not the surface: it is freed without the cycle collector.
+    gc.disable()
+    try:
+        alive = weakref.ref(surface)
+        del surface
+        assert alive() is None
+    finally:
+        gc.enable()
+
+
+def test_a_used_surface_pickles_and_evaluates_the_same():
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    surface = Surface(cage, "catmull-clark", 3, progress=False)
+    control = np.asarray(cage.vertices, np.float32)
+    points, normals = surface.points_and_normals(control)
+    copy = pickle.loads(pickle.dumps(surface))
+    copied_points, copied_normals = copy.points_and_normals(control)
+    assert np.array_equal(np.asarray(points), np.asarray(copied_points))
+    assert np.array_equal(np.asarray(normals), np.asarray(copied_normals))
 
 
 def test_float32_tables_are_correctly_rounded_not_double_rounded(monkeypatch):

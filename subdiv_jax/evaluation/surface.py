@@ -8,6 +8,8 @@ points ``P`` (V, 3): ``points = B @ P[I]`` per group of patches.
 
 from __future__ import annotations
 
+from functools import partial
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -43,15 +45,17 @@ class Surface(eqx.Module):
         self.layout = surface_layout(cage, scheme, n, progress=progress)
         self._compiled = _Compiled()
 
-    def _jitted(self, name: str):
-        """The method body ``name`` jitted once per surface (jax then caches per shape and dtype).
+    def _jitted(self, body):
+        """``body(layout, control)`` jitted once per surface (jax then caches per shape and dtype).
 
         Eager calls would otherwise trace the blockwise products on every call;
-        inside a user's ``jax.jit``, ``vmap`` or ``grad`` the inner jit is inlined.
+        inside a user's ``jax.jit``, ``vmap`` or ``grad`` the inner jit is
+        inlined. The jitted function holds the layout, not the surface: no
+        reference cycle keeps its compiled code alive.
         """
-        function = self._compiled.functions.get(name)
+        function = self._compiled.functions.get(body.__name__)
         if function is None:
-            function = self._compiled.functions[name] = jax.jit(getattr(self, name))
+            function = self._compiled.functions[body.__name__] = jax.jit(partial(body, self.layout))
         return function
 
     @property
@@ -72,88 +76,20 @@ class Surface(eqx.Module):
             )
         return control
 
-    def _evaluate(self, control: Array, groups, kinds: tuple[str, ...], combine=None) -> list[Array]:
-        """Per kind (values, du, dv), the groups' output rows in layout order.
-
-        One gather and one product per group; a large shared group runs block by
-        block (see :attr:`subdiv_jax.topology.layout.Group.faces_per_block`).
-        ``combine(safe)`` (optional) gives a map from the kinds' rows of a block
-        to other per-row outputs (e.g. du, dv to normals), applied inside the
-        block so that intermediate rows stay in cache; ``safe`` is True when
-        the group has rows without a derivative (zeroed here). Every block
-        writes its rows in place into the outputs (``dynamic_update_slice``):
-        concatenating the pieces would copy all the rows again.
-        """
-        total = sum(len(group.samples) for group in groups)
-        outputs = None
-        offset = 0
-        for group in groups:
-            # NaN rows (no derivative at an EV) would poison gradients even where masked out: zeroed.
-            stacked, undefined = group.stacked(kinds, control.dtype)
-            stacked = jnp.asarray(stacked)
-            finish = combine(undefined) if combine else (lambda *parts: parts)
-            rows, dim = stacked.shape[-2] // len(kinds), control.shape[1]
-
-            def block(gathered, stacked=stacked, rows=rows, group=group, finish=finish):
-                if group.shared:  # sample-major within the block: the product's natural layout
-                    out = jnp.einsum("sm,fmd->sfd", stacked, gathered, precision=_HIGHEST)
-                    parts = [out[k * rows : (k + 1) * rows].reshape(-1, dim) for k in range(len(kinds))]
-                else:
-                    out = jnp.einsum("fsm,fmd->fsd", stacked, gathered, precision=_HIGHEST)
-                    parts = [out[:, k * rows : (k + 1) * rows].reshape(-1, dim)[group.valid] for k in range(len(kinds))]
-                return tuple(finish(*parts))
-
-            gathered = control[group.gather]  # (F, m, d)
-            per_block = group.faces_per_block if group.shared else len(gathered)
-            count = len(gathered) // per_block
-            if outputs is None:
-                shapes = jax.eval_shape(block, gathered[:per_block])
-                outputs = tuple(jnp.zeros((total, *x.shape[1:]), x.dtype) for x in shapes)
-            if count > 1:
-                block_rows = per_block * len(group.samples) // len(gathered)
-
-                def step(outputs, inputs, block=block, start=offset, block_rows=block_rows):
-                    index, faces = inputs
-                    return _write(outputs, block(faces), start + index * block_rows), None
-
-                blocks = gathered[: count * per_block].reshape(count, per_block, *gathered.shape[1:])
-                outputs, _ = jax.lax.scan(step, outputs, (jnp.arange(count), blocks))
-                offset += count * block_rows
-                gathered = gathered[count * per_block :]
-            if len(gathered):
-                pieces = block(gathered)
-                outputs = _write(outputs, pieces, offset)
-                offset += len(pieces[0])
-        return list(outputs)
-
     def sample_values(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "samples d"]:
         """Per-patch samples in output order; a limit point shared by patches is bitwise identical in each."""
-        return self._jitted("_sample_values")(self._controls(control))
-
-    def _sample_values(self, control: Array) -> Array:
-        return self._points(control)[self.layout.sample_point]
+        return self._jitted(_sample_values)(self._controls(control))
 
     def sample_derivatives(self, control: Float[ArrayLike, "V d"]) -> tuple[Float[Array, "samples d"], Float[Array, "samples d"]]:
         """d/du and d/dv of every sample in its own patch's parameters (NaN where they do not exist)."""
         control = self._controls(control)
         if self.layout.groups[0].du is None:
             raise ValueError(f"scheme {self.layout.scheme!r} is only C^0: no derivative tables")
-        return self._jitted("_sample_derivatives")(control)
-
-    def _sample_derivatives(self, control: Array) -> tuple[Array, Array]:
-        layout = self.layout
-        parts = self._evaluate(control, layout.groups + layout.repeat_groups, ("du", "dv"))
-        # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
-        mask = jnp.asarray(layout.sample_undefined)[:, None]
-        nan = jnp.asarray(jnp.nan, control.dtype)
-        return tuple(jnp.where(mask, nan, rows[layout.sample_row]) for rows in parts)
+        return self._jitted(_sample_derivatives)(control)
 
     def points(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "points d"]:
         """The global limit points, each evaluated once (index them with :attr:`triangles`)."""
-        return self._jitted("_points")(self._controls(control))
-
-    def _points(self, control: Array) -> Array:
-        return self._evaluate(control, self.layout.groups, ("values",))[0]
+        return self._jitted(_points)(self._controls(control))
 
     def normals(self, control: Float[ArrayLike, "V 3"]) -> Float[Array, "points 3"]:
         """Unit normals at the global points (see :meth:`points_and_normals`)."""
@@ -177,31 +113,7 @@ class Surface(eqx.Module):
         control = self._controls(control)
         if control.shape[1] != 3:
             raise ValueError("normals need 3-D control points")
-        return self._jitted("_points_and_normals")(control)
-
-    def _points_and_normals(self, control: Array) -> tuple[Array, Array]:
-        layout = self.layout
-        if layout.groups[0].du is None:  # a C^0 scheme: no derivative tables
-            points = self._evaluate(control, layout.groups, ("values",))[0]
-            normal = jnp.zeros_like(points)
-        else:
-            def combine(safe):
-                return lambda values, du, dv: (values, _unit(_cross(du, dv), safe))
-
-            points, normal = self._evaluate(control, layout.groups, ("values", "du", "dv"), combine)
-        if len(layout.undefined):
-            t = layout.fallback_triangles
-            cross = _cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
-            estimate = jax.ops.segment_sum(cross, layout.fallback_owner, num_segments=len(layout.undefined))
-            if layout.tangent_rows is not None:
-                weights = jnp.asarray(layout.tangent_weights, control.dtype)
-                tangents = jnp.einsum("ukm,umd->ukd", weights, control[layout.tangent_gather], precision=_HIGHEST)
-                limit = _cross(tangents[:, 0], tangents[:, 1])
-                # The masks fix the plane, not its side: take the side of the surrounding triangles.
-                side = jnp.where(jnp.sum(limit * estimate[layout.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
-                estimate = estimate.at[layout.tangent_rows].set(side * limit)
-            normal = normal.at[layout.undefined].set(_unit(estimate, False))
-        return points, normal
+        return self._jitted(_points_and_normals)(control)
 
     def to_trimesh(self, control: Float[ArrayLike, "V 3"]):
         """The tessellation as a ``trimesh.Trimesh`` with vertex normals."""
@@ -211,11 +123,115 @@ class Surface(eqx.Module):
         return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
 
 
+# The method bodies, functions of the layout and the (validated) control points.
+
+
+def _points(layout: SurfaceLayout, control: Array) -> Array:
+    return _evaluate(control, layout.groups, ("values",))[0]
+
+
+def _sample_values(layout: SurfaceLayout, control: Array) -> Array:
+    return _points(layout, control)[layout.sample_point]
+
+
+def _sample_derivatives(layout: SurfaceLayout, control: Array) -> tuple[Array, Array]:
+    parts = _evaluate(control, layout.groups + layout.repeat_groups, ("du", "dv"))
+    # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
+    mask = jnp.asarray(layout.sample_undefined)[:, None]
+    nan = jnp.asarray(jnp.nan, control.dtype)
+    return tuple(jnp.where(mask, nan, rows[layout.sample_row]) for rows in parts)
+
+
+def _points_and_normals(layout: SurfaceLayout, control: Array) -> tuple[Array, Array]:
+    if layout.groups[0].du is None:  # a C^0 scheme: no derivative tables
+        points = _evaluate(control, layout.groups, ("values",))[0]
+        normal = jnp.zeros_like(points)
+    else:
+        def combine(safe):
+            return lambda values, du, dv: (values, _unit(_cross(du, dv), safe))
+
+        points, normal = _evaluate(control, layout.groups, ("values", "du", "dv"), combine)
+    if len(layout.undefined):
+        t = layout.fallback_triangles
+        cross = _cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
+        estimate = jax.ops.segment_sum(cross, layout.fallback_owner, num_segments=len(layout.undefined))
+        if layout.tangent_rows is not None:
+            weights = jnp.asarray(layout.tangent_weights, control.dtype)
+            tangents = jnp.einsum("ukm,umd->ukd", weights, control[layout.tangent_gather], precision=_HIGHEST)
+            limit = _cross(tangents[:, 0], tangents[:, 1])
+            # The masks fix the plane, not its side: take the side of the surrounding triangles.
+            side = jnp.where(jnp.sum(limit * estimate[layout.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
+            estimate = estimate.at[layout.tangent_rows].set(side * limit)
+        normal = normal.at[layout.undefined].set(_unit(estimate, False))
+    return points, normal
+
+
 class _Compiled:
-    """A surface's jitted method bodies by name; hashed by identity, as a static field must be hashable."""
+    """A surface's jitted method bodies by name; hashed by identity, as a static field must be hashable.
+
+    Copies and pickles start empty: compiled functions are neither picklable nor worth sharing.
+    """
 
     def __init__(self):
         self.functions: dict[str, object] = {}
+
+    def __reduce__(self):
+        return _Compiled, ()
+
+
+def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> list[Array]:
+    """Per kind (values, du, dv), the groups' output rows in layout order.
+
+    One gather and one product per group; a large shared group runs block by
+    block (see :attr:`subdiv_jax.topology.layout.Group.faces_per_block`).
+    ``combine(safe)`` (optional) gives a map from the kinds' rows of a block
+    to other per-row outputs (e.g. du, dv to normals), applied inside the
+    block so that intermediate rows stay in cache; ``safe`` is True when
+    the group has rows without a derivative (zeroed here). Every block
+    writes its rows in place into the outputs (``dynamic_update_slice``):
+    concatenating the pieces would copy all the rows again.
+    """
+    total = sum(len(group.samples) for group in groups)
+    outputs = None
+    offset = 0
+    for group in groups:
+        # NaN rows (no derivative at an EV) would poison gradients even where masked out: zeroed.
+        stacked, undefined = group.stacked(kinds, control.dtype)
+        stacked = jnp.asarray(stacked)
+        finish = combine(undefined) if combine else (lambda *parts: parts)
+        rows, dim = stacked.shape[-2] // len(kinds), control.shape[1]
+
+        def block(gathered, stacked=stacked, rows=rows, group=group, finish=finish):
+            if group.shared:  # sample-major within the block: the product's natural layout
+                out = jnp.einsum("sm,fmd->sfd", stacked, gathered, precision=_HIGHEST)
+                parts = [out[k * rows : (k + 1) * rows].reshape(-1, dim) for k in range(len(kinds))]
+            else:
+                out = jnp.einsum("fsm,fmd->fsd", stacked, gathered, precision=_HIGHEST)
+                parts = [out[:, k * rows : (k + 1) * rows].reshape(-1, dim)[group.valid] for k in range(len(kinds))]
+            return tuple(finish(*parts))
+
+        gathered = control[group.gather]  # (F, m, d)
+        per_block = group.faces_per_block if group.shared else len(gathered)
+        count = len(gathered) // per_block
+        if outputs is None:
+            shapes = jax.eval_shape(block, gathered[:per_block])
+            outputs = tuple(jnp.zeros((total, *x.shape[1:]), x.dtype) for x in shapes)
+        if count > 1:
+            block_rows = per_block * len(group.samples) // len(gathered)
+
+            def step(outputs, inputs, block=block, start=offset, block_rows=block_rows):
+                index, faces = inputs
+                return _write(outputs, block(faces), start + index * block_rows), None
+
+            blocks = gathered[: count * per_block].reshape(count, per_block, *gathered.shape[1:])
+            outputs, _ = jax.lax.scan(step, outputs, (jnp.arange(count), blocks))
+            offset += count * block_rows
+            gathered = gathered[count * per_block :]
+        if len(gathered):
+            pieces = block(gathered)
+            outputs = _write(outputs, pieces, offset)
+            offset += len(pieces[0])
+    return list(outputs)
 
 
 def _cross(a: Float[Array, "N 3"], b: Float[Array, "N 3"]) -> Float[Array, "N 3"]:

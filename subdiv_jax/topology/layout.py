@@ -705,7 +705,11 @@ def _padded(size: int) -> int:
 
 
 def _refined_blocks(unique, hierarchy, kinds) -> list:
-    """Pieces that needed refinement steps: the table rows times the exact refinement rows (float64)."""
+    """Pieces that needed refinement steps: the table rows times the refinement rows back to the cage, in float64.
+
+    The refinement rows are :meth:`~subdiv_jax.topology.patches._Hierarchy.to_base_float`: each step's exact
+    weights correctly rounded, composed in float64.
+    """
     blocks = []
     for p, outputs, chosen, tiles in unique:
         position_of = {k: row for row, k in enumerate(chosen)}

@@ -107,7 +107,7 @@ class _Hierarchy:
         weight) and composed in float64, as the float evaluation matrices are:
         composing the exact rows and rounding field elements per entry cost
         most of a Butterfly layout. Exact cancellations may leave weights of
-        order 1e-16 instead of 0.
+        order 1e-16 instead of 0 (exact float zeros are dropped).
         """
         key = (level, vertex)
         cached = self._to_base_float.get(key)
@@ -119,14 +119,19 @@ class _Hierarchy:
                 vertices = np.concatenate([base[0] for base, _ in parts])
                 weights = np.concatenate([base[1] * w for base, w in parts])
                 unique, inverse = np.unique(vertices, return_inverse=True)
-                cached = (unique, np.bincount(inverse, weights, len(unique)))
+                summed = np.bincount(inverse, weights, len(unique))
+                cached = (unique[summed != 0], summed[summed != 0])
             self._to_base_float[key] = cached
         return cached
 
     def _float(self, weight) -> float:
-        value = self._weight_floats.get(weight)
+        """The weight correctly rounded to float64, once per distinct value."""
+        irrational = hasattr(weight, "to_float")
+        # A field element's hash is its rounded value: keyed by its coefficients instead.
+        key = (weight.field.K, str(weight.poly)) if irrational else weight
+        value = self._weight_floats.get(key)
         if value is None:
-            value = self._weight_floats[weight] = float(weight.to_float()) if hasattr(weight, "to_float") else float(weight)
+            value = self._weight_floats[key] = float(weight.to_float()) if irrational else float(weight)
         return value
 
 
@@ -317,6 +322,7 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
 
 @lru_cache(maxsize=256)
 def _disk_index(scheme: str, valence: int) -> dict[tuple[int, int, int], int]:
+    """Disk coordinate -> disk vertex (shared through the cache: read only)."""
     return {c: v for v, c in enumerate(ev_disk(scheme, valence).coordinates)}
 
 
