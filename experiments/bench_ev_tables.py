@@ -23,16 +23,8 @@ from fractions import Fraction
 from tqdm import tqdm
 
 from subdiv_jax.exact.extraordinary import ev_disk
-from subdiv_jax.exact.lattice import lattice_values
-from subdiv_jax.exact.refinement import _scaled_virtual_weights, refine
-from subdiv_jax.tables.surfaces import _regular_weights, ev_face_table, regular_face_table
-
-
-def _clear() -> None:
-    # Every cache that an EV table's computation fills, the private ones included, so
-    # that each single table is timed from scratch.
-    for cached in (ev_face_table, regular_face_table, _regular_weights, lattice_values, ev_disk, _scaled_virtual_weights):
-        cached.cache_clear()
+from subdiv_jax.exact.refinement import refine
+from subdiv_jax.tables.surfaces import clear_memory_caches, ev_face_table
 
 
 def _direct_refinement_seconds(scheme: str, valence: int, levels: int) -> float:
@@ -73,7 +65,7 @@ def main() -> int:
     print(f"{'scheme':>14} {'all tables (s)':>15} {'peak RSS MiB':>12} {'K=5 n=' + str(args.single_n):>10} "
           f"{'K=12 n=' + str(args.single_n):>11} {'direct n=8 K=5 (s)':>19} {'table n=8 K=5 (s)':>18}")
     for scheme in args.schemes:
-        _clear()
+        clear_memory_caches()
         start = time.perf_counter()
         for k in tqdm(valences, desc=scheme, file=sys.stderr):
             for n in range(1, args.max_n + 1):
@@ -82,13 +74,13 @@ def main() -> int:
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # process peak RSS so far
         singles = []
         for k in (5, 12):
-            _clear()
+            clear_memory_caches()
             start = time.perf_counter()
             ev_face_table(scheme, k, args.single_n, use_cache=False)
             singles.append(time.perf_counter() - start)
-        _clear()
+        clear_memory_caches()
         direct = _direct_refinement_seconds(scheme, 5, 3)
-        _clear()
+        clear_memory_caches()
         start = time.perf_counter()
         ev_face_table(scheme, 5, 8, use_cache=False)
         ours = time.perf_counter() - start

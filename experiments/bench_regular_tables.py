@@ -21,12 +21,11 @@ from tqdm import tqdm
 
 from subdiv_jax.exact.lattice import dense_lattice_values, lattice_values
 from subdiv_jax.rules.surfaces import SURFACE_SCHEMES
-from subdiv_jax.tables.surfaces import regular_face_table, regular_lattice_mask
+from subdiv_jax.tables.surfaces import clear_memory_caches, regular_face_table, regular_lattice_mask
 
 
 def _table_seconds(scheme: str, n: int) -> float:
-    regular_face_table.cache_clear()
-    lattice_values.cache_clear()
+    clear_memory_caches()
     start = time.perf_counter()
     regular_face_table(scheme, n)
     return time.perf_counter() - start

@@ -81,14 +81,13 @@ def _tables(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from subdiv_jax.tables.cache import TableCache
-    from subdiv_jax.tables.surfaces import ev_face_table, regular_face_table
+    from subdiv_jax.tables.surfaces import ev_face_table
 
     jobs = [(k, n) for k in args.valence for n in args.n]
     print(f"precomputing {len(jobs)} exact {args.scheme} EV tables into {TableCache().directory}")
     total = time.perf_counter()
     for k, n in tqdm(jobs, unit="table", file=sys.stderr):
         start = time.perf_counter()
-        regular_face_table(args.scheme, n)
         table = ev_face_table(args.scheme, k, n)
         tqdm.write(
             f"  valence {k:>3}  n {n:>3}: {len(table.samples)} samples x {len(table.support)} control points "

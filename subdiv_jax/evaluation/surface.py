@@ -144,7 +144,7 @@ def _sample_derivatives(layout: SurfaceLayout, control: Array) -> tuple[Array, A
 
 def _points_and_normals(layout: SurfaceLayout, control: Array) -> tuple[Array, Array]:
     if layout.groups[0].du is None:  # a C^0 scheme: no derivative tables
-        points = _evaluate(control, layout.groups, ("values",))[0]
+        points = _points(layout, control)
         normal = jnp.zeros_like(points)
     else:
         def combine(safe):

@@ -85,6 +85,7 @@ class EVDisk:
             vertex, an edge ``(min, max)`` or a face (frozenset) becomes; absent if it leaves the disk.
         corner_face: the face (EV, a_0, ...) whose corner 0 is the EV, as a vertex tuple.
         limit: the limit mask at the EV (row over disk vertices).
+        index: ``index[coordinate]`` = the disk vertex there (read only).
     """
 
     scheme: str
@@ -98,6 +99,7 @@ class EVDisk:
     face_point: dict
     corner_face: tuple[int, ...]
     limit: Row
+    index: dict[Coordinate, int]
 
 
 def _disk_connectivity(lattice: str, k: int, rings: int) -> tuple[list[Coordinate], list[tuple[int, ...]], list[tuple[tuple[int, int, int], ...]]]:
@@ -152,7 +154,8 @@ def ev_disk(scheme: str, valence: int, rings: int | None = None) -> EVDisk:
                 face_point[frozenset(face)] = as_disk[fine.face_point(f)]
     corner = next(face for face in faces if face[0] == 0 and coordinates[face[1]] == (0, 1, 0))
     limit = _limit_mask(step, mesh, lattice)
-    return EVDisk(scheme, valence, rings, mesh, tuple(coordinates), tuple(step), vertex_point, edge_point, face_point, corner, limit)
+    return EVDisk(scheme, valence, rings, mesh, tuple(coordinates), tuple(step), vertex_point, edge_point, face_point, corner, limit,
+                  index)
 
 
 def _fine_names(mesh: PolygonMesh, lattice: str, valence: int, coordinates, face_coordinates) -> dict[int, Coordinate]:
@@ -390,6 +393,7 @@ def ev_face_rows(scheme: str, valence: int, n: int, samples: list[tuple[int, int
     return values, du, dv
 
 
+@lru_cache(maxsize=64)  # per disk and face, not per resolution: it compares all of S (read the result only)
 def _face_mirror(disk: EVDisk, face: tuple[int, ...]) -> list[int] | None:
     """The disk's reflection that fixes ``face``'s EV corner and swaps its two edges there, or None.
 
@@ -401,7 +405,7 @@ def _face_mirror(disk: EVDisk, face: tuple[int, ...]) -> list[int] | None:
     """
     if face != disk.corner_face:
         return None
-    index = {c: v for v, c in enumerate(disk.coordinates)}
+    index = disk.index
     k = disk.valence
     mirror = []
     for s, i, j in disk.coordinates:

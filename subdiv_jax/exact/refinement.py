@@ -22,10 +22,8 @@ from fractions import Fraction
 from functools import lru_cache
 from typing import Callable, Collection, Union
 
-import flint
-
 from subdiv_jax.exact._rationals import fraction
-from subdiv_jax.exact.fields import FieldElement, field
+from subdiv_jax.exact.fields import FieldElement, _as_fmpq, field
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules import bilinear, butterfly, catmull_clark, kobbelt, loop, loop_warren
 from subdiv_jax.rules._cosines import CosineSum
@@ -260,10 +258,6 @@ def _scaled_virtual_weights(rules, valence: int, scale: Fraction) -> tuple[tuple
         return tuple((j, _as_fmpq(weight * scale)) for j, weight in weights.items())
 
     return scaled(neighbour_weights), scaled(diagonal_weights)
-
-
-def _as_fmpq(x: Fraction) -> flint.fmpq:
-    return flint.fmpq(x.numerator, x.denominator)
 
 
 def _accumulate(row: dict, vertex: int, weight) -> None:

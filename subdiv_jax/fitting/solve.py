@@ -219,11 +219,6 @@ def _solver(name: str, rtol: float, atol: float, linear_solver):
 
 
 @eqx.filter_jit
-def _evaluate(energy: FitEnergy, control):
-    return energy.surface.points_and_normals(control)
-
-
-@eqx.filter_jit
 def _energy(energy: FitEnergy, control, args):
     return energy.value(control, args)
 
@@ -463,7 +458,7 @@ def fit(
     surface = None
 
     def measure(energy, control):
-        points, normals = (np.asarray(x, np.float64) for x in _evaluate(energy, control))
+        points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
         corr = nearest_correspondences(points, target, directions, target_tree=tree)
         n_s = len(points)
         args = FitArgs(

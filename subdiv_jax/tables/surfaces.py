@@ -21,9 +21,10 @@ import flint
 import numpy as np
 
 from subdiv_jax.exact._rationals import cyclic_gc_paused, fraction
-from subdiv_jax.exact.extraordinary import canonical_coordinate, ev_disk, ev_face_rows
+from subdiv_jax.exact.extraordinary import _face_mirror, _flint_step, canonical_coordinate, ev_disk, ev_face_rows
 from subdiv_jax.exact.fields import FieldElement, field
-from subdiv_jax.exact.lattice import LatticeMask, check_resolution, lattice_values_fmpq
+from subdiv_jax.exact.lattice import LatticeMask, check_resolution, lattice_values, lattice_values_fmpq
+from subdiv_jax.exact.refinement import _scaled_virtual_weights
 from subdiv_jax.rules.surfaces import surface_rules
 from subdiv_jax.tables.cache import TableCache
 from subdiv_jax.tables.rounding import round_array, round_to_float
@@ -400,7 +401,7 @@ def ev_face_table(
 
 def _disk_face(disk, corners) -> tuple[int, ...]:
     """The disk face with these corner positions, as a vertex tuple in the given order."""
-    index = {c: v for v, c in enumerate(disk.coordinates)}
+    index = disk.index
     try:
         face = tuple(index[canonical_coordinate(disk.valence, *c)] for c in corners)
     except KeyError:
@@ -466,3 +467,14 @@ def face_table(scheme: str, n: int, *, sides: int | None = None, valence: int | 
     if valence is None:
         return regular_face_table(scheme, n)
     return ev_face_table(scheme, valence, n)
+
+
+def clear_memory_caches() -> None:
+    """Empty every in-memory cache that computing a surface table fills (not the disk cache).
+
+    For timing tables from scratch, as the benchmarks in experiments/ do.
+    """
+    for cached in (ev_face_table, regular_face_table, _regular_weights, lattice_values, ev_disk, _face_mirror, _flint_step,
+                   _scaled_virtual_weights):
+        cached.cache_clear()
+

@@ -305,19 +305,15 @@ def _strip(lattice: str, outer, inner) -> list[tuple]:
 
 
 def _patch_samples(lattice: str, r: int, sides: tuple[int, ...]):
-    """A patch's samples ``(resolution, i, j)`` and its triangles over them.
+    """A patch's samples ``(resolution, i, j)`` and its triangles over them, for sides not all at r.
 
-    With every side at r this is the regular grid. Otherwise the grid keeps its
-    interior at r, side k carries ``sides[k]`` segments, and a strip joins each
+    The grid keeps its interior at r, side k carries ``sides[k]`` segments, and a strip joins each
     side to the grid's inner ring (:func:`_strip`). At a corner C, with A and
     B the side samples about 1/r from C on its two sides and I the inner
     ring's corner, a strip fills the wedge C-A-B and (A, B, I) joins it to the
     ring: no edge is much longer than the grid's own 1/r, and with equal
     counts these are the grid's corner triangles.
     """
-    if all(s == r for s in sides):
-        grid = {(i, j): (r, i, j) for i, j in face_samples(lattice, r)}
-        return list(grid.values()), _grid_triangles(lattice, r, grid)
     ring, m = _inner_ring(lattice, r)
     if m == 0:
         interior, triangles = ring[0], []
@@ -497,8 +493,7 @@ def _sample_class(lattice: str, s: int, i: int, j: int) -> int:
 def _grid_template(lattice: str, r: int):
     """A plain grid patch at r: its samples (S, 2) in table order, its triangles (T, 3) and its sample classes."""
     ij = face_samples(lattice, r)
-    index = {x: k for k, x in enumerate(ij)}
-    triangles = np.array(_grid_triangles(lattice, r, index), dtype=np.int64).reshape(-1, 3)
+    triangles = np.array(_grid_triangles(lattice, r, _sample_index(lattice, r)), dtype=np.int64).reshape(-1, 3)
     classes = np.array([_sample_class(lattice, r, i, j) for i, j in ij], dtype=np.int64)
     members = {int(k): np.flatnonzero(classes == k) for k in np.unique(classes) if k != 0}
     return np.array(ij, dtype=np.int64).reshape(-1, 2), triangles, classes, members
@@ -586,14 +581,17 @@ class _ShareGroups:
         self.unique: list = []
 
     def add_shared(self, table, order: np.ndarray, patch: int, columns, outputs: np.ndarray) -> None:
-        entry = self.shared.setdefault((id(table), order.tobytes()), (table, [int(x) for x in order], [], [], []))
+        key = (id(table), order.tobytes())
+        if key not in self.shared:
+            self.shared[key] = (table, [int(x) for x in order], [], [], [])
+        entry = self.shared[key]
         entry[2].append(patch)
         entry[3].append(columns)
         entry[4].append(outputs)
 
     def groups(self, hierarchy, kinds) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs."""
-        groups, rows = [], []
+        groups = []
         blocks = []  # pieces with a matrix of their own: (patch, outputs, support, {kind: (float64, float32)})
         for table, order, members, columns, outputs in self.shared.values():
             if len(members) >= _SHARED_MEMBERS and len(members) * len(order) >= _SHARED_ROWS:
@@ -602,7 +600,6 @@ class _ShareGroups:
                 outputs = _block_order(np.stack(outputs), per_block)
                 groups.append(Group(np.array(members), np.array(columns, dtype=np.int64), *arrays, True,
                                     np.arange(len(outputs)), outputs, table, tuple(order), faces_per_block=per_block))
-                rows.append(outputs)
                 continue
             matrices = {kind: (table.array(kind, np.float64)[order], table.array(kind, np.float32)[order]) for kind in kinds}
             for p, support, chosen in zip(members, columns, outputs):
@@ -612,10 +609,8 @@ class _ShareGroups:
         for block in blocks:
             buckets.setdefault((_padded(len(block[1])), _padded(len(block[2]))), []).append(block)
         for (height, width), members in sorted(buckets.items()):
-            group = _stacked_group(members, height, width, kinds)
-            groups.append(group)
-            rows.append(group.samples)
-        return groups, np.concatenate(rows) if rows else np.zeros(0, np.int64)
+            groups.append(_stacked_group(members, height, width, kinds))
+        return groups, np.concatenate([group.samples for group in groups]) if groups else np.zeros(0, np.int64)
 
 
 # Rows per block of a large shared group: one block's products (values, du, dv) stay in the L3 cache
@@ -662,7 +657,6 @@ def _ev_tangents(cage: Cage, scheme: str, vertex_of: dict[int, int], undefined: 
 
     ``vertex_of`` maps the global points at cage vertices to those vertices.
     """
-    lattice = surface_rules(scheme).LATTICE
     found = []
     for row, point in enumerate(undefined):
         v = vertex_of.get(int(point))

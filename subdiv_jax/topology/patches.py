@@ -141,14 +141,15 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
 
     With ``until`` (mesh vertices), the walk goes breadth first and stops once
     they are all mapped: enough to locate a face, not to check a region.
-    ``admit(disk vertex, mesh vertex)`` (optional) may reject a pair as soon as
-    it is found (most walks that fail meet another irregular vertex).
+    ``admit(disk vertex, mesh vertex)`` (optional) checks each pair once, when
+    it is first found, and may reject it (most walks that fail meet another
+    irregular vertex): a returned mapping has only admitted pairs.
     """
     if len(disk_face) != len(mesh_face):
         return None
     pairs = dict(zip(disk_face, mesh_face))
     back = {m: d for d, m in pairs.items()}
-    if len(back) != len(pairs):
+    if len(back) != len(pairs) or (admit is not None and not all(admit(d, m) for d, m in pairs.items())):
         return None
     queue = deque([(disk_face, mesh_face)])
     take = queue.pop if until is None else queue.popleft
@@ -173,9 +174,10 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
             if len(m_cycle) != len(d_cycle):
                 return None
             for dv, mv in zip(d_cycle, m_cycle):
+                new = dv not in pairs
                 if pairs.setdefault(dv, mv) != mv or back.setdefault(mv, dv) != dv:
                     return None
-                if admit is not None and not admit(dv, mv):
+                if new and admit is not None and not admit(dv, mv):
                     return None
             seen.add(frozenset(d_cycle))
             queue.append((d_cycle, m_cycle))
@@ -293,7 +295,7 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
     corners = None if disk_face == corner else tuple(disk.coordinates[v] for v in disk_face)
     table = ev_face_table(scheme, valence, n, corners=corners)
     # Map the table's support, walking over the disk's faces out to the support's farthest ring.
-    index = _disk_index(scheme, valence)
+    index = disk.index
     corners_only = surface_rules(scheme).VALENCE_ONLY_IN_VERTEX_RULE
     support = {index[c] for c in table.support}
     if corners_only:
@@ -315,15 +317,9 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
         return len(mesh.vertex_faces[m]) == regular_valence(lattice)
 
     pairs = _walk(disk, disk_face, mesh, face, region, admit=admit)
-    if pairs is None or not all(d in pairs and admit(d, pairs[d]) for d in support):
+    if pairs is None or not all(d in pairs for d in support):
         return None
     return table, {c: pairs[index[c]] for c in table.support}
-
-
-@lru_cache(maxsize=256)
-def _disk_index(scheme: str, valence: int) -> dict[tuple[int, int, int], int]:
-    """Disk coordinate -> disk vertex (shared through the cache: read only)."""
-    return {c: v for v, c in enumerate(ev_disk(scheme, valence).coordinates)}
 
 
 @lru_cache(maxsize=1024)
