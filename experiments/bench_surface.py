@@ -26,6 +26,7 @@ import platform
 import resource
 import sys
 import time
+from functools import partial
 from pathlib import Path
 
 import shutil
@@ -37,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 
-from subdiv_jax.evaluation.surface import Surface
+from subdiv_jax.evaluation.surface import Surface, _points_and_normals
 from subdiv_jax.exact.refinement import refine
 from subdiv_jax.topology.cage import Cage, load_cage
 
@@ -117,8 +118,13 @@ def main() -> int:
             layout_seconds = time.perf_counter() - start
             run = jax.jit(surface.points_and_normals)
             seconds = _median(run, control)
+            # The same layout's products run by XLA's own dots (what products="xla" gives).
+            xla_seconds = _median(jax.jit(partial(_points_and_normals, surface.layout, False)), control)
             row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "triangles": int(len(surface.triangles)),
+                   "fused": surface.fused, "threads": os.cpu_count(),
                    "seconds": seconds, "triangles_per_second": len(surface.triangles) / seconds,
+                   "xla_triangles_per_second": len(surface.triangles) / xla_seconds,
+                   "ratio_vs_xla": xla_seconds / seconds,
                    "layout_seconds": layout_seconds,
                    "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
             level = int(np.log2(n)) if 2 ** int(np.log2(n)) == n else None

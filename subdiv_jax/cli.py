@@ -107,7 +107,7 @@ def _surface(args: argparse.Namespace, float64: bool = True, resolution=None):
     from subdiv_jax.topology.cage import load_cage
 
     cage = load_cage(args.cage)
-    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage))
+    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage), products=args.products)
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -216,6 +216,7 @@ def _bench(args: argparse.Namespace) -> int:
         "triangles_per_second": len(surface.triangles) / median,
         "points_per_second": surface.layout.num_points / median,
         "threads": os.cpu_count(), "device": str(jax.devices()[0]),
+        "products": "fused" if surface.fused else "xla",
     }))
     return 0
 
@@ -290,6 +291,8 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("cage", help="OBJ, OFF or PLY control cage (closed)")
         command.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
         command.add_argument("--n", type=int, required=n_required, help="samples per face edge (uniform)")
+        command.add_argument("--products", choices=("auto", "fused", "xla"), default="auto",
+                             help="what runs the products: the fused CPU call, XLA's dots, or auto (default)")
         return command
 
     evaluate = cage_command("evaluate", "sample the exact limit surface of a cage into an .npz")

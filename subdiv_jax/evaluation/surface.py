@@ -3,12 +3,17 @@
 ``Surface(cage, scheme, n)`` builds the layout once (exact tables, gather
 indices, shared points; see :mod:`subdiv_jax.topology.layout`). Evaluation
 is then a few gathers and batched matrix products, linear in the control
-points ``P`` (V, 3): ``points = B @ P[I]`` per group of patches.
+points ``P`` (V, 3): ``points = B @ P[I]`` per group of patches. On the CPU
+the primal products of 3-D points run in one fused call
+(:mod:`subdiv_jax.evaluation.native`); derivatives with respect to ``P``
+(``grad``, ``jvp``, ``jacfwd``) always differentiate the XLA formulation.
 """
 
 from __future__ import annotations
 
+import warnings
 from functools import partial
+from typing import Literal
 
 import equinox as eqx
 import jax
@@ -16,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
+from subdiv_jax.evaluation import native
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.topology.layout import SurfaceLayout, surface_layout
 
@@ -34,19 +40,34 @@ class Surface(eqx.Module):
     larger count and stitched, see :mod:`subdiv_jax.topology.layout`; counts
     from :func:`subdiv_jax.tessellation.adaptive_levels`).
 
+    ``products`` chooses what computes the primal products of 3-D control
+    points on the CPU: ``"fused"``, one fused XLA CPU call (compiled once per
+    machine with the system's C++ compiler, see
+    :mod:`subdiv_jax.evaluation.native`; an error if that fails), ``"xla"``,
+    XLA's own dots (portable, and what ``jax.export`` can serialise), or
+    ``"auto"`` (default): fused when JAX's default backend is the CPU and the
+    build works (else XLA's, with a warning when the build fails). Other
+    backends always run XLA's. Both give the same rows up to float rounding;
+    derivatives always come from the XLA formulation (JVPs of normals from
+    its primal too).
+
     Attributes:
         layout: patches, shared points, triangles and the float tables.
+        fused: whether the CPU runs the primal products in the fused call.
     """
 
     layout: SurfaceLayout = eqx.field(static=True)
+    fused: bool = eqx.field(static=True)
     _compiled: "_Compiled" = eqx.field(static=True, repr=False)
 
-    def __init__(self, cage: Cage, scheme: str, n: int | Int[ArrayLike, " faces"], *, progress: bool = True):
+    def __init__(self, cage: Cage, scheme: str, n: int | Int[ArrayLike, " faces"], *, progress: bool = True,
+                 products: Literal["auto", "fused", "xla"] = "auto"):
+        self.fused = _fused(products, progress)
         self.layout = surface_layout(cage, scheme, n, progress=progress)
         self._compiled = _Compiled()
 
     def _jitted(self, body):
-        """``body(layout, control)`` jitted once per surface (jax then caches per shape and dtype).
+        """``body(layout, fused, control)`` jitted once per surface (jax then caches per shape and dtype).
 
         Eager calls would otherwise trace the blockwise products on every call;
         inside a user's ``jax.jit``, ``vmap`` or ``grad`` the inner jit is
@@ -55,7 +76,7 @@ class Surface(eqx.Module):
         """
         function = self._compiled.functions.get(body.__name__)
         if function is None:
-            function = self._compiled.functions[body.__name__] = jax.jit(partial(body, self.layout))
+            function = self._compiled.functions[body.__name__] = jax.jit(partial(body, self.layout, self.fused))
         return function
 
     @property
@@ -123,18 +144,40 @@ class Surface(eqx.Module):
         return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
 
 
-# The method bodies, functions of the layout and the (validated) control points.
+def _fused(products: str, progress: bool) -> bool:
+    """Whether a new surface runs its primal products in the fused CPU call (see :class:`Surface`)."""
+    if products not in ("auto", "fused", "xla"):
+        raise ValueError(f"products must be 'auto', 'fused' or 'xla', got {products!r}")
+    if products == "xla" or (products == "auto" and jax.default_backend() != "cpu"):
+        return False
+    try:
+        native.load(progress=progress)
+    except native.NativeUnavailable as error:
+        if products == "fused":
+            raise
+        warnings.warn(f"subdiv_jax.Surface runs XLA's products: the fused CPU products are unavailable ({error})",
+                      stacklevel=2)
+        return False
+    return True
 
 
-def _points(layout: SurfaceLayout, control: Array) -> Array:
-    return _evaluate(control, layout.groups, ("values",))[0]
+# The method bodies, functions of the layout, whether to fuse, and the (validated) control points.
 
 
-def _sample_values(layout: SurfaceLayout, control: Array) -> Array:
-    return _points(layout, control)[layout.sample_point]
+def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
+    def xla(control):
+        return _evaluate(control, layout.groups, ("values",))[0]
+
+    if fused and control.shape[1] == 3:
+        return _primal_fused(partial(native.points, layout), xla, control, linear=True)
+    return xla(control)
 
 
-def _sample_derivatives(layout: SurfaceLayout, control: Array) -> tuple[Array, Array]:
+def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
+    return _points(layout, fused, control)[layout.sample_point]
+
+
+def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
     parts = _evaluate(control, layout.groups + layout.repeat_groups, ("du", "dv"))
     # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
     mask = jnp.asarray(layout.sample_undefined)[:, None]
@@ -142,9 +185,12 @@ def _sample_derivatives(layout: SurfaceLayout, control: Array) -> tuple[Array, A
     return tuple(jnp.where(mask, nan, rows[layout.sample_row]) for rows in parts)
 
 
-def _points_and_normals(layout: SurfaceLayout, control: Array) -> tuple[Array, Array]:
+def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
+    if fused and layout.groups[0].du is not None:
+        return _primal_fused(partial(native.points_and_normals, layout), partial(_points_and_normals, layout, False),
+                             control, linear=False)
     if layout.groups[0].du is None:  # a C^0 scheme: no derivative tables
-        points = _points(layout, control)
+        points = _points(layout, fused, control)
         normal = jnp.zeros_like(points)
     else:
         def combine(safe):
@@ -164,6 +210,28 @@ def _points_and_normals(layout: SurfaceLayout, control: Array) -> tuple[Array, A
             estimate = estimate.at[layout.tangent_rows].set(side * limit)
         normal = normal.at[layout.undefined].set(_unit(estimate, False))
     return points, normal
+
+
+def _primal_fused(native_call, xla, control: Array, linear: bool):
+    """``native_call(control)`` on the CPU (``xla`` elsewhere), with the derivatives of ``xla``.
+
+    The fused call has no derivative rules; tangents are those of the XLA
+    formulation of the same map, so ``grad``, ``jvp`` and ``vmap`` work as for
+    it. A ``linear`` map's tangent needs no primal, so the fused primal is
+    kept; otherwise (normals) the tangent needs XLA's own primal products and
+    the JVP returns XLA's primal too, rather than computing the primal twice.
+    """
+    @jax.custom_jvp
+    def run(control):
+        return jax.lax.platform_dependent(control, cpu=native_call, default=xla)
+
+    @run.defjvp
+    def run_jvp(primals, tangents):
+        if linear:
+            return run(*primals), jax.jvp(xla, primals, tangents)[1]
+        return jax.jvp(xla, primals, tangents)
+
+    return run(control)
 
 
 class _Compiled:

@@ -1,0 +1,182 @@
+"""The layout's products fused into one XLA CPU call: gather, ``W @ P[I]``, ``du x dv / |du x dv|``.
+
+XLA:CPU runs the blockwise products of :mod:`subdiv_jax.evaluation.surface`
+as separate dots (a contraction of 12-36 control points) and elementwise
+loops; ``products.cc`` does the gather, the three products and the normal of
+a chunk of faces in registers and writes each output row once, on XLA's
+intra-op threads. It is compiled once per machine with the system's C++
+compiler into the user cache (``cache_directory() / "native"``) and
+registered with ``jax.ffi`` when first needed, never on import.
+
+The call computes the same rows as the XLA formulation, in the same order,
+up to the order of float additions. It has no derivative rules of its own:
+:class:`~subdiv_jax.evaluation.surface.Surface` uses it for primal values
+only and differentiates the XLA formulation.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import jax
+import numpy as np
+from jaxtyping import Array, Float
+
+from subdiv_jax.tables.cache import cache_directory
+from subdiv_jax.topology.layout import SurfaceLayout
+
+__all__ = ["NativeUnavailable", "load", "points", "points_and_normals"]
+
+_SOURCE = Path(__file__).with_name("products.cc")
+_FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC")
+_TARGETS = {True: "subdiv_jax_points_and_normals", False: "subdiv_jax_points"}
+_SYMBOLS = {True: "SubdivPointsAndNormals", False: "SubdivPoints"}
+_BUILD_SECONDS = 300
+_TRANSPOSED_ROWS = 8  # fewer rows per face fill too few SIMD lanes: one dot product per row instead
+
+
+class NativeUnavailable(RuntimeError):
+    """The fused CPU call cannot be built or registered here (the message says why)."""
+
+
+def _compiler() -> str:
+    compiler = os.environ.get("CXX", "g++")
+    if shutil.which(compiler) is None:
+        raise NativeUnavailable(f"no C++ compiler {compiler!r} on PATH (set CXX to one)")
+    return compiler
+
+
+def _machine() -> str:
+    """What ``-march=native`` depends on: the CPU's model and feature flags, where Linux tells them."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        return "\n".join(sorted({line for line in lines if line.startswith(("model name", "flags"))}))
+    except OSError:
+        return platform.processor() or platform.machine()
+
+
+def _library_path(compiler: str) -> Path:
+    import jaxlib
+
+    version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
+    key = hashlib.sha256("\0".join([_SOURCE.read_text(), jaxlib.__version__, version, " ".join(_FLAGS),
+                                    _machine()]).encode()).hexdigest()[:24]
+    return cache_directory() / "native" / f"products-{key}.so"
+
+
+def _build(compiler: str, target: Path, progress: bool) -> None:
+    """Compile ``products.cc`` into ``target`` atomically (concurrent builds never see half a file)."""
+    if progress:
+        print(f"subdiv_jax: compiling the fused CPU products once (a few seconds) into {target}", file=sys.stderr)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as folder:
+        partial = Path(folder) / target.name
+        command = [compiler, *_FLAGS, "-isystem", jax.ffi.include_dir(), str(_SOURCE), "-o", str(partial)]
+        try:
+            result = subprocess.run(command, capture_output=True, text=True, check=False, timeout=_BUILD_SECONDS)
+        except subprocess.TimeoutExpired as error:
+            raise NativeUnavailable(f"compiling {_SOURCE.name} took over {_BUILD_SECONDS} s: {' '.join(command)}") from error
+        if result.returncode != 0:
+            raise NativeUnavailable(f"compiling {_SOURCE.name} failed:\n{' '.join(command)}\n{result.stderr[-4000:]}")
+        os.replace(partial, target)
+    for stale in target.parent.glob("products-*.so"):  # builds of other sources or compilers
+        if stale != target:
+            stale.unlink(missing_ok=True)
+
+
+_state: dict = {}  # this process's outcome: "path" (registered) or "error" (a NativeUnavailable)
+
+
+def load(progress: bool = True) -> Path:
+    """Build (once per machine) and register (once per process) the fused call; returns the library's path.
+
+    A failure is remembered for the process: later calls raise it again without rebuilding.
+
+    Raises:
+        NativeUnavailable: no compiler, a failed build or load, an unusable cache directory,
+            or a jax without ``jax.ffi``.
+    """
+    if "path" not in _state and "error" not in _state:
+        try:
+            _state["path"] = _register(progress)
+        except NativeUnavailable as error:
+            _state["error"] = error
+    if "error" in _state:
+        raise _state["error"]
+    return _state["path"]
+
+
+def _register(progress: bool) -> Path:
+    if not hasattr(jax, "ffi"):
+        raise NativeUnavailable(f"jax {jax.__version__} has no jax.ffi (needs jax >= 0.4.38)")
+    compiler = _compiler()
+    try:
+        target = _library_path(compiler)
+        if not target.exists():
+            _build(compiler, target, progress)
+        library = ctypes.cdll.LoadLibrary(str(target))
+        for normals, name in _TARGETS.items():
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, _SYMBOLS[normals])), platform="cpu")
+    except (OSError, AttributeError, subprocess.SubprocessError) as error:
+        raise NativeUnavailable(f"{type(error).__name__}: {error}") from error
+    return target
+
+
+def points(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> Float[Array, "points 3"]:
+    """The layout's global points (as ``Surface.points``) in one fused call (built and registered if need be)."""
+    load()
+    buffers, fields, total = _group_buffers(layout.groups, control, ("values",))
+    out = jax.ShapeDtypeStruct((total, 3), control.dtype)
+    call = jax.ffi.ffi_call(_TARGETS[False], out, vmap_method="sequential")
+    return call(*buffers, groups=fields)
+
+
+def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
+    """The layout's points and unit normals (as ``Surface.points_and_normals``) in one fused call.
+
+    Normals are ``du x dv / |du x dv|`` (0 where it vanishes in a group with
+    undefined rows, NaN elsewhere), then at the rows without a derivative the
+    summed normals of their fallback triangles, or ``t1 x t2`` of the limit
+    tangent masks on that side. Needs derivative tables. Builds and registers the call if need be.
+    """
+    load()
+    buffers, fields, total = _group_buffers(layout.groups, control, ("values", "du", "dv"))
+    tangents = layout.tangent_rows is not None
+    buffers += [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
+                _int32(layout.tangent_rows if tangents else np.zeros(0)),
+                _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
+                np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
+    out = jax.ShapeDtypeStruct((total, 3), control.dtype)
+    call = jax.ffi.ffi_call(_TARGETS[True], (out, out), vmap_method="sequential")
+    return call(*buffers, groups=fields)
+
+
+def _group_buffers(groups, control, kinds):
+    """The control points, each group's (matrix, gather, valid rows), its fields (see products.cc), the row count."""
+    buffers, fields, total = [control], [], 0
+    for group in groups:
+        matrix, undefined = group.stacked(kinds, control.dtype)
+        rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
+        valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
+        # Faces with many rows run them in SIMD lanes, from each face's matrix transposed (a copy per trace).
+        transposed = not group.shared and rows >= _TRANSPOSED_ROWS
+        if transposed:
+            matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
+        buffers += [matrix, _int32(group.gather), valid]
+        fields += [group.shared, rows, support, len(group.gather), group.faces_per_block, undefined, total, transposed]
+        total += len(group.samples)
+    return buffers, np.asarray(fields, np.int64), total
+
+
+def _int32(indices: np.ndarray) -> np.ndarray:
+    if indices.size and int(indices.max()) >= 2**31:
+        raise ValueError("the fused CPU products index with int32: this layout is too large for them")
+    return np.asarray(indices, np.int32)

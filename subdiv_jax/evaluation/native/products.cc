@@ -1,0 +1,472 @@
+// Fused gather, products, cross product and normalisation of a surface layout's groups.
+//
+// One XLA FFI call evaluates every group of a layout: for each output row,
+// point = W[r] . P[gather], and with normals also du = Wu[r] . P[gather],
+// dv = Wv[r] . P[gather], normal = du x dv / |du x dv| (0 where du x dv = 0
+// in groups flagged safe). Rows are written in the layout's output order
+// (see subdiv_jax.topology.layout.Group), so results equal the XLA
+// formulation up to the order of float additions.
+//
+// Arguments: control (V, 3), then per group its matrix (shared: (kinds * rows,
+// m); per face: (faces, kinds * rows, m), or (faces, m, kinds * rows) where
+// transposed), gather (int32) and valid rows (int32, the ascending flat indices
+// face * rows + row; empty for a shared group). Attribute "groups": per group
+// [shared, rows, support, faces, faces_per_block, safe, out_offset, transposed].
+// With normals, six more (int32 unless said): the rows without a derivative
+// (undefined), their fallback triangles (T, 3) and each triangle's row in
+// undefined, and the rows with limit tangent masks, their gather (R, m) and
+// masks (R, 2, m) in the control's dtype. Those rows take the normal of
+// t1 x t2 on the side of the summed triangle normals, the others that sum.
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <condition_variable>
+#include <cstdint>
+#include <memory>
+#include <mutex>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+constexpr int kFields = 8;
+
+// Faces per chunk of a shared group: two 64-byte vectors per accumulator (nine accumulators stay in
+// AVX-512's 32 registers), and rows per chunk of a per-face group: one vector.
+template <typename T>
+constexpr int kSharedLanes = 2 * 64 / sizeof(T);
+template <typename T>
+constexpr int kRowLanes = 64 / sizeof(T);
+// A per-face group's task: about this many matrix entries (64 KiB of float32).
+constexpr int64_t kFaceTaskEntries = 16384;
+// Pool threads help only with at least this many tasks per helper.
+constexpr int64_t kTasksPerHelper = 8;
+
+struct GroupView {
+  bool shared;
+  int64_t rows, support, faces, per_block, out_offset;
+  bool safe, transposed;
+  const void* matrix;
+  const int32_t* gather;
+  const int32_t* valid;
+  int64_t valid_count;
+};
+
+// A unit of work: a chunk of faces of one block of a shared group, or of a per-face group.
+struct Task {
+  int32_t group;
+  int64_t first, count;              // faces
+  int64_t block_start, block_faces;  // shared: the block holding the chunk
+};
+
+template <typename T>
+inline void finish(T ux, T uy, T uz, T vx, T vy, T vz, bool safe, T* normal) {
+  T nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+  T squared = nx * nx + ny * ny + nz * nz;
+  if (safe && !(squared > 0)) {
+    normal[0] = normal[1] = normal[2] = 0;
+    return;
+  }
+  T scale = T(1) / std::sqrt(squared);
+  normal[0] = nx * scale;
+  normal[1] = ny * scale;
+  normal[2] = nz * scale;
+}
+
+// du x dv / |du x dv| lane by lane, in place of du (acc[0..2]) given dv (acc[3..5]); as finish(), in SIMD.
+template <typename T, int kLanes>
+inline void normalised_cross(T (*acc)[kLanes], bool safe) {
+  for (int f = 0; f < kLanes; ++f) {
+    const T ux = acc[0][f], uy = acc[1][f], uz = acc[2][f], vx = acc[3][f], vy = acc[4][f], vz = acc[5][f];
+    const T nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
+    const T squared = nx * nx + ny * ny + nz * nz;
+    // 0 * inf = NaN where du x dv = 0 outside safe groups, as in the XLA formulation.
+    const T scale = safe && !(squared > 0) ? T(0) : T(1) / std::sqrt(squared);
+    acc[0][f] = nx * scale;
+    acc[1][f] = ny * scale;
+    acc[2][f] = nz * scale;
+  }
+}
+
+// The first count lanes of three accumulators (x, y, z) as consecutive (count, 3) rows.
+template <typename T, int kLanes>
+inline void store(const T (*acc)[kLanes], int64_t count, T* out) {
+  for (int64_t f = 0; f < count; ++f) {
+    out[3 * f] = acc[0][f];
+    out[3 * f + 1] = acc[1][f];
+    out[3 * f + 2] = acc[2][f];
+  }
+}
+
+// Faces [first, first + count) of a shared group: one matrix, faces in SIMD lanes.
+template <typename T, bool kNormals, int kLanes>
+void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
+                  std::vector<T>& scratch) {
+  const int64_t m = g.support, rows = g.rows;
+  scratch.assign(static_cast<size_t>(m) * 3 * kLanes, T(0));
+  T* gathered = scratch.data();  // (m, 3, lanes)
+  for (int64_t f = 0; f < t.count; ++f) {
+    const int32_t* index = g.gather + (t.first + f) * m;
+    for (int64_t k = 0; k < m; ++k) {
+      const T* p = control + 3 * static_cast<int64_t>(index[k]);
+      for (int c = 0; c < 3; ++c) gathered[(k * 3 + c) * kLanes + f] = p[c];
+    }
+  }
+  const T* W = static_cast<const T*>(g.matrix);
+  const int64_t local = t.first - t.block_start;
+  for (int64_t s = 0; s < rows; ++s) {
+    alignas(64) T acc[kNormals ? 9 : 3][kLanes] = {};
+    const T* w = W + s * m;
+    for (int64_t k = 0; k < m; ++k) {
+      const T* x = gathered + k * 3 * kLanes;
+      const T a = w[k];
+      for (int f = 0; f < kLanes; ++f) {
+        acc[0][f] += a * x[f];
+        acc[1][f] += a * x[kLanes + f];
+        acc[2][f] += a * x[2 * kLanes + f];
+      }
+      if constexpr (kNormals) {
+        const T b = W[(rows + s) * m + k], c = W[(2 * rows + s) * m + k];
+        for (int f = 0; f < kLanes; ++f) {
+          acc[3][f] += b * x[f];
+          acc[4][f] += b * x[kLanes + f];
+          acc[5][f] += b * x[2 * kLanes + f];
+          acc[6][f] += c * x[f];
+          acc[7][f] += c * x[kLanes + f];
+          acc[8][f] += c * x[2 * kLanes + f];
+        }
+      }
+    }
+    const int64_t base = g.out_offset + t.block_start * rows + s * t.block_faces + local;
+    store(acc, t.count, points + 3 * base);
+    if constexpr (kNormals) {
+      normalised_cross<T, kLanes>(acc + 3, g.safe);
+      store(acc + 3, t.count, normals + 3 * base);
+    }
+  }
+}
+
+// Faces [first, first + count) of a per-face group: each face's matrix transposed, (m, kinds * rows),
+// so that its rows sit in SIMD lanes; every row is formed, the valid ones written.
+template <typename T, bool kNormals, int kLanes>
+void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
+  constexpr int kAccumulators = kNormals ? 9 : 3;
+  const int64_t m = g.support, rows = g.rows, width = (kNormals ? 3 : 1) * rows;
+  const T* W = static_cast<const T*>(g.matrix);
+  scratch.resize(static_cast<size_t>(kAccumulators * rows + 3 * m));
+  T* formed = scratch.data();               // (accumulators, rows)
+  T* gathered = formed + kAccumulators * rows;  // (m, 3)
+  const int32_t* valid_end = g.valid + g.valid_count;
+  const int32_t* o = std::lower_bound(g.valid, valid_end, t.first * rows);
+  for (int64_t face = t.first; face < t.first + t.count; ++face) {
+    const int32_t* index = g.gather + face * m;
+    for (int64_t k = 0; k < m; ++k)
+      for (int c = 0; c < 3; ++c) gathered[3 * k + c] = control[3 * static_cast<int64_t>(index[k]) + c];
+    const T* w = W + face * m * width;
+    for (int64_t r0 = 0; r0 < rows; r0 += kLanes) {
+      const int64_t lanes = std::min<int64_t>(kLanes, rows - r0);
+      alignas(64) T acc[kAccumulators][kLanes] = {};
+      for (int64_t k = 0; k < m; ++k) {
+        const T x = gathered[3 * k], y = gathered[3 * k + 1], z = gathered[3 * k + 2];
+        const T* column = w + k * width + r0;
+        for (int64_t l = 0; l < lanes; ++l) {
+          const T a = column[l];
+          acc[0][l] += a * x;
+          acc[1][l] += a * y;
+          acc[2][l] += a * z;
+          if constexpr (kNormals) {
+            const T b = column[rows + l], c = column[2 * rows + l];
+            acc[3][l] += b * x;
+            acc[4][l] += b * y;
+            acc[5][l] += b * z;
+            acc[6][l] += c * x;
+            acc[7][l] += c * y;
+            acc[8][l] += c * z;
+          }
+        }
+      }
+      for (int a = 0; a < kAccumulators; ++a) std::copy(acc[a], acc[a] + lanes, formed + a * rows + r0);
+    }
+    for (; o < valid_end && *o < (face + 1) * rows; ++o) {
+      const int64_t r = *o - face * rows, out = g.out_offset + (o - g.valid);
+      T* p = points + 3 * out;
+      for (int c = 0; c < 3; ++c) p[c] = formed[c * rows + r];
+      if constexpr (kNormals)
+        finish(formed[3 * rows + r], formed[4 * rows + r], formed[5 * rows + r], formed[6 * rows + r],
+               formed[7 * rows + r], formed[8 * rows + r], g.safe, normals + 3 * out);
+    }
+  }
+}
+
+// Output rows [first, first + count) of a per-face group with few rows per face: one dot product per
+// row and kind over the face's support (its matrix as stored, (kinds * rows, m)).
+template <typename T, bool kNormals>
+void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
+  const int64_t m = g.support, rows = g.rows, kinds = kNormals ? 3 : 1;
+  const T* W = static_cast<const T*>(g.matrix);
+  scratch.resize(static_cast<size_t>(m) * 3);
+  const int32_t* valid_end = g.valid + g.valid_count;
+  const int32_t* o = std::lower_bound(g.valid, valid_end, t.first * rows);
+  int64_t loaded = -1;
+  for (; o < valid_end && *o < (t.first + t.count) * rows; ++o) {
+    const int64_t face = *o / rows, r = *o % rows, out = g.out_offset + (o - g.valid);
+    if (face != loaded) {
+      const int32_t* index = g.gather + face * m;
+      for (int64_t k = 0; k < m; ++k)
+        for (int c = 0; c < 3; ++c) scratch[c * m + k] = control[3 * static_cast<int64_t>(index[k]) + c];
+      loaded = face;
+    }
+    const T *x = scratch.data(), *y = x + m, *z = y + m;
+    const T* w = W + (face * kinds * rows + r) * m;
+    T acc[9] = {};
+    for (int64_t k = 0; k < m; ++k) {
+      acc[0] += w[k] * x[k];
+      acc[1] += w[k] * y[k];
+      acc[2] += w[k] * z[k];
+    }
+    T* p = points + 3 * out;
+    for (int c = 0; c < 3; ++c) p[c] = acc[c];
+    if constexpr (kNormals) {
+      const T* wu = w + rows * m;
+      const T* wv = wu + rows * m;
+      for (int64_t k = 0; k < m; ++k) {
+        acc[3] += wu[k] * x[k];
+        acc[4] += wu[k] * y[k];
+        acc[5] += wu[k] * z[k];
+        acc[6] += wv[k] * x[k];
+        acc[7] += wv[k] * y[k];
+        acc[8] += wv[k] * z[k];
+      }
+      finish(acc[3], acc[4], acc[5], acc[6], acc[7], acc[8], g.safe, normals + 3 * out);
+    }
+  }
+}
+
+template <typename T, bool kNormals>
+void run_task(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
+  if (g.shared)
+    shared_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
+  else if (g.transposed)
+    face_rows<T, kNormals, kRowLanes<T>>(g, control, t, points, normals, scratch);
+  else
+    face_dots<T, kNormals>(g, control, t, points, normals, scratch);
+}
+
+template <typename T>
+inline void cross(const T* a, const T* b, T* out) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+struct Fallback {
+  const int32_t *undefined, *triangles, *owner, *tangent_rows, *tangent_gather;
+  const void* tangent_weights;
+  int64_t count, triangle_count, tangent_count, support;
+};
+
+// The normals of the rows without a derivative (see the header), after every row is written.
+template <typename T>
+void fallback_normals(const Fallback& f, const T* control, const T* points, T* normals) {
+  std::vector<T> estimate(3 * f.count, T(0));
+  for (int64_t t = 0; t < f.triangle_count; ++t) {
+    const T* a = points + 3 * static_cast<int64_t>(f.triangles[3 * t]);
+    const T* b = points + 3 * static_cast<int64_t>(f.triangles[3 * t + 1]);
+    const T* c = points + 3 * static_cast<int64_t>(f.triangles[3 * t + 2]);
+    const T u[3] = {b[0] - a[0], b[1] - a[1], b[2] - a[2]}, v[3] = {c[0] - a[0], c[1] - a[1], c[2] - a[2]};
+    T n[3];
+    cross(u, v, n);
+    T* e = estimate.data() + 3 * static_cast<int64_t>(f.owner[t]);
+    for (int k = 0; k < 3; ++k) e[k] += n[k];
+  }
+  const T* weights = static_cast<const T*>(f.tangent_weights);
+  for (int64_t r = 0; r < f.tangent_count; ++r) {
+    T tangents[2][3] = {};
+    for (int side = 0; side < 2; ++side)
+      for (int64_t k = 0; k < f.support; ++k) {
+        const T w = weights[(r * 2 + side) * f.support + k];
+        const T* p = control + 3 * static_cast<int64_t>(f.tangent_gather[r * f.support + k]);
+        for (int c = 0; c < 3; ++c) tangents[side][c] += w * p[c];
+      }
+    T limit[3];
+    cross(tangents[0], tangents[1], limit);
+    T* e = estimate.data() + 3 * static_cast<int64_t>(f.tangent_rows[r]);
+    const T sign = limit[0] * e[0] + limit[1] * e[1] + limit[2] * e[2] < 0 ? T(-1) : T(1);
+    for (int c = 0; c < 3; ++c) e[c] = sign * limit[c];
+  }
+  for (int64_t u = 0; u < f.count; ++u) {
+    const T* e = estimate.data() + 3 * u;
+    const T scale = T(1) / std::sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2]);
+    T* n = normals + 3 * static_cast<int64_t>(f.undefined[u]);
+    for (int c = 0; c < 3; ++c) n[c] = e[c] * scale;
+  }
+}
+
+// Work shared between the calling thread and pool threads. A pool task that
+// starts after the caller has closed the queue does nothing, so the caller
+// waits only for tasks already running (never on a task the pool has not
+// started, which could deadlock a busy pool).
+struct Queue {
+  std::atomic<int64_t> next{0};
+  std::mutex mutex;
+  std::condition_variable done;
+  int running = 0;
+  bool closed = false;
+};
+
+template <typename T, bool kNormals>
+ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
+                    T* points, T* normals) {
+  const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
+  if (static_cast<int64_t>(args.size()) != 1 + 3 * count + (kNormals ? 6 : 0))
+    return ffi::Error::InvalidArgument("expected control points, three buffers per group and six for normals");
+  auto control_buffer = args.get<ffi::AnyBuffer>(0);
+  if (!control_buffer.has_value()) return control_buffer.error();
+  if (control_buffer->element_type() != (sizeof(T) == 4 ? ffi::DataType::F32 : ffi::DataType::F64))
+    return ffi::Error::InvalidArgument("control points and outputs must have one dtype");
+  const T* control = static_cast<const T*>(control_buffer->untyped_data());
+  std::vector<GroupView> views(count);
+  std::vector<Task> tasks;
+  for (int64_t i = 0; i < count; ++i) {
+    const int64_t* d = groups.begin() + i * kFields;
+    auto matrix = args.get<ffi::AnyBuffer>(1 + 3 * i);
+    auto gather = args.get<ffi::AnyBuffer>(2 + 3 * i);
+    auto valid = args.get<ffi::AnyBuffer>(3 + 3 * i);
+    if (!matrix.has_value() || !gather.has_value() || !valid.has_value())
+      return ffi::Error::InvalidArgument("bad group buffers");
+    GroupView& g = views[i];
+    g.shared = d[0] != 0;
+    g.rows = d[1];
+    g.support = d[2];
+    g.faces = d[3];
+    g.per_block = d[4];
+    g.safe = d[5] != 0;
+    g.out_offset = d[6];
+    g.transposed = d[7] != 0;
+    g.matrix = matrix->untyped_data();
+    g.gather = static_cast<const int32_t*>(gather->untyped_data());
+    g.valid = static_cast<const int32_t*>(valid->untyped_data());
+    g.valid_count = static_cast<int64_t>(valid->element_count());
+    const int64_t kinds = kNormals ? 3 : 1;
+    const int64_t entries = (g.shared ? 1 : g.faces) * kinds * g.rows * g.support;
+    if (matrix->element_type() != control_buffer->element_type() ||
+        static_cast<int64_t>(matrix->element_count()) != entries ||
+        static_cast<int64_t>(gather->element_count()) != g.faces * g.support ||
+        (g.valid_count && (g.valid[0] < 0 || g.valid[g.valid_count - 1] >= g.faces * g.rows)))
+      return ffi::Error::InvalidArgument("group buffers do not match their fields");
+    if (g.faces == 0) continue;
+    if (g.shared) {
+      // Fewer than two whole blocks: the group is one block (its rows all sample-major).
+      const int64_t per_block = g.per_block > 0 && g.faces / g.per_block > 1 ? g.per_block : g.faces;
+      const int64_t blocks = g.faces / per_block;
+      for (int64_t b = 0; b <= blocks; ++b) {
+        const int64_t start = b * per_block;
+        const int64_t faces = b < blocks ? per_block : g.faces - start;
+        if (faces <= 0) continue;
+        for (int64_t f = 0; f < faces; f += kSharedLanes<T>)
+          tasks.push_back({static_cast<int32_t>(i), start + f, std::min<int64_t>(kSharedLanes<T>, faces - f), start, faces});
+      }
+    } else {
+      const int64_t step = std::max<int64_t>(1, kFaceTaskEntries / std::max<int64_t>(1, g.support * g.rows));
+      for (int64_t f = 0; f < g.faces; f += step)
+        tasks.push_back({static_cast<int32_t>(i), f, std::min(step, g.faces - f), 0, 0});
+    }
+  }
+  auto work = [&views, &tasks, control, points, normals](std::atomic<int64_t>& next) {
+    std::vector<T> scratch;
+    const int64_t total = static_cast<int64_t>(tasks.size());
+    for (int64_t i = next.fetch_add(1); i < total; i = next.fetch_add(1)) {
+      const Task& t = tasks[i];
+      run_task<T, kNormals>(views[t.group], control, t, points, normals, scratch);
+    }
+  };
+  auto queue = std::make_shared<Queue>();
+  // The caller works too: with the pool's threads beside it, one helper fewer keeps one thread per core.
+  const int64_t helpers = std::min<int64_t>(pool.num_threads() - 1, static_cast<int64_t>(tasks.size()) / kTasksPerHelper);
+  for (int64_t h = 0; h < helpers; ++h) {
+    pool.Schedule([queue, &work]() {
+      {
+        std::lock_guard<std::mutex> lock(queue->mutex);
+        if (queue->closed) return;
+        ++queue->running;
+      }
+      work(queue->next);
+      std::lock_guard<std::mutex> lock(queue->mutex);
+      if (--queue->running == 0) queue->done.notify_all();
+    });
+  }
+  work(queue->next);
+  {
+    std::unique_lock<std::mutex> lock(queue->mutex);
+    queue->closed = true;
+    queue->done.wait(lock, [&] { return queue->running == 0; });
+  }
+  if constexpr (kNormals) {
+    std::vector<ffi::AnyBuffer> extra;
+    for (int64_t i = 0; i < 6; ++i) {
+      auto buffer = args.get<ffi::AnyBuffer>(1 + 3 * count + i);
+      if (!buffer.has_value()) return buffer.error();
+      extra.push_back(*buffer);
+    }
+    Fallback f;
+    f.undefined = static_cast<const int32_t*>(extra[0].untyped_data());
+    f.triangles = static_cast<const int32_t*>(extra[1].untyped_data());
+    f.owner = static_cast<const int32_t*>(extra[2].untyped_data());
+    f.tangent_rows = static_cast<const int32_t*>(extra[3].untyped_data());
+    f.tangent_gather = static_cast<const int32_t*>(extra[4].untyped_data());
+    f.tangent_weights = extra[5].untyped_data();
+    f.count = static_cast<int64_t>(extra[0].element_count());
+    f.triangle_count = static_cast<int64_t>(extra[2].element_count());
+    f.tangent_count = static_cast<int64_t>(extra[3].element_count());
+    f.support = f.tangent_count ? static_cast<int64_t>(extra[4].element_count()) / f.tangent_count : 0;
+    if (f.count) fallback_normals<T>(f, control, points, normals);
+  }
+  return ffi::Error::Success();
+}
+
+template <bool kNormals>
+ffi::Error dispatch(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
+                    ffi::Result<ffi::AnyBuffer> points, ffi::Result<ffi::AnyBuffer> normals) {
+  void* n = kNormals ? normals->untyped_data() : nullptr;
+  switch (points->element_type()) {
+    case ffi::DataType::F32:
+      return evaluate<float, kNormals>(pool, args, groups, static_cast<float*>(points->untyped_data()),
+                                       static_cast<float*>(n));
+    case ffi::DataType::F64:
+      return evaluate<double, kNormals>(pool, args, groups, static_cast<double*>(points->untyped_data()),
+                                        static_cast<double*>(n));
+    default:
+      return ffi::Error::InvalidArgument("control points must be float32 or float64");
+  }
+}
+
+ffi::Error points_and_normals(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
+                              ffi::Result<ffi::AnyBuffer> points, ffi::Result<ffi::AnyBuffer> normals) {
+  return dispatch<true>(pool, args, groups, points, normals);
+}
+
+ffi::Error points_only(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
+                       ffi::Result<ffi::AnyBuffer> points) {
+  return dispatch<false>(pool, args, groups, points, points);
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndNormals, points_and_normals,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .RemainingArgs()
+                                  .Attr<ffi::Span<const int64_t>>("groups")
+                                  .Ret<ffi::AnyBuffer>()
+                                  .Ret<ffi::AnyBuffer>());
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPoints, points_only,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .RemainingArgs()
+                                  .Attr<ffi::Span<const int64_t>>("groups")
+                                  .Ret<ffi::AnyBuffer>());

@@ -1,0 +1,222 @@
+"""The fused CPU products against XLA's on the same layouts: rows, order, NaN rules, derivatives, the build."""
+
+from __future__ import annotations
+
+import os
+import pickle
+import shutil
+import subprocess
+import sys
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import SHARED
+from jax.test_util import check_grads
+
+from subdiv_jax.evaluation import native
+from subdiv_jax.evaluation.surface import Surface, _points, _points_and_normals
+from subdiv_jax.tables.cache import cache_directory
+from subdiv_jax.topology.cage import Cage, load_cage
+
+SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
+CAGES = SHARED / "data" / "cages"
+
+pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="the fused products need a C++ compiler")
+
+
+def _xla(surface: Surface, control):
+    return jax.jit(lambda p: _points_and_normals(surface.layout, False, p))(control)
+
+
+def _assert_same_rows(surface: Surface, control, atol: float):
+    assert surface.fused
+    fused, xla = surface.points_and_normals(control), _xla(surface, control)
+    for mine, reference in zip(fused, xla):
+        assert mine.dtype == reference.dtype == control.dtype
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=atol)
+    np.testing.assert_allclose(np.asarray(surface.points(control)), np.asarray(xla[0]), rtol=0, atol=atol)
+
+
+# Per case, what its layout must hold so that each path of the kernel is covered: shared tables,
+# per-face matrices run row-wise (few rows) and transposed (many rows), rows without a derivative,
+# rows with limit tangent masks.
+# Small cages get per-face matrices unless told to share tables (the last field).
+CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face rows", "face dots"}, False),
+         (CAGES / "spot_control_mesh.obj", "catmull-clark", 2, {"face rows", "face dots", "undefined", "tangents"}, False),
+         (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "undefined", "tangents"}, True),
+         (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
+         (SHAPES / "loop_cube.obj", "butterfly", 3, {"face dots", "undefined"}, False),
+         (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face rows", "face dots", "undefined"}, False),
+         (SHAPES / "catmark_cube.obj", "bilinear", 3, {"face dots", "undefined"}, False),
+         (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
+
+
+def _paths(surface: Surface) -> set[str]:
+    layout, paths = surface.layout, set()
+    for group in layout.groups:
+        rows = group.values.shape[-2]
+        paths.add("shared" if group.shared else "face rows" if rows >= native._TRANSPOSED_ROWS else "face dots")
+    if len(layout.undefined):
+        paths.add("undefined")
+    if layout.tangent_rows is not None:
+        paths.add("tangents")
+    return paths
+
+
+@pytest.mark.parametrize("path, scheme, n, covers, share", CASES, ids=lambda x: getattr(x, "stem", None) or str(x))
+def test_fused_rows_equal_xla_rows_in_float64(x64, monkeypatch, path, scheme, n, covers, share):
+    import subdiv_jax.topology.layout as layout_module
+
+    if share:
+        monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)
+    cage = load_cage(path)
+    surface = Surface(cage, scheme, n, progress=False)
+    assert covers <= _paths(surface), _paths(surface)
+    control = jnp.asarray(cage.vertices) + jnp.asarray(np.random.default_rng(0).normal(scale=0.05, size=cage.vertices.shape))
+    _assert_same_rows(surface, control, atol=1e-12)
+
+
+def test_fused_rows_equal_xla_rows_in_float32_and_adaptively():
+    cage = load_cage(CAGES / "spot_control_mesh.obj")
+    counts = 1 + np.arange(len(cage.faces)) % 4
+    surface = Surface(cage, "catmull-clark", counts, progress=False)
+    control = jnp.asarray(cage.vertices, jnp.float32)
+    _assert_same_rows(surface, control, atol=2e-5)
+
+
+@pytest.mark.parametrize("block_rows", [9, 40, 200])
+def test_fused_rows_follow_the_block_order(x64, monkeypatch, block_rows):
+    """Blocks of faces, remainders, and groups of one to two blocks (which run as a single block)."""
+    import subdiv_jax.topology.layout as layout_module
+
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)
+    monkeypatch.setattr(layout_module, "_BLOCK_ROWS", block_rows)
+    surface = Surface(cage, "catmull-clark", 4, progress=False)
+    blocks = {(len(g.gather), g.faces_per_block) for g in surface.layout.groups if g.shared}
+    if block_rows == 200:
+        assert any(per_block < faces < 2 * per_block for faces, per_block in blocks), blocks
+    control = jnp.asarray(np.random.default_rng(3).normal(size=cage.vertices.shape))
+    _assert_same_rows(surface, control, atol=1e-12)
+
+
+def test_degenerate_cages_give_the_same_nan_and_zero_normals(x64):
+    """du x dv = 0: NaN in plain groups, 0 in groups holding an EV (replaced there), as in XLA's products."""
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    surface = Surface(cage, "catmull-clark", 3, progress=False)
+    flat = jnp.asarray(np.tile([[1.0, 2.0, 3.0]], (len(cage.vertices), 1)))
+    points, normals = surface.points_and_normals(flat)
+    reference = _xla(surface, flat)
+    np.testing.assert_allclose(np.asarray(points), np.asarray(reference[0]), atol=1e-12)
+    np.testing.assert_array_equal(np.isnan(np.asarray(normals)), np.isnan(np.asarray(reference[1])))
+    np.testing.assert_allclose(np.asarray(normals), np.asarray(reference[1]), atol=1e-12)
+    assert np.isnan(np.asarray(normals)).any()
+
+
+def test_derivatives_of_fused_surfaces(x64):
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    surface = Surface(cage, "catmull-clark", 2, progress=False)
+    assert surface.fused
+    control = jnp.asarray(cage.vertices)
+    check_grads(surface.points, (control,), order=2, modes=("fwd", "rev"))
+    check_grads(surface.normals, (control,), order=1, modes=("fwd", "rev"))
+    # The primal is the fused call, the gradient that of the XLA formulation of the same map.
+    loss = lambda p: jnp.sum(surface.normals(p)[:, 2] ** 2) + jnp.sum(surface.points(p) ** 2)  # noqa: E731
+    reference = lambda p: (jnp.sum(_points_and_normals(surface.layout, False, p)[1][:, 2] ** 2)  # noqa: E731
+                           + jnp.sum(_points(surface.layout, False, p) ** 2))
+    value, gradient = jax.value_and_grad(loss)(control)
+    np.testing.assert_allclose(float(value), float(reference(control)), rtol=1e-12)
+    np.testing.assert_allclose(np.asarray(gradient), np.asarray(jax.grad(reference)(control)), rtol=1e-10, atol=1e-12)
+    batch = jnp.stack([control, 2 * control, control + 1])
+    for mine, one in zip(jax.vmap(surface.points_and_normals)(batch), zip(*[surface.points_and_normals(p) for p in batch])):
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(jnp.stack(one)), atol=1e-12)
+
+
+def test_other_dimensions_and_the_xla_choice_agree(x64):
+    cage = load_cage(CAGES / "cube_tri_odedstein.obj")
+    fused = Surface(cage, "loop", 3, progress=False)
+    xla = Surface(cage, "loop", 3, progress=False, products="xla")
+    assert fused.fused and not xla.fused
+    plane = jnp.asarray(cage.vertices[:, :2])  # 2-D points take XLA's products
+    np.testing.assert_allclose(np.asarray(fused.points(plane)), np.asarray(xla.points(plane)), atol=1e-12)
+    control = jnp.asarray(cage.vertices)
+    for mine, reference in zip(fused.points_and_normals(control), xla.points_and_normals(control)):
+        np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), atol=1e-12)
+    with pytest.raises(ValueError, match="products must be"):
+        Surface(cage, "loop", 3, progress=False, products="gpu")
+
+
+def test_the_library_is_built_once_into_the_user_cache(monkeypatch):
+    path = native.load(progress=False)
+    assert path.parent == cache_directory() / "native" and path.exists()
+    monkeypatch.setattr(native, "_state", {})
+
+    def no_build(*args):
+        raise AssertionError("rebuilt although the library is cached")
+
+    monkeypatch.setattr(native, "_build", no_build)
+    assert native.load(progress=False) == path  # loaded and registered again, not recompiled
+
+
+def test_a_missing_compiler_is_an_error_for_fused_and_a_warning_for_auto(monkeypatch):
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setenv("CXX", "no-such-compiler-subdiv-jax")
+    cage = Cage.from_arrays(*_tetrahedron())
+    with pytest.raises(native.NativeUnavailable, match="no C\\+\\+ compiler 'no-such-compiler-subdiv-jax'"):
+        Surface(cage, "loop", 2, progress=False, products="fused")
+    monkeypatch.setenv("CXX", "g++")  # the failure is remembered: no second attempt in this process
+    with pytest.raises(native.NativeUnavailable, match="no-such-compiler-subdiv-jax"):
+        native.load(progress=False)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        surface = Surface(cage, "loop", 2, progress=False)
+    assert not surface.fused
+    assert any("fused CPU products are unavailable" in str(w.message) for w in caught)
+    control = jnp.asarray(cage.vertices, jnp.float32)
+    assert np.isfinite(np.asarray(surface.points_and_normals(control)[1])).all()
+
+
+def test_a_failed_build_reports_the_compiler_output(monkeypatch, tmp_path):
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setenv("SUBDIV_JAX_CACHE", str(tmp_path))
+    broken = tmp_path / "products.cc"
+    broken.write_text("this is not C++\n")
+    monkeypatch.setattr(native, "_SOURCE", broken)
+    with pytest.raises(native.NativeUnavailable, match="compiling products.cc failed") as error:
+        native.load(progress=False)
+    assert "error" in str(error.value)
+    assert not list((tmp_path / "native").glob("*.so"))  # nothing half-built left behind
+
+
+def test_an_unusable_cache_directory_falls_back_to_xla_with_a_warning(monkeypatch, tmp_path):
+    monkeypatch.setattr(native, "_state", {})
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("SUBDIV_JAX_CACHE", str(blocker / "cache"))  # below a file: no directory can be made
+    with pytest.warns(UserWarning, match="fused CPU products are unavailable"):
+        surface = Surface(Cage.from_arrays(*_tetrahedron()), "loop", 2, progress=False)
+    assert not surface.fused
+
+
+def test_an_unpickled_surface_registers_the_call_in_a_new_process(tmp_path):
+    """A fused surface sent to another process (pickle, multiprocessing) registers the call when traced."""
+    surface = Surface(Cage.from_arrays(*_tetrahedron()), "loop", 2, progress=False)
+    assert surface.fused
+    control = np.asarray(_tetrahedron()[0], np.float32)
+    (tmp_path / "surface.pkl").write_bytes(pickle.dumps(surface))
+    code = ("import pickle, sys, numpy as np; s = pickle.load(open(sys.argv[1], 'rb')); "
+            "np.save(sys.argv[2], np.asarray(s.points_and_normals(np.load(sys.argv[3]))[1]))")
+    np.save(tmp_path / "control.npy", control)
+    result = subprocess.run([sys.executable, "-c", code, str(tmp_path / "surface.pkl"), str(tmp_path / "normals.npy"),
+                             str(tmp_path / "control.npy")], capture_output=True, text=True, env=os.environ.copy())
+    assert result.returncode == 0, result.stderr
+    np.testing.assert_allclose(np.load(tmp_path / "normals.npy"), np.asarray(surface.normals(control)), atol=1e-6)
+
+
+def _tetrahedron():
+    vertices = np.array([[1.0, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]])
+    faces = np.array([[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]])
+    return vertices, faces
