@@ -165,12 +165,9 @@ def _fused(products: str, progress: bool) -> bool:
 
 
 def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
-    def xla(control):
-        return _evaluate(control, layout.groups, ("values",))[0]
-
     if fused and control.shape[1] == 3:
-        return _primal_fused(partial(native.points, layout), xla, control, linear=True)
-    return xla(control)
+        return _primal_fused(partial(native.points, layout), partial(_points, layout, False), control, linear=True)
+    return _evaluate(control, layout.groups, ("values",))[0]
 
 
 def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
@@ -186,10 +183,11 @@ def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> t
 
 
 def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
-    if fused and layout.groups[0].du is not None:
+    derivatives = layout.groups[0].du is not None  # C^0 schemes have no derivative tables
+    if fused and derivatives:
         return _primal_fused(partial(native.points_and_normals, layout), partial(_points_and_normals, layout, False),
                              control, linear=False)
-    if layout.groups[0].du is None:  # a C^0 scheme: no derivative tables
+    if not derivatives:
         points = _points(layout, fused, control)
         normal = jnp.zeros_like(points)
     else:
@@ -217,9 +215,10 @@ def _primal_fused(native_call, xla, control: Array, linear: bool):
 
     The fused call has no derivative rules; tangents are those of the XLA
     formulation of the same map, so ``grad``, ``jvp`` and ``vmap`` work as for
-    it. A ``linear`` map's tangent needs no primal, so the fused primal is
-    kept; otherwise (normals) the tangent needs XLA's own primal products and
-    the JVP returns XLA's primal too, rather than computing the primal twice.
+    it. A ``linear`` map's tangent is the map of the tangent, so the fused
+    primal is kept; otherwise (normals) the tangent needs XLA's own primal
+    products and the JVP returns XLA's primal too, rather than computing the
+    primal twice.
     """
     @jax.custom_jvp
     def run(control):
@@ -228,7 +227,7 @@ def _primal_fused(native_call, xla, control: Array, linear: bool):
     @run.defjvp
     def run_jvp(primals, tangents):
         if linear:
-            return run(*primals), jax.jvp(xla, primals, tangents)[1]
+            return run(*primals), xla(*tangents)
         return jax.jvp(xla, primals, tangents)
 
     return run(control)
@@ -251,7 +250,7 @@ def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> l
     """Per kind (values, du, dv), the groups' output rows in layout order.
 
     One gather and one product per group; a large shared group runs block by
-    block (see :attr:`subdiv_jax.topology.layout.Group.faces_per_block`).
+    block (see :attr:`subdiv_jax.topology.layout.Group.block_faces`).
     ``combine(safe)`` (optional) gives a map from the kinds' rows of a block
     to other per-row outputs (e.g. du, dv to normals), applied inside the
     block so that intermediate rows stay in cache; ``safe`` is True when
@@ -279,7 +278,7 @@ def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> l
             return tuple(finish(*parts))
 
         gathered = control[group.gather]  # (F, m, d)
-        per_block = group.faces_per_block if group.shared else len(gathered)
+        per_block = group.block_faces
         count = len(gathered) // per_block
         if outputs is None:
             shapes = jax.eval_shape(block, gathered[:per_block])

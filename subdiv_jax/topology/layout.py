@@ -84,6 +84,11 @@ class Group:
                                   any(np.isnan(m).any() for m in matrices))
         return self._stacked[key]
 
+    @property
+    def block_faces(self) -> int:
+        """Faces per block as the group runs (the last block takes the remainder); all of them when per face."""
+        return _evaluated_block(len(self.gather), self.faces_per_block if self.shared else 0)
+
     def output_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """(member, matrix row) of each output row, in output order."""
         rows = self.values.shape[-2]
@@ -620,11 +625,15 @@ _BLOCK_ROWS = 1 << 17
 
 def _block_order(per_face: np.ndarray, faces_per_block: int) -> np.ndarray:
     """(F, S) per-face rows flattened in a shared group's output order (see :class:`Group`)."""
-    count = len(per_face) // faces_per_block
-    if count <= 1:
-        return per_face.T.reshape(-1)
-    head = per_face[: count * faces_per_block].reshape(count, faces_per_block, -1).transpose(0, 2, 1).reshape(-1)
-    return np.concatenate([head, per_face[count * faces_per_block :].T.reshape(-1)])
+    block = _evaluated_block(len(per_face), faces_per_block)
+    count = len(per_face) // block
+    head = per_face[: count * block].reshape(count, block, -1).transpose(0, 2, 1).reshape(-1)
+    return np.concatenate([head, per_face[count * block :].T.reshape(-1)])
+
+
+def _evaluated_block(faces: int, faces_per_block: int) -> int:
+    """Faces per block as a shared group runs: ``faces_per_block`` when that makes two or more blocks, else all."""
+    return faces_per_block if faces_per_block and faces // faces_per_block > 1 else max(faces, 1)
 
 
 def _nan_rows(groups) -> np.ndarray:

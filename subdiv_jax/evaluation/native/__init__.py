@@ -37,8 +37,8 @@ __all__ = ["NativeUnavailable", "load", "points", "points_and_normals"]
 
 _SOURCE = Path(__file__).with_name("products.cc")
 _FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC")
-_TARGETS = {True: "subdiv_jax_points_and_normals", False: "subdiv_jax_points"}
-_SYMBOLS = {True: "SubdivPointsAndNormals", False: "SubdivPoints"}
+# (XLA target name, exported handler symbol) by whether the call forms normals.
+_HANDLERS = {True: ("subdiv_jax_points_and_normals", "SubdivPointsAndNormals"), False: ("subdiv_jax_points", "SubdivPoints")}
 _BUILD_SECONDS = 300
 _TRANSPOSED_ROWS = 8  # fewer rows per face fill too few SIMD lanes: one dot product per row instead
 
@@ -123,8 +123,8 @@ def _register(progress: bool) -> Path:
         if not target.exists():
             _build(compiler, target, progress)
         library = ctypes.cdll.LoadLibrary(str(target))
-        for normals, name in _TARGETS.items():
-            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, _SYMBOLS[normals])), platform="cpu")
+        for name, symbol in _HANDLERS.values():
+            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
     except (OSError, AttributeError, subprocess.SubprocessError) as error:
         raise NativeUnavailable(f"{type(error).__name__}: {error}") from error
     return target
@@ -132,11 +132,7 @@ def _register(progress: bool) -> Path:
 
 def points(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> Float[Array, "points 3"]:
     """The layout's global points (as ``Surface.points``) in one fused call (built and registered if need be)."""
-    load()
-    buffers, fields, total = _group_buffers(layout.groups, control, ("values",))
-    out = jax.ShapeDtypeStruct((total, 3), control.dtype)
-    call = jax.ffi.ffi_call(_TARGETS[False], out, vmap_method="sequential")
-    return call(*buffers, groups=fields)
+    return _call(layout, control, normals=False)
 
 
 def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
@@ -147,15 +143,20 @@ def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> t
     summed normals of their fallback triangles, or ``t1 x t2`` of the limit
     tangent masks on that side. Needs derivative tables. Builds and registers the call if need be.
     """
+    return _call(layout, control, normals=True)
+
+
+def _call(layout: SurfaceLayout, control, normals: bool):
     load()
-    buffers, fields, total = _group_buffers(layout.groups, control, ("values", "du", "dv"))
-    tangents = layout.tangent_rows is not None
-    buffers += [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
-                _int32(layout.tangent_rows if tangents else np.zeros(0)),
-                _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
-                np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
+    buffers, fields, total = _group_buffers(layout.groups, control, ("values", "du", "dv") if normals else ("values",))
+    if normals:  # the fallback normals are filled in the same call: XLA then reuses its output buffers
+        tangents = layout.tangent_rows is not None
+        buffers += [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
+                    _int32(layout.tangent_rows if tangents else np.zeros(0)),
+                    _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
+                    np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
     out = jax.ShapeDtypeStruct((total, 3), control.dtype)
-    call = jax.ffi.ffi_call(_TARGETS[True], (out, out), vmap_method="sequential")
+    call = jax.ffi.ffi_call(_HANDLERS[normals][0], (out, out) if normals else out, vmap_method="sequential")
     return call(*buffers, groups=fields)
 
 
@@ -171,7 +172,7 @@ def _group_buffers(groups, control, kinds):
         if transposed:
             matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
         buffers += [matrix, _int32(group.gather), valid]
-        fields += [group.shared, rows, support, len(group.gather), group.faces_per_block, undefined, total, transposed]
+        fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed]
         total += len(group.samples)
     return buffers, np.asarray(fields, np.int64), total
 

@@ -11,7 +11,7 @@
 // m); per face: (faces, kinds * rows, m), or (faces, m, kinds * rows) where
 // transposed), gather (int32) and valid rows (int32, the ascending flat indices
 // face * rows + row; empty for a shared group). Attribute "groups": per group
-// [shared, rows, support, faces, faces_per_block, safe, out_offset, transposed].
+// [shared, rows, support, faces, block_faces, safe, out_offset, transposed].
 // With normals, six more (int32 unless said): the rows without a derivative
 // (undefined), their fallback triangles (T, 3) and each triangle's row in
 // undefined, and the rows with limit tangent masks, their gather (R, m) and
@@ -48,7 +48,7 @@ constexpr int64_t kTasksPerHelper = 8;
 
 struct GroupView {
   bool shared;
-  int64_t rows, support, faces, per_block, out_offset;
+  int64_t rows, support, faces, block_faces, out_offset;
   bool safe, transposed;
   const void* matrix;
   const int32_t* gather;
@@ -64,31 +64,30 @@ struct Task {
 };
 
 template <typename T>
-inline void finish(T ux, T uy, T uz, T vx, T vy, T vz, bool safe, T* normal) {
-  T nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
-  T squared = nx * nx + ny * ny + nz * nz;
-  if (safe && !(squared > 0)) {
-    normal[0] = normal[1] = normal[2] = 0;
-    return;
-  }
-  T scale = T(1) / std::sqrt(squared);
-  normal[0] = nx * scale;
-  normal[1] = ny * scale;
-  normal[2] = nz * scale;
+inline void cross(const T* a, const T* b, T* out) {
+  out[0] = a[1] * b[2] - a[2] * b[1];
+  out[1] = a[2] * b[0] - a[0] * b[2];
+  out[2] = a[0] * b[1] - a[1] * b[0];
 }
 
-// du x dv / |du x dv| lane by lane, in place of du (acc[0..2]) given dv (acc[3..5]); as finish(), in SIMD.
+// n = u x v / |u x v|; where u x v = 0, 0 in safe groups and (0 * inf) NaN elsewhere, as in the XLA formulation.
+template <typename T>
+inline void unit_cross(const T* u, const T* v, bool safe, T* n) {
+  cross(u, v, n);
+  const T squared = n[0] * n[0] + n[1] * n[1] + n[2] * n[2];
+  const bool zero = safe && !(squared > 0);  // NaN included, as jnp.where(squared > 0, ..., 0)
+  const T scale = T(1) / std::sqrt(squared);
+  for (int c = 0; c < 3; ++c) n[c] = zero ? T(0) : n[c] * scale;
+}
+
+// unit_cross lane by lane (in SIMD), in place of du (acc[0..2]) given dv (acc[3..5]).
 template <typename T, int kLanes>
 inline void normalised_cross(T (*acc)[kLanes], bool safe) {
   for (int f = 0; f < kLanes; ++f) {
-    const T ux = acc[0][f], uy = acc[1][f], uz = acc[2][f], vx = acc[3][f], vy = acc[4][f], vz = acc[5][f];
-    const T nx = uy * vz - uz * vy, ny = uz * vx - ux * vz, nz = ux * vy - uy * vx;
-    const T squared = nx * nx + ny * ny + nz * nz;
-    // 0 * inf = NaN where du x dv = 0 outside safe groups, as in the XLA formulation.
-    const T scale = safe && !(squared > 0) ? T(0) : T(1) / std::sqrt(squared);
-    acc[0][f] = nx * scale;
-    acc[1][f] = ny * scale;
-    acc[2][f] = nz * scale;
+    const T u[3] = {acc[0][f], acc[1][f], acc[2][f]}, v[3] = {acc[3][f], acc[4][f], acc[5][f]};
+    T n[3];
+    unit_cross(u, v, safe, n);
+    for (int c = 0; c < 3; ++c) acc[c][f] = n[c];
   }
 }
 
@@ -154,12 +153,12 @@ void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points
 // so that its rows sit in SIMD lanes; every row is formed, the valid ones written.
 template <typename T, bool kNormals, int kLanes>
 void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
-  constexpr int kAccumulators = kNormals ? 9 : 3;
+  constexpr int kAccumulators = kNormals ? 9 : 3, kOutputs = kNormals ? 6 : 3;
   const int64_t m = g.support, rows = g.rows, width = (kNormals ? 3 : 1) * rows;
   const T* W = static_cast<const T*>(g.matrix);
-  scratch.resize(static_cast<size_t>(kAccumulators * rows + 3 * m));
-  T* formed = scratch.data();               // (accumulators, rows)
-  T* gathered = formed + kAccumulators * rows;  // (m, 3)
+  scratch.resize(static_cast<size_t>(kOutputs * rows + 3 * m));
+  T* formed = scratch.data();              // (outputs: point x, y, z, normal x, y, z; rows)
+  T* gathered = formed + kOutputs * rows;  // (m, 3)
   const int32_t* valid_end = g.valid + g.valid_count;
   const int32_t* o = std::lower_bound(g.valid, valid_end, t.first * rows);
   for (int64_t face = t.first; face < t.first + t.count; ++face) {
@@ -189,15 +188,14 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
           }
         }
       }
-      for (int a = 0; a < kAccumulators; ++a) std::copy(acc[a], acc[a] + lanes, formed + a * rows + r0);
+      if constexpr (kNormals) normalised_cross<T, kLanes>(acc + 3, g.safe);
+      for (int a = 0; a < kOutputs; ++a) std::copy(acc[a], acc[a] + lanes, formed + a * rows + r0);
     }
     for (; o < valid_end && *o < (face + 1) * rows; ++o) {
       const int64_t r = *o - face * rows, out = g.out_offset + (o - g.valid);
-      T* p = points + 3 * out;
-      for (int c = 0; c < 3; ++c) p[c] = formed[c * rows + r];
+      for (int c = 0; c < 3; ++c) points[3 * out + c] = formed[c * rows + r];
       if constexpr (kNormals)
-        finish(formed[3 * rows + r], formed[4 * rows + r], formed[5 * rows + r], formed[6 * rows + r],
-               formed[7 * rows + r], formed[8 * rows + r], g.safe, normals + 3 * out);
+        for (int c = 0; c < 3; ++c) normals[3 * out + c] = formed[(3 + c) * rows + r];
     }
   }
 }
@@ -241,7 +239,7 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
         acc[7] += wv[k] * y[k];
         acc[8] += wv[k] * z[k];
       }
-      finish(acc[3], acc[4], acc[5], acc[6], acc[7], acc[8], g.safe, normals + 3 * out);
+      unit_cross(acc + 3, acc + 6, g.safe, normals + 3 * out);
     }
   }
 }
@@ -254,13 +252,6 @@ void run_task(const GroupView& g, const T* control, const Task& t, T* points, T*
     face_rows<T, kNormals, kRowLanes<T>>(g, control, t, points, normals, scratch);
   else
     face_dots<T, kNormals>(g, control, t, points, normals, scratch);
-}
-
-template <typename T>
-inline void cross(const T* a, const T* b, T* out) {
-  out[0] = a[1] * b[2] - a[2] * b[1];
-  out[1] = a[2] * b[0] - a[0] * b[2];
-  out[2] = a[0] * b[1] - a[1] * b[0];
 }
 
 struct Fallback {
@@ -343,7 +334,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.rows = d[1];
     g.support = d[2];
     g.faces = d[3];
-    g.per_block = d[4];
+    g.block_faces = d[4];
     g.safe = d[5] != 0;
     g.out_offset = d[6];
     g.transposed = d[7] != 0;
@@ -360,9 +351,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
       return ffi::Error::InvalidArgument("group buffers do not match their fields");
     if (g.faces == 0) continue;
     if (g.shared) {
-      // Fewer than two whole blocks: the group is one block (its rows all sample-major).
-      const int64_t per_block = g.per_block > 0 && g.faces / g.per_block > 1 ? g.per_block : g.faces;
-      const int64_t blocks = g.faces / per_block;
+      const int64_t per_block = g.block_faces, blocks = g.faces / per_block;
       for (int64_t b = 0; b <= blocks; ++b) {
         const int64_t start = b * per_block;
         const int64_t faces = b < blocks ? per_block : g.faces - start;
