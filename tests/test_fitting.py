@@ -36,14 +36,15 @@ def pyramid():
 def _assembled_points_matrix(surface) -> np.ndarray:
     """A (points, V) with points = A @ P, scattered from the layout's group tables (independent of the einsums)."""
     layout = surface.layout
+    extension = layout.extension()
     rows = []
     for group in layout.groups:
         values = np.asarray(group.values, np.float64)
         for f, s in zip(*group.output_rows()):  # rows kept, in output order
-            row = np.zeros(layout.num_vertices)
-            np.add.at(row, group.gather[f], (values if group.shared else values[f])[s])
+            row = np.zeros(extension.shape[0])
+            np.add.at(row, group.gather[f], (values if group.shared else values[group.tables[f]])[s])
             rows.append(row)
-    return np.array(rows)
+    return np.array(rows) @ extension
 
 
 def _args(surface, control, target, target_normals=None, reference=None):

@@ -42,15 +42,16 @@ def _assert_same_rows(surface: Surface, control, atol: float):
 
 # Per case, what its layout must hold so that each path of the kernel is covered: shared tables,
 # per-face matrices run row-wise (few rows) and transposed (many rows), rows without a derivative,
-# rows with limit tangent masks.
+# rows with limit tangent masks, pieces gathering refined vertices.
 # Small cages get per-face matrices unless told to share tables (the last field).
 CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face rows", "face dots"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 2, {"face rows", "face dots", "undefined", "tangents"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "undefined", "tangents"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
-         (SHAPES / "loop_cube.obj", "butterfly", 3, {"face dots", "undefined"}, False),
-         (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face rows", "face dots", "undefined"}, False),
-         (SHAPES / "catmark_cube.obj", "bilinear", 3, {"face dots", "undefined"}, False),
+         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined"}, False),
+         (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined"}, False),
+         (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "face dots", "undefined", "refined"}, False),
+         (SHAPES / "catmark_cube.obj", "bilinear", 3, {"face dots", "undefined", "refined"}, False),
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
 
 
@@ -63,6 +64,8 @@ def _paths(surface: Surface) -> set[str]:
         paths.add("undefined")
     if layout.tangent_rows is not None:
         paths.add("tangents")
+    if layout.refined_gather is not None:
+        paths.add("refined")
     return paths
 
 
@@ -105,9 +108,10 @@ def test_fused_rows_follow_the_block_order(x64, monkeypatch, block_rows):
 
 def test_degenerate_cages_give_the_same_nan_and_zero_normals(x64):
     """du x dv = 0: NaN in plain groups, 0 in groups holding an EV (replaced there), as in XLA's products."""
-    cage = load_cage(SHAPES / "catmark_cube.obj")
+    cage = load_cage(CAGES / "spot_control_mesh.obj")  # plain groups and groups with EVs
     surface = Surface(cage, "catmull-clark", 3, progress=False)
-    flat = jnp.asarray(np.tile([[1.0, 2.0, 3.0]], (len(cage.vertices), 1)))
+    assert {bool(np.isnan(g.du).any()) for g in surface.layout.groups} == {True, False}
+    flat = jnp.zeros((len(cage.vertices), 3))  # du = dv = 0 exactly, whatever the order of additions
     points, normals = surface.points_and_normals(flat)
     reference = _xla(surface, flat)
     np.testing.assert_allclose(np.asarray(points), np.asarray(reference[0]), atol=1e-12)

@@ -58,6 +58,39 @@ def test_samples_and_jacobian_equal_the_exact_tables(x64, path, scheme):
     np.testing.assert_allclose(np.asarray(jacobian), exact, rtol=0, atol=1e-15)
 
 
+@pytest.mark.parametrize("path, scheme", [(SHAPES / "catmark_pyramid.obj", "catmull-clark"), (SHAPES / "loop_cube.obj", "butterfly"),
+                                           (SHAPES / "catmark_cube.obj", "kobbelt")], ids=lambda x: getattr(x, "stem", x))
+@pytest.mark.parametrize("share", [False, True], ids=["banks", "shared"])
+def test_refined_pieces_give_the_exact_derivatives(x64, monkeypatch, path, scheme, share):
+    """Tiles of refined faces gather refined vertices; their derivatives are turned back to the patch parameters."""
+    import subdiv_jax.topology.layout as layout_module
+
+    if share:  # tiles of one table share its matrix, whatever their level and Jacobian
+        monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)
+        monkeypatch.setattr(layout_module, "_SHARED_MEMBERS", 1)
+    cage = load_cage(path)
+    surface = Surface(cage, scheme, 4, progress=False)
+    layout = surface.layout
+    assert layout.refined_gather is not None
+    turned = [g for g in layout.groups if g.shared and g.jacobian is not None and g.gather.max() >= len(cage.vertices)]
+    assert bool(turned) == share
+    control = np.random.default_rng(2).normal(size=(len(cage.vertices), 3))
+    du, dv = (np.asarray(x) for x in surface.sample_derivatives(jnp.asarray(control)))
+    rows = {}
+    for s, (p, (i, j)) in enumerate(zip(layout.sample_patch, layout.sample_ij)):
+        f, c, r = int(layout.patch_face[p]), int(layout.patch_subface[p]), int(layout.sample_n[s])
+        if (f, c, r) not in rows:
+            exact = mesh_face_rows(cage.mesh, scheme, f, r, None if c < 0 else c)
+            rows[f, c, r] = {ij: (u, v) for ij, u, v in zip(exact.samples, exact.du, exact.dv)}
+        exact_u, exact_v = rows[f, c, r][int(i), int(j)]
+        if exact_u is None:
+            assert np.isnan(du[s]).all() and np.isnan(dv[s]).all()
+            continue
+        for mine, exact in ((du[s], exact_u), (dv[s], exact_v)):
+            expected = sum(_float(w) * control[v] for v, w in exact.items()) if exact else np.zeros(3)
+            np.testing.assert_allclose(mine, expected, rtol=0, atol=1e-11)
+
+
 @pytest.mark.parametrize("path, scheme", [(CAGES / "torus_quad_cgal.off", "catmull-clark"), (CAGES / "cube_tri_odedstein.obj", "loop")],
                          ids=lambda x: getattr(x, "stem", x))
 def test_blockwise_products_keep_the_exact_samples(x64, monkeypatch, path, scheme):

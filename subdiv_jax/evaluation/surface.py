@@ -3,7 +3,9 @@
 ``Surface(cage, scheme, n)`` builds the layout once (exact tables, gather
 indices, shared points; see :mod:`subdiv_jax.topology.layout`). Evaluation
 is then a few gathers and batched matrix products, linear in the control
-points ``P`` (V, 3): ``points = B @ P[I]`` per group of patches. On the CPU
+points ``P`` (V, 3): ``points = B @ X[I]`` per group of patches, over the
+extended control points ``X = E P`` (the cage's, then the refined-mesh
+vertices that pieces needing refinement gather). On the CPU
 the primal products of 3-D points run in one fused call
 (:mod:`subdiv_jax.evaluation.native`); derivatives with respect to ``P``
 (``grad``, ``jvp``, ``jacfwd``) always differentiate the XLA formulation.
@@ -167,7 +169,7 @@ def _fused(products: str, progress: bool) -> bool:
 def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
     if fused and control.shape[1] == 3:
         return _primal_fused(partial(native.points, layout), partial(_points, layout, False), control, linear=True)
-    return _evaluate(control, layout.groups, ("values",))[0]
+    return _evaluate(layout, control, layout.groups, ("values",))[0]
 
 
 def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
@@ -175,7 +177,7 @@ def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
 
 
 def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
-    parts = _evaluate(control, layout.groups + layout.repeat_groups, ("du", "dv"))
+    parts = _evaluate(layout, control, layout.groups + layout.repeat_groups, ("du", "dv"))
     # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
     mask = jnp.asarray(layout.sample_undefined)[:, None]
     nan = jnp.asarray(jnp.nan, control.dtype)
@@ -194,7 +196,7 @@ def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> t
         def combine(safe):
             return lambda values, du, dv: (values, _unit(_cross(du, dv), safe))
 
-        points, normal = _evaluate(control, layout.groups, ("values", "du", "dv"), combine)
+        points, normal = _evaluate(layout, control, layout.groups, ("values", "du", "dv"), combine)
     if len(layout.undefined):
         t = layout.fallback_triangles
         cross = _cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
@@ -246,7 +248,7 @@ class _Compiled:
         return _Compiled, ()
 
 
-def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> list[Array]:
+def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, ...], combine=None) -> list[Array]:
     """Per kind (values, du, dv), the groups' output rows in layout order.
 
     One gather and one product per group; a large shared group runs block by
@@ -259,6 +261,7 @@ def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> l
     concatenating the pieces would copy all the rows again.
     """
     total = sum(len(group.samples) for group in groups)
+    control = _extended(layout, control)
     outputs = None
     offset = 0
     for group in groups:
@@ -272,8 +275,8 @@ def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> l
             if group.shared:  # sample-major within the block: the product's natural layout
                 out = jnp.einsum("sm,fmd->sfd", stacked, gathered, precision=_HIGHEST)
                 parts = [out[k * rows : (k + 1) * rows].reshape(-1, dim) for k in range(len(kinds))]
-            else:
-                out = jnp.einsum("fsm,fmd->fsd", stacked, gathered, precision=_HIGHEST)
+            else:  # each member's matrix from the group's bank
+                out = jnp.einsum("fsm,fmd->fsd", stacked[group.tables], gathered, precision=_HIGHEST)
                 parts = [out[:, k * rows : (k + 1) * rows].reshape(-1, dim)[group.valid] for k in range(len(kinds))]
             return tuple(finish(*parts))
 
@@ -299,6 +302,15 @@ def _evaluate(control: Array, groups, kinds: tuple[str, ...], combine=None) -> l
             outputs = _write(outputs, pieces, offset)
             offset += len(pieces[0])
     return list(outputs)
+
+
+def _extended(layout: SurfaceLayout, control: Float[Array, "V d"]) -> Float[Array, "V+R d"]:
+    """The extended control points ``E P``: the cage's, then each refined vertex's weights times its cage vertices."""
+    if layout.refined_gather is None:
+        return control
+    weights = jnp.asarray(layout.refined_weights, control.dtype)
+    refined = jnp.einsum("rw,rwd->rd", weights, control[layout.refined_gather], precision=_HIGHEST)
+    return jnp.concatenate([control, refined])
 
 
 def _cross(a: Float[Array, "N 3"], b: Float[Array, "N 3"]) -> Float[Array, "N 3"]:

@@ -18,11 +18,17 @@ vertex, a rational position on a cage edge or on a spoke of an n-gon, the
 centre of an n-gon); samples with equal keys are one global point, and a
 patch's interior samples are points of their own. A point's first sample
 (its owner) evaluates it; the global points are the groups' outputs in
-order, so evaluation needs no permutation. Patches whose samples one table
-covers with level-0 control points share that table's float matrix and
-differ only in gather indices; other patches (those that needed refinement
-steps) get their own matrix, the correctly rounded table times the exact
-refinement rows (a float64 product).
+order, so evaluation needs no permutation.
+
+Every piece of a patch that one table covers (a whole patch, or a tile of a
+patch that needed refinement steps) is that table's rows over its support's
+control points: cage vertices, or vertices of the refined meshes. Those
+refined vertices are gathered as *extended control points*, columns
+``V + k`` after the cage's V, each a fixed row over the cage vertices
+(``refined_gather``, ``refined_weights``: the exact step weights correctly
+rounded and composed in float64). Pieces with the same table rows share one
+float matrix and differ only in gather indices, whatever their level; no
+matrix is composed per patch.
 """
 
 from __future__ import annotations
@@ -47,9 +53,14 @@ __all__ = ["Group", "SurfaceLayout", "surface_layout"]
 class Group:
     """Samples of patches evaluated by one batched product.
 
-    Either a shared matrix ``values`` (S, m) with ``gather`` (F, m), or one
-    matrix per member ``values`` (F, S, m), zero-padded. ``du``/``dv``
-    likewise (NaN rows where undefined). ``patches`` are the members' patch
+    Either a shared matrix ``values`` (S, m) with ``gather`` (F, m), or a
+    bank of matrices ``values`` (K, S, m), zero-padded, member f using
+    ``values[tables[f]]`` (pieces whose table rows few others share). ``du``/``dv``
+    likewise (NaN rows where undefined). ``gather`` indexes the extended
+    control points (see :class:`SurfaceLayout`). A shared group's rows are
+    ``table``'s ``rows``, its derivatives taken to the patch's parameters by
+    the integer ``jacobian`` of its refinement steps (see
+    :class:`~subdiv_jax.topology.patches.Tile`; None for the identity). ``patches`` are the members' patch
     indices, in order; ``valid`` picks the real rows of the flattened (F S)
     output (identity for shared groups), and ``samples`` names the output
     sample of each output row.
@@ -73,6 +84,8 @@ class Group:
     rows: tuple = ()
     single: dict | None = None
     faces_per_block: int = 0
+    jacobian: tuple | None = None
+    tables: np.ndarray | None = None
     _stacked: dict = field(default_factory=dict, repr=False)
 
     def stacked(self, kinds: tuple[str, ...], dtype) -> tuple[np.ndarray, bool]:
@@ -100,14 +113,14 @@ class Group:
     def matrix(self, kind: str, dtype) -> np.ndarray:
         """The group's matrix of ``values``, ``du`` or ``dv`` in float32 or float64.
 
-        Rows taken straight from a table are its correctly rounded values in
-        that dtype; rows composed with refinement steps are float64 products.
+        Values are the table's correctly rounded values in that dtype, and so
+        are derivatives where no refinement step turned the parameters;
+        turned derivatives are float64 sums, rounded.
         """
-        if np.dtype(dtype) == np.float32:
-            if self.shared:
-                return self.table.array(kind, np.float32)[list(self.rows)]
-            if self.single is not None:
-                return self.single[kind]
+        if self.shared:
+            return _table_rows(self.table, self.rows, self.jacobian, kind, dtype)
+        if np.dtype(dtype) == np.float32 and self.single is not None:
+            return self.single[kind]
         return np.asarray(getattr(self, kind), dtype=dtype)
 
 
@@ -144,6 +157,10 @@ class SurfaceLayout:
             extraordinary cage vertices of an approximating scheme, their two limit tangent
             masks (U, 2, m) over the cage vertices ``tangent_gather`` (U, m); see
             :func:`subdiv_jax.tables.tangents.ev_tangent_masks`.
+        refined_gather, refined_weights: the extended control points after the cage's
+            (None when no piece needed refinement): point ``V + k`` is
+            ``refined_weights[k] . P[refined_gather[k]]`` (R, w), zero-padded, a vertex of a
+            refined mesh (see :meth:`extension`).
     """
 
     scheme: str
@@ -171,10 +188,24 @@ class SurfaceLayout:
     tangent_rows: np.ndarray | None = None
     tangent_gather: np.ndarray | None = None
     tangent_weights: np.ndarray | None = None
+    refined_gather: np.ndarray | None = None
+    refined_weights: np.ndarray | None = None
 
     @property
     def num_points(self) -> int:
         return len(self.point_source)
+
+    def extension(self):
+        """E (V + R, V) sparse, with the extended control points ``E @ P`` (the groups' columns)."""
+        from scipy.sparse import csr_matrix, identity, vstack
+
+        cage = identity(self.num_vertices, format="csr")
+        if self.refined_gather is None:
+            return cage
+        count, width = self.refined_gather.shape
+        refined = csr_matrix((self.refined_weights.ravel(), (np.repeat(np.arange(count), width), self.refined_gather.ravel())),
+                             shape=(count, self.num_vertices))
+        return vstack([cage, refined], format="csr")
 
 
 def _edge_key(a: int, b: int, t: Fraction):
@@ -435,6 +466,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
         for resolution, owned, chosen, rows in samples.last_pieces():
             pieces.setdefault((resolution, p), []).append((owned, chosen, rows))
     owned_work, repeated_work = _ShareGroups(), _ShareGroups()
+    refined = _RefinedVertices(hierarchy, len(cage.vertices))
     rows_of_table: dict = {}
     # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
     for s, p in tqdm(sorted(pieces), desc=f"{scheme} patch tables", unit="piece", disable=not progress):
@@ -451,9 +483,19 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
                     rows_of_table[id(tile.table)] = np.array([row for _, row, _ in tile.items], dtype=np.int64)
                 work.add_shared(tile.table, rows_of_table[id(tile.table)][rows], p, tile.columns, chosen)
             else:
-                work.unique.append((p, chosen, [int(k) for k in rows], tiles))
-    groups, row_sample = owned_work.groups(hierarchy, kinds)
-    repeat_groups, repeat_sample = repeated_work.groups(hierarchy, kinds)
+                position = {int(k): at for at, k in enumerate(rows)}
+                for tile in tiles:
+                    items = [(position[k], r, jac) for k, r, jac in tile.items if k in position]
+                    if not items:
+                        continue
+                    jacobian = items[0][2]
+                    if any(jac != jacobian for _, _, jac in items):
+                        raise AssertionError("a tile's samples share one refinement path, so one Jacobian")
+                    work.add_shared(tile.table, np.array([r for _, r, _ in items], dtype=np.int64), p,
+                                    refined.columns(tile.level, tile.columns), chosen[[at for at, _, _ in items]],
+                                    None if jacobian == _IDENTITY else jacobian)
+    groups, row_sample = owned_work.groups(kinds)
+    repeat_groups, repeat_sample = repeated_work.groups(kinds)
     arrays = samples.arrays()
     old_point = arrays["point"]
     if len(row_sample) != samples.num_points or len(np.unique(old_point[row_sample])) != samples.num_points:
@@ -478,7 +520,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
         arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
         tuple(groups), tuple(repeat_groups), sample_row, len(cage.vertices), sample_undefined, undefined,
-        fallback, owners, levels is not None, *tangents,
+        fallback, owners, levels is not None, *tangents, *refined.arrays(),
     )
 
 
@@ -579,43 +621,91 @@ class _Samples:
 
 
 class _ShareGroups:
-    """Pieces collected for batched products: shared-table pieces by (table, rows), and pieces needing refinement."""
+    """Pieces collected for batched products, by (table, rows, Jacobian)."""
 
     def __init__(self):
         self.shared: dict = {}
-        self.unique: list = []
 
-    def add_shared(self, table, order: np.ndarray, patch: int, columns, outputs: np.ndarray) -> None:
-        key = (id(table), order.tobytes())
+    def add_shared(self, table, order: np.ndarray, patch: int, columns, outputs: np.ndarray, jacobian=None) -> None:
+        key = (id(table), order.tobytes(), jacobian)
         if key not in self.shared:
-            self.shared[key] = (table, [int(x) for x in order], [], [], [])
+            self.shared[key] = (table, [int(x) for x in order], jacobian, [], [], [])
         entry = self.shared[key]
-        entry[2].append(patch)
-        entry[3].append(columns)
-        entry[4].append(outputs)
+        entry[3].append(patch)
+        entry[4].append(columns)
+        entry[5].append(outputs)
 
-    def groups(self, hierarchy, kinds) -> tuple[list, np.ndarray]:
+    def groups(self, kinds) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs."""
         groups = []
-        blocks = []  # pieces with a matrix of their own: (patch, outputs, support, {kind: (float64, float32)})
-        for table, order, members, columns, outputs in self.shared.values():
+        blocks = []  # pieces stacked with others: (patch, outputs, support, {kind: (float64, float32)})
+        for table, order, jacobian, members, columns, outputs in self.shared.values():
             if len(members) >= _SHARED_MEMBERS and len(members) * len(order) >= _SHARED_ROWS:
-                arrays = [table.array(kind, np.float64)[order] if kind in kinds else None for kind in ("values", "du", "dv")]
+                arrays = [_table_rows(table, order, jacobian, kind, np.float64) if kind in kinds else None
+                          for kind in ("values", "du", "dv")]
                 per_block = max(1, _BLOCK_ROWS // len(order))
                 outputs = _block_order(np.stack(outputs), per_block)
                 groups.append(Group(np.array(members), np.array(columns, dtype=np.int64), *arrays, True,
-                                    np.arange(len(outputs)), outputs, table, tuple(order), faces_per_block=per_block))
+                                    np.arange(len(outputs)), outputs, table, tuple(order), faces_per_block=per_block,
+                                    jacobian=jacobian))
                 continue
-            matrices = {kind: (table.array(kind, np.float64)[order], table.array(kind, np.float32)[order]) for kind in kinds}
+            matrices = {kind: tuple(_table_rows(table, order, jacobian, kind, dtype) for dtype in (np.float64, np.float32))
+                        for kind in kinds}
             for p, support, chosen in zip(members, columns, outputs):
                 blocks.append((p, chosen, list(support), matrices))
-        blocks += _refined_blocks(self.unique, hierarchy, kinds)
         buckets: dict = {}
         for block in blocks:
             buckets.setdefault((_padded(len(block[1])), _padded(len(block[2]))), []).append(block)
         for (height, width), members in sorted(buckets.items()):
             groups.append(_stacked_group(members, height, width, kinds))
         return groups, np.concatenate([group.samples for group in groups]) if groups else np.zeros(0, np.int64)
+
+
+_IDENTITY = ((1, 0), (0, 1))
+
+
+def _table_rows(table, rows, jacobian, kind: str, dtype) -> np.ndarray:
+    """A table's ``rows`` of one kind in dtype; derivatives turned by ``jacobian`` (d/du, d/dv = J^T (d/du', d/dv')).
+
+    Untouched rows are the table's correctly rounded values; turned ones are
+    float64 sums of them (integer multiples, exact up to one rounding), rounded to dtype.
+    """
+    rows = list(rows)
+    if kind == "values" or jacobian is None:
+        return table.array(kind, dtype)[rows]
+    du, dv = table.array("du", np.float64)[rows], table.array("dv", np.float64)[rows]
+    column = 0 if kind == "du" else 1
+    return (jacobian[0][column] * du + jacobian[1][column] * dv).astype(dtype)
+
+
+class _RefinedVertices:
+    """The vertices of refined meshes that tiles gather: extended control point ``V + k`` is the k-th one asked for."""
+
+    def __init__(self, hierarchy, num_vertices: int):
+        self.hierarchy, self.num_vertices = hierarchy, num_vertices
+        self.slots: dict[tuple[int, int], int] = {}
+
+    def columns(self, level: int, vertices) -> tuple[int, ...]:
+        """Extended control-point indices of a level's mesh vertices (level 0: the cage's own)."""
+        if level == 0:
+            return tuple(vertices)
+        return tuple(self.num_vertices + self.slots.setdefault((level, v), len(self.slots)) for v in vertices)
+
+    def arrays(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(R, w) cage vertices and weights of the refined vertices, zero-padded (None, None when there are none).
+
+        The rows are :meth:`~subdiv_jax.topology.patches._Hierarchy.to_base_float`: each step's exact
+        weights correctly rounded, composed in float64.
+        """
+        if not self.slots:
+            return None, None
+        rows = [self.hierarchy.to_base_float(level, vertex) for level, vertex in self.slots]  # in slot order
+        gather = np.zeros((len(rows), max(len(vertices) for vertices, _ in rows)), dtype=np.int64)
+        weights = np.zeros(gather.shape)
+        for k, (vertices, row) in enumerate(rows):
+            gather[k, : len(vertices)] = vertices
+            weights[k, : len(vertices)] = row
+        return gather, weights
 
 
 # Rows per block of a large shared group: one block's products (values, du, dv) stay in the L3 cache
@@ -644,7 +734,7 @@ def _nan_rows(groups) -> np.ndarray:
     for group in groups:
         member, row = group.output_rows()
         nan = np.isnan(group.du).any(axis=-1)
-        parts.append(nan[row] if group.shared else nan[member, row])
+        parts.append(nan[row] if group.shared else nan[group.tables[member], row])
     return np.concatenate(parts)
 
 
@@ -707,49 +797,22 @@ def _padded(size: int) -> int:
     return 1 << max(0, size - 1).bit_length()
 
 
-def _refined_blocks(unique, hierarchy, kinds) -> list:
-    """Pieces that needed refinement steps: the table rows times the refinement rows back to the cage, in float64.
-
-    The refinement rows are :meth:`~subdiv_jax.topology.patches._Hierarchy.to_base_float`: each step's exact
-    weights correctly rounded, composed in float64.
-    """
-    blocks = []
-    for p, outputs, chosen, tiles in unique:
-        position_of = {k: row for row, k in enumerate(chosen)}
-        tiles = [(tile, [(position_of[k], r, jac) for k, r, jac in tile.items if k in position_of]) for tile in tiles]
-        tiles = [(tile, items) for tile, items in tiles if items]
-        count = len(chosen)
-        bases = [[hierarchy.to_base_float(tile.level, v) for v in tile.columns] for tile, _ in tiles]
-        support = np.unique(np.concatenate([base[0] for columns in bases for base in columns]))
-        matrices = {kind: np.full((count, len(support)), np.nan) for kind in kinds}
-        matrices["values"][:] = 0
-        for (tile, items), columns in zip(tiles, bases):
-            compose = np.zeros((len(tile.columns), len(support)))
-            for row, (vertices, weights) in enumerate(columns):
-                compose[row, np.searchsorted(support, vertices)] = weights
-            arrays = {kind: tile.table.array(kind, np.float64) for kind in kinds}
-            for k, r, jac in items:
-                matrices["values"][k] = arrays["values"][r] @ compose
-                if "du" in kinds:
-                    gu, gv = arrays["du"][r] @ compose, arrays["dv"][r] @ compose
-                    matrices["du"][k] = jac[0][0] * gu + jac[1][0] * gv
-                    matrices["dv"][k] = jac[0][1] * gu + jac[1][1] * gv
-        blocks.append((p, outputs, support, {kind: (m, m.astype(np.float32)) for kind, m in matrices.items()}))
-    return blocks
-
-
 def _stacked_group(blocks, rows: int, width: int, kinds) -> Group:
-    """One zero-padded matrix per piece, all evaluated by one batched product."""
+    """Pieces evaluated by one batched product, each by its matrix in a bank of the distinct ones, zero-padded."""
     gather = np.zeros((len(blocks), width), dtype=np.int64)
-    tables = {kind: np.zeros((len(blocks), rows, width)) for kind in kinds}
-    single = {kind: np.zeros((len(blocks), rows, width), dtype=np.float32) for kind in kinds}
-    for b, (_, outputs, support, matrices) in enumerate(blocks):
-        gather[b, : len(support)] = support
+    bank: dict[int, int] = {}  # id of a piece's matrices -> bank row (pieces of one key share them)
+    tables = np.array([bank.setdefault(id(block[3]), len(bank)) for block in blocks], dtype=np.int64)
+    first = {k: block[3] for block, k in zip(blocks, tables)}
+    arrays = {(kind, dtype): np.zeros((len(bank), rows, width), dtype=dtype)
+              for kind in kinds for dtype in (np.float64, np.float32)}
+    for k, matrices in first.items():
         for kind in kinds:
-            double, float32 = matrices[kind]
-            tables[kind][b, : len(outputs), : len(support)] = double
-            single[kind][b, : len(outputs), : len(support)] = float32
+            for which, dtype in enumerate((np.float64, np.float32)):
+                matrix = matrices[kind][which]
+                arrays[kind, dtype][k, : len(matrix), : matrix.shape[1]] = matrix
+    for b, (_, _, support, _) in enumerate(blocks):
+        gather[b, : len(support)] = support
     valid = np.concatenate([b * rows + np.arange(len(block[1])) for b, block in enumerate(blocks)])
     samples = np.concatenate([np.asarray(block[1], dtype=np.int64) for block in blocks])
-    return Group(np.array([block[0] for block in blocks]), gather, tables["values"], tables.get("du"), tables.get("dv"),
-                 False, valid, samples, single=single)
+    return Group(np.array([block[0] for block in blocks]), gather, *(arrays.get((kind, np.float64)) for kind in ("values", "du", "dv")),
+                 False, valid, samples, single={kind: arrays[kind, np.float32] for kind in kinds}, tables=tables)

@@ -148,7 +148,10 @@ def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> t
 
 def _call(layout: SurfaceLayout, control, normals: bool):
     load()
-    buffers, fields, total = _group_buffers(layout.groups, control, ("values", "du", "dv") if normals else ("values",))
+    refined = layout.refined_gather is not None
+    groups, fields, total = _group_buffers(layout.groups, control.dtype, ("values", "du", "dv") if normals else ("values",))
+    buffers = [control, _int32(layout.refined_gather if refined else np.zeros((0, 1))),
+               np.asarray(layout.refined_weights if refined else np.zeros((0, 1)), control.dtype), *groups]
     if normals:  # the fallback normals are filled in the same call: XLA then reuses its output buffers
         tangents = layout.tangent_rows is not None
         buffers += [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
@@ -160,18 +163,19 @@ def _call(layout: SurfaceLayout, control, normals: bool):
     return call(*buffers, groups=fields)
 
 
-def _group_buffers(groups, control, kinds):
-    """The control points, each group's (matrix, gather, valid rows), its fields (see products.cc), the row count."""
-    buffers, fields, total = [control], [], 0
+def _group_buffers(groups, dtype, kinds):
+    """Each group's (matrix, gather, valid rows, bank index), its fields (see products.cc), and the row count."""
+    buffers, fields, total = [], [], 0
     for group in groups:
-        matrix, undefined = group.stacked(kinds, control.dtype)
+        matrix, undefined = group.stacked(kinds, dtype)
         rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
-        # Faces with many rows run them in SIMD lanes, from each face's matrix transposed (a copy per trace).
+        tables = np.zeros(0, np.int32) if group.shared else _int32(group.tables)
+        # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
         transposed = not group.shared and rows >= _TRANSPOSED_ROWS
         if transposed:
             matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
-        buffers += [matrix, _int32(group.gather), valid]
+        buffers += [matrix, _int32(group.gather), valid, tables]
         fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed]
         total += len(group.samples)
     return buffers, np.asarray(fields, np.int64), total

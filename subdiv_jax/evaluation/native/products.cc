@@ -7,10 +7,14 @@
 // (see subdiv_jax.topology.layout.Group), so results equal the XLA
 // formulation up to the order of float additions.
 //
-// Arguments: control (V, 3), then per group its matrix (shared: (kinds * rows,
-// m); per face: (faces, kinds * rows, m), or (faces, m, kinds * rows) where
-// transposed), gather (int32) and valid rows (int32, the ascending flat indices
-// face * rows + row; empty for a shared group). Attribute "groups": per group
+// Arguments: control (V, 3); the refined vertices' gather (R, w) (int32) and
+// weights (R, w), which extend the control points to X (V + R, 3) with
+// X[V + k] = weights[k] . P[gather[k]] (R = 0: X = P); then per group its
+// matrix (shared: (kinds * rows, m); per face: a bank of K matrices
+// (K, kinds * rows, m), or (K, m, kinds * rows) where transposed), gather into
+// X (int32), valid rows (int32, the ascending flat indices face * rows + row)
+// and each face's matrix in the bank (int32); the last two empty for a shared
+// group. Attribute "groups": per group
 // [shared, rows, support, faces, block_faces, safe, out_offset, transposed].
 // With normals, six more (int32 unless said): the rows without a derivative
 // (undefined), their fallback triangles (T, 3) and each triangle's row in
@@ -54,6 +58,7 @@ struct GroupView {
   const int32_t* gather;
   const int32_t* valid;
   int64_t valid_count;
+  const int32_t* tables;  // per face, its matrix in the bank (per-face groups)
 };
 
 // A unit of work: a chunk of faces of one block of a shared group, or of a per-face group.
@@ -165,7 +170,7 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
     const int32_t* index = g.gather + face * m;
     for (int64_t k = 0; k < m; ++k)
       for (int c = 0; c < 3; ++c) gathered[3 * k + c] = control[3 * static_cast<int64_t>(index[k]) + c];
-    const T* w = W + face * m * width;
+    const T* w = W + static_cast<int64_t>(g.tables[face]) * m * width;
     for (int64_t r0 = 0; r0 < rows; r0 += kLanes) {
       const int64_t lanes = std::min<int64_t>(kLanes, rows - r0);
       alignas(64) T acc[kAccumulators][kLanes] = {};
@@ -219,7 +224,7 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
       loaded = face;
     }
     const T *x = scratch.data(), *y = x + m, *z = y + m;
-    const T* w = W + (face * kinds * rows + r) * m;
+    const T* w = W + (static_cast<int64_t>(g.tables[face]) * kinds * rows + r) * m;
     T acc[9] = {};
     for (int64_t k = 0; k < m; ++k) {
       acc[0] += w[k] * x[k];
@@ -313,21 +318,58 @@ template <typename T, bool kNormals>
 ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
                     T* points, T* normals) {
   const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
-  if (static_cast<int64_t>(args.size()) != 1 + 3 * count + (kNormals ? 6 : 0))
-    return ffi::Error::InvalidArgument("expected control points, three buffers per group and six for normals");
+  constexpr int64_t kHead = 3;  // control points, refined gather, refined weights
+  constexpr int64_t kPerGroup = 4;  // matrix, gather, valid rows, bank index
+  if (static_cast<int64_t>(args.size()) != kHead + kPerGroup * count + (kNormals ? 6 : 0))
+    return ffi::Error::InvalidArgument(
+        "expected control points, the refined vertices' gather and weights, four buffers per group and six for normals");
   auto control_buffer = args.get<ffi::AnyBuffer>(0);
+  auto refined_gather = args.get<ffi::AnyBuffer>(1);
+  auto refined_weights = args.get<ffi::AnyBuffer>(2);
   if (!control_buffer.has_value()) return control_buffer.error();
-  if (control_buffer->element_type() != (sizeof(T) == 4 ? ffi::DataType::F32 : ffi::DataType::F64))
-    return ffi::Error::InvalidArgument("control points and outputs must have one dtype");
+  if (!refined_gather.has_value() || !refined_weights.has_value())
+    return ffi::Error::InvalidArgument("bad refined-vertex buffers");
+  if (control_buffer->element_type() != (sizeof(T) == 4 ? ffi::DataType::F32 : ffi::DataType::F64) ||
+      refined_weights->element_type() != control_buffer->element_type())
+    return ffi::Error::InvalidArgument("control points, refined weights and outputs must have one dtype");
   const T* control = static_cast<const T*>(control_buffer->untyped_data());
+  std::vector<T> extended;
+  {
+    const auto shape = refined_gather->dimensions();
+    const int64_t refined = shape.size() == 2 ? shape[0] : 0, width = shape.size() == 2 ? shape[1] : 0;
+    if (shape.size() != 2 || refined_weights->element_count() != refined_gather->element_count())
+      return ffi::Error::InvalidArgument("refined gather and weights must both be (R, w)");
+    if (refined) {
+      const int64_t vertices = static_cast<int64_t>(control_buffer->element_count()) / 3;
+      const int32_t* index = static_cast<const int32_t*>(refined_gather->untyped_data());
+      const T* weight = static_cast<const T*>(refined_weights->untyped_data());
+      extended.assign(control, control + 3 * vertices);
+      extended.resize(3 * (vertices + refined));
+      for (int64_t r = 0; r < refined; ++r) {
+        T x = 0, y = 0, z = 0;
+        for (int64_t k = 0; k < width; ++k) {
+          const int64_t v = index[r * width + k];
+          if (v < 0 || v >= vertices) return ffi::Error::InvalidArgument("refined gather out of range");
+          const T w = weight[r * width + k];
+          x += w * control[3 * v];
+          y += w * control[3 * v + 1];
+          z += w * control[3 * v + 2];
+        }
+        T* out = extended.data() + 3 * (vertices + r);
+        out[0] = x, out[1] = y, out[2] = z;
+      }
+      control = extended.data();
+    }
+  }
   std::vector<GroupView> views(count);
   std::vector<Task> tasks;
   for (int64_t i = 0; i < count; ++i) {
     const int64_t* d = groups.begin() + i * kFields;
-    auto matrix = args.get<ffi::AnyBuffer>(1 + 3 * i);
-    auto gather = args.get<ffi::AnyBuffer>(2 + 3 * i);
-    auto valid = args.get<ffi::AnyBuffer>(3 + 3 * i);
-    if (!matrix.has_value() || !gather.has_value() || !valid.has_value())
+    auto matrix = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i);
+    auto gather = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 1);
+    auto valid = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 2);
+    auto tables = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 3);
+    if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !tables.has_value())
       return ffi::Error::InvalidArgument("bad group buffers");
     GroupView& g = views[i];
     g.shared = d[0] != 0;
@@ -342,10 +384,17 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.gather = static_cast<const int32_t*>(gather->untyped_data());
     g.valid = static_cast<const int32_t*>(valid->untyped_data());
     g.valid_count = static_cast<int64_t>(valid->element_count());
-    const int64_t kinds = kNormals ? 3 : 1;
-    const int64_t entries = (g.shared ? 1 : g.faces) * kinds * g.rows * g.support;
+    g.tables = static_cast<const int32_t*>(tables->untyped_data());
+    const int64_t kinds = kNormals ? 3 : 1, size = kinds * g.rows * g.support;
+    const int64_t bank = size ? static_cast<int64_t>(matrix->element_count()) / size : 0;
+    if (!g.shared) {
+      if (static_cast<int64_t>(tables->element_count()) != g.faces)
+        return ffi::Error::InvalidArgument("a per-face group needs one bank index per face");
+      for (int64_t f = 0; f < g.faces; ++f)
+        if (g.tables[f] < 0 || g.tables[f] >= bank) return ffi::Error::InvalidArgument("bank index out of range");
+    }
     if (matrix->element_type() != control_buffer->element_type() ||
-        static_cast<int64_t>(matrix->element_count()) != entries ||
+        static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size ||
         static_cast<int64_t>(gather->element_count()) != g.faces * g.support ||
         (g.valid_count && (g.valid[0] < 0 || g.valid[g.valid_count - 1] >= g.faces * g.rows)))
       return ffi::Error::InvalidArgument("group buffers do not match their fields");
@@ -397,7 +446,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
   if constexpr (kNormals) {
     std::vector<ffi::AnyBuffer> extra;
     for (int64_t i = 0; i < 6; ++i) {
-      auto buffer = args.get<ffi::AnyBuffer>(1 + 3 * count + i);
+      auto buffer = args.get<ffi::AnyBuffer>(kHead + kPerGroup * count + i);
       if (!buffer.has_value()) return buffer.error();
       extra.push_back(*buffer);
     }
