@@ -275,8 +275,10 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
             if group.shared:  # sample-major within the block: the product's natural layout
                 out = jnp.einsum("sm,fmd->sfd", stacked, gathered, precision=_HIGHEST)
                 parts = [out[k * rows : (k + 1) * rows].reshape(-1, dim) for k in range(len(kinds))]
-            else:  # each member's matrix from the group's bank
-                out = jnp.einsum("fsm,fmd->fsd", stacked[group.tables], gathered, precision=_HIGHEST)
+            else:  # each member's matrix from the group's bank, gathered per call
+                # (the barrier keeps XLA from folding the gather into a per-face constant of them all)
+                bank = jax.lax.optimization_barrier(stacked)
+                out = jnp.einsum("fsm,fmd->fsd", bank[group.tables], gathered, precision=_HIGHEST)
                 parts = [out[:, k * rows : (k + 1) * rows].reshape(-1, dim)[group.valid] for k in range(len(kinds))]
             return tuple(finish(*parts))
 
