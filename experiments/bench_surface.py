@@ -116,10 +116,9 @@ def main() -> int:
             start = time.perf_counter()
             surface = Surface(cage, scheme, n, progress=True)
             layout_seconds = time.perf_counter() - start
-            run = jax.jit(surface.points_and_normals)
-            seconds = _median(run, control)
-            # The same layout's products run by XLA's own dots (what products="xla" gives).
-            xla_seconds = _median(jax.jit(partial(_points_and_normals, surface.layout, False)), control)
+            seconds = _median(jax.jit(surface.points_and_normals), control)
+            # The same layout's products run by XLA's own dots (what products="xla" gives); the same run when not fused.
+            xla_seconds = _median(jax.jit(partial(_points_and_normals, surface.layout, False)), control) if surface.fused else seconds
             row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "triangles": int(len(surface.triangles)),
                    "fused": surface.fused, "threads": os.cpu_count(),
                    "seconds": seconds, "triangles_per_second": len(surface.triangles) / seconds,

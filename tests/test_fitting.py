@@ -42,7 +42,7 @@ def _assembled_points_matrix(surface) -> np.ndarray:
         values = np.asarray(group.values, np.float64)
         for f, s in zip(*group.output_rows()):  # rows kept, in output order
             row = np.zeros(extension.shape[0])
-            np.add.at(row, group.gather[f], (values if group.shared else values[group.tables[f]])[s])
+            np.add.at(row, group.gather[f], (values if group.shared else values[group.bank_index[f]])[s])
             rows.append(row)
     return np.array(rows) @ extension
 

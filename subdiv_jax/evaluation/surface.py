@@ -278,7 +278,7 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
             else:  # each member's matrix from the group's bank, gathered per call
                 # (the barrier keeps XLA from folding the gather into a per-face constant of them all)
                 bank = jax.lax.optimization_barrier(stacked)
-                out = jnp.einsum("fsm,fmd->fsd", bank[group.tables], gathered, precision=_HIGHEST)
+                out = jnp.einsum("fsm,fmd->fsd", bank[group.bank_index], gathered, precision=_HIGHEST)
                 parts = [out[:, k * rows : (k + 1) * rows].reshape(-1, dim)[group.valid] for k in range(len(kinds))]
             return tuple(finish(*parts))
 

@@ -55,7 +55,7 @@ class Group:
 
     Either a shared matrix ``values`` (S, m) with ``gather`` (F, m), or a
     bank of matrices ``values`` (K, S, m), zero-padded, member f using
-    ``values[tables[f]]`` (pieces whose table rows few others share). ``du``/``dv``
+    ``values[bank_index[f]]`` (pieces whose table rows few others share). ``du``/``dv``
     likewise (NaN rows where undefined). ``gather`` indexes the extended
     control points (see :class:`SurfaceLayout`). A shared group's rows are
     ``table``'s ``rows``, its derivatives taken to the patch's parameters by
@@ -85,7 +85,7 @@ class Group:
     single: dict | None = None
     faces_per_block: int = 0
     jacobian: tuple | None = None
-    tables: np.ndarray | None = None
+    bank_index: np.ndarray | None = None
     _stacked: dict = field(default_factory=dict, repr=False)
 
     def stacked(self, kinds: tuple[str, ...], dtype) -> tuple[np.ndarray, bool]:
@@ -100,7 +100,7 @@ class Group:
     @property
     def block_faces(self) -> int:
         """Faces per block as the group runs (the last block takes the remainder); all of them when per face."""
-        return _evaluated_block(len(self.gather), self.faces_per_block if self.shared else 0)
+        return _evaluated_block(len(self.gather), self.faces_per_block)
 
     def output_rows(self) -> tuple[np.ndarray, np.ndarray]:
         """(member, matrix row) of each output row, in output order."""
@@ -117,10 +117,11 @@ class Group:
         are derivatives where no refinement step turned the parameters;
         turned derivatives are float64 sums, rounded.
         """
-        if self.shared:
-            return _table_rows(self.table, self.rows, self.jacobian, kind, dtype)
-        if np.dtype(dtype) == np.float32 and self.single is not None:
-            return self.single[kind]
+        if np.dtype(dtype) == np.float32:
+            if self.shared:
+                return _table_rows(self.table, self.rows, self.jacobian, kind, np.float32)
+            if self.single is not None:
+                return self.single[kind]
         return np.asarray(getattr(self, kind), dtype=dtype)
 
 
@@ -467,33 +468,22 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
             pieces.setdefault((resolution, p), []).append((owned, chosen, rows))
     owned_work, repeated_work = _ShareGroups(), _ShareGroups()
     refined = _RefinedVertices(hierarchy, len(cage.vertices))
-    rows_of_table: dict = {}
+    rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
     # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
     for s, p in tqdm(sorted(pieces), desc=f"{scheme} patch tables", unit="piece", disable=not progress):
         f, c, _ = patches[p]
-        tiles, _ = face_tiles(cage.mesh, scheme, f, s, c)
+        tiles, count = face_tiles(cage.mesh, scheme, f, s, c)
+        lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
         for owned, chosen, rows in pieces[(s, p)]:
             if not owned and not derivative:
                 continue  # repeated samples only serve per-patch derivatives
             work = owned_work if owned else repeated_work
-            if len(tiles) == 1 and tiles[0].level == 0:
-                # A level-0 tile covers every sample in order, with identity Jacobians (see face_tiles).
-                tile = tiles[0]
-                if id(tile.table) not in rows_of_table:
-                    rows_of_table[id(tile.table)] = np.array([row for _, row, _ in tile.items], dtype=np.int64)
-                work.add_shared(tile.table, rows_of_table[id(tile.table)][rows], p, tile.columns, chosen)
-            else:
-                position = {int(k): at for at, k in enumerate(rows)}
-                for tile in tiles:
-                    items = [(position[k], r, jac) for k, r, jac in tile.items if k in position]
-                    if not items:
-                        continue
-                    jacobian = items[0][2]
-                    if any(jac != jacobian for _, _, jac in items):
-                        raise AssertionError("a tile's samples share one refinement path, so one Jacobian")
-                    work.add_shared(tile.table, np.array([r for _, r, _ in items], dtype=np.int64), p,
-                                    refined.columns(tile.level, tile.columns), chosen[[at for at, _, _ in items]],
-                                    None if jacobian == _IDENTITY else jacobian)
+            for tile, lookup in zip(tiles, lookups):
+                table_rows = lookup[rows]
+                inside = table_rows >= 0
+                if inside.any():
+                    work.add_shared(tile.table, table_rows[inside], p, refined.columns(tile.level, tile.columns),
+                                    chosen[inside], tile.jacobian)
     groups, row_sample = owned_work.groups(kinds)
     repeat_groups, repeat_sample = repeated_work.groups(kinds)
     arrays = samples.arrays()
@@ -661,7 +651,20 @@ class _ShareGroups:
         return groups, np.concatenate([group.samples for group in groups]) if groups else np.zeros(0, np.int64)
 
 
-_IDENTITY = ((1, 0), (0, 1))
+def _sample_rows(tile, count: int, rows_of_table: dict) -> np.ndarray:
+    """Per face sample, its row in the tile's table, or -1 outside the tile.
+
+    A level-0 tile covers every sample, the same way for every face of its
+    table (see :func:`~subdiv_jax.topology.patches.face_tiles`): kept in ``rows_of_table``.
+    """
+    if tile.level == 0 and id(tile.table) in rows_of_table:
+        return rows_of_table[id(tile.table)]
+    lookup = np.full(count, -1, dtype=np.int64)
+    samples, rows = np.array(tile.items, dtype=np.int64).reshape(-1, 2).T
+    lookup[samples] = rows
+    if tile.level == 0:
+        rows_of_table[id(tile.table)] = lookup
+    return lookup
 
 
 def _table_rows(table, rows, jacobian, kind: str, dtype) -> np.ndarray:
@@ -734,7 +737,7 @@ def _nan_rows(groups) -> np.ndarray:
     for group in groups:
         member, row = group.output_rows()
         nan = np.isnan(group.du).any(axis=-1)
-        parts.append(nan[row] if group.shared else nan[group.tables[member], row])
+        parts.append(nan[row] if group.shared else nan[group.bank_index[member], row])
     return np.concatenate(parts)
 
 
@@ -801,8 +804,8 @@ def _stacked_group(blocks, rows: int, width: int, kinds) -> Group:
     """Pieces evaluated by one batched product, each by its matrix in a bank of the distinct ones, zero-padded."""
     gather = np.zeros((len(blocks), width), dtype=np.int64)
     bank: dict[int, int] = {}  # id of a piece's matrices -> bank row (pieces of one key share them)
-    tables = np.array([bank.setdefault(id(block[3]), len(bank)) for block in blocks], dtype=np.int64)
-    first = {k: block[3] for block, k in zip(blocks, tables)}
+    bank_index = np.array([bank.setdefault(id(block[3]), len(bank)) for block in blocks], dtype=np.int64)
+    first = {k: block[3] for block, k in zip(blocks, bank_index)}
     arrays = {(kind, dtype): np.zeros((len(bank), rows, width), dtype=dtype)
               for kind in kinds for dtype in (np.float64, np.float32)}
     for k, matrices in first.items():
@@ -815,4 +818,4 @@ def _stacked_group(blocks, rows: int, width: int, kinds) -> Group:
     valid = np.concatenate([b * rows + np.arange(len(block[1])) for b, block in enumerate(blocks)])
     samples = np.concatenate([np.asarray(block[1], dtype=np.int64) for block in blocks])
     return Group(np.array([block[0] for block in blocks]), gather, *(arrays.get((kind, np.float64)) for kind in ("values", "du", "dv")),
-                 False, valid, samples, single={kind: arrays[kind, np.float32] for kind in kinds}, tables=tables)
+                 False, valid, samples, single={kind: arrays[kind, np.float32] for kind in kinds}, bank_index=bank_index)

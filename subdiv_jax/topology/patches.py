@@ -25,7 +25,7 @@ from fractions import Fraction
 
 import numpy as np
 
-from subdiv_jax.exact.extraordinary import EVDisk, _child_samples, ev_disk, regular_valence
+from subdiv_jax.exact.extraordinary import EVDisk, _child_samples, _compose, ev_disk, regular_valence
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import Refinement, refine
 from subdiv_jax.rules.surfaces import surface_rules
@@ -57,15 +57,18 @@ class FaceRows:
 class Tile:
     """Samples of a face that one table covers, after ``level`` refinement steps.
 
-    ``items`` are ``(sample index, table row, jacobian)``: the sample's rows are
-    the table's rows over ``columns`` (vertices of the level-``level`` mesh),
-    and ``d/du, d/dv = jacobian^T (d/du', d/dv')``.
+    ``items`` are ``(sample index, table row)``: the sample's rows are the
+    table's rows over ``columns`` (vertices of the level-``level`` mesh), and
+    ``d/du, d/dv = jacobian^T (d/du', d/dv')``, with the integer Jacobian of
+    the tile's refinement steps (one per tile: each child's depends on the
+    child alone; None for the identity, at level 0).
     """
 
     level: int
     table: object
     columns: tuple[int, ...]
-    items: tuple[tuple[int, int, tuple], ...]
+    jacobian: tuple[tuple[int, int], tuple[int, int]] | None
+    items: tuple[tuple[int, int], ...]
 
 
 class _Hierarchy:
@@ -357,7 +360,6 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     size = 3 if lattice == "triangle" else 4
     hierarchy = _hierarchy(mesh, scheme)
     samples = face_samples(lattice, n)
-    identity = ((1, 0), (0, 1))
     start_level = 0
     start_face = face
     if len(face) != size:
@@ -372,34 +374,40 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     if scheme == "kobbelt" and any(len(g) != 4 for g in mesh.faces) and start_level == 0:
         # The Kobbelt net of a mixed cage is its midpoint split: start one level down.
         hierarchy.mesh(1)
-        items_by_child: dict[int, list] = {}
-        for k, (a, b) in enumerate(samples):
-            child, a2, b2, jac = _child_samples(lattice, n, a, b)
-            items_by_child.setdefault(child, []).append((k, a2, b2, jac))
-        work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, items) for c, items in items_by_child.items()]
+        work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, jac, items)
+                for c, (jac, items) in _by_child(lattice, n, None, [(k, a, b) for k, (a, b) in enumerate(samples)]).items()]
     else:
-        work = [(start_face, start_level, [(k, a, b, identity) for k, (a, b) in enumerate(samples)])]
+        work = [(start_face, start_level, None, [(k, a, b) for k, (a, b) in enumerate(samples)])]
     tiles: list[Tile] = []
     while work:
-        current, level, items = work.pop()
+        current, level, jacobian, items = work.pop()
         if level > 8:
             raise RuntimeError(f"face {f}: no configuration matched after 8 refinement steps")
         matched = _match(hierarchy.mesh(level), scheme, current, n)
         if matched is not None:
             table, mapping = matched
             index = {s: r for r, s in enumerate(table.samples)}
-            tiles.append(Tile(level, table, tuple(mapping[c] for c in table.support),
-                              tuple((k, index[(a, b)], jac) for k, a, b, jac in items)))
+            tiles.append(Tile(level, table, tuple(mapping[c] for c in table.support), jacobian,
+                              tuple((k, index[(a, b)]) for k, a, b in items)))
             continue
         hierarchy.mesh(level + 1)
-        grouped: dict[int, list] = {}
-        for k, a, b, jac in items:
-            child, a2, b2, local = _child_samples(lattice, n, a, b)
-            composed = tuple(tuple(sum(local[i][m] * jac[m][j] for m in range(2)) for j in range(2)) for i in range(2))
-            grouped.setdefault(child, []).append((k, a2, b2, composed))
-        for child, child_items in grouped.items():
-            work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, child_items))
+        for child, (composed, child_items) in _by_child(lattice, n, jacobian, items).items():
+            work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, composed, child_items))
     return tiles, len(samples)
+
+
+def _by_child(lattice: str, n: int, jacobian, items) -> dict[int, tuple[tuple, list]]:
+    """Samples (k, a, b) of a face by the child holding them: child -> (its Jacobian composed with ``jacobian``, samples there).
+
+    A child's Jacobian depends on the child alone (see :func:`~subdiv_jax.exact.extraordinary._child_samples`).
+    """
+    children: dict[int, tuple[tuple, list]] = {}
+    for k, a, b in items:
+        child, a2, b2, local = _child_samples(lattice, n, a, b)
+        if child not in children:
+            children[child] = (local if jacobian is None else _compose(local, jacobian), [])
+        children[child][1].append((k, a2, b2))
+    return children
 
 
 def mesh_face_rows(
@@ -418,7 +426,8 @@ def mesh_face_rows(
     dv: list = [None] * count
     for tile in tiles:
         table, columns = tile.table, list(tile.columns)
-        for k, r, jac in tile.items:
+        jac = tile.jacobian or ((1, 0), (0, 1))
+        for k, r in tile.items:
             if only is not None and samples[k] not in only:
                 continue
             values[k] = _to_base(hierarchy, tile.level, columns, table.values[r])

@@ -170,12 +170,12 @@ def _group_buffers(groups, dtype, kinds):
         matrix, undefined = group.stacked(kinds, dtype)
         rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
-        tables = np.zeros(0, np.int32) if group.shared else _int32(group.tables)
+        bank_index = np.zeros(0, np.int32) if group.shared else _int32(group.bank_index)
         # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
         transposed = not group.shared and rows >= _TRANSPOSED_ROWS
         if transposed:
             matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
-        buffers += [matrix, _int32(group.gather), valid, tables]
+        buffers += [matrix, _int32(group.gather), valid, bank_index]
         fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed]
         total += len(group.samples)
     return buffers, np.asarray(fields, np.int64), total

@@ -58,7 +58,7 @@ struct GroupView {
   const int32_t* gather;
   const int32_t* valid;
   int64_t valid_count;
-  const int32_t* tables;  // per face, its matrix in the bank (per-face groups)
+  const int32_t* bank_index;  // per face, its matrix in the bank (per-face groups)
 };
 
 // A unit of work: a chunk of faces of one block of a shared group, or of a per-face group.
@@ -170,7 +170,7 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
     const int32_t* index = g.gather + face * m;
     for (int64_t k = 0; k < m; ++k)
       for (int c = 0; c < 3; ++c) gathered[3 * k + c] = control[3 * static_cast<int64_t>(index[k]) + c];
-    const T* w = W + static_cast<int64_t>(g.tables[face]) * m * width;
+    const T* w = W + static_cast<int64_t>(g.bank_index[face]) * m * width;
     for (int64_t r0 = 0; r0 < rows; r0 += kLanes) {
       const int64_t lanes = std::min<int64_t>(kLanes, rows - r0);
       alignas(64) T acc[kAccumulators][kLanes] = {};
@@ -224,7 +224,7 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
       loaded = face;
     }
     const T *x = scratch.data(), *y = x + m, *z = y + m;
-    const T* w = W + (static_cast<int64_t>(g.tables[face]) * kinds * rows + r) * m;
+    const T* w = W + (static_cast<int64_t>(g.bank_index[face]) * kinds * rows + r) * m;
     T acc[9] = {};
     for (int64_t k = 0; k < m; ++k) {
       acc[0] += w[k] * x[k];
@@ -368,8 +368,8 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     auto matrix = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i);
     auto gather = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 1);
     auto valid = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 2);
-    auto tables = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 3);
-    if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !tables.has_value())
+    auto bank_index = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 3);
+    if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !bank_index.has_value())
       return ffi::Error::InvalidArgument("bad group buffers");
     GroupView& g = views[i];
     g.shared = d[0] != 0;
@@ -384,14 +384,14 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.gather = static_cast<const int32_t*>(gather->untyped_data());
     g.valid = static_cast<const int32_t*>(valid->untyped_data());
     g.valid_count = static_cast<int64_t>(valid->element_count());
-    g.tables = static_cast<const int32_t*>(tables->untyped_data());
+    g.bank_index = static_cast<const int32_t*>(bank_index->untyped_data());
     const int64_t kinds = kNormals ? 3 : 1, size = kinds * g.rows * g.support;
     const int64_t bank = size ? static_cast<int64_t>(matrix->element_count()) / size : 0;
     if (!g.shared) {
-      if (static_cast<int64_t>(tables->element_count()) != g.faces)
+      if (static_cast<int64_t>(bank_index->element_count()) != g.faces)
         return ffi::Error::InvalidArgument("a per-face group needs one bank index per face");
       for (int64_t f = 0; f < g.faces; ++f)
-        if (g.tables[f] < 0 || g.tables[f] >= bank) return ffi::Error::InvalidArgument("bank index out of range");
+        if (g.bank_index[f] < 0 || g.bank_index[f] >= bank) return ffi::Error::InvalidArgument("bank index out of range");
     }
     if (matrix->element_type() != control_buffer->element_type() ||
         static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size ||
