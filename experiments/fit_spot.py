@@ -9,7 +9,10 @@ Run from the repository root:
   vertices with vertex normals; a dense triangulation of Spot's
   Catmull-Clark limit surface).
 * Cages: ``spot_control_mesh.obj`` (188 vertices, 180 quads, triangles and
-  pentagons) for catmull-clark and kobbelt; for loop and butterfly a
+  pentagons) for catmull-clark and kobbelt. Kobbelt's rules need a quad net,
+  so its surface of this cage is that of the midpoint split (734 vertices,
+  all quads) with the new vertices pinned to averages; kobbelt is also fitted
+  on that quad net with every vertex free. For loop and butterfly a
   triangle cage made from it (quads split along the shorter diagonal,
   n-gons fanned, then every triangle split 1-to-4 at edge midpoints: 746
   vertices, 1488 triangles; the split keeps extraordinary vertices apart).
@@ -18,7 +21,8 @@ Run from the repository root:
   coordinate of every cage vertex.
 * Ours: ``subdiv_jax.fit`` (Gauss-Newton, plus Levenberg-Marquardt and BFGS
   for catmull-clark), coarse to fine n = 1, 2 for the quad schemes, n = 2
-  for the triangle cage.
+  for loop and n = 2, 4 for butterfly, with the annealed membrane term
+  ``stiffness_schedule()`` (weight 1, halved over the first 12 outer iterations).
 * Baseline: Adam (plain JAX, learning rate 1e-3 of the diagonal) on the
   symmetric Chamfer loss between the exact samples at the finest n and the
   target points (nearest pairs by KD-tree at every step), for the wall time
@@ -27,8 +31,8 @@ Run from the repository root:
 * Distances: exact point-to-triangle distances, target vertices to the
   fitted limit tessellation and tessellation points to the target mesh,
   in % of the target's bounding-box diagonal; max = Hausdorff (both ways).
-  The tessellation is the fitting resolution (n = 2) except catmull-clark,
-  measured at n = 4 as well.
+  Measured at the finest fitting resolution and at n = 8, which sees the
+  limit surface between the fitted samples.
 
 Writes ``fit_spot.json`` (in the temp folder: ``subdiv-jax-experiments/``) and, unless ``--no-figures``,
 ``docs/src/images/fit_spot_convergence.png`` and ``fit_spot_renders.png``.
@@ -51,7 +55,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 from subdiv_jax.evaluation.surface import Surface  # noqa: E402
-from subdiv_jax.fitting import fit, load_target, point_mesh_distance  # noqa: E402
+from subdiv_jax.exact.refinement import refine  # noqa: E402
+from subdiv_jax.fitting import fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -87,6 +92,16 @@ def triangle_cage(cage: Cage) -> Cage:
         ab, bc, ca = mid(a, b), mid(b, c), mid(c, a)
         faces += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca)]
     return Cage.from_arrays(np.array(vertices), faces)
+
+
+def quad_net(cage: Cage) -> Cage:
+    """The midpoint split that Kobbelt's scheme applies to a net with non-quads (its vertices are free here)."""
+    step = refine(cage.mesh, "bilinear")
+    weights = np.zeros((len(step.rows), len(cage.vertices)))
+    for fine, row in enumerate(step.rows):
+        for coarse, weight in row.items():
+            weights[fine, coarse] = float(weight)
+    return Cage(weights @ cage.vertices, step.mesh)
 
 
 def perturb(cage: Cage, diagonal: float, seed: int = 0) -> Cage:
@@ -176,7 +191,8 @@ def run_case(name, scheme, cage, start, target, levels, solvers, metric_levels):
     for solver in solvers:
         result = fit(start, scheme, target.points, target.normals, levels=levels, solver=solver, surfaces=surfaces,
                      iterations=40 if solver != "bfgs" else 10, inner_steps=20 if solver != "bfgs" else 50,
-                     target_mesh=(target.vertices, target.triangles), progress=False)
+                     target_mesh=(target.vertices, target.triangles), progress=False,
+                     stiffness=stiffness_schedule() if solver != "bfgs" else ())
         report = result.report
         entry = {"seconds": report.solve_seconds, "outer_iterations": report.iterations,
                  "inner_steps": report.inner_steps,
@@ -211,12 +227,12 @@ def figures(cases, target, renders):
             history = [r for r in entry["history"]]
             t = np.cumsum([r["seconds"] for r in history])
             axes[0].semilogy(t, [r["rms_percent"] for r in history], "-o", ms=2,
-                             label=f"{case['scheme']} {solver}")
+                             label=f"{name} {solver}")
         adam = case["adam"]["history"]
         axes[0].semilogy([h["seconds"] for h in adam], [h["rms_percent"] for h in adam], ":",
-                         label=f"{case['scheme']} Adam/Chamfer")
+                         label=f"{name} Adam/Chamfer")
         hist = case["fits"][next(iter(case["fits"]))]["history"]
-        axes[1].semilogy(range(len(hist)), [r["energy"] for r in hist], "-o", ms=2, label=case["scheme"])
+        axes[1].semilogy(range(len(hist)), [r["energy"] for r in hist], "-o", ms=2, label=name)
     axes[0].set_xlabel("solve time (s)")
     axes[0].set_ylabel("RMS distance, both ways (% of diagonal)")
     axes[0].set_title("Spot: fit vs Adam on Chamfer")
@@ -255,7 +271,7 @@ def figures(cases, target, renders):
             ax.view_init(elev=15, azim=-60)
             ax.set_box_aspect((1, 1, 1), zoom=1.5)
             ax.set_axis_off()
-            ax.set_title(f"{case['scheme']}: {title}\nmax {dist.max():.2f}% of diagonal", fontsize=8)
+            ax.set_title(f"{name}: {title}\nmax {dist.max():.2f}% of diagonal", fontsize=8)
     fig.suptitle("distance to the target, colour 0 (dark) .. 1% (yellow) of the bounding-box diagonal", fontsize=9)
     fig.tight_layout()
     fig.savefig(IMAGES / "fit_spot_renders.png", dpi=90)
@@ -263,35 +279,38 @@ def figures(cases, target, renders):
 
 
 def table(cases) -> str:
-    """A markdown table of the saved results (distances at the fitting n, in % of the diagonal)."""
-    lines = ["| scheme | cage | method | build s | solve s | outer it. | inner steps | RMS % | Hausdorff % | "
-             "t->s RMS / max % | s->t RMS / max % |", "|" + " --- |" * 11]
+    """A markdown table of the saved results (% of the diagonal; at the finest fitting n, then at n = 8)."""
+    lines = ["| scheme | cage | method | build s | solve s | outer it. | inner steps | n | RMS % | Hausdorff % | "
+             "t->s RMS / max % | s->t RMS / max % | RMS / Hausdorff % at n = 8 |", "|" + " --- |" * 13]
 
-    def row(case, method, seconds, outer, inner, d):
+    def row(case, method, seconds, outer, inner, measured):
         build = sum(float(v) for v in case["construction_seconds"].values())
+        d, fine = measured[0], measured[-1]
         return (f"| {case['scheme']} | {case['vertices']} v / {case['faces']} f | {method} | {build:.0f} | {seconds:.1f} | "
-                f"{outer} | {inner} | {d['rms_percent']:.4f} | {d['hausdorff_percent']:.3f} | "
+                f"{outer} | {inner} | {d['n']} | {d['rms_percent']:.4f} | {d['hausdorff_percent']:.3f} | "
                 f"{d['rms_target_to_surface_percent']:.4f} / {d['max_target_to_surface_percent']:.3f} | "
-                f"{d['rms_surface_to_target_percent']:.4f} / {d['max_surface_to_target_percent']:.3f} |")
+                f"{d['rms_surface_to_target_percent']:.4f} / {d['max_surface_to_target_percent']:.3f} | "
+                f"{fine['rms_percent']:.4f} / {fine['hausdorff_percent']:.3f} |")
 
     for case in cases.values():
-        lines.append(row(case, "perturbed start", 0, "", "", case["start"][0]))
+        lines.append(row(case, "perturbed start", 0, "", "", case["start"]))
         for solver, entry in case["fits"].items():
             lines.append(row(case, f"ours, {solver}", entry["seconds"], entry["outer_iterations"],
-                             entry["inner_steps"], entry["distances"][0]))
+                             entry["inner_steps"], entry["distances"]))
         adam = case["adam"]
         equal = adam["at_equal_time"]
         lines.append(f"| {case['scheme']} | | Adam/Chamfer at equal time (step {equal['step']}) | | {equal['seconds']:.1f} | "
-                     f"| | {equal['rms_percent']:.4f} | {equal['max_percent']:.3f} | | |")
-        lines.append(row(case, f"Adam/Chamfer, {adam['steps']} steps", adam["seconds"], "", "", adam["distances"][0]))
+                     f"| | {max(case['levels'])} | {equal['rms_percent']:.4f} | {equal['max_percent']:.3f} | | | |")
+        lines.append(row(case, f"Adam/Chamfer, {adam['steps']} steps", adam["seconds"], "", "", adam["distances"]))
         if "true_cage" in case:
-            lines.append(row(case, "the published cage (reference)", 0, "", "", case["true_cage"][0]))
+            lines.append(row(case, "the published cage (reference)", 0, "", "", case["true_cage"]))
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--schemes", default="catmull-clark,kobbelt,loop,butterfly")
+    parser.add_argument("--schemes", default="catmull-clark,kobbelt,kobbelt-net,loop,butterfly",
+                        help="kobbelt-net: kobbelt on the Spot cage's quad net, every vertex free")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--output", default=str(RESULTS / "fit_spot.json"))
     parser.add_argument("--figures-only", action="store_true", help="redraw the figures from the saved results")
@@ -309,14 +328,16 @@ def main() -> None:
     quad = load_cage(DATA / "cages" / "spot_control_mesh.obj")
     tri = triangle_cage(quad)
     cases, starts = {}, {}
-    for scheme in args.schemes.split(","):
-        if scheme in ("catmull-clark", "kobbelt"):
+    for case in args.schemes.split(","):
+        scheme = "kobbelt" if case == "kobbelt-net" else case
+        if case == "kobbelt-net":
+            cage, levels, name = quad_net(quad), (1, 2), "spot-quad-net-kobbelt"
+        elif scheme in ("catmull-clark", "kobbelt"):
             cage, levels, name = quad, (1, 2), f"spot-quad-{scheme}"
-            metric = (2, 4) if scheme == "catmull-clark" else (2,)
-            solvers = ["gauss-newton", "levenberg-marquardt", "bfgs"] if scheme == "catmull-clark" else ["gauss-newton"]
         else:
-            cage, levels, name = tri, (2,), f"spot-tri-{scheme}"
-            metric, solvers = (2,), ["gauss-newton"]
+            cage, levels, name = tri, (2, 4) if scheme == "butterfly" else (2,), f"spot-tri-{scheme}"
+        metric = (max(levels), 8)
+        solvers = ["gauss-newton", "levenberg-marquardt", "bfgs"] if scheme == "catmull-clark" else ["gauss-newton"]
         start = perturb(cage, diagonal)
         starts[name] = start.vertices
         cases[name] = run_case(name, scheme, cage, start, target, levels, solvers, metric)

@@ -28,6 +28,7 @@ _LAZY = {
     "FitResult": "subdiv_jax.fitting",
     "load_target": "subdiv_jax.fitting",
     "write_cage": "subdiv_jax.fitting",
+    "stiffness_schedule": "subdiv_jax.fitting",
 }
 
 __all__ = [
@@ -41,6 +42,7 @@ __all__ = [
     "fit",
     "load_cage",
     "load_target",
+    "stiffness_schedule",
     "write_cage",
     "CurveScheme",
     "CurveTable",

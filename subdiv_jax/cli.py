@@ -227,7 +227,7 @@ def _fit(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the CLI fits and writes float64; the library never flips this
-    from subdiv_jax.fitting import fit, load_target, write_cage
+    from subdiv_jax.fitting import fit, load_target, stiffness_schedule, write_cage
     from subdiv_jax.topology.cage import load_cage
 
     cage = load_cage(args.cage)
@@ -244,6 +244,7 @@ def _fit(args: argparse.Namespace) -> int:
             levels=args.n, iterations=args.iterations, solver=args.solver, huber=args.huber,
             point_weight=args.point_weight, plane_weight=args.plane_weight, smoothness=args.smoothness,
             directions=args.directions.split(","), progress=not args.quiet,
+            stiffness=stiffness_schedule(args.stiffness) if args.stiffness else (),
             target_mesh=None if target.triangles is None else (target.vertices, target.triangles),
         )
     write_cage(args.output, result.control, cage.faces)
@@ -331,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--plane-weight", type=float, default=1.0, help="point-to-plane weight (default 1)")
     fit.add_argument("--smoothness", type=float, default=1e-4, help="Laplacian-of-displacement weight (default 1e-4)")
     fit.add_argument("--huber", type=float, default=None, help="Huber delta as a fraction of the diagonal (robust)")
+    fit.add_argument("--stiffness", type=float, default=0.0,
+                     help="anneal a membrane term from this weight, halved over the first 12 iterations "
+                          "(untangles a badly perturbed cage; 1 is a good start; default 0: off)")
     fit.add_argument("--samples", type=int, default=0, help="extra target points sampled on a mesh target's area")
     fit.add_argument("--no-normals", action="store_true", help="ignore the target's normals")
     fit.add_argument("--quiet", action="store_true", help="no per-iteration lines, only the summary")

@@ -104,7 +104,7 @@ def test_fit_writes_polygon_cage_report_and_surface(tmp_path):
     write_cage(start, moved, cage.faces)
     fitted, report, surface = tmp_path / "fitted.obj", tmp_path / "report.json", tmp_path / "surface.ply"
     result = _run("fit", str(start), str(target), "--scheme", "catmull-clark", "--n", "2", "-o", str(fitted),
-                  "--report", str(report), "--surface", str(surface))
+                  "--report", str(report), "--surface", str(surface), "--stiffness", "0.5")
     assert "iter   0  energy" in result.stderr and "fit catmull-clark (gauss-newton, n = 2)" in result.stderr
     assert "wrote" in result.stdout and "polygons kept" in result.stdout
     again = load_cage(fitted)
@@ -112,6 +112,7 @@ def test_fit_writes_polygon_cage_report_and_surface(tmp_path):
     assert np.abs(again.vertices - cage.vertices).max() < np.abs(moved - cage.vertices).max() / 10
     data = _json.loads(report.read_text())
     assert data["scheme"] == "catmull-clark" and data["history"][0]["rms_percent"] > data["rms_percent"]
+    assert data["weights"]["stiffness"] == [0.5 * 0.5**k for k in range(12)] and data["history"][0]["stiffness"] == 0.5
     assert trimesh.load(surface, process=False).is_watertight
 
 

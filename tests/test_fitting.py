@@ -47,7 +47,7 @@ def _assembled_points_matrix(surface) -> np.ndarray:
     return np.array(rows) @ extension
 
 
-def _args(surface, control, target, target_normals=None, reference=None):
+def _args(surface, control, target, target_normals=None, reference=None, stiffness=0.0):
     import jax.numpy as jnp
 
     from subdiv_jax.fitting import FitArgs, nearest_correspondences
@@ -60,7 +60,7 @@ def _args(surface, control, target, target_normals=None, reference=None):
         has_target_normals=jnp.asarray(target_normals is not None),
         surface_of_target=jnp.asarray(corr.surface_of_target), target_of_surface=jnp.asarray(corr.target_of_surface),
         normals=jnp.asarray(normals), reference=jnp.asarray(control if reference is None else reference),
-        scale=jnp.asarray(float(np.linalg.norm(np.ptp(target, axis=0)))),
+        scale=jnp.asarray(float(np.linalg.norm(np.ptp(target, axis=0)))), stiffness=jnp.asarray(stiffness),
     )
 
 
@@ -81,6 +81,34 @@ def test_recovers_a_known_cage_exactly(x64, torus):
     assert np.abs(result.control - truth).max() < 1e-6 * diagonal
     assert result.report.max_percent < 1e-5 and result.report.history[0].rms_percent > 0.1
     assert result.report.final.result in ("iteration limit", "converged", "best iterate")
+
+
+def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
+    """Noise of 10% of the diagonal: plain ICP ends in a tangle; the annealed membrane term recovers the cage.
+
+    The annealing iterations carry their weight in the history and are not taken as the best iterate.
+    """
+    from subdiv_jax.fitting import fit
+    from subdiv_jax.topology.cage import Cage
+
+    cage, surface = torus
+    truth = cage.vertices
+    target, normals = np.asarray(surface.points(truth)), np.asarray(surface.normals(truth))
+    diagonal = np.linalg.norm(np.ptp(target, axis=0))
+    schedule = [0.5**k for k in range(12)]
+    for seed in (1, 2):
+        start = Cage(truth + np.random.default_rng(seed).normal(scale=0.1 * diagonal, size=truth.shape), cage.mesh)
+        plain = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False)
+        annealed = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False,
+                       stiffness=schedule)
+        assert np.abs(plain.control - truth).max() > 0.05 * diagonal and plain.report.max_percent > 1
+        assert np.abs(annealed.control - truth).max() < 1e-6 * diagonal
+        history = annealed.report.history
+        assert [r.stiffness for r in history[: len(schedule)]] == schedule
+        assert all(r.stiffness == 0 for r in history[len(schedule):])
+        assert annealed.report.weights["stiffness"] == schedule
+    with pytest.raises(ValueError, match="stiffness"):
+        fit(start, "catmull-clark", target, surfaces={2: surface}, stiffness=[1.0, -1.0], progress=False)
 
 
 @pytest.mark.parametrize("solver", ["levenberg-marquardt", "bfgs"])
@@ -125,7 +153,7 @@ def test_huber_resists_outliers_and_one_direction_works(x64, torus):
 
 
 def test_energy_gradients(x64, pyramid):
-    """jax.test_util.check_grads on the energy, normals differentiated, Huber and smoothness on."""
+    """jax.test_util.check_grads on the energy, normals differentiated, Huber, smoothness and stiffness on."""
     import jax
     import jax.numpy as jnp
     from jax.test_util import check_grads
@@ -137,18 +165,18 @@ def test_energy_gradients(x64, pyramid):
     truth = jnp.asarray(cage.vertices)
     target = np.asarray(surface.points(truth)) + rng.normal(scale=0.05, size=(surface.layout.num_points, 3))
     control = truth + 0.1 * jnp.asarray(rng.normal(size=truth.shape))
-    args = _args(surface, control, target, target_normals=rng.normal(size=target.shape), reference=truth)
-    weights = EnergyWeights(point_weight=0.3, plane_weight=1.0, smoothness=0.5, huber=0.02)
+    args = _args(surface, control, target, target_normals=rng.normal(size=target.shape), reference=truth, stiffness=0.3)
+    weights = EnergyWeights(point_weight=0.3, plane_weight=1.0, smoothness=0.5, huber=0.02, stiffness=True)
     energy = FitEnergy(surface, weights, differentiate_normals=True, faces=cage.faces)
     residual = energy.residuals(control, args)
     assert set(residual) == {"target_to_surface_point", "target_to_surface_plane", "surface_to_target_point",
-                             "surface_to_target_plane", "smoothness"}
+                             "surface_to_target_plane", "smoothness", "stiffness"}
     value = jax.jit(lambda p: energy.value(p, args))
     check_grads(value, (control,), order=1, modes=("fwd", "rev"), atol=1e-6, rtol=1e-6)
 
 
 def test_residual_jacobian_is_the_assembled_matrix(x64, pyramid):
-    """Point-to-point and smoothness residuals are affine: their Jacobian is kron(A, I_3) and kron(L, I_3)."""
+    """Point-to-point, smoothness and stiffness residuals are affine: their Jacobians are kron(A, I_3), kron(L, I_3)."""
     import jax
     import jax.numpy as jnp
 
@@ -159,9 +187,10 @@ def test_residual_jacobian_is_the_assembled_matrix(x64, pyramid):
     control = jnp.asarray(cage.vertices)
     rng = np.random.default_rng(3)
     target = np.asarray(surface.points(control)) + rng.normal(scale=0.1, size=(surface.layout.num_points, 3))
-    args = _args(surface, control, target)
-    alpha, lam = 0.4, 0.7
-    energy = FitEnergy(surface, EnergyWeights(point_weight=alpha, plane_weight=0.0, smoothness=lam), faces=cage.faces)
+    alpha, lam, mu = 0.4, 0.7, 0.25
+    args = _args(surface, control, target, stiffness=mu)
+    energy = FitEnergy(surface, EnergyWeights(point_weight=alpha, plane_weight=0.0, smoothness=lam, stiffness=True),
+                       faces=cage.faces)
     jacobian = jax.jacfwd(energy.residuals)(control, args)
 
     A = _assembled_points_matrix(surface)
@@ -179,6 +208,7 @@ def test_residual_jacobian_is_the_assembled_matrix(x64, pyramid):
     neighbours = (L - np.eye(V)) > 0
     L = np.eye(V) - neighbours / neighbours.sum(axis=1, keepdims=True)
     rows["smoothness"] = np.sqrt(lam / V) / scale * L
+    rows["stiffness"] = np.sqrt(mu / V) / scale * L
     assert set(jacobian) == set(rows)
     for name, matrix in rows.items():
         expected = np.einsum("ij,kl->ikjl", matrix, np.eye(3))  # d r[i, k] / d P[j, l]
@@ -198,8 +228,9 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
     rng = np.random.default_rng(6)
     target = np.asarray(surface.points(control)) + rng.normal(scale=0.1, size=(surface.layout.num_points, 3))
     for target_normals in (None, rng.normal(size=target.shape)):
-        args = _args(surface, control, target, target_normals=target_normals)
-        energy = FitEnergy(surface, EnergyWeights(point_weight=0.3, plane_weight=0.8, smoothness=0.2), faces=cage.faces)
+        args = _args(surface, control, target, target_normals=target_normals, stiffness=0.6)
+        energy = FitEnergy(surface, EnergyWeights(point_weight=0.3, plane_weight=0.8, smoothness=0.2, stiffness=True),
+                           faces=cage.faces)
         H = _gauss_newton_matrix(energy, _points_matrix(surface), args)
         y = control / args.scale
         jacobian = jax.jacfwd(_Scaled(energy).residuals)(y, (args, None))

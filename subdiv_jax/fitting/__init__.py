@@ -8,7 +8,7 @@
 
 from subdiv_jax.fitting.correspondences import Correspondences, nearest_correspondences, point_mesh_distance
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
-from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit
+from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit, stiffness_schedule
 from subdiv_jax.fitting.targets import Target, load_target, write_cage
 
 __all__ = [
@@ -27,6 +27,7 @@ __all__ = [
     "load_target",
     "nearest_correspondences",
     "point_mesh_distance",
+    "stiffness_schedule",
     "uniform_laplacian",
     "write_cage",
 ]

@@ -13,6 +13,7 @@ E(P) = \frac{w_{ts}}{N_t} \sum_j \Big[\alpha\,\rho\big(|x_{s(j)} - t_j| / s\big)
      + \frac{w_{st}}{N_s} \sum_i \Big[\alpha\,\rho\big(|x_i - t_{t(i)}| / s\big)
         + \beta\,\rho\big(m_{t(i)} \cdot (x_i - t_{t(i)}) / s\big)\Big]
      + \frac{\lambda}{2V} \sum_v \big|(L(P - R))_v / s\big|^2
+     + \frac{\mu}{2V} \sum_v \big|(L P)_v / s\big|^2
 $$
 
 * ``alpha`` (``point_weight``): point-to-point. Linear in P; keeps the
@@ -32,6 +33,12 @@ $$
   over the cage's edges, with ``R`` the reference cage (the iterate at the
   start of each inner solve, or the initial cage). It favours smooth
   deformations of the cage and damps the first steps.
+* ``mu`` (``stiffness``, per inner solve): the same Laplacian of the cage
+  itself, a membrane energy that pulls each control point to the mean of
+  its neighbours. Annealed from large to 0 over the first outer iterations
+  (as the stiffness of non-rigid ICP, Amberg et al. 2007), it untangles a
+  badly perturbed cage before the data term takes over; it is 0 at the
+  optimum, so it biases nothing.
 
 For least-squares solvers the energy is ``E = 1/2 |r(P)|^2`` with the
 residual ``r`` of :meth:`FitEnergy.residuals`: each Huber term is written
@@ -101,6 +108,7 @@ class EnergyWeights(eqx.Module):
         target_to_surface: w_ts, the direction target -> surface (0 switches it off).
         surface_to_target: w_st, the direction surface -> target (0 switches it off).
         smoothness: lambda, Laplacian of the displacement over the cage.
+        stiffness: whether the membrane term is on (its weight mu is ``FitArgs.stiffness``).
         huber: Huber's delta as a fraction of the target's diagonal, or None for least squares.
     """
 
@@ -110,6 +118,7 @@ class EnergyWeights(eqx.Module):
     surface_to_target: float = eqx.field(static=True, default=1.0)
     smoothness: float = eqx.field(static=True, default=1e-4)
     huber: float | None = eqx.field(static=True, default=None)
+    stiffness: bool = eqx.field(static=True, default=False)
 
     def __check_init__(self):
         for name in ("point_weight", "plane_weight", "target_to_surface", "surface_to_target", "smoothness"):
@@ -136,6 +145,7 @@ class FitArgs(eqx.Module):
         normals: (N_s, 3) frozen unit surface normals (used unless normals are differentiated).
         reference: (V, 3) the cage R of the smoothness term.
         scale: scalar, the target's bounding-box diagonal.
+        stiffness: scalar mu >= 0, the membrane weight (used when ``EnergyWeights.stiffness``).
     """
 
     target: Float[Array, "targets 3"]
@@ -146,6 +156,7 @@ class FitArgs(eqx.Module):
     normals: Float[Array, "points 3"]
     reference: Float[Array, "V 3"]
     scale: Float[Array, ""]
+    stiffness: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
 
 
 class FitEnergy(eqx.Module):
@@ -169,9 +180,9 @@ class FitEnergy(eqx.Module):
         self.surface = surface
         self.weights = EnergyWeights() if weights is None else weights
         self.differentiate_normals = differentiate_normals
-        if self.weights.smoothness > 0:
+        if self.weights.smoothness > 0 or self.weights.stiffness:
             if faces is None:
-                raise ValueError("the smoothness term needs the cage's faces")
+                raise ValueError("the smoothness and stiffness terms need the cage's faces")
             self.laplacian = uniform_laplacian(faces, surface.layout.num_vertices)
         else:
             self.laplacian = ()
@@ -212,6 +223,9 @@ class FitEnergy(eqx.Module):
         if w.smoothness > 0:
             displacement = (control - args.reference.astype(dtype)) / scale
             out["smoothness"] = jnp.sqrt(w.smoothness / control.shape[0]) * self._laplacian(displacement)
+        if w.stiffness:
+            weight = jnp.sqrt(args.stiffness.astype(dtype) / control.shape[0])
+            out["stiffness"] = weight * self._laplacian(control / scale)
         return out
 
     def value(self, control: Float[Array, "V 3"], args: FitArgs) -> Float[Array, ""]:

@@ -43,10 +43,21 @@ from subdiv_jax.fitting.correspondences import DIRECTIONS, nearest_correspondenc
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy
 from subdiv_jax.topology.cage import Cage
 
-__all__ = ["FitReport", "FitResult", "IterationRecord", "SOLVERS", "check_target", "fit"]
+__all__ = ["FitReport", "FitResult", "IterationRecord", "SOLVERS", "check_target", "fit", "stiffness_schedule"]
 
 SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs")
 _ALIASES = {"lm": "levenberg-marquardt", "gn": "gauss-newton"}
+
+
+def stiffness_schedule(start: float = 1.0, iterations: int = 12, factor: float = 0.5) -> list[float]:
+    """Membrane weights ``mu_k = start * factor^k`` for ``k < iterations``: ``fit(..., stiffness=...)``.
+
+    With the default, a cage perturbed by noise of several % of the diagonal is
+    first pulled smooth, then released over 12 outer iterations.
+    """
+    if not (np.isfinite(start) and start >= 0 and 0 < factor < 1 and iterations >= 0):
+        raise ValueError(f"need start >= 0, 0 < factor < 1 and iterations >= 0, got {start}, {factor}, {iterations}")
+    return [start * factor**k for k in range(int(iterations))]
 
 
 @dataclass
@@ -60,7 +71,8 @@ class IterationRecord:
     ``target_mesh`` is given; else to the nearest target point), so ``max``
     is a Hausdorff distance. ``sample_rms``/``sample_max`` are the
     nearest-sample distances the correspondences use (they include the
-    sample spacing).
+    sample spacing). ``stiffness`` is the membrane weight mu of its inner
+    solve (``energy`` includes that term).
     """
 
     level: int
@@ -75,6 +87,7 @@ class IterationRecord:
     result: str
     sample_rms: float = float("nan")
     sample_max: float = float("nan")
+    stiffness: float = 0.0
 
 
 @dataclass
@@ -277,8 +290,8 @@ def _gauss_newton_matrix(energy: FitEnergy, matrix, args: FitArgs) -> np.ndarray
 
     Point rows ``c (A_k y - t_k / s)`` add ``c^2 a_k a_k^T (x) I``, plane rows
     ``c n_k . (A_k y - t_k / s)`` add ``c^2 a_k a_k^T (x) n_k n_k^T`` and the
-    smoothness rows add ``lambda L^T L (x) I`` (``(x)``: the Kronecker product,
-    indices ``3 v + i``).
+    smoothness and stiffness rows add ``(lambda + mu) L^T L (x) I`` (``(x)``: the
+    Kronecker product, indices ``3 v + i``).
     """
     from scipy import sparse
 
@@ -302,10 +315,11 @@ def _gauss_newton_matrix(energy: FitEnergy, matrix, args: FitArgs) -> np.ndarray
                 H[:, i, :, j] += block
                 if j != i:
                     H[:, j, :, i] += block
-    if w.smoothness > 0:
+    membrane = float(args.stiffness) if w.stiffness else 0.0
+    if w.smoothness > 0 or membrane > 0:
         rows, cols, values = energy.laplacian
         L = sparse.csr_matrix((values, (rows, cols)), shape=(V, V))
-        LtL = (L.T @ L).toarray() * w.smoothness
+        LtL = (L.T @ L).toarray() * (w.smoothness + membrane)
         for i in range(3):
             H[:, i, :, i] += LtL
     H = H.reshape(3 * V, 3 * V)
@@ -349,6 +363,7 @@ def fit(
     huber: float | None = None,
     smoothness: float = 1e-4,
     smoothness_reference: str = "previous",
+    stiffness: Sequence[float] = (),
     differentiate_normals: bool = False,
     inner_steps: int = 20,
     rtol: float = 1e-6,
@@ -417,6 +432,9 @@ def fit(
         raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)} (or lm, gn)")
     if smoothness_reference not in ("previous", "initial"):
         raise ValueError(f"smoothness_reference must be 'previous' or 'initial', got {smoothness_reference!r}")
+    schedule = [float(mu) for mu in stiffness]
+    if not all(np.isfinite(mu) and mu >= 0 for mu in schedule):
+        raise ValueError(f"stiffness weights must be finite and >= 0, got {schedule}")
     levels = [int(n) for n in levels]
     if not levels or min(levels) < 1:
         raise ValueError(f"levels must be resolutions n >= 1, got {levels}")
@@ -432,7 +450,7 @@ def fit(
         point_weight=point_weight, plane_weight=plane_weight,
         target_to_surface=1.0 if "target-to-surface" in directions else 0.0,
         surface_to_target=1.0 if "surface-to-target" in directions else 0.0,
-        smoothness=smoothness, huber=huber,
+        smoothness=smoothness, huber=huber, stiffness=any(mu > 0 for mu in schedule),
     )
     report_progress = _print_progress if progress is True else (progress or None)
     dtype = jnp.dtype(dtype if dtype is not None else jnp.result_type(float))
@@ -441,6 +459,7 @@ def fit(
                        weights={**{k: getattr(weights, k) for k in ("point_weight", "plane_weight", "smoothness",
                                                                     "huber")},
                                 "directions": list(directions), "smoothness_reference": smoothness_reference,
+                                "stiffness": schedule,
                                 "differentiate_normals": differentiate_normals})
     optimiser = _solver(solver_name, rtol, atol, linear_solver)
     tree = cKDTree(target)
@@ -457,7 +476,7 @@ def fit(
     scale = jnp.asarray(diagonal, dtype)
     surface = None
 
-    def measure(energy, control):
+    def measure(energy, control, mu=0.0):
         points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
         corr = nearest_correspondences(points, target, directions, target_tree=tree)
         n_s = len(points)
@@ -469,7 +488,7 @@ def fit(
                                           else np.zeros(n_s, np.int64)),
             normals=jnp.asarray(np.nan_to_num(normals), dtype),
             reference=control if smoothness_reference == "previous" else initial,
-            scale=scale,
+            scale=scale, stiffness=jnp.asarray(mu, dtype),
         )
         sample = np.concatenate([d for d in (corr.target_distance, corr.surface_distance) if d is not None])
         to_surface = point_mesh_distance(target, points, energy.surface.triangles)
@@ -482,15 +501,15 @@ def fit(
                    float(np.sqrt(np.mean(sample**2))), float(sample.max()))
         return args, float(_energy(energy, control, args)), figures
 
-    def record(level, iteration, value, figures, steps, seconds, result):
+    def record(level, iteration, value, figures, steps, seconds, result, mu=0.0):
         rms, largest, sample_rms, sample_max = figures
         entry = IterationRecord(level, iteration, value, rms, largest, 100 * rms / diagonal, 100 * largest / diagonal,
-                                steps, seconds, result, sample_rms, sample_max)
+                                steps, seconds, result, sample_rms, sample_max, mu)
         report.history.append(entry)
         if report_progress:
             report_progress(entry)
 
-    for n in levels:
+    for level_index, n in enumerate(levels):
         build = time.perf_counter()
         if surfaces is not None and n in surfaces:
             surface = surfaces[n]
@@ -504,13 +523,15 @@ def fit(
         best, best_control, stalled = np.inf, control, 0
         for iteration in range(iterations):
             tick = time.perf_counter()
-            args, value, figures = measure(energy, control)
-            if value < best * (1 - tol):
-                stalled = 0
-            else:
-                stalled += 1
-            if value < best:
-                best, best_control = value, control
+            mu = schedule[iteration] if level_index == 0 and iteration < len(schedule) else 0.0
+            args, value, figures = measure(energy, control, mu)
+            if mu == 0:  # energies with a membrane term are not comparable: annealing iterations count for nothing
+                if value < best * (1 - tol):
+                    stalled = 0
+                else:
+                    stalled += 1
+                if value < best:
+                    best, best_control = value, control
             if stalled >= patience:
                 record(n, iteration, value, figures, 0, time.perf_counter() - tick, "converged")
                 break
@@ -526,7 +547,7 @@ def fit(
                 result = "inner step limit"
             else:
                 result = "inner solve failed"
-            record(n, iteration, value, figures, steps, time.perf_counter() - tick, result)
+            record(n, iteration, value, figures, steps, time.perf_counter() - tick, result, mu)
         else:
             tick = time.perf_counter()
             _, value, figures = measure(energy, control)
