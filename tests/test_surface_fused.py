@@ -41,12 +41,14 @@ def _assert_same_rows(surface: Surface, control, atol: float):
 
 
 # Per case, what its layout must hold so that each path of the kernel is covered: shared tables,
+# shared tensor-product tables run separably (with and without a Jacobian turning their derivatives),
 # per-face matrices run row-wise (few rows) and transposed (many rows), rows without a derivative,
 # rows with limit tangent masks, pieces gathering refined vertices.
 # Small cages get per-face matrices unless told to share tables (the last field).
 CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face rows", "face dots"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 2, {"face rows", "face dots", "undefined", "tangents"}, False),
-         (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "undefined", "tangents"}, True),
+         (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "separable", "undefined", "tangents"}, True),
+         (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
          (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined"}, False),
          (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined"}, False),
@@ -59,7 +61,10 @@ def _paths(surface: Surface) -> set[str]:
     layout, paths = surface.layout, set()
     for group in layout.groups:
         rows = group.values.shape[-2]
-        paths.add("shared" if group.shared else "face rows" if rows >= native._TRANSPOSED_ROWS else "face dots")
+        if native._separable(group, np.float64) is not None:
+            paths.add("separable" if group.jacobian in (None, ((1, 0), (0, 1))) else "separable turned")
+        else:
+            paths.add("shared" if group.shared else "face rows" if rows >= native._TRANSPOSED_ROWS else "face dots")
     if len(layout.undefined):
         paths.add("undefined")
     if layout.tangent_rows is not None:

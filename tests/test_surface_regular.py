@@ -11,7 +11,7 @@ from references import box_spline, bspline_closed_form
 from subdiv_jax.exact import curve_basis
 from subdiv_jax.exact.lattice import dense_lattice_values, lattice_values
 from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, surface_rules
-from subdiv_jax.tables.surfaces import face_samples, regular_face_table, regular_lattice_mask
+from subdiv_jax.tables.surfaces import ev_face_table, face_samples, regular_face_table, regular_lattice_mask, tensor_factors
 
 LOOP_DIRECTIONS = [(1, 0), (1, 0), (0, 1), (0, 1), (1, 1), (1, 1)]
 RESOLUTIONS = [1, 2, 3, 5, 6]
@@ -65,6 +65,43 @@ def test_kobbelt_regular_face_equals_tensor_four_point(n):
             assert table.values[row][col] == basis(u - a, 0) * basis(v - b, 0)
             assert table.du[row][col] == basis(u - a, 1) * basis(v - b, 0)
             assert table.dv[row][col] == basis(u - a, 0) * basis(v - b, 1)
+
+
+@pytest.mark.parametrize("scheme, n", [("catmull-clark", 1), ("catmull-clark", 4), ("kobbelt", 3), ("kobbelt", 4)])
+def test_tensor_factors_are_the_curve_bases(scheme, n):
+    """X_a(u) Y_b(v) of the regular table and of the valence-4 configuration are B-spline / four-point values, exactly."""
+    if scheme == "catmull-clark":
+        def basis(t: Fraction, k: int) -> Fraction:
+            return bspline_closed_form(3, -2, t, k)
+    else:
+        values = [curve_basis("four-point", n=n, derivative=k) for k in (0, 1)]
+
+        def basis(t: Fraction, k: int) -> Fraction:
+            return values[k].get(t, Fraction(0))
+
+    regular = regular_face_table(scheme, n)
+    factors = tensor_factors(regular)
+    first = sorted({a for a, _ in regular.support})
+    assert [first[a] for a in factors.first] == [a for a, _ in regular.support]
+    assert [first[b] for b in factors.second] == [b for _, b in regular.support]
+    for i in range(n + 1):
+        for a, point in enumerate(first):
+            assert factors.x[i][a] == basis(Fraction(i, n) - point, 0) and factors.x_du[i][a] == basis(Fraction(i, n) - point, 1)
+            assert factors.y[i][a] == basis(Fraction(i, n) - point, 0) and factors.y_dv[i][a] == basis(Fraction(i, n) - point, 1)
+    # The valence-4 configuration is the same patch with its columns in disk order: the same factors, permuted.
+    def columns(f):
+        """Per column, its u-profile (X, X') and v-profile (Y, Y') over the samples."""
+        return sorted((tuple((f.x[i][a], f.x_du[i][a]) for i in range(n + 1)), tuple((f.y[j][b], f.y_dv[j][b]) for j in range(n + 1)))
+                      for a, b in zip(f.first, f.second))
+
+    disk = tensor_factors(ev_face_table(scheme, 4, n))
+    assert columns(disk) == columns(factors)
+
+
+def test_tables_that_are_not_tensor_products_have_no_factors():
+    assert tensor_factors(regular_face_table("loop", 3)) is None  # triangles
+    assert tensor_factors(ev_face_table("catmull-clark", 5, 3)) is None  # an extraordinary vertex
+    assert tensor_factors(regular_face_table("bilinear", 3)) is None  # C^0: no derivative tables
 
 
 def _reproduces(scheme: str, n: int, degree: int) -> bool:

@@ -32,6 +32,7 @@ from subdiv_jax.tables.rounding import round_array, round_to_float
 __all__ = [
     "EVFaceTable",
     "RegularFaceTable",
+    "TensorFactors",
     "ev_face_table",
     "face_samples",
     "face_support",
@@ -201,6 +202,99 @@ def regular_face_table(scheme: str, n: int) -> RegularFaceTable:
 
     return RegularFaceTable(scheme, weights.lattice, n, weights.samples, weights.support,
                             fractions(weights.values), fractions(weights.du), fractions(weights.dv))
+
+
+@dataclass(frozen=True, eq=False)
+class TensorFactors:
+    r"""A quad face table as a tensor product, exactly: column k is ``N_k(u, v) = X_(a_k)(u) Y_(b_k)(v)``.
+
+    Rows of the table are the samples (i, j) at ``(u, v) = (i/n, j/n)``; so
+    ``values = X(u_i) Y(v_j)``, ``du = X'(u_i) Y(v_j)``, ``dv = X(u_i) Y'(v_j)``
+    in every column, and every pair (a, b) is exactly one column.
+
+    Attributes:
+        first, second: ``a_k`` and ``b_k`` of each column.
+        x, x_du: exact ``X_a(i/n)`` and ``X_a'(i/n)``, shape (n + 1, A).
+        y, y_dv: exact ``Y_b(j/n)`` and ``Y_b'(j/n)``, shape (n + 1, B).
+    """
+
+    first: tuple[int, ...]
+    second: tuple[int, ...]
+    x: tuple[tuple, ...]
+    x_du: tuple[tuple, ...]
+    y: tuple[tuple, ...]
+    y_dv: tuple[tuple, ...]
+
+    def arrays(self, dtype=np.float64) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``x, x_du, y, y_dv`` correctly rounded to dtype (read-only)."""
+        return _factor_arrays(self, np.dtype(dtype).name)
+
+
+@lru_cache(maxsize=64)
+def _factor_arrays(factors: TensorFactors, dtype_name: str) -> tuple[np.ndarray, ...]:
+    out = tuple(round_array(rows, dtype_name) for rows in (factors.x, factors.x_du, factors.y, factors.y_dv))
+    for array in out:
+        array.setflags(write=False)
+    return out
+
+
+def _direction(vector: tuple) -> tuple | None:
+    """A nonzero vector scaled so that its first nonzero entry is 1 (None for the zero vector)."""
+    lead = next((x for x in vector if x != 0), None)
+    return None if lead is None else tuple(x / lead for x in vector)
+
+
+@lru_cache(maxsize=64)
+def tensor_factors(table) -> TensorFactors | None:
+    r"""The exact tensor-product factors of a quad face table, or None if it has none (or no derivatives).
+
+    Each column, as an (n + 1) x (n + 1) grid of values, must have rank one;
+    columns whose u-profiles (v-profiles) are proportional share ``a`` (``b``).
+    Partition of unity then gives the factors from the table itself:
+    ``X_a(u_i) = sum_(k: a_k = a) N_k(u_i, 0)`` and
+    ``Y_b(v_j) = sum_(k: b_k = b) N_k(0, v_j)`` (``X'`` likewise from ``du``,
+    ``Y'`` from ``dv``); every entry of all three tables is then checked
+    exactly against the products, so a table that is not one gives None.
+    """
+    if surface_rules(table.scheme).LATTICE != "quad" or getattr(table, "valence", 4) != 4:
+        return None  # an extraordinary vertex in the configuration: not a product
+    samples = tuple(table.samples)
+    n = max(i for i, _ in samples)
+    if sorted(samples) != sorted((i, j) for i in range(n + 1) for j in range(n + 1)):
+        return None
+    values, du, dv = table.values, table.du, table.dv
+    if du is None or dv is None or any(row is None for row in du) or any(row is None for row in dv):
+        return None
+    row_of = {sample: r for r, sample in enumerate(samples)}
+    columns = len(values[0])
+    first_of, second_of = {}, {}
+    first, second = [], []
+    for k in range(columns):
+        grid = [[values[row_of[(i, j)]][k] for j in range(n + 1)] for i in range(n + 1)]
+        j_star = next((j for j in range(n + 1) if any(grid[i][j] != 0 for i in range(n + 1))), None)
+        if j_star is None:
+            return None
+        i_star = next(i for i in range(n + 1) if grid[i][j_star] != 0)
+        u_key, v_key = _direction(tuple(grid[i][j_star] for i in range(n + 1))), _direction(tuple(grid[i_star]))
+        first.append(first_of.setdefault(u_key, len(first_of)))
+        second.append(second_of.setdefault(v_key, len(second_of)))
+    if len(set(zip(first, second))) != columns or len(first_of) * len(second_of) != columns:
+        return None
+
+    def along_u(rows) -> tuple[tuple, ...]:
+        return tuple(tuple(sum((rows[row_of[(i, 0)]][k] for k in range(columns) if first[k] == a), Fraction(0))
+                           for a in range(len(first_of))) for i in range(n + 1))
+
+    def along_v(rows) -> tuple[tuple, ...]:
+        return tuple(tuple(sum((rows[row_of[(0, j)]][k] for k in range(columns) if second[k] == b), Fraction(0))
+                           for b in range(len(second_of))) for j in range(n + 1))
+
+    x, x_du, y, y_dv = along_u(values), along_u(du), along_v(values), along_v(dv)
+    for rows, u_factor, v_factor in ((values, x, y), (du, x_du, y), (dv, x, y_dv)):
+        for (i, j), row in zip(samples, rows):
+            if any(row[k] != u_factor[i][first[k]] * v_factor[j][second[k]] for k in range(columns)):
+                return None
+    return TensorFactors(tuple(first), tuple(second), x, x_du, y, y_dv)
 
 
 @dataclass(frozen=True, eq=False)
@@ -474,7 +568,7 @@ def clear_memory_caches() -> None:
 
     For timing tables from scratch, as the benchmarks in experiments/ do.
     """
-    for cached in (ev_face_table, regular_face_table, _regular_weights, lattice_values, ev_disk, _face_mirror, _flint_step,
+    for cached in (ev_face_table, regular_face_table, tensor_factors, _factor_arrays, _regular_weights, lattice_values, ev_disk, _face_mirror, _flint_step,
                    _scaled_virtual_weights):
         cached.cache_clear()
 

@@ -31,6 +31,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from subdiv_jax.tables.cache import cache_directory
+from subdiv_jax.tables.surfaces import tensor_factors
 from subdiv_jax.topology.layout import SurfaceLayout
 
 __all__ = ["NativeUnavailable", "load", "points", "points_and_normals"]
@@ -164,21 +165,48 @@ def _call(layout: SurfaceLayout, control, normals: bool):
 
 
 def _group_buffers(groups, dtype, kinds):
-    """Each group's (matrix, gather, valid rows, bank index), its fields (see products.cc), and the row count."""
+    """Each group's (matrix, gather, valid rows, bank index, separable rows), its fields (see products.cc), and the row count."""
     buffers, fields, total = [], [], 0
     for group in groups:
-        matrix, undefined = group.stacked(kinds, dtype)
-        rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
+        separable = _separable(group, dtype)
+        gather = group.gather
+        if separable is not None:
+            matrix, gather, separable_rows, first, grid = separable
+            rows, support, undefined, transposed = len(group.rows), gather.shape[1], False, False
+        else:
+            matrix, undefined = group.stacked(kinds, dtype)
+            rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
+            separable_rows, first, grid = np.zeros((0, 3), np.int32), 0, 0
+            # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
+            transposed = not group.shared and rows >= _TRANSPOSED_ROWS
+            if transposed:
+                matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
         bank_index = np.zeros(0, np.int32) if group.shared else _int32(group.bank_index)
-        # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
-        transposed = not group.shared and rows >= _TRANSPOSED_ROWS
-        if transposed:
-            matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
-        buffers += [matrix, _int32(group.gather), valid, bank_index]
-        fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed]
+        buffers += [matrix, _int32(gather), valid, bank_index, separable_rows]
+        jacobian = group.jacobian or ((1, 0), (0, 1))
+        fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed,
+                   first, grid, *jacobian[0], *jacobian[1]]
         total += len(group.samples)
     return buffers, np.asarray(fields, np.int64), total
+
+
+def _separable(group, dtype):
+    """A shared group's tensor-product factors X, X', Y, Y' (packed), its gather with columns (a, b) a-major,
+    its rows (s, i, j) j-major, |a| and n + 1; None unless its table factors exactly
+    (:func:`~subdiv_jax.tables.surfaces.tensor_factors`).
+    """
+    factors = tensor_factors(group.table) if group.shared else None
+    if factors is None:
+        return None
+    packed = np.concatenate([array.ravel() for array in factors.arrays(dtype)])
+    ij = np.array([group.table.samples[row] for row in group.rows], dtype=np.int64).reshape(-1, 2)
+    order = np.lexsort((ij[:, 0], ij[:, 1]))
+    rows = np.column_stack([order, ij[order]])
+    second = len(factors.y[0])
+    columns = np.empty(len(factors.first), dtype=np.int64)
+    columns[np.array(factors.first) * second + np.array(factors.second)] = np.arange(len(factors.first))
+    return packed, group.gather[:, columns], _int32(rows), len(factors.x[0]), group.table.n + 1
 
 
 def _int32(indices: np.ndarray) -> np.ndarray:

@@ -13,9 +13,18 @@
 // matrix (shared: (kinds * rows, m); per face: a bank of K matrices
 // (K, kinds * rows, m), or (K, m, kinds * rows) where transposed), gather into
 // X (int32), valid rows (int32, the ascending flat indices face * rows + row)
-// and each face's matrix in the bank (int32); the last two empty for a shared
-// group. Attribute "groups": per group
-// [shared, rows, support, faces, block_faces, safe, out_offset, transposed].
+// and each face's matrix in the bank (int32), the last two empty for a shared
+// group; and the rows of a separable group (below; empty otherwise).
+// Attribute "groups": per group [shared, rows, support, faces, block_faces,
+// safe, out_offset, transposed, first, grid, J00, J01, J10, J11].
+//
+// A separable shared group (first > 0) has a tensor-product table
+// N_(a,b)(u, v) = X_a(u) Y_b(v) over columns (a, b), first-major with
+// first = |a| and support / first = |b|. Its "matrix" is X, X', Y, Y' at the
+// grid = n + 1 parameters k/n, (grid, |a|), (grid, |a|), (grid, |b|),
+// (grid, |b|), and its rows (rows, 3) are (output row s, i, j), j-major.
+// Its derivatives are turned by the integer Jacobian J:
+// d/du = J00 d/du' + J10 d/dv', d/dv = J01 d/du' + J11 d/dv'.
 // With normals, six more (int32 unless said): the rows without a derivative
 // (undefined), their fallback triangles (T, 3) and each triangle's row in
 // undefined, and the rows with limit tangent masks, their gather (R, m) and
@@ -37,7 +46,7 @@ namespace ffi = xla::ffi;
 
 namespace {
 
-constexpr int kFields = 8;
+constexpr int kFields = 14;
 
 // Faces per chunk of a shared group: two 64-byte vectors per accumulator (nine accumulators stay in
 // AVX-512's 32 registers), and rows per chunk of a per-face group: one vector.
@@ -54,6 +63,9 @@ struct GroupView {
   bool shared;
   int64_t rows, support, faces, block_faces, out_offset;
   bool safe, transposed;
+  int64_t first, grid;  // separable: |a| (0 otherwise) and n + 1
+  int64_t jacobian[4];  // J00, J01, J10, J11
+  const int32_t* separable_rows;  // (rows, 3): output row, i, j
   const void* matrix;
   const int32_t* gather;
   const int32_t* valid;
@@ -106,13 +118,22 @@ inline void store(const T (*acc)[kLanes], int64_t count, T* out) {
   }
 }
 
-// Faces [first, first + count) of a shared group: one matrix, faces in SIMD lanes.
-template <typename T, bool kNormals, int kLanes>
-void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
-                  std::vector<T>& scratch) {
-  const int64_t m = g.support, rows = g.rows;
-  scratch.assign(static_cast<size_t>(m) * 3 * kLanes, T(0));
-  T* gathered = scratch.data();  // (m, 3, lanes)
+// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x.
+template <typename T, int kLanes>
+inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
+  for (int f = 0; f < kLanes; ++f) {
+    acc[0][f] += w * x[f];
+    acc[1][f] += w * x[kLanes + f];
+    acc[2][f] += w * x[2 * kLanes + f];
+  }
+}
+
+// The support of faces [first, first + count) in SIMD lanes: (m, 3, lanes), zero lanes past count.
+template <typename T, int kLanes>
+T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector<T>& scratch, int64_t extra) {
+  const int64_t m = g.support;
+  scratch.assign(static_cast<size_t>(m * 3 * kLanes + extra), T(0));
+  T* gathered = scratch.data();
   for (int64_t f = 0; f < t.count; ++f) {
     const int32_t* index = g.gather + (t.first + f) * m;
     for (int64_t k = 0; k < m; ++k) {
@@ -120,37 +141,92 @@ void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points
       for (int c = 0; c < 3; ++c) gathered[(k * 3 + c) * kLanes + f] = p[c];
     }
   }
+  return gathered;
+}
+
+// Output row s of a shared group's chunk: the point, and the unit normal of du (acc[3..5]) x dv (acc[6..8]).
+template <typename T, bool kNormals, int kLanes>
+inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLanes], T* points, T* normals) {
+  const int64_t base = g.out_offset + t.block_start * g.rows + s * t.block_faces + (t.first - t.block_start);
+  store(acc, t.count, points + 3 * base);
+  if constexpr (kNormals) {
+    normalised_cross<T, kLanes>(acc + 3, g.safe);
+    store(acc + 3, t.count, normals + 3 * base);
+  }
+}
+
+// Faces [first, first + count) of a shared group: one matrix, faces in SIMD lanes.
+template <typename T, bool kNormals, int kLanes>
+void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
+                  std::vector<T>& scratch) {
+  const int64_t m = g.support, rows = g.rows;
+  const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
   const T* W = static_cast<const T*>(g.matrix);
-  const int64_t local = t.first - t.block_start;
   for (int64_t s = 0; s < rows; ++s) {
     alignas(64) T acc[kNormals ? 9 : 3][kLanes] = {};
     const T* w = W + s * m;
     for (int64_t k = 0; k < m; ++k) {
       const T* x = gathered + k * 3 * kLanes;
-      const T a = w[k];
-      for (int f = 0; f < kLanes; ++f) {
-        acc[0][f] += a * x[f];
-        acc[1][f] += a * x[kLanes + f];
-        acc[2][f] += a * x[2 * kLanes + f];
-      }
+      accumulate<T, kLanes>(acc, w[k], x);
       if constexpr (kNormals) {
-        const T b = W[(rows + s) * m + k], c = W[(2 * rows + s) * m + k];
-        for (int f = 0; f < kLanes; ++f) {
-          acc[3][f] += b * x[f];
-          acc[4][f] += b * x[kLanes + f];
-          acc[5][f] += b * x[2 * kLanes + f];
-          acc[6][f] += c * x[f];
-          acc[7][f] += c * x[kLanes + f];
-          acc[8][f] += c * x[2 * kLanes + f];
+        accumulate<T, kLanes>(acc + 3, W[(rows + s) * m + k], x);
+        accumulate<T, kLanes>(acc + 6, W[(2 * rows + s) * m + k], x);
+      }
+    }
+    write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
+  }
+}
+
+// Faces [first, first + count) of a separable shared group (see the header), faces in SIMD lanes: for
+// each j the v-contractions A_a = sum_b Y_b(v_j) P_ab and B_a = sum_b Y_b'(v_j) P_ab, then per row
+// (i, j) point = sum_a X_a(u_i) A_a, d/du' = sum_a X_a'(u_i) A_a, d/dv' = sum_a X_a(u_i) B_a.
+template <typename T, bool kNormals, int kLanes>
+void separable_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
+                     std::vector<T>& scratch) {
+  const int64_t m = g.support, na = g.first, nb = m / na;
+  constexpr int kContractions = kNormals ? 2 : 1;
+  T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, kContractions * na * 3 * kLanes);  // (a, b, 3, lanes)
+  T* contracted = gathered + m * 3 * kLanes;  // A then B: (a, 3, lanes) each
+  const T* X = static_cast<const T*>(g.matrix);
+  const T* Xu = X + g.grid * na;
+  const T* Y = Xu + g.grid * na;
+  const T* Yv = Y + g.grid * nb;
+  const bool turned = !(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1);
+  const T j00 = T(g.jacobian[0]), j01 = T(g.jacobian[1]), j10 = T(g.jacobian[2]), j11 = T(g.jacobian[3]);
+  int64_t current = -1;
+  for (int64_t q = 0; q < g.rows; ++q) {
+    const int32_t* row = g.separable_rows + 3 * q;
+    const int64_t s = row[0], i = row[1], j = row[2];
+    if (j != current) {
+      for (int e = 0; e < kContractions; ++e) {
+        const T* y = (e == 0 ? Y : Yv) + j * nb;
+        for (int64_t a = 0; a < na; ++a) {
+          alignas(64) T acc[3][kLanes] = {};
+          for (int64_t b = 0; b < nb; ++b) accumulate<T, kLanes>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
+          std::copy(&acc[0][0], &acc[0][0] + 3 * kLanes, contracted + (e * na + a) * 3 * kLanes);
         }
       }
+      current = j;
     }
-    const int64_t base = g.out_offset + t.block_start * rows + s * t.block_faces + local;
-    store(acc, t.count, points + 3 * base);
+    alignas(64) T acc[kNormals ? 9 : 3][kLanes] = {};
+    for (int64_t a = 0; a < na; ++a) {
+      const T* x = contracted + a * 3 * kLanes;
+      accumulate<T, kLanes>(acc, X[i * na + a], x);
+      if constexpr (kNormals) {
+        accumulate<T, kLanes>(acc + 3, Xu[i * na + a], x);
+        accumulate<T, kLanes>(acc + 6, X[i * na + a], contracted + (na + a) * 3 * kLanes);
+      }
+    }
     if constexpr (kNormals) {
-      normalised_cross<T, kLanes>(acc + 3, g.safe);
-      store(acc + 3, t.count, normals + 3 * base);
+      if (turned)
+        for (int c = 0; c < 3; ++c)
+          for (int f = 0; f < kLanes; ++f) {
+            const T du = acc[3 + c][f], dv = acc[6 + c][f];
+            acc[3 + c][f] = j00 * du + j10 * dv;
+            acc[6 + c][f] = j01 * du + j11 * dv;
+          }
     }
+    write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
   }
 }
 
@@ -251,7 +327,9 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
 
 template <typename T, bool kNormals>
 void run_task(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
-  if (g.shared)
+  if (g.shared && g.first)
+    separable_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
+  else if (g.shared)
     shared_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.transposed)
     face_rows<T, kNormals, kRowLanes<T>>(g, control, t, points, normals, scratch);
@@ -319,10 +397,10 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
                     T* points, T* normals) {
   const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
   constexpr int64_t kHead = 3;  // control points, refined gather, refined weights
-  constexpr int64_t kPerGroup = 4;  // matrix, gather, valid rows, bank index
+  constexpr int64_t kPerGroup = 5;  // matrix, gather, valid rows, bank index, separable rows
   if (static_cast<int64_t>(args.size()) != kHead + kPerGroup * count + (kNormals ? 6 : 0))
     return ffi::Error::InvalidArgument(
-        "expected control points, the refined vertices' gather and weights, four buffers per group and six for normals");
+        "expected control points, the refined vertices' gather and weights, five buffers per group and six for normals");
   auto control_buffer = args.get<ffi::AnyBuffer>(0);
   auto refined_gather = args.get<ffi::AnyBuffer>(1);
   auto refined_weights = args.get<ffi::AnyBuffer>(2);
@@ -369,7 +447,9 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     auto gather = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 1);
     auto valid = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 2);
     auto bank_index = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 3);
-    if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !bank_index.has_value())
+    auto separable_rows = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 4);
+    if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !bank_index.has_value() ||
+        !separable_rows.has_value())
       return ffi::Error::InvalidArgument("bad group buffers");
     GroupView& g = views[i];
     g.shared = d[0] != 0;
@@ -380,12 +460,28 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.safe = d[5] != 0;
     g.out_offset = d[6];
     g.transposed = d[7] != 0;
+    g.first = d[8];
+    g.grid = d[9];
+    for (int e = 0; e < 4; ++e) g.jacobian[e] = d[10 + e];
+    g.separable_rows = static_cast<const int32_t*>(separable_rows->untyped_data());
     g.matrix = matrix->untyped_data();
     g.gather = static_cast<const int32_t*>(gather->untyped_data());
     g.valid = static_cast<const int32_t*>(valid->untyped_data());
     g.valid_count = static_cast<int64_t>(valid->element_count());
     g.bank_index = static_cast<const int32_t*>(bank_index->untyped_data());
-    const int64_t kinds = kNormals ? 3 : 1, size = kinds * g.rows * g.support;
+    const int64_t kinds = kNormals ? 3 : 1;
+    if (g.first) {
+      if (!g.shared || g.first < 0 || g.support % g.first || g.grid <= 0 ||
+          static_cast<int64_t>(matrix->element_count()) != 2 * g.grid * (g.first + g.support / g.first) ||
+          static_cast<int64_t>(separable_rows->element_count()) != 3 * g.rows)
+        return ffi::Error::InvalidArgument("separable group buffers do not match their fields");
+      for (int64_t q = 0; q < g.rows; ++q) {
+        const int32_t* row = g.separable_rows + 3 * q;
+        if (row[0] < 0 || row[0] >= g.rows || row[1] < 0 || row[1] >= g.grid || row[2] < 0 || row[2] >= g.grid)
+          return ffi::Error::InvalidArgument("separable rows out of range");
+      }
+    }
+    const int64_t size = g.first ? 0 : kinds * g.rows * g.support;
     const int64_t bank = size ? static_cast<int64_t>(matrix->element_count()) / size : 0;
     if (!g.shared) {
       if (static_cast<int64_t>(bank_index->element_count()) != g.faces)
@@ -394,7 +490,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
         if (g.bank_index[f] < 0 || g.bank_index[f] >= bank) return ffi::Error::InvalidArgument("bank index out of range");
     }
     if (matrix->element_type() != control_buffer->element_type() ||
-        static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size ||
+        (!g.first && static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size) ||
         static_cast<int64_t>(gather->element_count()) != g.faces * g.support ||
         (g.valid_count && (g.valid[0] < 0 || g.valid[g.valid_count - 1] >= g.faces * g.rows)))
       return ffi::Error::InvalidArgument("group buffers do not match their fields");
