@@ -20,8 +20,8 @@ Run from the repository root:
   origin and Gaussian noise of 2% of the bounding-box diagonal on every
   coordinate of every cage vertex.
 * Ours: ``subdiv_jax.fit`` (Gauss-Newton, plus Levenberg-Marquardt and BFGS
-  for catmull-clark), coarse to fine n = 1, 2 for the quad schemes, n = 2
-  for loop and n = 2, 4 for butterfly, with the annealed membrane term
+  for catmull-clark), coarse to fine n = 1, 2 for the Spot cage, n = 2 for
+  Kobbelt's quad net and the triangle cage, with the annealed membrane term
   ``stiffness_schedule()`` (weight 1, halved over the first 12 outer iterations).
 * Baseline: Adam (plain JAX, learning rate 1e-3 of the diagonal) on the
   symmetric Chamfer loss between the exact samples at the finest n and the
@@ -286,7 +286,7 @@ def table(cases) -> str:
     def row(case, method, seconds, outer, inner, measured):
         build = sum(float(v) for v in case["construction_seconds"].values())
         d, fine = measured[0], measured[-1]
-        return (f"| {case['scheme']} | {case['vertices']} v / {case['faces']} f | {method} | {build:.0f} | {seconds:.1f} | "
+        return (f"| {case['cage']} | {case['vertices']} v / {case['faces']} f | {method} | {build:.0f} | {seconds:.1f} | "
                 f"{outer} | {inner} | {d['n']} | {d['rms_percent']:.4f} | {d['hausdorff_percent']:.3f} | "
                 f"{d['rms_target_to_surface_percent']:.4f} / {d['max_target_to_surface_percent']:.3f} | "
                 f"{d['rms_surface_to_target_percent']:.4f} / {d['max_surface_to_target_percent']:.3f} | "
@@ -299,7 +299,7 @@ def table(cases) -> str:
                              entry["inner_steps"], entry["distances"]))
         adam = case["adam"]
         equal = adam["at_equal_time"]
-        lines.append(f"| {case['scheme']} | | Adam/Chamfer at equal time (step {equal['step']}) | | {equal['seconds']:.1f} | "
+        lines.append(f"| {case['cage']} | | Adam/Chamfer at equal time (step {equal['step']}) | | {equal['seconds']:.1f} | "
                      f"| | {max(case['levels'])} | {equal['rms_percent']:.4f} | {equal['max_percent']:.3f} | | | |")
         lines.append(row(case, f"Adam/Chamfer, {adam['steps']} steps", adam["seconds"], "", "", adam["distances"]))
         if "true_cage" in case:
@@ -331,11 +331,11 @@ def main() -> None:
     for case in args.schemes.split(","):
         scheme = "kobbelt" if case == "kobbelt-net" else case
         if case == "kobbelt-net":
-            cage, levels, name = quad_net(quad), (1, 2), "spot-quad-net-kobbelt"
+            cage, levels, name = quad_net(quad), (2,), "spot-quad-net-kobbelt"
         elif scheme in ("catmull-clark", "kobbelt"):
             cage, levels, name = quad, (1, 2), f"spot-quad-{scheme}"
         else:
-            cage, levels, name = tri, (2, 4) if scheme == "butterfly" else (2,), f"spot-tri-{scheme}"
+            cage, levels, name = tri, (2,), f"spot-tri-{scheme}"
         metric = (max(levels), 8)
         solvers = ["gauss-newton", "levenberg-marquardt", "bfgs"] if scheme == "catmull-clark" else ["gauss-newton"]
         start = perturb(cage, diagonal)

@@ -333,8 +333,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--smoothness", type=float, default=1e-4, help="Laplacian-of-displacement weight (default 1e-4)")
     fit.add_argument("--huber", type=float, default=None, help="Huber delta as a fraction of the diagonal (robust)")
     fit.add_argument("--stiffness", type=float, default=0.0,
-                     help="anneal a membrane term from this weight, halved over the first 12 iterations "
-                          "(untangles a badly perturbed cage; 1 is a good start; default 0: off)")
+                     help="anneal a membrane term from this weight, halved over the first 12 iterations of the "
+                          "first resolution (untangles a badly perturbed cage; 1 is a good start; default 0: off)")
     fit.add_argument("--samples", type=int, default=0, help="extra target points sampled on a mesh target's area")
     fit.add_argument("--no-normals", action="store_true", help="ignore the target's normals")
     fit.add_argument("--quiet", action="store_true", help="no per-iteration lines, only the summary")

@@ -106,6 +106,7 @@ def test_fit_writes_polygon_cage_report_and_surface(tmp_path):
     result = _run("fit", str(start), str(target), "--scheme", "catmull-clark", "--n", "2", "-o", str(fitted),
                   "--report", str(report), "--surface", str(surface), "--stiffness", "0.5")
     assert "iter   0  energy" in result.stderr and "fit catmull-clark (gauss-newton, n = 2)" in result.stderr
+    assert "stiffness 0.5" in result.stderr
     assert "wrote" in result.stdout and "polygons kept" in result.stdout
     again = load_cage(fitted)
     assert again.faces == cage.faces  # quads written as quads

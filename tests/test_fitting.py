@@ -88,14 +88,16 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
 
     The annealing iterations carry their weight in the history and are not taken as the best iterate.
     """
-    from subdiv_jax.fitting import fit
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.fitting import fit, stiffness_schedule
     from subdiv_jax.topology.cage import Cage
 
     cage, surface = torus
     truth = cage.vertices
     target, normals = np.asarray(surface.points(truth)), np.asarray(surface.normals(truth))
     diagonal = np.linalg.norm(np.ptp(target, axis=0))
-    schedule = [0.5**k for k in range(12)]
+    schedule = stiffness_schedule()
+    assert schedule == [0.5**k for k in range(12)]
     for seed in (1, 2):
         start = Cage(truth + np.random.default_rng(seed).normal(scale=0.1 * diagonal, size=truth.shape), cage.mesh)
         plain = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False)
@@ -105,10 +107,20 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
         assert np.abs(annealed.control - truth).max() < 1e-6 * diagonal
         history = annealed.report.history
         assert [r.stiffness for r in history[: len(schedule)]] == schedule
-        assert all(r.stiffness == 0 for r in history[len(schedule):])
+        assert all(r.stiffness == 0 for r in history[len(schedule):]) and len(history) > len(schedule)
         assert annealed.report.weights["stiffness"] == schedule
-    with pytest.raises(ValueError, match="stiffness"):
-        fit(start, "catmull-clark", target, surfaces={2: surface}, stiffness=[1.0, -1.0], progress=False)
+    # Two levels: the schedule runs on the first only.
+    coarse = Surface(cage, "catmull-clark", 1, progress=False)
+    two = fit(start, "catmull-clark", target, normals, levels=(1, 2), surfaces={1: coarse, 2: surface}, iterations=20,
+              progress=False, stiffness=stiffness_schedule(steps=4))
+    assert [r.stiffness for r in two.report.history if r.level == 1][:4] == stiffness_schedule(steps=4)
+    assert all(r.stiffness == 0 for r in two.report.history if r.level == 2)
+    for bad, message in (([1.0, -1.0], "finite and >= 0"), (1.0, "sequence of weights"),
+                         (stiffness_schedule(steps=20), "shorter than iterations")):
+        with pytest.raises(ValueError, match=message):
+            fit(start, "catmull-clark", target, surfaces={2: surface}, stiffness=bad, iterations=20, progress=False)
+    with pytest.raises(ValueError, match="factor"):
+        stiffness_schedule(factor=1.5)
 
 
 @pytest.mark.parametrize("solver", ["levenberg-marquardt", "bfgs"])
@@ -227,10 +239,10 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
     control = jnp.asarray(cage.vertices)
     rng = np.random.default_rng(6)
     target = np.asarray(surface.points(control)) + rng.normal(scale=0.1, size=(surface.layout.num_points, 3))
-    for target_normals in (None, rng.normal(size=target.shape)):
+    for target_normals, smoothness in ((None, 0.2), (rng.normal(size=target.shape), 0.2), (None, 0.0)):
         args = _args(surface, control, target, target_normals=target_normals, stiffness=0.6)
-        energy = FitEnergy(surface, EnergyWeights(point_weight=0.3, plane_weight=0.8, smoothness=0.2, stiffness=True),
-                           faces=cage.faces)
+        energy = FitEnergy(surface, EnergyWeights(point_weight=0.3, plane_weight=0.8, smoothness=smoothness,
+                                                  stiffness=True), faces=cage.faces)
         H = _gauss_newton_matrix(energy, _points_matrix(surface), args)
         y = control / args.scale
         jacobian = jax.jacfwd(_Scaled(energy).residuals)(y, (args, None))

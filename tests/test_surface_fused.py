@@ -95,6 +95,22 @@ def test_fused_rows_equal_xla_rows_in_float32_and_adaptively():
     _assert_same_rows(surface, control, atol=2e-5)
 
 
+@pytest.mark.parametrize("path, scheme, n, covers", [(CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"separable"}),
+                                                      (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned"}),
+                                                      (SHAPES / "catmark_torus.obj", "kobbelt", 2, {"separable turned"})],
+                         ids=lambda x: getattr(x, "stem", None) or str(x))
+def test_separable_rows_equal_xla_rows_in_float32(monkeypatch, path, scheme, n, covers):
+    """The separable path in float32 (Kobbelt at n = 2 has columns left out of its valence-4 table)."""
+    import subdiv_jax.topology.layout as layout_module
+
+    monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)
+    cage = load_cage(path)
+    surface = Surface(cage, scheme, n, progress=False)
+    assert covers <= _paths(surface), _paths(surface)
+    control = jnp.asarray(cage.vertices, jnp.float32)
+    _assert_same_rows(surface, control, atol=5e-5)
+
+
 @pytest.mark.parametrize("block_rows", [9, 40, 200])
 def test_fused_rows_follow_the_block_order(x64, monkeypatch, block_rows):
     """Blocks of faces, remainders, and groups of one to two blocks (which run as a single block)."""

@@ -67,7 +67,8 @@ def test_kobbelt_regular_face_equals_tensor_four_point(n):
             assert table.dv[row][col] == basis(u - a, 0) * basis(v - b, 1)
 
 
-@pytest.mark.parametrize("scheme, n", [("catmull-clark", 1), ("catmull-clark", 4), ("kobbelt", 3), ("kobbelt", 4)])
+@pytest.mark.parametrize("scheme, n", [("catmull-clark", 1), ("catmull-clark", 4), ("kobbelt", 1), ("kobbelt", 2),
+                                     ("kobbelt", 3), ("kobbelt", 4)])
 def test_tensor_factors_are_the_curve_bases(scheme, n):
     """X_a(u) Y_b(v) of the regular table and of the valence-4 configuration are B-spline / four-point values, exactly."""
     if scheme == "catmull-clark":
@@ -95,13 +96,25 @@ def test_tensor_factors_are_the_curve_bases(scheme, n):
                       for a, b in zip(f.first, f.second))
 
     disk = tensor_factors(ev_face_table(scheme, 4, n))
-    assert columns(disk) == columns(factors)
+    assert len(set(zip(disk.first, disk.second))) == len(disk.first)
+    if scheme == "catmull-clark" or n >= 3:
+        assert columns(disk) == columns(factors)
+    else:  # at n = 1, 2 the four-point basis vanishes at every sample for a in {-2, 3}: such columns are left out
+        assert set(columns(disk)) < set(columns(factors))
 
 
 def test_tables_that_are_not_tensor_products_have_no_factors():
+    from dataclasses import replace
+
     assert tensor_factors(regular_face_table("loop", 3)) is None  # triangles
     assert tensor_factors(ev_face_table("catmull-clark", 5, 3)) is None  # an extraordinary vertex
     assert tensor_factors(regular_face_table("bilinear", 3)) is None  # C^0: no derivative tables
+    table = regular_face_table("kobbelt", 3)
+    assert tensor_factors(table) is not None
+    for kind in ("values", "du", "dv"):  # one entry moved by 1/1024: no longer a product, found by the exact check
+        rows = [list(row) for row in getattr(table, kind)]
+        rows[5][7] += Fraction(1, 1024)
+        assert tensor_factors(replace(table, **{kind: tuple(map(tuple, rows))})) is None
 
 
 def _reproduces(scheme: str, n: int, degree: int) -> bool:

@@ -37,8 +37,8 @@ $$
   itself, a membrane energy that pulls each control point to the mean of
   its neighbours. Annealed from large to 0 over the first outer iterations
   (as the stiffness of non-rigid ICP, Amberg et al. 2007), it untangles a
-  badly perturbed cage before the data term takes over; it is 0 at the
-  optimum, so it biases nothing.
+  badly perturbed cage before the data term takes over; its weight ends
+  at 0, so the final optimum is unbiased.
 
 For least-squares solvers the energy is ``E = 1/2 |r(P)|^2`` with the
 residual ``r`` of :meth:`FitEnergy.residuals`: each Huber term is written

@@ -49,15 +49,15 @@ SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs")
 _ALIASES = {"lm": "levenberg-marquardt", "gn": "gauss-newton"}
 
 
-def stiffness_schedule(start: float = 1.0, iterations: int = 12, factor: float = 0.5) -> list[float]:
-    """Membrane weights ``mu_k = start * factor^k`` for ``k < iterations``: ``fit(..., stiffness=...)``.
+def stiffness_schedule(start: float = 1.0, steps: int = 12, factor: float = 0.5) -> list[float]:
+    """Membrane weights ``mu_k = start * factor^k`` for ``k < steps``: ``fit(..., stiffness=...)``.
 
     With the default, a cage perturbed by noise of several % of the diagonal is
     first pulled smooth, then released over 12 outer iterations.
     """
-    if not (np.isfinite(start) and start >= 0 and 0 < factor < 1 and iterations >= 0):
-        raise ValueError(f"need start >= 0, 0 < factor < 1 and iterations >= 0, got {start}, {factor}, {iterations}")
-    return [start * factor**k for k in range(int(iterations))]
+    if not (np.isfinite(start) and start >= 0 and 0 < factor < 1 and steps >= 0):
+        raise ValueError(f"need start >= 0, 0 < factor < 1 and steps >= 0, got {start}, {factor}, {steps}")
+    return [start * factor**k for k in range(int(steps))]
 
 
 @dataclass
@@ -342,7 +342,8 @@ def _print_progress(record: IterationRecord) -> None:
     print(
         f"  n {record.level:>2}  iter {record.iteration:>3}  energy {record.energy:.6e}  "
         f"RMS {record.rms_percent:.4f}%  max {record.max_percent:.4f}% of diagonal  "
-        f"inner steps {record.inner_steps:>3}  {record.seconds:6.2f} s",
+        f"inner steps {record.inner_steps:>3}  {record.seconds:6.2f} s"
+        + (f"  stiffness {record.stiffness:.3g}" if record.stiffness > 0 else ""),
         file=sys.stderr,
         flush=True,
     )
@@ -400,6 +401,11 @@ def fit(
         smoothness: lambda of the Laplacian term.
         smoothness_reference: ``"previous"`` (R = the iterate at the start of each inner solve: damps
             steps, leaves the optimum unbiased) or ``"initial"`` (R = the input cage: a fitting prior).
+        stiffness: the membrane weights mu of the first outer iterations of the *first* level, one per
+            iteration, then 0 (see :mod:`subdiv_jax.fitting.energy`); e.g. :func:`stiffness_schedule`
+            untangles a badly perturbed cage. It must be shorter than ``iterations``, so that the level
+            ends with solves at mu = 0. Those iterations count neither towards ``patience`` nor as the
+            best iterate (their energy holds the membrane term).
         differentiate_normals: differentiate the limit normals in the plane terms (else frozen per solve).
         inner_steps: the most solver steps per inner solve.
         rtol: the optimistix solver's relative tolerance.
@@ -432,9 +438,15 @@ def fit(
         raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)} (or lm, gn)")
     if smoothness_reference not in ("previous", "initial"):
         raise ValueError(f"smoothness_reference must be 'previous' or 'initial', got {smoothness_reference!r}")
+    if np.ndim(stiffness) != 1:
+        raise ValueError(f"stiffness must be a sequence of weights, one per outer iteration (e.g. stiffness_schedule()), "
+                         f"got {stiffness!r}")
     schedule = [float(mu) for mu in stiffness]
     if not all(np.isfinite(mu) and mu >= 0 for mu in schedule):
         raise ValueError(f"stiffness weights must be finite and >= 0, got {schedule}")
+    if schedule and len(schedule) >= iterations:
+        raise ValueError(f"the stiffness schedule ({len(schedule)} weights) must be shorter than iterations "
+                         f"({iterations}): the first level must end with solves without the membrane term")
     levels = [int(n) for n in levels]
     if not levels or min(levels) < 1:
         raise ValueError(f"levels must be resolutions n >= 1, got {levels}")

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import json
+import weakref
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
@@ -39,6 +40,7 @@ __all__ = [
     "face_table",
     "regular_face_table",
     "regular_lattice_mask",
+    "tensor_factors",
 ]
 
 Point = tuple[int, int]
@@ -210,10 +212,12 @@ class TensorFactors:
 
     Rows of the table are the samples (i, j) at ``(u, v) = (i/n, j/n)``; so
     ``values = X(u_i) Y(v_j)``, ``du = X'(u_i) Y(v_j)``, ``dv = X(u_i) Y'(v_j)``
-    in every column, and every pair (a, b) is exactly one column.
+    in every column. Every pair (a, b) is at most one column; a pair without
+    one has ``X_a Y_b``, ``X_a' Y_b`` and ``X_a Y_b'`` zero at every sample
+    (tables leave out basis functions that vanish at all their samples).
 
     Attributes:
-        first, second: ``a_k`` and ``b_k`` of each column.
+        first, second: ``a_k`` and ``b_k`` of each column (indices into the factors).
         x, x_du: exact ``X_a(i/n)`` and ``X_a'(i/n)``, shape (n + 1, A).
         y, y_dv: exact ``Y_b(j/n)`` and ``Y_b'(j/n)``, shape (n + 1, B).
     """
@@ -232,69 +236,116 @@ class TensorFactors:
 
 @lru_cache(maxsize=64)
 def _factor_arrays(factors: TensorFactors, dtype_name: str) -> tuple[np.ndarray, ...]:
-    out = tuple(round_array(rows, dtype_name) for rows in (factors.x, factors.x_du, factors.y, factors.y_dv))
+    out = tuple(np.array([[_round_exact(x, dtype_name) for x in row] for row in rows], dtype=dtype_name)
+                for rows in (factors.x, factors.x_du, factors.y, factors.y_dv))
     for array in out:
         array.setflags(write=False)
     return out
 
 
-def _direction(vector: tuple) -> tuple | None:
-    """A nonzero vector scaled so that its first nonzero entry is 1 (None for the zero vector)."""
-    lead = next((x for x in vector if x != 0), None)
-    return None if lead is None else tuple(x / lead for x in vector)
-
-
 @lru_cache(maxsize=64)
-def tensor_factors(table) -> TensorFactors | None:
-    r"""The exact tensor-product factors of a quad face table, or None if it has none (or no derivatives).
+def _regular_factors(scheme: str, n: int) -> tuple[TensorFactors, RegularFaceTable] | None:
+    """The factors of the regular table over its support (a, b), with that table; None if not a product.
 
-    Each column, as an (n + 1) x (n + 1) grid of values, must have rank one;
-    columns whose u-profiles (v-profiles) are proportional share ``a`` (``b``).
-    Partition of unity then gives the factors from the table itself:
-    ``X_a(u_i) = sum_(k: a_k = a) N_k(u_i, 0)`` and
-    ``Y_b(v_j) = sum_(k: b_k = b) N_k(0, v_j)`` (``X'`` likewise from ``du``,
-    ``Y'`` from ``dv``); every entry of all three tables is then checked
-    exactly against the products, so a table that is not one gives None.
+    Partition of unity, ``sum_b Y_b = 1``, gives ``X_a(u_i) = sum_b N_(a,b)(u_i, 0)``
+    (``X'`` from ``du``) and likewise ``Y_b(v_j) = sum_a N_(a,b)(0, v_j)``.
     """
-    if surface_rules(table.scheme).LATTICE != "quad" or getattr(table, "valence", 4) != 4:
-        return None  # an extraordinary vertex in the configuration: not a product
-    samples = tuple(table.samples)
-    n = max(i for i, _ in samples)
-    if sorted(samples) != sorted((i, j) for i in range(n + 1) for j in range(n + 1)):
+    table = regular_face_table(scheme, n)
+    if table.lattice != "quad" or table.du is None:
         return None
-    values, du, dv = table.values, table.du, table.dv
-    if du is None or dv is None or any(row is None for row in du) or any(row is None for row in dv):
+    first = sorted({a for a, _ in table.support})
+    second = sorted({b for _, b in table.support})
+    if sorted(table.support) != [(a, b) for a in first for b in second]:
         return None
-    row_of = {sample: r for r, sample in enumerate(samples)}
-    columns = len(values[0])
-    first_of, second_of = {}, {}
-    first, second = [], []
-    for k in range(columns):
-        grid = [[values[row_of[(i, j)]][k] for j in range(n + 1)] for i in range(n + 1)]
-        j_star = next((j for j in range(n + 1) if any(grid[i][j] != 0 for i in range(n + 1))), None)
-        if j_star is None:
+    column_first = tuple(first.index(a) for a, _ in table.support)
+    column_second = tuple(second.index(b) for _, b in table.support)
+    row_of = {sample: r for r, sample in enumerate(table.samples)}
+
+    def marginal(rows, fixed_row, columns, count):
+        sums = [Fraction(0)] * count
+        for k, c in enumerate(columns):
+            sums[c] += rows[fixed_row][k]
+        return tuple(sums)
+
+    x = tuple(marginal(table.values, row_of[(i, 0)], column_first, len(first)) for i in range(n + 1))
+    x_du = tuple(marginal(table.du, row_of[(i, 0)], column_first, len(first)) for i in range(n + 1))
+    y = tuple(marginal(table.values, row_of[(0, j)], column_second, len(second)) for j in range(n + 1))
+    y_dv = tuple(marginal(table.dv, row_of[(0, j)], column_second, len(second)) for j in range(n + 1))
+    factors = TensorFactors(column_first, column_second, x, x_du, y, y_dv)
+    return (factors, table) if _is_product(table, factors) else None
+
+
+def _is_product(table, factors: TensorFactors) -> bool:
+    """Whether every entry of the table's values, du and dv is exactly the product of its factors."""
+    if table.du is None or table.dv is None:
+        return False
+    for rows, u_factor, v_factor in ((table.values, factors.x, factors.y), (table.du, factors.x_du, factors.y),
+                                     (table.dv, factors.x, factors.y_dv)):
+        for (i, j), row in zip(table.samples, rows):
+            if row is None or any(w != u_factor[i][a] * v_factor[j][b]
+                                  for w, a, b in zip(row, factors.first, factors.second)):
+                return False
+    return True
+
+
+def tensor_factors(table) -> TensorFactors | None:
+    r"""The exact tensor-product factors of a quad face table, or None if it is not a product.
+
+    Products are the regular configuration of a tensor-product scheme
+    (Catmull-Clark, Kobbelt): its :class:`RegularFaceTable`, and the valence-4
+    :class:`EVFaceTable`, whose columns are the same basis functions in disk
+    order (matched exactly, column by column, against the regular table's;
+    it may leave out columns that vanish at every sample). The factors come
+    from the regular table by partition of unity, checked against all of it,
+    and every entry of the given table's values, du and dv is then checked
+    exactly against them. Remembered per table.
+    """
+    if table in _FACTORS:
+        return _FACTORS[table]
+    result = None
+    regular = None if getattr(table, "valence", 4) != 4 else _regular_factors(table.scheme, table.n)
+    if regular is not None:
+        base, reference = regular
+        columns = _column_order(table, reference)
+        if columns is not None:
+            factors = TensorFactors(tuple(base.first[c] for c in columns), tuple(base.second[c] for c in columns),
+                                    base.x, base.x_du, base.y, base.y_dv)
+            result = factors if _is_product(table, factors) else None
+    _FACTORS[table] = result
+    return result
+
+
+def _column_order(table, reference: RegularFaceTable) -> list[int] | None:
+    """For each column of ``table``, the column of ``reference`` with the same values, du and dv at every sample.
+
+    None unless the columns of ``reference`` left unmatched vanish at every sample.
+    """
+    if isinstance(table, RegularFaceTable):
+        return list(range(len(table.support))) if table.support == reference.support else None
+    if sorted(table.samples) != sorted(reference.samples) or len(table.values[0]) > len(reference.support):
+        return None
+    if any(row is None for row in table.du) or any(row is None for row in table.dv):
+        return None
+
+    def keys(t):
+        row_of = {sample: r for r, sample in enumerate(t.samples)}
+        order = [row_of[sample] for sample in reference.samples]
+        return [tuple((t.values[r][k], t.du[r][k], t.dv[r][k]) for r in order) for k in range(len(t.values[0]))]
+
+    unused: dict = {}
+    for c, key in enumerate(keys(reference)):
+        unused.setdefault(key, []).append(c)
+    columns = []
+    for key in keys(table):
+        if not unused.get(key):
             return None
-        i_star = next(i for i in range(n + 1) if grid[i][j_star] != 0)
-        u_key, v_key = _direction(tuple(grid[i][j_star] for i in range(n + 1))), _direction(tuple(grid[i_star]))
-        first.append(first_of.setdefault(u_key, len(first_of)))
-        second.append(second_of.setdefault(v_key, len(second_of)))
-    if len(set(zip(first, second))) != columns or len(first_of) * len(second_of) != columns:
+        columns.append(unused[key].pop())
+    if any(any(w != 0 for entry in key for w in entry) for key, left in unused.items() if left):
         return None
+    return columns
 
-    def along_u(rows) -> tuple[tuple, ...]:
-        return tuple(tuple(sum((rows[row_of[(i, 0)]][k] for k in range(columns) if first[k] == a), Fraction(0))
-                           for a in range(len(first_of))) for i in range(n + 1))
 
-    def along_v(rows) -> tuple[tuple, ...]:
-        return tuple(tuple(sum((rows[row_of[(0, j)]][k] for k in range(columns) if second[k] == b), Fraction(0))
-                           for b in range(len(second_of))) for j in range(n + 1))
-
-    x, x_du, y, y_dv = along_u(values), along_u(du), along_v(values), along_v(dv)
-    for rows, u_factor, v_factor in ((values, x, y), (du, x_du, y), (dv, x, y_dv)):
-        for (i, j), row in zip(samples, rows):
-            if any(row[k] != u_factor[i][first[k]] * v_factor[j][second[k]] for k in range(columns)):
-                return None
-    return TensorFactors(tuple(first), tuple(second), x, x_du, y, y_dv)
+_FACTORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 @dataclass(frozen=True, eq=False)
@@ -568,7 +619,8 @@ def clear_memory_caches() -> None:
 
     For timing tables from scratch, as the benchmarks in experiments/ do.
     """
-    for cached in (ev_face_table, regular_face_table, tensor_factors, _factor_arrays, _regular_weights, lattice_values, ev_disk, _face_mirror, _flint_step,
-                   _scaled_virtual_weights):
+    _FACTORS.clear()
+    for cached in (ev_face_table, regular_face_table, _regular_factors, _factor_arrays, _regular_weights, lattice_values,
+                   ev_disk, _face_mirror, _flint_step, _scaled_virtual_weights):
         cached.cache_clear()
 

@@ -171,12 +171,12 @@ def _group_buffers(groups, dtype, kinds):
         separable = _separable(group, dtype)
         gather = group.gather
         if separable is not None:
-            matrix, gather, separable_rows, first, grid = separable
+            matrix, gather, separable_rows, u_width, grid = separable
             rows, support, undefined, transposed = len(group.rows), gather.shape[1], False, False
         else:
             matrix, undefined = group.stacked(kinds, dtype)
             rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
-            separable_rows, first, grid = np.zeros((0, 3), np.int32), 0, 0
+            separable_rows, u_width, grid = np.zeros((0, 3), np.int32), 0, 0
             # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
             transposed = not group.shared and rows >= _TRANSPOSED_ROWS
             if transposed:
@@ -186,7 +186,7 @@ def _group_buffers(groups, dtype, kinds):
         buffers += [matrix, _int32(gather), valid, bank_index, separable_rows]
         jacobian = group.jacobian or ((1, 0), (0, 1))
         fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed,
-                   first, grid, *jacobian[0], *jacobian[1]]
+                   u_width, grid, *jacobian[0], *jacobian[1]]
         total += len(group.samples)
     return buffers, np.asarray(fields, np.int64), total
 
@@ -203,10 +203,11 @@ def _separable(group, dtype):
     ij = np.array([group.table.samples[row] for row in group.rows], dtype=np.int64).reshape(-1, 2)
     order = np.lexsort((ij[:, 0], ij[:, 1]))
     rows = np.column_stack([order, ij[order]])
-    second = len(factors.y[0])
-    columns = np.empty(len(factors.first), dtype=np.int64)
+    first, second = len(factors.x[0]), len(factors.y[0])
+    # Pairs (a, b) without a column vanish at every sample: any control point times 0, so the first one.
+    columns = np.zeros(first * second, dtype=np.int64)
     columns[np.array(factors.first) * second + np.array(factors.second)] = np.arange(len(factors.first))
-    return packed, group.gather[:, columns], _int32(rows), len(factors.x[0]), group.table.n + 1
+    return packed, _int32(group.gather)[:, columns], _int32(rows), first, group.table.n + 1
 
 
 def _int32(indices: np.ndarray) -> np.ndarray:

@@ -5,7 +5,9 @@
 // dv = Wv[r] . P[gather], normal = du x dv / |du x dv| (0 where du x dv = 0
 // in groups flagged safe). Rows are written in the layout's output order
 // (see subdiv_jax.topology.layout.Group), so results equal the XLA
-// formulation up to the order of float additions.
+// formulation up to float rounding: the order of additions, and for
+// separable groups (below) products of the factors' rounded values in place
+// of the table's rounded entries.
 //
 // Arguments: control (V, 3); the refined vertices' gather (R, w) (int32) and
 // weights (R, w), which extend the control points to X (V + R, 3) with
@@ -16,11 +18,11 @@
 // and each face's matrix in the bank (int32), the last two empty for a shared
 // group; and the rows of a separable group (below; empty otherwise).
 // Attribute "groups": per group [shared, rows, support, faces, block_faces,
-// safe, out_offset, transposed, first, grid, J00, J01, J10, J11].
+// safe, out_offset, transposed, u_width, grid, J00, J01, J10, J11].
 //
-// A separable shared group (first > 0) has a tensor-product table
-// N_(a,b)(u, v) = X_a(u) Y_b(v) over columns (a, b), first-major with
-// first = |a| and support / first = |b|. Its "matrix" is X, X', Y, Y' at the
+// A separable shared group (u_width > 0) has a tensor-product table
+// N_(a,b)(u, v) = X_a(u) Y_b(v) over columns (a, b), a-major with
+// u_width = |a| and support / u_width = |b|. Its "matrix" is X, X', Y, Y' at the
 // grid = n + 1 parameters k/n, (grid, |a|), (grid, |a|), (grid, |b|),
 // (grid, |b|), and its rows (rows, 3) are (output row s, i, j), j-major.
 // Its derivatives are turned by the integer Jacobian J:
@@ -63,7 +65,7 @@ struct GroupView {
   bool shared;
   int64_t rows, support, faces, block_faces, out_offset;
   bool safe, transposed;
-  int64_t first, grid;  // separable: |a| (0 otherwise) and n + 1
+  int64_t u_width, grid;  // separable: |a| (0 otherwise) and n + 1
   int64_t jacobian[4];  // J00, J01, J10, J11
   const int32_t* separable_rows;  // (rows, 3): output row, i, j
   const void* matrix;
@@ -183,7 +185,7 @@ void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points
 template <typename T, bool kNormals, int kLanes>
 void separable_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                      std::vector<T>& scratch) {
-  const int64_t m = g.support, na = g.first, nb = m / na;
+  const int64_t m = g.support, na = g.u_width, nb = m / na;
   constexpr int kContractions = kNormals ? 2 : 1;
   T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, kContractions * na * 3 * kLanes);  // (a, b, 3, lanes)
   T* contracted = gathered + m * 3 * kLanes;  // A then B: (a, 3, lanes) each
@@ -327,7 +329,7 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
 
 template <typename T, bool kNormals>
 void run_task(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
-  if (g.shared && g.first)
+  if (g.shared && g.u_width)
     separable_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.shared)
     shared_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
@@ -460,7 +462,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.safe = d[5] != 0;
     g.out_offset = d[6];
     g.transposed = d[7] != 0;
-    g.first = d[8];
+    g.u_width = d[8];
     g.grid = d[9];
     for (int e = 0; e < 4; ++e) g.jacobian[e] = d[10 + e];
     g.separable_rows = static_cast<const int32_t*>(separable_rows->untyped_data());
@@ -470,9 +472,9 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.valid_count = static_cast<int64_t>(valid->element_count());
     g.bank_index = static_cast<const int32_t*>(bank_index->untyped_data());
     const int64_t kinds = kNormals ? 3 : 1;
-    if (g.first) {
-      if (!g.shared || g.first < 0 || g.support % g.first || g.grid <= 0 ||
-          static_cast<int64_t>(matrix->element_count()) != 2 * g.grid * (g.first + g.support / g.first) ||
+    if (g.u_width) {
+      if (!g.shared || g.u_width < 0 || g.support % g.u_width || g.grid <= 0 ||
+          static_cast<int64_t>(matrix->element_count()) != 2 * g.grid * (g.u_width + g.support / g.u_width) ||
           static_cast<int64_t>(separable_rows->element_count()) != 3 * g.rows)
         return ffi::Error::InvalidArgument("separable group buffers do not match their fields");
       for (int64_t q = 0; q < g.rows; ++q) {
@@ -481,7 +483,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
           return ffi::Error::InvalidArgument("separable rows out of range");
       }
     }
-    const int64_t size = g.first ? 0 : kinds * g.rows * g.support;
+    const int64_t size = g.u_width ? 0 : kinds * g.rows * g.support;
     const int64_t bank = size ? static_cast<int64_t>(matrix->element_count()) / size : 0;
     if (!g.shared) {
       if (static_cast<int64_t>(bank_index->element_count()) != g.faces)
@@ -490,7 +492,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
         if (g.bank_index[f] < 0 || g.bank_index[f] >= bank) return ffi::Error::InvalidArgument("bank index out of range");
     }
     if (matrix->element_type() != control_buffer->element_type() ||
-        (!g.first && static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size) ||
+        (!g.u_width && static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size) ||
         static_cast<int64_t>(gather->element_count()) != g.faces * g.support ||
         (g.valid_count && (g.valid[0] < 0 || g.valid[g.valid_count - 1] >= g.faces * g.rows)))
       return ffi::Error::InvalidArgument("group buffers do not match their fields");
