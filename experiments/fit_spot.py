@@ -284,7 +284,8 @@ def table(cases) -> str:
              "t->s RMS / max % | s->t RMS / max % | RMS / Hausdorff % at n = 8 |", "|" + " --- |" * 13]
 
     def row(case, method, seconds, outer, inner, measured):
-        build = sum(float(v) for v in case["construction_seconds"].values())
+        # The fitting levels' surfaces only (the n = 8 one measures distances).
+        build = sum(float(v) for n, v in case["construction_seconds"].items() if int(n) in case["levels"])
         d, fine = measured[0], measured[-1]
         return (f"| {case['cage']} | {case['vertices']} v / {case['faces']} f | {method} | {build:.0f} | {seconds:.1f} | "
                 f"{outer} | {inner} | {d['n']} | {d['rms_percent']:.4f} | {d['hausdorff_percent']:.3f} | "

@@ -236,8 +236,7 @@ class TensorFactors:
 
 @lru_cache(maxsize=64)
 def _factor_arrays(factors: TensorFactors, dtype_name: str) -> tuple[np.ndarray, ...]:
-    out = tuple(np.array([[_round_exact(x, dtype_name) for x in row] for row in rows], dtype=dtype_name)
-                for rows in (factors.x, factors.x_du, factors.y, factors.y_dv))
+    out = tuple(round_array(rows, dtype_name) for rows in (factors.x, factors.x_du, factors.y, factors.y_dv))
     for array in out:
         array.setflags(write=False)
     return out
@@ -306,8 +305,10 @@ def tensor_factors(table) -> TensorFactors | None:
     regular = None if getattr(table, "valence", 4) != 4 else _regular_factors(table.scheme, table.n)
     if regular is not None:
         base, reference = regular
-        columns = _column_order(table, reference)
-        if columns is not None:
+        columns = None if table is reference else _column_order(table, reference)
+        if table is reference:
+            result = base  # already checked against the whole of it
+        elif columns is not None:
             factors = TensorFactors(tuple(base.first[c] for c in columns), tuple(base.second[c] for c in columns),
                                     base.x, base.x_du, base.y, base.y_dv)
             result = factors if _is_product(table, factors) else None

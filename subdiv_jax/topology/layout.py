@@ -657,13 +657,13 @@ def _sample_rows(tile, count: int, rows_of_table: dict) -> np.ndarray:
     A level-0 tile covers every sample, the same way for every face of its
     table (see :func:`~subdiv_jax.topology.patches.face_tiles`): kept in ``rows_of_table``.
     """
-    if tile.level == 0 and id(tile.table) in rows_of_table:
-        return rows_of_table[id(tile.table)]
+    if tile.level == 0 and tile.table in rows_of_table:
+        return rows_of_table[tile.table]
     lookup = np.full(count, -1, dtype=np.int64)
     samples, rows = np.array(tile.items, dtype=np.int64).reshape(-1, 2).T
     lookup[samples] = rows
     if tile.level == 0:
-        rows_of_table[id(tile.table)] = lookup
+        rows_of_table[tile.table] = lookup
     return lookup
 
 

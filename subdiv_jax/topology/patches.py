@@ -61,7 +61,7 @@ class Tile:
     table's rows over ``columns`` (vertices of the level-``level`` mesh), and
     ``d/du, d/dv = jacobian^T (d/du', d/dv')``, with the integer Jacobian of
     the tile's refinement steps (one per tile: each child's depends on the
-    child alone; None for the identity, at level 0).
+    child alone; None for the identity: tiles reached without a child step).
     """
 
     level: int
@@ -371,13 +371,14 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
         start_face, start_level = _child_face(hierarchy.steps[0], face, lattice, subface), 1
     elif subface is not None:
         raise ValueError(f"face {f} is a {'triangle' if size == 3 else 'quad'}; it has no sub-faces")
+    items = [(k, a, b) for k, (a, b) in enumerate(samples)]
     if scheme == "kobbelt" and any(len(g) != 4 for g in mesh.faces) and start_level == 0:
         # The Kobbelt net of a mixed cage is its midpoint split: start one level down.
         hierarchy.mesh(1)
-        work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, jac, items)
-                for c, (jac, items) in _by_child(lattice, n, None, [(k, a, b) for k, (a, b) in enumerate(samples)]).items()]
+        work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, jac, child_items)
+                for c, (jac, child_items) in _by_child(lattice, n, None, items).items()]
     else:
-        work = [(start_face, start_level, None, [(k, a, b) for k, (a, b) in enumerate(samples)])]
+        work = [(start_face, start_level, None, items)]
     tiles: list[Tile] = []
     while work:
         current, level, jacobian, items = work.pop()

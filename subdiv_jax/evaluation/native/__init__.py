@@ -183,7 +183,7 @@ def _group_buffers(groups, dtype, kinds):
                 matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
         bank_index = np.zeros(0, np.int32) if group.shared else _int32(group.bank_index)
-        buffers += [matrix, _int32(gather), valid, bank_index, separable_rows]
+        buffers += [matrix, gather if separable is not None else _int32(gather), valid, bank_index, separable_rows]
         jacobian = group.jacobian or ((1, 0), (0, 1))
         fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed,
                    u_width, grid, *jacobian[0], *jacobian[1]]
