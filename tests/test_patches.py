@@ -50,6 +50,39 @@ def test_faces_with_regular_corners_are_regular_whatever_lies_further_out(shape,
     _assert_rows_equal_refinement(mesh, scheme, chosen[:3])
 
 
+@pytest.mark.parametrize("shape, scheme", [("catmark_cube", "kobbelt"), ("loop_icosahedron", "butterfly")])
+def test_faces_that_see_an_ev_off_their_corners_are_refined_onto_shared_tables(monkeypatch, shape, scheme):
+    """Butterfly and Kobbelt: a face whose support reaches an EV that is not one of its corners is
+    refined until its pieces are regular or have the EV at a corner; no table of another place in
+    an EV's disk is built, and the rows stay exact."""
+    import subdiv_jax.topology.patches as patches
+
+    asked = []
+
+    def spy(scheme, valence, n, use_cache=True, corners=None):
+        asked.append((valence, corners))
+        return table(scheme, valence, n, use_cache, corners)
+
+    table = patches.ev_face_table
+    monkeypatch.setattr(patches, "ev_face_table", spy)
+    mesh = _mesh(shape)
+    for _ in range(2 if scheme == "kobbelt" else 1):  # faces with no EV corner, an EV next to them
+        mesh = refine(mesh, scheme).mesh
+    regular = 4 if scheme == "kobbelt" else 6
+    valence = [len(faces) for faces in mesh.vertex_faces]
+    ring = [{u for g in mesh.vertex_faces[v] for u in mesh.faces[g]} for v in range(mesh.num_vertices)]
+    chosen = [f for f, face in enumerate(mesh.faces)
+              if all(valence[v] == regular for v in face) and any(valence[u] != regular for v in face for u in ring[v])]
+    assert chosen
+    for f in chosen[:3]:
+        tiles, _ = patches.face_tiles(mesh, scheme, f, 4)
+        assert min(tile.level for tile in tiles) >= 1
+    assert asked
+    for valence_asked, corners in asked:  # an EV table's face has the EV, (0, 0, 0), at a corner
+        assert valence_asked == regular or corners is None or (0, 0, 0) in corners, corners
+    _assert_rows_equal_refinement(mesh, scheme, chosen[:2])
+
+
 def _assert_rows_equal_refinement(mesh: PolygonMesh, scheme: str, faces) -> None:
     """Dyadic samples (n = 4) of the faces: exact rows equal 2 refinement steps and the limit stencil."""
     lattice = surface_rules(scheme).LATTICE

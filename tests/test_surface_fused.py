@@ -50,8 +50,8 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face rows", "face
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "separable", "undefined", "tangents"}, True),
          (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
-         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined"}, False),
-         (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined"}, False),
+         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined levels"}, False),
+         (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "face dots", "undefined", "refined"}, False),
          (SHAPES / "catmark_cube.obj", "bilinear", 3, {"face dots", "undefined", "refined"}, False),
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
@@ -71,6 +71,8 @@ def _paths(surface: Surface) -> set[str]:
         paths.add("tangents")
     if layout.refined_gather is not None:
         paths.add("refined")
+        if len(layout.refined_blocks) > 2:  # refined vertices formed from refined vertices
+            paths.add("refined levels")
     return paths
 
 

@@ -13,7 +13,7 @@ import pytest
 from conftest import SHARED
 from jax.test_util import check_grads
 
-from subdiv_jax.evaluation.surface import Surface
+from subdiv_jax.evaluation.surface import Surface, _extended
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.topology.cage import Cage, load_cage
 from subdiv_jax.topology.patches import mesh_face_rows
@@ -72,6 +72,13 @@ def test_refined_pieces_give_the_exact_derivatives(x64, monkeypatch, path, schem
     surface = Surface(cage, scheme, 4, progress=False)
     layout = surface.layout
     assert layout.refined_gather is not None
+    # Refined vertices come level by level, each from points formed before it (cage vertices first).
+    blocks, gather = layout.refined_blocks, layout.refined_gather
+    assert blocks[0] == 0 and blocks[-1] == len(gather) and (np.diff(blocks) > 0).all() and len(blocks) > 2
+    for start, stop in zip(blocks[:-1], blocks[1:]):
+        assert gather[start:stop].max() < len(cage.vertices) + start
+    probe = np.random.default_rng(3).normal(size=(len(cage.vertices), 3))
+    np.testing.assert_allclose(layout.extension() @ probe, np.asarray(_extended(layout, jnp.asarray(probe))), rtol=0, atol=1e-13)
     turned = [g for g in layout.groups if g.shared and g.jacobian is not None and g.gather.max() >= len(cage.vertices)]
     assert bool(turned) == share
     control = np.random.default_rng(2).normal(size=(len(cage.vertices), 3))

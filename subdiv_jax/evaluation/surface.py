@@ -307,12 +307,16 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
 
 
 def _extended(layout: SurfaceLayout, control: Float[Array, "V d"]) -> Float[Array, "V+R d"]:
-    """The extended control points ``E P``: the cage's, then each refined vertex's weights times its cage vertices."""
+    """The extended control points ``X = E P``: the cage's, then the refined vertices level by level,
+    each its refinement row's weights times points of the level above (earlier in X)."""
     if layout.refined_gather is None:
         return control
     weights = jnp.asarray(layout.refined_weights, control.dtype)
-    refined = jnp.einsum("rw,rwd->rd", weights, control[layout.refined_gather], precision=_HIGHEST)
-    return jnp.concatenate([control, refined])
+    extended = control
+    for start, stop in zip(layout.refined_blocks[:-1], layout.refined_blocks[1:]):
+        level = jnp.einsum("rw,rwd->rd", weights[start:stop], extended[layout.refined_gather[start:stop]], precision=_HIGHEST)
+        extended = jnp.concatenate([extended, level])
+    return extended
 
 
 def _cross(a: Float[Array, "N 3"], b: Float[Array, "N 3"]) -> Float[Array, "N 3"]:

@@ -24,11 +24,12 @@ Every piece of a patch that one table covers (a whole patch, or a tile of a
 patch that needed refinement steps) is that table's rows over its support's
 control points: cage vertices, or vertices of the refined meshes. Those
 refined vertices are gathered as *extended control points*, columns
-``V + k`` after the cage's V, each a fixed row over the cage vertices
-(``refined_gather``, ``refined_weights``: the exact step weights correctly
-rounded and composed in float64). Pieces with the same table rows share one
-float matrix and differ only in gather indices, whatever their level; no
-matrix is composed per patch.
+``V + k`` after the cage's V, formed level by level: each from the points of
+the level above by its refinement row (``refined_gather``,
+``refined_weights``: the exact step weights correctly rounded), so that a
+row stays as narrow as one step's stencil. Pieces with the same table rows
+share one float matrix and differ only in gather indices, whatever their
+level; no matrix is composed per patch.
 """
 
 from __future__ import annotations
@@ -158,10 +159,12 @@ class SurfaceLayout:
             extraordinary cage vertices of an approximating scheme, their two limit tangent
             masks (U, 2, m) over the cage vertices ``tangent_gather`` (U, m); see
             :func:`subdiv_jax.tables.tangents.ev_tangent_masks`.
-        refined_gather, refined_weights: the extended control points after the cage's
-            (None when no piece needed refinement): point ``V + k`` is
-            ``refined_weights[k] . P[refined_gather[k]]`` (R, w), zero-padded, a vertex of a
-            refined mesh (see :meth:`extension`).
+        refined_gather, refined_weights, refined_blocks: the extended control points X after
+            the cage's (None when no piece needed refinement): ``X[V + k]`` is
+            ``refined_weights[k] . X[refined_gather[k]]`` (R, w), zero-padded, a vertex of a
+            refined mesh from the points of the level above, all earlier in X; the
+            refined levels start at rows ``refined_blocks[:-1]`` and a level's rows read only
+            points before its first (``refined_blocks[-1]`` is R; see :meth:`extension`).
     """
 
     scheme: str
@@ -191,6 +194,7 @@ class SurfaceLayout:
     tangent_weights: np.ndarray | None = None
     refined_gather: np.ndarray | None = None
     refined_weights: np.ndarray | None = None
+    refined_blocks: np.ndarray | None = None
 
     @property
     def num_points(self) -> int:
@@ -200,13 +204,17 @@ class SurfaceLayout:
         """E (V + R, V) sparse, with the extended control points ``E @ P`` (the groups' columns)."""
         from scipy.sparse import csr_matrix, identity, vstack
 
-        cage = identity(self.num_vertices, format="csr")
+        extension = identity(self.num_vertices, format="csr")
         if self.refined_gather is None:
-            return cage
-        count, width = self.refined_gather.shape
-        refined = csr_matrix((self.refined_weights.ravel(), (np.repeat(np.arange(count), width), self.refined_gather.ravel())),
-                             shape=(count, self.num_vertices))
-        return vstack([cage, refined], format="csr")
+            return extension
+        width = self.refined_gather.shape[1]
+        for start, stop in zip(self.refined_blocks[:-1], self.refined_blocks[1:]):
+            count = stop - start
+            rows = csr_matrix((self.refined_weights[start:stop].ravel(),
+                               (np.repeat(np.arange(count), width), self.refined_gather[start:stop].ravel())),
+                              shape=(count, self.num_vertices + start))
+            extension = vstack([extension, rows @ extension], format="csr")
+        return extension
 
 
 def _edge_key(a: int, b: int, t: Fraction):
@@ -484,8 +492,9 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
                 if inside.any():
                     work.add_shared(tile.table, table_rows[inside], p, refined.columns(tile.level, tile.columns),
                                     chosen[inside], tile.jacobian)
-    groups, row_sample = owned_work.groups(kinds)
-    repeat_groups, repeat_sample = repeated_work.groups(kinds)
+    *extension, renumber = refined.arrays()
+    groups, row_sample = owned_work.groups(kinds, renumber)
+    repeat_groups, repeat_sample = repeated_work.groups(kinds, renumber)
     arrays = samples.arrays()
     old_point = arrays["point"]
     if len(row_sample) != samples.num_points or len(np.unique(old_point[row_sample])) != samples.num_points:
@@ -510,7 +519,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
         arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
         tuple(groups), tuple(repeat_groups), sample_row, len(cage.vertices), sample_undefined, undefined,
-        fallback, owners, levels is not None, *tangents, *refined.arrays(),
+        fallback, owners, levels is not None, *tangents, *extension,
     )
 
 
@@ -625,8 +634,15 @@ class _ShareGroups:
         entry[4].append(columns)
         entry[5].append(outputs)
 
-    def groups(self, kinds) -> tuple[list, np.ndarray]:
-        """The groups, and the output sample of each row of their concatenated (valid) outputs."""
+    def groups(self, kinds, renumber: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+        """The groups, and the output sample of each row of their concatenated (valid) outputs.
+
+        ``renumber`` (optional) maps the gathered columns to their final extended indices.
+        """
+        def final(columns) -> np.ndarray:
+            columns = np.array(columns, dtype=np.int64)
+            return columns if renumber is None else renumber[columns]
+
         groups = []
         blocks = []  # pieces stacked with others: (patch, outputs, support, {kind: (float64, float32)})
         for table, order, jacobian, members, columns, outputs in self.shared.values():
@@ -635,14 +651,14 @@ class _ShareGroups:
                           for kind in ("values", "du", "dv")]
                 per_block = max(1, _BLOCK_ROWS // len(order))
                 outputs = _block_order(np.stack(outputs), per_block)
-                groups.append(Group(np.array(members), np.array(columns, dtype=np.int64), *arrays, True,
+                groups.append(Group(np.array(members), final(columns), *arrays, True,
                                     np.arange(len(outputs)), outputs, table, tuple(order), faces_per_block=per_block,
                                     jacobian=jacobian))
                 continue
             matrices = {kind: tuple(_table_rows(table, order, jacobian, kind, dtype) for dtype in (np.float64, np.float32))
                         for kind in kinds}
             for p, support, chosen in zip(members, columns, outputs):
-                blocks.append((p, chosen, list(support), matrices))
+                blocks.append((p, chosen, list(final(support)), matrices))
         buckets: dict = {}
         for block in blocks:
             buckets.setdefault((_padded(len(block[1])), _padded(len(block[2]))), []).append(block)
@@ -682,33 +698,59 @@ def _table_rows(table, rows, jacobian, kind: str, dtype) -> np.ndarray:
 
 
 class _RefinedVertices:
-    """The vertices of refined meshes that tiles gather: extended control point ``V + k`` is the k-th one asked for."""
+    """The vertices of refined meshes that tiles gather, as extended control points ``V + k``.
+
+    :meth:`columns` hands out provisional indices in the order asked;
+    :meth:`arrays` adds the coarser vertices their refinement rows read,
+    orders them all level by level and gives the renumbering.
+    """
 
     def __init__(self, hierarchy, num_vertices: int):
         self.hierarchy, self.num_vertices = hierarchy, num_vertices
         self.slots: dict[tuple[int, int], int] = {}
 
     def columns(self, level: int, vertices) -> tuple[int, ...]:
-        """Extended control-point indices of a level's mesh vertices (level 0: the cage's own)."""
+        """Provisional extended control-point indices of a level's mesh vertices (level 0: the cage's own)."""
         if level == 0:
             return tuple(vertices)
         return tuple(self.num_vertices + self.slots.setdefault((level, v), len(self.slots)) for v in vertices)
 
-    def arrays(self) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """(R, w) cage vertices and weights of the refined vertices, zero-padded (None, None when there are none).
+    def arrays(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """(gather, weights, blocks, renumber); all None when no tile needed refinement.
 
-        The rows are :meth:`~subdiv_jax.topology.patches._Hierarchy.to_base_float`: each step's exact
-        weights correctly rounded, composed in float64.
+        Row k of ``gather``/``weights`` (R, w), zero-padded, is the refinement
+        row of extended point ``V + k`` over the extended points of the level
+        above (cage vertices for level 1), which come earlier: the weights are
+        each step's exact weights correctly rounded, and the points are formed
+        in order (``blocks``: the first row of each level, then R; a level's
+        rows read only points before its first row). ``renumber`` maps the
+        provisional indices of :meth:`columns` to the final ones.
         """
         if not self.slots:
-            return None, None
-        rows = [self.hierarchy.to_base_float(level, vertex) for level, vertex in self.slots]  # in slot order
+            return None, None, None, None
+        needed = set(self.slots)
+        frontier = [key for key in needed if key[0] > 1]
+        while frontier:  # the coarser vertices that the rows read
+            level, vertex = frontier.pop()
+            for u in self.hierarchy.steps[level - 1].rows[vertex]:
+                if (level - 1, u) not in needed:
+                    needed.add((level - 1, u))
+                    if level - 1 > 1:
+                        frontier.append((level - 1, u))
+        order = sorted(needed)  # level-major: a level's rows after the rows they read
+        index = {key: self.num_vertices + k for k, key in enumerate(order)}
+        rows = [self.hierarchy.step_row_float(level, vertex) for level, vertex in order]
         gather = np.zeros((len(rows), max(len(vertices) for vertices, _ in rows)), dtype=np.int64)
         weights = np.zeros(gather.shape)
-        for k, (vertices, row) in enumerate(rows):
-            gather[k, : len(vertices)] = vertices
+        for k, ((level, _), (vertices, row)) in enumerate(zip(order, rows)):
+            gather[k, : len(vertices)] = vertices if level == 1 else [index[(level - 1, u)] for u in vertices]
             weights[k, : len(vertices)] = row
-        return gather, weights
+        levels = np.array([level for level, _ in order])
+        blocks = np.append(np.flatnonzero(np.diff(levels, prepend=0)), len(order))
+        renumber = np.arange(self.num_vertices + len(self.slots))
+        for key, slot in self.slots.items():
+            renumber[self.num_vertices + slot] = index[key]
+        return gather, weights, blocks, renumber
 
 
 # Rows per block of a large shared group: one block's products (values, du, dv) stay in the L3 cache

@@ -4,16 +4,21 @@
 of face f (or of corner sub-face c of a non-quad face), the exact rows
 (values, d/du, d/dv) over the mesh's control points. A face is matched onto
 a configuration whose table exists: a regular patch, or the disk around one
-extraordinary vertex (EV) with the face anywhere in it. The match is a
+extraordinary vertex (EV) at a corner of the face. The match is a
 simultaneous walk over the faces of the configuration's disk and of the
 mesh, and is accepted only if the vertices whose valence matters map to
 mesh vertices of the same valence: every control point of the support for
 Butterfly and Kobbelt, only the face's corners (valence and the faces
 around them) for Loop, Catmull-Clark and bilinear, whose edge and face
 stencils never depend on valence (``VALENCE_ONLY_IN_VERTEX_RULE``). A face
-that matches nothing (two such EVs, a non-quad face, a Kobbelt net with non-quads) is
-refined once with the scheme's exact rules and its children are resolved
-in turn, their rows composed with the refinement matrix.
+that matches nothing (two such EVs, an EV in the support but not at a corner,
+a non-quad face, a Kobbelt net with non-quads) is refined once with the
+scheme's exact rules and its children are resolved in turn, their rows
+composed with the refinement matrix. Refining a face whose support reaches
+an EV elsewhere, rather than tabulating it at its place in the EV's disk,
+leaves children that are regular (or at the EV's corner) within a step or
+two, whose tables every such face shares: the tables of one position in one
+disk are few faces' each, wide, and slow to build at large n.
 """
 
 from __future__ import annotations
@@ -23,7 +28,6 @@ from dataclasses import dataclass
 from functools import lru_cache
 from fractions import Fraction
 
-import numpy as np
 
 from subdiv_jax.exact.extraordinary import EVDisk, _child_samples, _compose, ev_disk, regular_valence
 from subdiv_jax.exact.meshes import PolygonMesh
@@ -79,7 +83,6 @@ class _Hierarchy:
         self.meshes = [mesh]
         self.steps: list[Refinement] = []
         self._to_base: list[dict[int, Row]] = [{}]
-        self._to_base_float: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._weight_floats: dict = {}
 
     def mesh(self, level: int) -> PolygonMesh:
@@ -103,29 +106,13 @@ class _Hierarchy:
                 cache[vertex] = {t: x for t, x in row.items() if x != 0}
         return cache[vertex]
 
-    def to_base_float(self, level: int, vertex: int) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`to_base` in float64: (level-0 vertices, weights), composed once per vertex.
+    def step_row_float(self, level: int, vertex: int) -> tuple[list[int], list[float]]:
+        """The level-``level`` vertex's refinement row over level ``level - 1`` vertices, in float64.
 
-        The steps' weights are correctly rounded (certified, once per distinct
-        weight) and composed in float64, as the float evaluation matrices are:
-        composing the exact rows and rounding field elements per entry cost
-        most of a Butterfly layout. Exact cancellations may leave weights of
-        order 1e-16 instead of 0 (exact float zeros are dropped).
+        The step's exact weights correctly rounded (certified, once per distinct weight).
         """
-        key = (level, vertex)
-        cached = self._to_base_float.get(key)
-        if cached is None:
-            if level == 0:
-                cached = (np.array([vertex], dtype=np.int64), np.ones(1))
-            else:
-                parts = [(self.to_base_float(level - 1, u), self._float(w)) for u, w in self.steps[level - 1].rows[vertex].items()]
-                vertices = np.concatenate([base[0] for base, _ in parts])
-                weights = np.concatenate([base[1] * w for base, w in parts])
-                unique, inverse = np.unique(vertices, return_inverse=True)
-                summed = np.bincount(inverse, weights, len(unique))
-                cached = (unique[summed != 0], summed[summed != 0])
-            self._to_base_float[key] = cached
-        return cached
+        row = self.steps[level - 1].rows[vertex]
+        return list(row), [self._float(w) for w in row.values()]
 
     def _float(self, weight) -> float:
         """The weight correctly rounded to float64, once per distinct value."""
@@ -217,6 +204,14 @@ def _cycle_from(face: tuple[int, ...], start: int) -> tuple[int, ...]:
     return face[i:] + face[:i]
 
 
+def _irregular_vertices(mesh: PolygonMesh, lattice: str) -> frozenset[int]:
+    """The mesh's vertices that :func:`_irregular` names (computed once per mesh)."""
+    key = ("irregular", lattice)
+    if key not in mesh._cache:
+        mesh._cache[key] = frozenset(v for v in range(mesh.num_vertices) if _irregular(mesh, v, lattice))
+    return mesh._cache[key]
+
+
 def _irregular(mesh: PolygonMesh, v: int, lattice: str) -> bool:
     size = 3 if lattice == "triangle" else 4
     return (
@@ -243,20 +238,20 @@ def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
         return None
     rings = _SUPPORT_RINGS[scheme]
     distance = _distances(mesh, face, rings)
-    irregular = sorted((d, v) for v, d in distance.items() if _irregular(mesh, v, lattice))
+    irregular_vertices = _irregular_vertices(mesh, lattice)
+    irregular = [(d, v) for v, d in distance.items() if v in irregular_vertices]
     if any(v in mesh.boundary_vertices for _, v in irregular):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
     if surface_rules(scheme).VALENCE_ONLY_IN_VERTEX_RULE:
         irregular = [(d, v) for d, v in irregular if d == 0]
-        if len(irregular) > 1:
-            return None
-    if not irregular:
+    # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
+    # its descendants are regular (or at an EV corner) within a few steps, with tables that many share.
+    centres = [v for d, v in irregular if d == 0]
+    if not centres:  # the support walk decides whether the irregular vertices nearby are in the support
         return _match_centre(mesh, scheme, face, n, face[0], regular_valence(lattice))
-    for _, centre in irregular:
-        matched = _match_centre(mesh, scheme, face, n, centre, len(mesh.vertex_faces[centre]))
-        if matched is not None:
-            return matched
-    return None
+    if len(centres) > 1:
+        return None
+    return _match_centre(mesh, scheme, face, n, centres[0], len(mesh.vertex_faces[centres[0]]))
 
 
 def _distances(mesh: PolygonMesh, face: tuple[int, ...], rings: int) -> dict[int, int]:
@@ -333,7 +328,7 @@ def _disk_within(scheme: str, valence: int, radius: int) -> frozenset[int]:
 
 
 def _child_face(step: Refinement, face: tuple[int, ...], lattice: str, child: int) -> tuple[int, ...]:
-    """Child ``child`` of a face given in any rotation, in the order refinement.py documents."""
+    """Child ``child`` of a face given in any rotation (in the mesh's orientation), in the order refinement.py documents."""
     def ep(a, b):
         return step.edge_point(a, b)
 
@@ -341,7 +336,9 @@ def _child_face(step: Refinement, face: tuple[int, ...], lattice: str, child: in
         a, b, c = face
         kids = [(a, ep(a, b), ep(c, a)), (ep(a, b), b, ep(b, c)), (ep(c, a), ep(b, c), c), (ep(b, c), ep(c, a), ep(a, b))]
         return kids[child]
-    f = step.coarse.faces.index(next(g for g in step.coarse.faces if set(g) == set(face) and len(g) == len(face)))
+    f = step.coarse.halfedges[(face[0], face[1])][0]
+    if _cycle_from(step.coarse.faces[f], face[0]) != tuple(face):
+        raise ValueError(f"{face} is not a face of the mesh in its orientation")
     k = len(face)
     centre = step.face_point(f)
     c = child
@@ -372,7 +369,7 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     elif subface is not None:
         raise ValueError(f"face {f} is a {'triangle' if size == 3 else 'quad'}; it has no sub-faces")
     items = [(k, a, b) for k, (a, b) in enumerate(samples)]
-    if scheme == "kobbelt" and any(len(g) != 4 for g in mesh.faces) and start_level == 0:
+    if scheme == "kobbelt" and start_level == 0 and _has_non_quads(mesh):
         # The Kobbelt net of a mixed cage is its midpoint split: start one level down.
         hierarchy.mesh(1)
         work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, jac, child_items)
@@ -395,6 +392,12 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
         for child, (composed, child_items) in _by_child(lattice, n, jacobian, items).items():
             work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, composed, child_items))
     return tiles, len(samples)
+
+
+def _has_non_quads(mesh: PolygonMesh) -> bool:
+    if "non-quads" not in mesh._cache:
+        mesh._cache["non-quads"] = any(len(g) != 4 for g in mesh.faces)
+    return mesh._cache["non-quads"]
 
 
 def _by_child(lattice: str, n: int, jacobian, items) -> dict[int, tuple[tuple, list]]:

@@ -11,7 +11,8 @@
 //
 // Arguments: control (V, 3); the refined vertices' gather (R, w) (int32) and
 // weights (R, w), which extend the control points to X (V + R, 3) with
-// X[V + k] = weights[k] . P[gather[k]] (R = 0: X = P); then per group its
+// X[V + k] = weights[k] . X[gather[k]], gather[k] < V + k (R = 0: X = P): each
+// refined vertex from points formed before it; then per group its
 // matrix (shared: (kinds * rows, m); per face: a bank of K matrices
 // (K, kinds * rows, m), or (K, m, kinds * rows) where transposed), gather into
 // X (int32), valid rows (int32, the ascending flat indices face * rows + row)
@@ -429,11 +430,12 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
         T x = 0, y = 0, z = 0;
         for (int64_t k = 0; k < width; ++k) {
           const int64_t v = index[r * width + k];
-          if (v < 0 || v >= vertices) return ffi::Error::InvalidArgument("refined gather out of range");
+          if (v < 0 || v >= vertices + r) return ffi::Error::InvalidArgument("refined gather out of range");
           const T w = weight[r * width + k];
-          x += w * control[3 * v];
-          y += w * control[3 * v + 1];
-          z += w * control[3 * v + 2];
+          const T* source = extended.data() + 3 * v;
+          x += w * source[0];
+          y += w * source[1];
+          z += w * source[2];
         }
         T* out = extended.data() + 3 * (vertices + r);
         out[0] = x, out[1] = y, out[2] = z;
