@@ -492,9 +492,9 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
                 if inside.any():
                     work.add_shared(tile.table, table_rows[inside], p, refined.columns(tile.level, tile.columns),
                                     chosen[inside], tile.jacobian)
-    *extension, renumber = refined.arrays()
-    groups, row_sample = owned_work.groups(kinds, renumber)
-    repeat_groups, repeat_sample = repeated_work.groups(kinds, renumber)
+    *extension, final_columns = refined.arrays()
+    groups, row_sample = owned_work.groups(kinds, final_columns)
+    repeat_groups, repeat_sample = repeated_work.groups(kinds, final_columns)
     arrays = samples.arrays()
     old_point = arrays["point"]
     if len(row_sample) != samples.num_points or len(np.unique(old_point[row_sample])) != samples.num_points:

@@ -227,10 +227,11 @@ _SUPPORT_RINGS = {"loop": 2, "loop-warren": 2, "catmull-clark": 2, "bilinear": 1
 def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None.
 
-    Candidate centres: none (a regular patch) when no irregular vertex is near,
-    else each nearby irregular vertex, nearest first; the support check decides.
-    For schemes whose valences matter only at vertex points, "near" means a
-    corner of the face, and two irregular corners need refinement.
+    The centre is the face's one irregular corner, or none (a regular patch)
+    when no corner is irregular; the support walk then decides whether other
+    irregular vertices nearby fall in the support (then None: refinement).
+    For schemes whose valences matter only at vertex points only corners
+    count. Two irregular corners need refinement.
     """
     lattice = surface_rules(scheme).LATTICE
     size = 3 if lattice == "triangle" else 4
