@@ -26,7 +26,7 @@ from __future__ import annotations
 import sys
 import time
 import warnings
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Callable, Sequence
 
 import equinox as eqx
@@ -530,7 +530,9 @@ def fit(
             surface = Surface(cage, scheme, n, progress=bool(progress))
             report.construction_seconds[n] = time.perf_counter() - build
         solve_start = time.perf_counter()
-        energy = FitEnergy(surface, weights, differentiate_normals, cage.faces)
+        # The membrane term anneals within the first level only: later levels leave its rows out.
+        level_weights = weights if level_index == 0 else replace(weights, stiffness=False)
+        energy = FitEnergy(surface, level_weights, differentiate_normals, cage.faces)
         matrix = _points_matrix(surface) if precondition else None
         best, best_control, stalled = np.inf, control, 0
         for iteration in range(iterations):

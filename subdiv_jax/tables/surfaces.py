@@ -308,7 +308,7 @@ def tensor_factors(table) -> TensorFactors | None:
         columns = None if table is reference else _column_order(table, reference)
         if table is reference:
             result = base  # already checked against the whole of it
-        elif columns is not None:
+        elif columns is not None:  # (a copy of the regular table is matched by its support alone: checked here)
             factors = TensorFactors(tuple(base.first[c] for c in columns), tuple(base.second[c] for c in columns),
                                     base.x, base.x_du, base.y, base.y_dv)
             result = factors if _is_product(table, factors) else None

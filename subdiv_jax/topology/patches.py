@@ -237,17 +237,12 @@ def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
     size = 3 if lattice == "triangle" else 4
     if len(face) != size:
         return None
-    rings = _SUPPORT_RINGS[scheme]
-    distance = _distances(mesh, face, rings)
-    irregular_vertices = _irregular_vertices(mesh, lattice)
-    irregular = [(d, v) for v, d in distance.items() if v in irregular_vertices]
-    if any(v in mesh.boundary_vertices for _, v in irregular):
+    if any(v in mesh.boundary_vertices for v in _near(mesh, face, _SUPPORT_RINGS[scheme])):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
-    if surface_rules(scheme).VALENCE_ONLY_IN_VERTEX_RULE:
-        irregular = [(d, v) for d, v in irregular if d == 0]
     # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
     # its descendants are regular (or at an EV corner) within a few steps, with tables that many share.
-    centres = [v for d, v in irregular if d == 0]
+    irregular_vertices = _irregular_vertices(mesh, lattice)
+    centres = [v for v in face if v in irregular_vertices]
     if not centres:  # the support walk decides whether the irregular vertices nearby are in the support
         return _match_centre(mesh, scheme, face, n, face[0], regular_valence(lattice))
     if len(centres) > 1:
@@ -255,16 +250,14 @@ def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
     return _match_centre(mesh, scheme, face, n, centres[0], len(mesh.vertex_faces[centres[0]]))
 
 
-def _distances(mesh: PolygonMesh, face: tuple[int, ...], rings: int) -> dict[int, int]:
-    """Vertices within ``rings`` face-rings of the face, with their ring number."""
-    distance = {v: 0 for v in face}
+def _near(mesh: PolygonMesh, face: tuple[int, ...], rings: int) -> set[int]:
+    """Vertices within ``rings`` face-rings of the face."""
+    near = set(face)
     frontier = set(face)
-    for step in range(1, rings + 1):
-        grown = {u for v in frontier for f in mesh.vertex_faces[v] for u in mesh.faces[f]} - set(distance)
-        for u in grown:
-            distance[u] = step
-        frontier = grown
-    return distance
+    for _ in range(rings):
+        frontier = {u for v in frontier for f in mesh.vertex_faces[v] for u in mesh.faces[f]} - near
+        near |= frontier
+    return near
 
 
 def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int, centre_vertex: int, valence: int):
@@ -303,6 +296,8 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
     else:
         region = _disk_within(scheme, valence, max(_ring(lattice, c) for c in table.support)) | set(disk_face)
 
+    irregular_vertices = _irregular_vertices(mesh, lattice)
+
     def admit(d: int, m: int) -> bool:
         """Whether mesh vertex m can stand for disk vertex d of the support (True off the support)."""
         if d not in support:
@@ -312,7 +307,7 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
         if d == 0:
             return len(mesh.vertex_faces[m]) == valence and all(len(mesh.faces[f]) == size for f in mesh.vertex_faces[m])
         if corners_only:
-            return d not in disk_face or not _irregular(mesh, m, lattice)
+            return d not in disk_face or m not in irregular_vertices
         return len(mesh.vertex_faces[m]) == regular_valence(lattice)
 
     pairs = _walk(disk, disk_face, mesh, face, region, admit=admit)

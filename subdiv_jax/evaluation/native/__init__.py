@@ -169,12 +169,12 @@ def _group_buffers(groups, dtype, kinds):
     buffers, fields, total = [], [], 0
     for group in groups:
         separable = _separable(group, dtype)
-        gather = group.gather
         if separable is not None:
             matrix, gather, separable_rows, u_width, grid = separable
             rows, support, undefined, transposed = len(group.rows), gather.shape[1], False, False
         else:
             matrix, undefined = group.stacked(kinds, dtype)
+            gather = _int32(group.gather)
             rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
             separable_rows, u_width, grid = np.zeros((0, 3), np.int32), 0, 0
             # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
@@ -183,7 +183,7 @@ def _group_buffers(groups, dtype, kinds):
                 matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
         bank_index = np.zeros(0, np.int32) if group.shared else _int32(group.bank_index)
-        buffers += [matrix, gather if separable is not None else _int32(gather), valid, bank_index, separable_rows]
+        buffers += [matrix, gather, valid, bank_index, separable_rows]
         jacobian = group.jacobian or ((1, 0), (0, 1))
         fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed,
                    u_width, grid, *jacobian[0], *jacobian[1]]
