@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import pickle
 import shutil
@@ -42,11 +43,13 @@ def _assert_same_rows(surface: Surface, control, atol: float):
 
 # Per case, what its layout must hold so that each path of the kernel is covered: shared tables,
 # shared tensor-product tables run separably (with and without a Jacobian turning their derivatives),
-# per-face matrices run row-wise (few rows) and transposed (many rows), rows without a derivative,
+# per-face matrices run one face at a time row-wise (few rows) and transposed (many rows), or in SIMD
+# lanes (runs of faces on one matrix; from plain and transposed banks), rows without a derivative,
 # rows with limit tangent masks, pieces gathering refined vertices.
 # Small cages get per-face matrices unless told to share tables (the last field).
-CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face rows", "face dots"}, False),
-         (CAGES / "spot_control_mesh.obj", "catmull-clark", 2, {"face rows", "face dots", "undefined", "tangents"}, False),
+CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
+         (CAGES / "spot_control_mesh.obj", "catmull-clark", 2,
+          {"face rows", "face dots", "face lanes", "face lanes transposed", "undefined", "tangents"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "separable", "undefined", "tangents"}, True),
          (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
@@ -57,14 +60,32 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face rows", "face
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
 
 
+# Runs of at least half the SIMD lanes run in lanes (products.cc: 16 faces in float32, 8 in float64):
+# runs of 16 do in both, runs under 8 in neither.
+LANE_RUN = 16
+
+
+def _bank_runs(bank_index: np.ndarray) -> np.ndarray:
+    """The lengths of the runs of consecutive faces on one matrix of a bank."""
+    starts = np.flatnonzero(np.r_[True, bank_index[1:] != bank_index[:-1]])
+    return np.diff(np.r_[starts, len(bank_index)])
+
+
 def _paths(surface: Surface) -> set[str]:
     layout, paths = surface.layout, set()
     for group in layout.groups:
         rows = group.values.shape[-2]
         if native._separable(group, np.float64) is not None:
             paths.add("separable" if group.jacobian in (None, ((1, 0), (0, 1))) else "separable turned")
+        elif group.shared:
+            paths.add("shared")
         else:
-            paths.add("shared" if group.shared else "face rows" if rows >= native._TRANSPOSED_ROWS else "face dots")
+            transposed = rows >= native._TRANSPOSED_ROWS
+            runs = _bank_runs(group.bank_index)
+            if (runs < LANE_RUN // 2).any():
+                paths.add("face rows" if transposed else "face dots")
+            if (runs >= LANE_RUN).any():
+                paths.add("face lanes transposed" if transposed else "face lanes")
     if len(layout.undefined):
         paths.add("undefined")
     if layout.tangent_rows is not None:
@@ -111,6 +132,44 @@ def test_separable_rows_equal_xla_rows_in_float32(monkeypatch, path, scheme, n, 
     assert covers <= _paths(surface), _paths(surface)
     control = jnp.asarray(cage.vertices, jnp.float32)
     _assert_same_rows(surface, control, atol=5e-5)
+
+
+def test_the_products_visit_each_row_s_columns_with_an_entry():
+    rng = np.random.default_rng(5)
+    matrix = rng.normal(size=(4, 3 * 5, 7)) * (rng.random((4, 3 * 5, 7)) < 0.4)
+    matrix[1, [2, 7, 12]] = 0  # row 2 of bank matrix 1: no entry in any kind
+    columns = native._nonzero_columns(matrix, 3)
+    assert columns.shape == (4, 5, 8) and columns.dtype == np.int32
+    for k in range(4):
+        for s in range(5):
+            expected = np.flatnonzero((matrix[k].reshape(3, 5, 7)[:, s] != 0).any(axis=0))
+            count = columns[k, s, 0]
+            assert count == len(expected) and list(columns[k, s, 1 : 1 + count]) == list(expected)
+    assert columns[1, 2, 0] == 0
+
+
+def test_bank_runs_without_leading_valid_rows_run_one_face_at_a_time(x64):
+    """Faces of a run on one matrix whose valid rows are not [0, r) each (a layout may drop any) fall back."""
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    layout = Surface(cage, "catmull-clark", 5, progress=False).layout
+    group = next(g for g in layout.groups if not g.shared and g.values.shape[-2] > 1
+                 and _bank_runs(g.bank_index).max() >= LANE_RUN)
+    rows = group.values.shape[-2]
+    start = int(np.argmax(np.repeat(_bank_runs(group.bank_index), _bank_runs(group.bank_index)) >= LANE_RUN))
+    dropped = (start + 3) * rows  # the first row of a face inside a lane run
+    keep = group.valid != dropped
+    assert not keep.all()
+    mended = dataclasses.replace(group, valid=group.valid[keep], samples=group.samples[keep], _stacked={})
+    for groups in ((group,), (mended,)):
+        part = dataclasses.replace(layout, groups=groups, undefined=np.zeros(0, np.int64),
+                                   fallback_triangles=np.zeros((0, 3), np.int64), fallback_owner=np.zeros(0, np.int64),
+                                   tangent_rows=None)
+        control = jnp.asarray(np.random.default_rng(4).normal(size=cage.vertices.shape))
+        fused = jax.jit(lambda p: native.points_and_normals(part, p))(control)
+        xla = jax.jit(lambda p: _points_and_normals(part, False, p))(control)
+        assert len(fused[0]) == len(group.samples) - (groups[0] is mended)
+        for mine, reference in zip(fused, xla):
+            np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("block_rows", [9, 40, 200])

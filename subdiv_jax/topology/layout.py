@@ -843,7 +843,12 @@ def _padded(size: int) -> int:
 
 
 def _stacked_group(blocks, rows: int, width: int, kinds) -> Group:
-    """Pieces evaluated by one batched product, each by its matrix in a bank of the distinct ones, zero-padded."""
+    """Pieces evaluated by one batched product, each by its matrix in a bank of the distinct ones, zero-padded.
+
+    ``blocks`` come key by key, so the pieces on one matrix are consecutive
+    members, each with the leading rows of its bank entry valid: the fused call
+    runs such runs with the faces in SIMD lanes.
+    """
     gather = np.zeros((len(blocks), width), dtype=np.int64)
     bank: dict[int, int] = {}  # id of a piece's matrices -> bank row (pieces of one key share them)
     bank_index = np.array([bank.setdefault(id(block[3]), len(bank)) for block in blocks], dtype=np.int64)

@@ -165,30 +165,48 @@ def _call(layout: SurfaceLayout, control, normals: bool):
 
 
 def _group_buffers(groups, dtype, kinds):
-    """Each group's (matrix, gather, valid rows, bank index, separable rows), its fields (see products.cc), and the row count."""
+    """Each group's (matrix, gather, valid rows, bank index, separable rows, columns), its fields (see products.cc),
+    and the row count.
+    """
     buffers, fields, total = [], [], 0
     for group in groups:
         separable = _separable(group, dtype)
         if separable is not None:
             matrix, gather, separable_rows, u_width, grid = separable
             rows, support, undefined, transposed = len(group.rows), gather.shape[1], False, False
+            columns = np.zeros(0, np.int32)
         else:
             matrix, undefined = group.stacked(kinds, dtype)
             gather = _int32(group.gather)
             rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
             separable_rows, u_width, grid = np.zeros((0, 3), np.int32), 0, 0
+            columns = _nonzero_columns(matrix, len(kinds))
             # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
             transposed = not group.shared and rows >= _TRANSPOSED_ROWS
             if transposed:
                 matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)
         bank_index = np.zeros(0, np.int32) if group.shared else _int32(group.bank_index)
-        buffers += [matrix, gather, valid, bank_index, separable_rows]
+        buffers += [matrix, gather, valid, bank_index, separable_rows, columns]
         jacobian = group.jacobian or ((1, 0), (0, 1))
         fields += [group.shared, rows, support, len(group.gather), group.block_faces, undefined, total, transposed,
                    u_width, grid, *jacobian[0], *jacobian[1]]
         total += len(group.samples)
     return buffers, np.asarray(fields, np.int64), total
+
+
+def _nonzero_columns(matrix: np.ndarray, kinds: int) -> np.ndarray:
+    """Per matrix and row, the count and then the columns where some kind's entry is not 0: (..., rows, m + 1).
+
+    ``matrix`` is (..., kinds * rows, m), the kinds stacked along the rows. Exact
+    zeros (a third of Butterfly's entries) are left out of the products.
+    """
+    *bank, height, width = matrix.shape
+    used = (matrix.reshape(*bank, kinds, height // kinds, width) != 0).any(axis=-3)
+    counts = used.sum(axis=-1)
+    # Stable sort on "unused": each row's used columns first, in ascending order.
+    order = np.argsort(~used, axis=-1, kind="stable")
+    return np.concatenate([counts[..., None], order], axis=-1).astype(np.int32)
 
 
 def _separable(group, dtype):

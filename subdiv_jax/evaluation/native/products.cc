@@ -17,7 +17,11 @@
 // (K, kinds * rows, m), or (K, m, kinds * rows) where transposed), gather into
 // X (int32), valid rows (int32, the ascending flat indices face * rows + row)
 // and each face's matrix in the bank (int32), the last two empty for a shared
-// group; and the rows of a separable group (below; empty otherwise).
+// group; the rows of a separable group (below; empty otherwise); and per
+// matrix and row the columns with an entry (int32 (1 or K, rows, m + 1): the
+// count, then the columns; empty in separable groups), the only ones the
+// products visit. A per-face group's consecutive faces on one matrix, each
+// with the same leading valid rows, run in SIMD lanes as a shared group does.
 // Attribute "groups": per group [shared, rows, support, faces, block_faces,
 // safe, out_offset, transposed, u_width, grid, J00, J01, J10, J11].
 //
@@ -74,6 +78,9 @@ struct GroupView {
   const int32_t* valid;
   int64_t valid_count;
   const int32_t* bank_index;  // per face, its matrix in the bank (per-face groups)
+  // Per matrix (one, or the bank's) and row s: count, then the columns k where some kind's entry is not 0,
+  // (rows, support + 1); null in separable groups.
+  const int32_t* columns;
 };
 
 // A unit of work: a chunk of faces of one block of a shared group, or of a per-face group.
@@ -81,6 +88,9 @@ struct Task {
   int32_t group;
   int64_t first, count;              // faces
   int64_t block_start, block_faces;  // shared: the block holding the chunk
+  // Per face, in SIMD lanes (face_rows > 0): faces on one matrix of the bank, each with the valid rows
+  // [0, face_rows), written from the group's output row `output` on, face-major.
+  int64_t output = 0, face_rows = 0;
 };
 
 template <typename T>
@@ -111,23 +121,31 @@ inline void normalised_cross(T (*acc)[kLanes], bool safe) {
   }
 }
 
-// The first count lanes of three accumulators (x, y, z) as consecutive (count, 3) rows.
+// The first count lanes of three accumulators (x, y, z) as (count, 3) rows, `stride` rows apart.
 template <typename T, int kLanes>
-inline void store(const T (*acc)[kLanes], int64_t count, T* out) {
+inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride = 1) {
   for (int64_t f = 0; f < count; ++f) {
-    out[3 * f] = acc[0][f];
-    out[3 * f + 1] = acc[1][f];
-    out[3 * f + 2] = acc[2][f];
+    T* row = out + 3 * f * stride;
+    row[0] = acc[0][f];
+    row[1] = acc[1][f];
+    row[2] = acc[2][f];
   }
 }
 
-// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x.
-template <typename T, int kLanes>
+// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x (acc[0..2] = w * x when kFirst: zeroing
+// the accumulators in memory first would cost about as much as a column).
+template <typename T, int kLanes, bool kFirst = false>
 inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
   for (int f = 0; f < kLanes; ++f) {
-    acc[0][f] += w * x[f];
-    acc[1][f] += w * x[kLanes + f];
-    acc[2][f] += w * x[2 * kLanes + f];
+    if constexpr (kFirst) {
+      acc[0][f] = w * x[f];
+      acc[1][f] = w * x[kLanes + f];
+      acc[2][f] = w * x[2 * kLanes + f];
+    } else {
+      acc[0][f] += w * x[f];
+      acc[1][f] += w * x[kLanes + f];
+      acc[2][f] += w * x[2 * kLanes + f];
+    }
   }
 }
 
@@ -135,8 +153,10 @@ inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
 template <typename T, int kLanes>
 T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector<T>& scratch, int64_t extra) {
   const int64_t m = g.support;
-  scratch.assign(static_cast<size_t>(m * 3 * kLanes + extra), T(0));
+  scratch.resize(static_cast<size_t>(m * 3 * kLanes + extra));
   T* gathered = scratch.data();
+  if (t.count < kLanes)
+    for (int64_t k = 0; k < 3 * m; ++k) std::fill(gathered + k * kLanes + t.count, gathered + (k + 1) * kLanes, T(0));
   for (int64_t f = 0; f < t.count; ++f) {
     const int32_t* index = g.gather + (t.first + f) * m;
     for (int64_t k = 0; k < m; ++k) {
@@ -147,14 +167,64 @@ T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector
   return gathered;
 }
 
-// Output row s of a shared group's chunk: the point, and the unit normal of du (acc[3..5]) x dv (acc[6..8]).
+// A chunk's output row in its lanes: the point, and the unit normal of du (acc[3..5]) x dv (acc[6..8]), from
+// row `base` on, lanes `stride` rows apart.
+template <typename T, bool kNormals, int kLanes>
+inline void write_lanes(const GroupView& g, const Task& t, int64_t base, int64_t stride, T (*acc)[kLanes], T* points,
+                        T* normals) {
+  store(acc, t.count, points + 3 * base, stride);
+  if constexpr (kNormals) {
+    normalised_cross<T, kLanes>(acc + 3, g.safe);
+    store(acc + 3, t.count, normals + 3 * base, stride);
+  }
+}
+
+// Output row s of a shared group's chunk (its block is sample-major).
 template <typename T, bool kNormals, int kLanes>
 inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLanes], T* points, T* normals) {
   const int64_t base = g.out_offset + t.block_start * g.rows + s * t.block_faces + (t.first - t.block_start);
-  store(acc, t.count, points + 3 * base);
-  if constexpr (kNormals) {
-    normalised_cross<T, kLanes>(acc + 3, g.safe);
-    store(acc + 3, t.count, normals + 3 * base);
+  write_lanes<T, kNormals, kLanes>(g, t, base, 1, acc, points, normals);
+}
+
+// Rows [0, rows) of one matrix for faces [first, first + count), faces in SIMD lanes: entry (kind row r,
+// column k) at W[r * row_stride + k * column_stride], kind rows `kind_rows` apart, over each row's columns
+// with an entry (count, then columns; see GroupView); each row s to write(s, acc).
+template <typename T, bool kNormals, int kLanes, typename Write>
+inline void lane_products(const GroupView& g, const T* control, const Task& t, const T* W, const int32_t* columns,
+                          int64_t rows, int64_t kind_rows, int64_t row_stride, int64_t column_stride,
+                          std::vector<T>& scratch, Write write) {
+  const int64_t m = g.support;
+  const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
+  const int64_t du = kind_rows * row_stride, dv = 2 * du;
+  for (int64_t s = 0; s < rows; ++s) {
+    alignas(64) T acc[kNormals ? 9 : 3][kLanes];
+    const T* w = W + s * row_stride;
+    const int32_t* list = columns + s * (m + 1);
+    // Unsigned minima: a bad list gives wrong rows, never a read outside the buffers.
+    const int64_t count = std::min<uint32_t>(list[0], m);
+    auto column = [&](int64_t j) -> int64_t { return std::min<uint32_t>(list[1 + j], m - 1); };
+    if (count == 0) {
+      for (auto& lanes : acc) std::fill(lanes, lanes + kLanes, T(0));
+    } else {
+      const int64_t k = column(0);
+      const T* x = gathered + k * 3 * kLanes;
+      accumulate<T, kLanes, true>(acc, w[k * column_stride], x);
+      if constexpr (kNormals) {
+        accumulate<T, kLanes, true>(acc + 3, w[k * column_stride + du], x);
+        accumulate<T, kLanes, true>(acc + 6, w[k * column_stride + dv], x);
+      }
+    }
+    for (int64_t j = 1; j < count; ++j) {
+      const int64_t k = column(j);
+      const T* x = gathered + k * 3 * kLanes;
+      const T* entry = w + k * column_stride;
+      accumulate<T, kLanes>(acc, entry[0], x);
+      if constexpr (kNormals) {
+        accumulate<T, kLanes>(acc + 3, entry[du], x);
+        accumulate<T, kLanes>(acc + 6, entry[dv], x);
+      }
+    }
+    write(s, acc);
   }
 }
 
@@ -162,22 +232,27 @@ inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLa
 template <typename T, bool kNormals, int kLanes>
 void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                   std::vector<T>& scratch) {
-  const int64_t m = g.support, rows = g.rows;
-  const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
-  const T* W = static_cast<const T*>(g.matrix);
-  for (int64_t s = 0; s < rows; ++s) {
-    alignas(64) T acc[kNormals ? 9 : 3][kLanes] = {};
-    const T* w = W + s * m;
-    for (int64_t k = 0; k < m; ++k) {
-      const T* x = gathered + k * 3 * kLanes;
-      accumulate<T, kLanes>(acc, w[k], x);
-      if constexpr (kNormals) {
-        accumulate<T, kLanes>(acc + 3, W[(rows + s) * m + k], x);
-        accumulate<T, kLanes>(acc + 6, W[(2 * rows + s) * m + k], x);
-      }
-    }
-    write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
-  }
+  lane_products<T, kNormals, kLanes>(g, control, t, static_cast<const T*>(g.matrix), g.columns, g.rows, g.rows,
+                                     g.support, 1, scratch, [&](int64_t s, T (*acc)[kLanes]) {
+                                       write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
+                                     });
+}
+
+// Faces [first, first + count) of a per-face group that share one matrix of the bank and have the valid
+// rows [0, face_rows) each: as a shared group, faces in SIMD lanes, the padding rows skipped.
+template <typename T, bool kNormals, int kLanes>
+void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
+                std::vector<T>& scratch) {
+  const int64_t m = g.support, width = (kNormals ? 3 : 1) * g.rows;
+  const int64_t matrix = g.bank_index[t.first];
+  const T* W = static_cast<const T*>(g.matrix) + matrix * m * width;
+  const int32_t* columns = g.columns + matrix * g.rows * (m + 1);
+  const int64_t row_stride = g.transposed ? 1 : m, column_stride = g.transposed ? width : 1;
+  lane_products<T, kNormals, kLanes>(g, control, t, W, columns, t.face_rows, g.rows, row_stride, column_stride, scratch,
+                                     [&](int64_t s, T (*acc)[kLanes]) {
+                                       write_lanes<T, kNormals, kLanes>(g, t, g.out_offset + t.output + s, t.face_rows,
+                                                                        acc, points, normals);
+                                     });
 }
 
 // Faces [first, first + count) of a separable shared group (see the header), faces in SIMD lanes: for
@@ -204,15 +279,21 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
       for (int e = 0; e < kContractions; ++e) {
         const T* y = (e == 0 ? Y : Yv) + j * nb;
         for (int64_t a = 0; a < na; ++a) {
-          alignas(64) T acc[3][kLanes] = {};
-          for (int64_t b = 0; b < nb; ++b) accumulate<T, kLanes>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
+          alignas(64) T acc[3][kLanes];
+          accumulate<T, kLanes, true>(acc, y[0], gathered + a * nb * 3 * kLanes);
+          for (int64_t b = 1; b < nb; ++b) accumulate<T, kLanes>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
           std::copy(&acc[0][0], &acc[0][0] + 3 * kLanes, contracted + (e * na + a) * 3 * kLanes);
         }
       }
       current = j;
     }
-    alignas(64) T acc[kNormals ? 9 : 3][kLanes] = {};
-    for (int64_t a = 0; a < na; ++a) {
+    alignas(64) T acc[kNormals ? 9 : 3][kLanes];
+    accumulate<T, kLanes, true>(acc, X[i * na], contracted);
+    if constexpr (kNormals) {
+      accumulate<T, kLanes, true>(acc + 3, Xu[i * na], contracted);
+      accumulate<T, kLanes, true>(acc + 6, X[i * na], contracted + na * 3 * kLanes);
+    }
+    for (int64_t a = 1; a < na; ++a) {
       const T* x = contracted + a * 3 * kLanes;
       accumulate<T, kLanes>(acc, X[i * na + a], x);
       if constexpr (kNormals) {
@@ -334,6 +415,8 @@ void run_task(const GroupView& g, const T* control, const Task& t, T* points, T*
     separable_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.shared)
     shared_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
+  else if (t.face_rows)
+    bank_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.transposed)
     face_rows<T, kNormals, kRowLanes<T>>(g, control, t, points, normals, scratch);
   else
@@ -383,6 +466,42 @@ void fallback_normals(const Fallback& f, const T* control, const T* points, T* n
   }
 }
 
+// The tasks of a per-face group. Runs of at least lanes / 2 consecutive faces on one matrix of the bank,
+// each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk); the others one face at a time.
+inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::vector<Task>& tasks) {
+  const int64_t step = std::max<int64_t>(1, kFaceTaskEntries / std::max<int64_t>(1, g.support * g.rows));
+  const int32_t *valid = g.valid, *valid_end = g.valid + g.valid_count;
+  auto first_output = [&](int64_t face) { return std::lower_bound(valid, valid_end, face * g.rows) - valid; };
+  auto one_by_one = [&](int64_t begin, int64_t end) {
+    for (int64_t f = begin; f < end; f += step) tasks.push_back({group, f, std::min(step, end - f), 0, 0});
+  };
+  int64_t pending = 0;  // faces [pending, f) still to run one at a time
+  for (int64_t f = 0; f < g.faces;) {
+    int64_t end = f + 1;
+    while (end < g.faces && g.bank_index[end] == g.bank_index[f]) ++end;
+    const int64_t output = first_output(f), face_rows = first_output(f + 1) - output;
+    bool prefixes = end - f >= lanes / 2 && face_rows > 0;
+    for (int64_t h = f; prefixes && h < end; ++h) {  // ascending valid rows: the first and last pin the rest
+      const int64_t at = output + (h - f) * face_rows;
+      prefixes = at + face_rows <= g.valid_count && valid[at] == h * g.rows &&
+                 valid[at + face_rows - 1] == h * g.rows + face_rows - 1 &&
+                 (at + face_rows == g.valid_count || valid[at + face_rows] >= (h + 1) * g.rows);
+    }
+    if (prefixes) {
+      one_by_one(pending, f);
+      for (int64_t c = f; c < end; c += lanes) {
+        Task t{group, c, std::min(lanes, end - c), 0, 0};
+        t.output = output + (c - f) * face_rows;
+        t.face_rows = face_rows;
+        tasks.push_back(t);
+      }
+      pending = end;
+    }
+    f = end;
+  }
+  one_by_one(pending, g.faces);
+}
+
 // Work shared between the calling thread and pool threads. A pool task that
 // starts after the caller has closed the queue does nothing, so the caller
 // waits only for tasks already running (never on a task the pool has not
@@ -400,10 +519,10 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
                     T* points, T* normals) {
   const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
   constexpr int64_t kHead = 3;  // control points, refined gather, refined weights
-  constexpr int64_t kPerGroup = 5;  // matrix, gather, valid rows, bank index, separable rows
+  constexpr int64_t kPerGroup = 6;  // matrix, gather, valid rows, bank index, separable rows, columns
   if (static_cast<int64_t>(args.size()) != kHead + kPerGroup * count + (kNormals ? 6 : 0))
     return ffi::Error::InvalidArgument(
-        "expected control points, the refined vertices' gather and weights, five buffers per group and six for normals");
+        "expected control points, the refined vertices' gather and weights, six buffers per group and six for normals");
   auto control_buffer = args.get<ffi::AnyBuffer>(0);
   auto refined_gather = args.get<ffi::AnyBuffer>(1);
   auto refined_weights = args.get<ffi::AnyBuffer>(2);
@@ -452,8 +571,9 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     auto valid = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 2);
     auto bank_index = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 3);
     auto separable_rows = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 4);
+    auto columns = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 5);
     if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !bank_index.has_value() ||
-        !separable_rows.has_value())
+        !separable_rows.has_value() || !columns.has_value())
       return ffi::Error::InvalidArgument("bad group buffers");
     GroupView& g = views[i];
     g.shared = d[0] != 0;
@@ -493,8 +613,11 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
       for (int64_t f = 0; f < g.faces; ++f)
         if (g.bank_index[f] < 0 || g.bank_index[f] >= bank) return ffi::Error::InvalidArgument("bank index out of range");
     }
+    const int64_t lists = static_cast<int64_t>(columns->element_count());
+    g.columns = lists ? static_cast<const int32_t*>(columns->untyped_data()) : nullptr;
     if (matrix->element_type() != control_buffer->element_type() ||
         (!g.u_width && static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size) ||
+        lists != (g.u_width ? 0 : (g.shared ? 1 : bank) * g.rows * (g.support + 1)) ||
         static_cast<int64_t>(gather->element_count()) != g.faces * g.support ||
         (g.valid_count && (g.valid[0] < 0 || g.valid[g.valid_count - 1] >= g.faces * g.rows)))
       return ffi::Error::InvalidArgument("group buffers do not match their fields");
@@ -509,9 +632,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
           tasks.push_back({static_cast<int32_t>(i), start + f, std::min<int64_t>(kSharedLanes<T>, faces - f), start, faces});
       }
     } else {
-      const int64_t step = std::max<int64_t>(1, kFaceTaskEntries / std::max<int64_t>(1, g.support * g.rows));
-      for (int64_t f = 0; f < g.faces; f += step)
-        tasks.push_back({static_cast<int32_t>(i), f, std::min(step, g.faces - f), 0, 0});
+      face_tasks(g, static_cast<int32_t>(i), kSharedLanes<T>, tasks);
     }
   }
   auto work = [&views, &tasks, control, points, normals](std::atomic<int64_t>& next) {
