@@ -65,10 +65,19 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "fac
 LANE_RUN = 16
 
 
-def _bank_runs(bank_index: np.ndarray) -> np.ndarray:
-    """The lengths of the runs of consecutive faces on one matrix of a bank."""
-    starts = np.flatnonzero(np.r_[True, bank_index[1:] != bank_index[:-1]])
-    return np.diff(np.r_[starts, len(bank_index)])
+def _bank_runs(group) -> list[tuple[int, int, bool]]:
+    """(first face, length, leading) of each run of consecutive faces on one matrix of a per-face group's bank;
+    leading where every face of the run has the same valid rows [0, r), r > 0 (what runs in lanes)."""
+    bank, rows = group.bank_index, group.values.shape[-2]
+    starts = np.flatnonzero(np.r_[True, bank[1:] != bank[:-1]])
+    face, row = np.divmod(group.valid, rows)
+    counts = np.bincount(face, minlength=len(bank))
+    leading = np.bincount(face, weights=row < counts[face], minlength=len(bank)) == counts  # rows [0, count)
+    runs = []
+    for start, stop in zip(starts, np.r_[starts[1:], len(bank)]):
+        same = counts[start] > 0 and (counts[start:stop] == counts[start]).all() and leading[start:stop].all()
+        runs.append((int(start), int(stop - start), bool(same)))
+    return runs
 
 
 def _paths(surface: Surface) -> set[str]:
@@ -81,10 +90,10 @@ def _paths(surface: Surface) -> set[str]:
             paths.add("shared")
         else:
             transposed = rows >= native._TRANSPOSED_ROWS
-            runs = _bank_runs(group.bank_index)
-            if (runs < LANE_RUN // 2).any():
+            runs = _bank_runs(group)
+            if any(length < LANE_RUN // 2 or not leading for _, length, leading in runs):
                 paths.add("face rows" if transposed else "face dots")
-            if (runs >= LANE_RUN).any():
+            if any(length >= LANE_RUN and leading for _, length, leading in runs):
                 paths.add("face lanes transposed" if transposed else "face lanes")
     if len(layout.undefined):
         paths.add("undefined")
@@ -118,6 +127,14 @@ def test_fused_rows_equal_xla_rows_in_float32_and_adaptively():
     _assert_same_rows(surface, control, atol=2e-5)
 
 
+def test_lane_runs_in_float32():
+    """Runs of per-face matrices in float32's 32 lanes (runs from 16 faces), from plain and transposed banks."""
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    surface = Surface(cage, "catmull-clark", 5, progress=False)
+    assert {"face lanes", "face lanes transposed"} <= _paths(surface), _paths(surface)
+    _assert_same_rows(surface, jnp.asarray(cage.vertices, jnp.float32), atol=2e-5)
+
+
 @pytest.mark.parametrize("path, scheme, n, covers", [(CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"separable"}),
                                                       (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned"}),
                                                       (SHAPES / "catmark_torus.obj", "kobbelt", 2, {"separable turned"})],
@@ -134,32 +151,40 @@ def test_separable_rows_equal_xla_rows_in_float32(monkeypatch, path, scheme, n, 
     _assert_same_rows(surface, control, atol=5e-5)
 
 
-def test_the_products_visit_each_row_s_columns_with_an_entry():
+@pytest.mark.parametrize("kinds", [3, 1])
+def test_the_column_lists_hold_each_row_s_columns_with_an_entry(kinds):
     rng = np.random.default_rng(5)
-    matrix = rng.normal(size=(4, 3 * 5, 7)) * (rng.random((4, 3 * 5, 7)) < 0.4)
-    matrix[1, [2, 7, 12]] = 0  # row 2 of bank matrix 1: no entry in any kind
-    columns = native._nonzero_columns(matrix, 3)
-    assert columns.shape == (4, 5, 8) and columns.dtype == np.int32
-    for k in range(4):
-        for s in range(5):
-            expected = np.flatnonzero((matrix[k].reshape(3, 5, 7)[:, s] != 0).any(axis=0))
-            count = columns[k, s, 0]
-            assert count == len(expected) and list(columns[k, s, 1 : 1 + count]) == list(expected)
-    assert columns[1, 2, 0] == 0
+    bank = rng.normal(size=(4, kinds * 5, 7)) * (rng.random((4, kinds * 5, 7)) < 0.4)
+    bank[1, 2::5] = 0  # row 2 of bank matrix 1: no entry in any kind
+    for matrix in (bank, bank[0]):  # a bank, and a shared group's one matrix
+        columns = native._nonzero_columns(matrix, kinds)
+        assert columns.shape == (*matrix.shape[:-2], 5, 8) and columns.dtype == np.int32
+        for k in np.ndindex(matrix.shape[:-2]):
+            for s in range(5):
+                expected = np.flatnonzero((matrix[k].reshape(kinds, 5, 7)[:, s] != 0).any(axis=0))
+                count = columns[k][s, 0]
+                assert count == len(expected) and list(columns[k][s, 1 : 1 + count]) == list(expected)
+    assert native._nonzero_columns(bank, kinds)[1, 2, 0] == 0
 
 
-def test_bank_runs_without_leading_valid_rows_run_one_face_at_a_time(x64):
-    """Faces of a run on one matrix whose valid rows are not [0, r) each (a layout may drop any) fall back."""
+@pytest.mark.parametrize("drop", ["a first row", "last rows but the last face's", "a whole face"])
+def test_bank_runs_without_leading_valid_rows_run_one_face_at_a_time(x64, drop):
+    """Faces of a run on one matrix whose valid rows are not [0, r) each, with one r (a layout may drop any), fall back."""
     cage = load_cage(CAGES / "torus_quad_cgal.off")
     layout = Surface(cage, "catmull-clark", 5, progress=False).layout
     group = next(g for g in layout.groups if not g.shared and g.values.shape[-2] > 1
-                 and _bank_runs(g.bank_index).max() >= LANE_RUN)
+                 and any(length >= LANE_RUN and leading for _, length, leading in _bank_runs(g)))
     rows = group.values.shape[-2]
-    start = int(np.argmax(np.repeat(_bank_runs(group.bank_index), _bank_runs(group.bank_index)) >= LANE_RUN))
-    dropped = (start + 3) * rows  # the first row of a face inside a lane run
-    keep = group.valid != dropped
+    start, length = next((first, length) for first, length, leading in _bank_runs(group) if length >= LANE_RUN and leading)
+    face, row = np.divmod(group.valid, rows)
+    inside = (face >= start) & (face < start + length)
+    last_row = np.r_[face[1:] != face[:-1], True]
+    keep = {"a first row": ~((face == start + 3) & (row == 0)),
+            "last rows but the last face's": ~(inside & last_row & (face < start + length - 1)),
+            "a whole face": face != start + 3}[drop]
     assert not keep.all()
     mended = dataclasses.replace(group, valid=group.valid[keep], samples=group.samples[keep], _stacked={})
+    assert not any(leading for first, _, leading in _bank_runs(mended) if first == start)
     for groups in ((group,), (mended,)):
         part = dataclasses.replace(layout, groups=groups, undefined=np.zeros(0, np.int64),
                                    fallback_triangles=np.zeros((0, 3), np.int64), fallback_owner=np.zeros(0, np.int64),
@@ -167,7 +192,7 @@ def test_bank_runs_without_leading_valid_rows_run_one_face_at_a_time(x64):
         control = jnp.asarray(np.random.default_rng(4).normal(size=cage.vertices.shape))
         fused = jax.jit(lambda p: native.points_and_normals(part, p))(control)
         xla = jax.jit(lambda p: _points_and_normals(part, False, p))(control)
-        assert len(fused[0]) == len(group.samples) - (groups[0] is mended)
+        assert len(fused[0]) == len(groups[0].samples)
         for mine, reference in zip(fused, xla):
             np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=1e-12)
 

@@ -847,7 +847,7 @@ def _stacked_group(blocks, rows: int, width: int, kinds) -> Group:
 
     ``blocks`` come key by key, so the pieces on one matrix are consecutive
     members, each with the leading rows of its bank entry valid: the fused call
-    runs such runs with the faces in SIMD lanes.
+    runs such runs (of at least half its SIMD lanes) with the faces in lanes.
     """
     gather = np.zeros((len(blocks), width), dtype=np.int64)
     bank: dict[int, int] = {}  # id of a piece's matrices -> bank row (pieces of one key share them)

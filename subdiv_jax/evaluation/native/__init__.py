@@ -9,7 +9,9 @@ compiler into the user cache (``cache_directory() / "native"``) and
 registered with ``jax.ffi`` when first needed, never on import.
 
 The call computes the same rows as the XLA formulation, in the same order,
-up to the order of float additions. It has no derivative rules of its own:
+up to the order of float additions; where it runs faces in SIMD lanes it
+skips exact zero weights, so an inf or NaN control point spoils only the rows
+that weigh it (XLA's ``0 * inf`` spoils every row that gathers it). It has no derivative rules of its own:
 :class:`~subdiv_jax.evaluation.surface.Surface` uses it for primal values
 only and differentiates the XLA formulation.
 """
@@ -198,8 +200,9 @@ def _group_buffers(groups, dtype, kinds):
 def _nonzero_columns(matrix: np.ndarray, kinds: int) -> np.ndarray:
     """Per matrix and row, the count and then the columns where some kind's entry is not 0: (..., rows, m + 1).
 
-    ``matrix`` is (..., kinds * rows, m), the kinds stacked along the rows. Exact
-    zeros (a third of Butterfly's entries) are left out of the products.
+    ``matrix`` is (..., kinds * rows, m), the kinds stacked along the rows. The
+    lane products visit only these columns (Butterfly's regular rows at n = 16
+    have 3.5 of their 27 columns zero in all three kinds).
     """
     *bank, height, width = matrix.shape
     used = (matrix.reshape(*bank, kinds, height // kinds, width) != 0).any(axis=-3)

@@ -7,7 +7,9 @@
 // (see subdiv_jax.topology.layout.Group), so results equal the XLA
 // formulation up to float rounding: the order of additions, and for
 // separable groups (below) products of the factors' rounded values in place
-// of the table's rounded entries.
+// of the table's rounded entries. Lane products skip exact zero weights
+// (below): a control point that is inf or NaN spoils only the rows that
+// weigh it, where XLA's 0 * inf spoils every row gathering it.
 //
 // Arguments: control (V, 3); the refined vertices' gather (R, w) (int32) and
 // weights (R, w), which extend the control points to X (V + R, 3) with
@@ -20,8 +22,9 @@
 // group; the rows of a separable group (below; empty otherwise); and per
 // matrix and row the columns with an entry (int32 (1 or K, rows, m + 1): the
 // count, then the columns; empty in separable groups), the only ones the
-// products visit. A per-face group's consecutive faces on one matrix, each
-// with the same leading valid rows, run in SIMD lanes as a shared group does.
+// lane products visit. A per-face group's runs of at least half the lanes'
+// consecutive faces on one matrix, each with the same leading valid rows,
+// run in SIMD lanes as a shared group does; the other faces one at a time.
 // Attribute "groups": per group [shared, rows, support, faces, block_faces,
 // safe, out_offset, transposed, u_width, grid, J00, J01, J10, J11].
 //
@@ -55,13 +58,14 @@ namespace {
 
 constexpr int kFields = 14;
 
-// Faces per chunk of a shared group: two 64-byte vectors per accumulator (nine accumulators stay in
-// AVX-512's 32 registers), and rows per chunk of a per-face group: one vector.
+// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): two
+// 64-byte vectors per accumulator (nine accumulators stay in AVX-512's 32 registers); and rows per
+// chunk of a face run on its own: one vector.
 template <typename T>
 constexpr int kSharedLanes = 2 * 64 / sizeof(T);
 template <typename T>
 constexpr int kRowLanes = 64 / sizeof(T);
-// A per-face group's task: about this many matrix entries (64 KiB of float32).
+// A task of faces run one at a time: about this many matrix entries (64 KiB of float32).
 constexpr int64_t kFaceTaskEntries = 16384;
 // Pool threads help only with at least this many tasks per helper.
 constexpr int64_t kTasksPerHelper = 8;
@@ -83,14 +87,15 @@ struct GroupView {
   const int32_t* columns;
 };
 
-// A unit of work: a chunk of faces of one block of a shared group, or of a per-face group.
+// A unit of work: a chunk of faces of one block of a shared group, or of a per-face group (in lanes
+// or one face at a time).
 struct Task {
   int32_t group;
   int64_t first, count;              // faces
   int64_t block_start, block_faces;  // shared: the block holding the chunk
-  // Per face, in SIMD lanes (face_rows > 0): faces on one matrix of the bank, each with the valid rows
-  // [0, face_rows), written from the group's output row `output` on, face-major.
-  int64_t output = 0, face_rows = 0;
+  // Per face, in SIMD lanes (lane_rows > 0): faces on one matrix of the bank, each with the valid rows
+  // [0, lane_rows), written from the group's output row `output` on, face-major.
+  int64_t output = 0, lane_rows = 0;
 };
 
 template <typename T>
@@ -160,8 +165,14 @@ T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector
   for (int64_t f = 0; f < t.count; ++f) {
     const int32_t* index = g.gather + (t.first + f) * m;
     for (int64_t k = 0; k < m; ++k) {
+      // Loaded before any store: the scratch might alias the control points for all the compiler knows,
+      // and reloading after each store halves the gather's speed.
       const T* p = control + 3 * static_cast<int64_t>(index[k]);
-      for (int c = 0; c < 3; ++c) gathered[(k * 3 + c) * kLanes + f] = p[c];
+      const T x = p[0], y = p[1], z = p[2];
+      T* lanes = gathered + k * 3 * kLanes + f;
+      lanes[0] = x;
+      lanes[kLanes] = y;
+      lanes[2 * kLanes] = z;
     }
   }
   return gathered;
@@ -239,7 +250,7 @@ void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points
 }
 
 // Faces [first, first + count) of a per-face group that share one matrix of the bank and have the valid
-// rows [0, face_rows) each: as a shared group, faces in SIMD lanes, the padding rows skipped.
+// rows [0, lane_rows) each: as a shared group, faces in SIMD lanes, the padding rows skipped.
 template <typename T, bool kNormals, int kLanes>
 void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                 std::vector<T>& scratch) {
@@ -248,9 +259,9 @@ void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, 
   const T* W = static_cast<const T*>(g.matrix) + matrix * m * width;
   const int32_t* columns = g.columns + matrix * g.rows * (m + 1);
   const int64_t row_stride = g.transposed ? 1 : m, column_stride = g.transposed ? width : 1;
-  lane_products<T, kNormals, kLanes>(g, control, t, W, columns, t.face_rows, g.rows, row_stride, column_stride, scratch,
+  lane_products<T, kNormals, kLanes>(g, control, t, W, columns, t.lane_rows, g.rows, row_stride, column_stride, scratch,
                                      [&](int64_t s, T (*acc)[kLanes]) {
-                                       write_lanes<T, kNormals, kLanes>(g, t, g.out_offset + t.output + s, t.face_rows,
+                                       write_lanes<T, kNormals, kLanes>(g, t, g.out_offset + t.output + s, t.lane_rows,
                                                                         acc, points, normals);
                                      });
 }
@@ -328,8 +339,11 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
   const int32_t* o = std::lower_bound(g.valid, valid_end, t.first * rows);
   for (int64_t face = t.first; face < t.first + t.count; ++face) {
     const int32_t* index = g.gather + face * m;
-    for (int64_t k = 0; k < m; ++k)
-      for (int c = 0; c < 3; ++c) gathered[3 * k + c] = control[3 * static_cast<int64_t>(index[k]) + c];
+    for (int64_t k = 0; k < m; ++k) {  // loaded before stored (see gather_lanes)
+      const T* p = control + 3 * static_cast<int64_t>(index[k]);
+      const T x = p[0], y = p[1], z = p[2];
+      gathered[3 * k] = x, gathered[3 * k + 1] = y, gathered[3 * k + 2] = z;
+    }
     const T* w = W + static_cast<int64_t>(g.bank_index[face]) * m * width;
     for (int64_t r0 = 0; r0 < rows; r0 += kLanes) {
       const int64_t lanes = std::min<int64_t>(kLanes, rows - r0);
@@ -379,8 +393,11 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
     const int64_t face = *o / rows, r = *o % rows, out = g.out_offset + (o - g.valid);
     if (face != loaded) {
       const int32_t* index = g.gather + face * m;
-      for (int64_t k = 0; k < m; ++k)
-        for (int c = 0; c < 3; ++c) scratch[c * m + k] = control[3 * static_cast<int64_t>(index[k]) + c];
+      for (int64_t k = 0; k < m; ++k) {  // loaded before stored (see gather_lanes)
+        const T* p = control + 3 * static_cast<int64_t>(index[k]);
+        const T x = p[0], y = p[1], z = p[2];
+        scratch[k] = x, scratch[m + k] = y, scratch[2 * m + k] = z;
+      }
       loaded = face;
     }
     const T *x = scratch.data(), *y = x + m, *z = y + m;
@@ -415,7 +432,7 @@ void run_task(const GroupView& g, const T* control, const Task& t, T* points, T*
     separable_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.shared)
     shared_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
-  else if (t.face_rows)
+  else if (t.lane_rows)
     bank_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.transposed)
     face_rows<T, kNormals, kRowLanes<T>>(g, control, t, points, normals, scratch);
@@ -467,7 +484,8 @@ void fallback_normals(const Fallback& f, const T* control, const T* points, T* n
 }
 
 // The tasks of a per-face group. Runs of at least lanes / 2 consecutive faces on one matrix of the bank,
-// each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk); the others one face at a time.
+// each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk), in chunks of equal size; the
+// others one face at a time.
 inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::vector<Task>& tasks) {
   const int64_t step = std::max<int64_t>(1, kFaceTaskEntries / std::max<int64_t>(1, g.support * g.rows));
   const int32_t *valid = g.valid, *valid_end = g.valid + g.valid_count;
@@ -479,20 +497,19 @@ inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::ve
   for (int64_t f = 0; f < g.faces;) {
     int64_t end = f + 1;
     while (end < g.faces && g.bank_index[end] == g.bank_index[f]) ++end;
-    const int64_t output = first_output(f), face_rows = first_output(f + 1) - output;
-    bool prefixes = end - f >= lanes / 2 && face_rows > 0;
-    for (int64_t h = f; prefixes && h < end; ++h) {  // ascending valid rows: the first and last pin the rest
-      const int64_t at = output + (h - f) * face_rows;
-      prefixes = at + face_rows <= g.valid_count && valid[at] == h * g.rows &&
-                 valid[at + face_rows - 1] == h * g.rows + face_rows - 1 &&
-                 (at + face_rows == g.valid_count || valid[at + face_rows] >= (h + 1) * g.rows);
+    const int64_t output = first_output(f), lane_rows = first_output(f + 1) - output;
+    bool leading = end - f >= lanes / 2 && lane_rows > 0 && output + (end - f) * lane_rows <= g.valid_count;
+    for (int64_t h = f, at = output; leading && h < end; ++h) {  // each face's rows exactly [0, lane_rows)
+      for (int64_t s = 0; leading && s < lane_rows; ++s, ++at) leading = valid[at] == h * g.rows + s;
+      leading = leading && (at == g.valid_count || valid[at] >= (h + 1) * g.rows);
     }
-    if (prefixes) {
+    if (leading) {
       one_by_one(pending, f);
-      for (int64_t c = f; c < end; c += lanes) {
-        Task t{group, c, std::min(lanes, end - c), 0, 0};
-        t.output = output + (c - f) * face_rows;
-        t.face_rows = face_rows;
+      const int64_t chunks = (end - f + lanes - 1) / lanes, size = (end - f + chunks - 1) / chunks;
+      for (int64_t c = f; c < end; c += size) {
+        Task t{group, c, std::min(size, end - c), 0, 0};
+        t.output = output + (c - f) * lane_rows;
+        t.lane_rows = lane_rows;
         tasks.push_back(t);
       }
       pending = end;
@@ -595,7 +612,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.bank_index = static_cast<const int32_t*>(bank_index->untyped_data());
     const int64_t kinds = kNormals ? 3 : 1;
     if (g.u_width) {
-      if (!g.shared || g.u_width < 0 || g.support % g.u_width || g.grid <= 0 ||
+      if (!g.shared || g.u_width < 0 || g.support < g.u_width || g.support % g.u_width || g.grid <= 0 ||
           static_cast<int64_t>(matrix->element_count()) != 2 * g.grid * (g.u_width + g.support / g.u_width) ||
           static_cast<int64_t>(separable_rows->element_count()) != 3 * g.rows)
         return ffi::Error::InvalidArgument("separable group buffers do not match their fields");
