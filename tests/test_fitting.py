@@ -152,7 +152,9 @@ def test_huber_resists_outliers_and_one_direction_works(x64, torus):
     target = np.asarray(surface.points(truth)).copy()
     diagonal = np.linalg.norm(np.ptp(target, axis=0))
     rng = np.random.default_rng(5)
-    outliers = rng.choice(len(target), size=len(target) // 20, replace=False)
+    # Drawn from the points sorted by position: the same outliers whatever the layout's point numbering.
+    by_position = np.lexsort(target.T[::-1])
+    outliers = by_position[rng.choice(len(target), size=len(target) // 20, replace=False)]
     target[outliers] += rng.normal(scale=0.2 * diagonal, size=(len(outliers), 3))
     start = Cage(truth + rng.normal(scale=0.005 * diagonal, size=truth.shape), cage.mesh)
     errors = {}
