@@ -124,6 +124,10 @@ class PolygonMesh:
             b for (a, b) in self.halfedges if (b, a) not in self.halfedges
         )
 
+    @cached_property
+    def has_non_quads(self) -> bool:
+        return any(len(face) != 4 for face in self.faces)
+
     def next_in_face(self, f: int, v: int, step: int = 1) -> int:
         face = self.faces[f]
         return face[(face.index(v) + step) % len(face)]

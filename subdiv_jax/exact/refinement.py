@@ -377,7 +377,7 @@ def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] 
         faces, children = _quad_topology(mesh)
     refiner = _Refiner(mesh, scheme, local, wanted)
     step_rules = _ROWS[scheme]
-    if scheme == kobbelt.NAME and any(len(face) != 4 for face in mesh.faces):
+    if scheme == kobbelt.NAME and mesh.has_non_quads:
         # Kobbelt's rules need a quad net: a net with other faces is first made one by a
         # midpoint split. It keeps every vertex, so the limit still interpolates the cage.
         step_rules = _bilinear_rows

@@ -531,13 +531,14 @@ def fit(
             report.construction_seconds[n] = time.perf_counter() - build
         solve_start = time.perf_counter()
         # The membrane term anneals within the first level only: later levels leave its rows out.
-        level_weights = weights if level_index == 0 else replace(weights, stiffness=False)
+        level_schedule = schedule if level_index == 0 else []
+        level_weights = weights if level_schedule else replace(weights, stiffness=False)
         energy = FitEnergy(surface, level_weights, differentiate_normals, cage.faces)
         matrix = _points_matrix(surface) if precondition else None
         best, best_control, stalled = np.inf, control, 0
         for iteration in range(iterations):
             tick = time.perf_counter()
-            mu = schedule[iteration] if level_index == 0 and iteration < len(schedule) else 0.0
+            mu = level_schedule[iteration] if iteration < len(level_schedule) else 0.0
             args, value, figures = measure(energy, control, mu)
             if mu == 0:  # energies with a membrane term are not comparable: annealing iterations count for nothing
                 if value < best * (1 - tol):

@@ -452,7 +452,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
     nominal, levels = _face_levels(cage, n, lattice)
     cage.check(scheme)
     size = 3 if lattice == "triangle" else 4
-    mixed = lattice == "quad" and any(len(f) != 4 for f in cage.faces)
+    mixed = lattice == "quad" and cage.mesh.has_non_quads
     patches = []
     for f, face in enumerate(cage.faces):
         r = nominal if levels is None else int(levels[f])
@@ -634,10 +634,10 @@ class _ShareGroups:
         entry[4].append(columns)
         entry[5].append(outputs)
 
-    def groups(self, kinds, renumber: np.ndarray | None = None) -> tuple[list, np.ndarray]:
+    def groups(self, kinds, renumber: np.ndarray | None) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs.
 
-        ``renumber`` (optional) maps the gathered columns to their final extended indices.
+        ``renumber`` maps the gathered columns to their final extended indices (None: nothing was refined).
         """
         def final(columns) -> np.ndarray:
             columns = np.array(columns, dtype=np.int64)

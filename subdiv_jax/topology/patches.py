@@ -205,20 +205,15 @@ def _cycle_from(face: tuple[int, ...], start: int) -> tuple[int, ...]:
 
 
 def _irregular_vertices(mesh: PolygonMesh, lattice: str) -> frozenset[int]:
-    """The mesh's vertices that :func:`_irregular` names (computed once per mesh)."""
+    """The mesh's irregular vertices: on a boundary, of another valence, or on a face of another size (once per mesh)."""
     key = ("irregular", lattice)
     if key not in mesh._cache:
-        mesh._cache[key] = frozenset(v for v in range(mesh.num_vertices) if _irregular(mesh, v, lattice))
+        size, valence = (3 if lattice == "triangle" else 4), regular_valence(lattice)
+        mesh._cache[key] = frozenset(
+            v for v in range(mesh.num_vertices)
+            if v in mesh.boundary_vertices or len(mesh.vertex_faces[v]) != valence
+            or any(len(mesh.faces[f]) != size for f in mesh.vertex_faces[v]))
     return mesh._cache[key]
-
-
-def _irregular(mesh: PolygonMesh, v: int, lattice: str) -> bool:
-    size = 3 if lattice == "triangle" else 4
-    return (
-        v in mesh.boundary_vertices
-        or len(mesh.vertex_faces[v]) != regular_valence(lattice)
-        or any(len(mesh.faces[f]) != size for f in mesh.vertex_faces[v])
-    )
 
 
 _SUPPORT_RINGS = {"loop": 2, "loop-warren": 2, "catmull-clark": 2, "bilinear": 1, "butterfly": 4, "kobbelt": 4}
@@ -237,7 +232,8 @@ def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
     size = 3 if lattice == "triangle" else 4
     if len(face) != size:
         return None
-    if any(v in mesh.boundary_vertices for v in _near(mesh, face, _SUPPORT_RINGS[scheme])):
+    # Layouts refuse boundaries up front (Cage.check): the walk over the face's rings runs only when there is one.
+    if mesh.boundary_vertices and any(v in mesh.boundary_vertices for v in _near(mesh, face, _SUPPORT_RINGS[scheme])):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
     # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
     # its descendants are regular (or at an EV corner) within a few steps, with tables that many share.
@@ -267,12 +263,9 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
     corner = disk.corner_face
     # Locate the face in the disk: align the disk's corner face with a mesh face at the centre vertex.
     if centre_vertex == face[0]:
-        start_face = face
-    else:
-        start_face = _cycle_from(mesh.faces[mesh.vertex_faces[centre_vertex][0]], centre_vertex)
-    if centre_vertex == face[0]:
         disk_face = corner  # the face is the configuration's corner face: nothing to locate
     else:
+        start_face = _cycle_from(mesh.faces[mesh.vertex_faces[centre_vertex][0]], centre_vertex)
         near = _disk_within(scheme, valence, _SUPPORT_RINGS[scheme] + 1)
         # Only locates the face: the walk over the support below checks the whole region.
         pairs = _walk(disk, corner, mesh, start_face, near, until=face)
@@ -365,7 +358,7 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     elif subface is not None:
         raise ValueError(f"face {f} is a {'triangle' if size == 3 else 'quad'}; it has no sub-faces")
     items = [(k, a, b) for k, (a, b) in enumerate(samples)]
-    if scheme == "kobbelt" and start_level == 0 and _has_non_quads(mesh):
+    if scheme == "kobbelt" and start_level == 0 and mesh.has_non_quads:
         # The Kobbelt net of a mixed cage is its midpoint split: start one level down.
         hierarchy.mesh(1)
         work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, jac, child_items)
@@ -388,12 +381,6 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
         for child, (composed, child_items) in _by_child(lattice, n, jacobian, items).items():
             work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, composed, child_items))
     return tiles, len(samples)
-
-
-def _has_non_quads(mesh: PolygonMesh) -> bool:
-    if "non-quads" not in mesh._cache:
-        mesh._cache["non-quads"] = any(len(g) != 4 for g in mesh.faces)
-    return mesh._cache["non-quads"]
 
 
 def _by_child(lattice: str, n: int, jacobian, items) -> dict[int, tuple[tuple, list]]:

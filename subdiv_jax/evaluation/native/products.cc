@@ -42,6 +42,7 @@
 // t1 x t2 on the side of the summed triangle normals, the others that sum.
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
 #include <condition_variable>
@@ -154,6 +155,14 @@ inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
   }
 }
 
+// A control point's x, y, z, all loaded before the caller stores any: a gather's scratch might alias the
+// control points for all the compiler knows, and reloading after each store halves the gather's speed.
+template <typename T>
+inline std::array<T, 3> load_point(const T* control, int32_t index) {
+  const T* p = control + 3 * static_cast<int64_t>(index);
+  return {p[0], p[1], p[2]};
+}
+
 // The support of faces [first, first + count) in SIMD lanes: (m, 3, lanes), zero lanes past count.
 template <typename T, int kLanes>
 T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector<T>& scratch, int64_t extra) {
@@ -165,10 +174,7 @@ T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector
   for (int64_t f = 0; f < t.count; ++f) {
     const int32_t* index = g.gather + (t.first + f) * m;
     for (int64_t k = 0; k < m; ++k) {
-      // Loaded before any store: the scratch might alias the control points for all the compiler knows,
-      // and reloading after each store halves the gather's speed.
-      const T* p = control + 3 * static_cast<int64_t>(index[k]);
-      const T x = p[0], y = p[1], z = p[2];
+      const auto [x, y, z] = load_point(control, index[k]);
       T* lanes = gathered + k * 3 * kLanes + f;
       lanes[0] = x;
       lanes[kLanes] = y;
@@ -339,9 +345,8 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
   const int32_t* o = std::lower_bound(g.valid, valid_end, t.first * rows);
   for (int64_t face = t.first; face < t.first + t.count; ++face) {
     const int32_t* index = g.gather + face * m;
-    for (int64_t k = 0; k < m; ++k) {  // loaded before stored (see gather_lanes)
-      const T* p = control + 3 * static_cast<int64_t>(index[k]);
-      const T x = p[0], y = p[1], z = p[2];
+    for (int64_t k = 0; k < m; ++k) {
+      const auto [x, y, z] = load_point(control, index[k]);
       gathered[3 * k] = x, gathered[3 * k + 1] = y, gathered[3 * k + 2] = z;
     }
     const T* w = W + static_cast<int64_t>(g.bank_index[face]) * m * width;
@@ -393,9 +398,8 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
     const int64_t face = *o / rows, r = *o % rows, out = g.out_offset + (o - g.valid);
     if (face != loaded) {
       const int32_t* index = g.gather + face * m;
-      for (int64_t k = 0; k < m; ++k) {  // loaded before stored (see gather_lanes)
-        const T* p = control + 3 * static_cast<int64_t>(index[k]);
-        const T x = p[0], y = p[1], z = p[2];
+      for (int64_t k = 0; k < m; ++k) {
+        const auto [x, y, z] = load_point(control, index[k]);
         scratch[k] = x, scratch[m + k] = y, scratch[2 * m + k] = z;
       }
       loaded = face;
