@@ -196,11 +196,24 @@ inline void write_lanes(const GroupView& g, const Task& t, int64_t base, int64_t
   }
 }
 
+// Output rows a shared chunk writes this many sample rows ahead are prefetched for writing: its outputs
+// are new cache lines (tens of MB a call), and without it their reads for ownership stall the stores
+// (1.1-1.25x faster calls at n = 16; 2 and 4 rows ahead alike).
+constexpr int64_t kPrefetchRowsAhead = 2;
+
 // Output row s of a shared group's chunk (its block is sample-major).
 template <typename T, bool kNormals, int kLanes>
 inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLanes], T* points, T* normals) {
   const int64_t base = g.out_offset + t.block_start * g.rows + s * t.block_faces + (t.first - t.block_start);
   write_lanes<T, kNormals, kLanes>(g, t, base, 1, acc, points, normals);
+  if (s + kPrefetchRowsAhead < g.rows) {
+    const int64_t ahead = 3 * (base + kPrefetchRowsAhead * t.block_faces);
+    const int64_t bytes = 3 * t.count * static_cast<int64_t>(sizeof(T));
+    for (int64_t b = 0; b < bytes + 63; b += 64) {
+      __builtin_prefetch(reinterpret_cast<const char*>(points + ahead) + b, 1, 0);
+      if constexpr (kNormals) __builtin_prefetch(reinterpret_cast<const char*>(normals + ahead) + b, 1, 0);
+    }
+  }
 }
 
 // Rows [0, rows) of one matrix for faces [first, first + count), faces in SIMD lanes: entry (kind row r,
