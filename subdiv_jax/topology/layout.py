@@ -482,19 +482,16 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
         f, c, _ = patches[p]
         tiles, count = face_tiles(cage.mesh, scheme, f, s, c)
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
-        for owned, work in ((True, owned_work), (False, repeated_work)):
+        for owned, chosen, rows in pieces[(s, p)]:
             if not owned and not derivative:
                 continue  # repeated samples only serve per-patch derivatives
-            classes = [(chosen, rows) for is_owned, chosen, rows in pieces[(s, p)] if is_owned == owned]
+            work = owned_work if owned else repeated_work
             for tile, lookup in zip(tiles, lookups):
-                parts = []
-                for chosen, rows in classes:
-                    table_rows = lookup[rows]
-                    inside = table_rows >= 0
-                    if inside.any():
-                        parts.append((table_rows[inside], chosen[inside]))
-                if parts:
-                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian)
+                table_rows = lookup[rows]
+                inside = table_rows >= 0
+                if inside.any():
+                    work.add_shared(tile.table, table_rows[inside], p, refined.columns(tile.level, tile.columns),
+                                    chosen[inside], tile.jacobian)
     *extension, final_columns = refined.arrays()
     groups, row_sample = owned_work.groups(kinds, final_columns)
     repeat_groups, repeat_sample = repeated_work.groups(kinds, final_columns)
@@ -623,48 +620,19 @@ class _Samples:
 
 
 class _ShareGroups:
-    """Pieces collected for batched products, by (table, rows, Jacobian).
-
-    A piece is one patch's samples on one tile, in parts by sample class
-    (interior, each corner, each side). The whole piece is one key where enough
-    patches share it to make a shared group (fewer, longer products); otherwise
-    its parts are keys of their own, which small cages share more often.
-    """
+    """Pieces collected for batched products, by (table, rows, Jacobian)."""
 
     def __init__(self):
-        self.pieces: list = []  # (table, [(table rows, output samples)], patch, columns, jacobian)
+        self.shared: dict = {}
 
-    def add_piece(self, table, parts, patch: int, columns, jacobian=None) -> None:
-        self.pieces.append((table, parts, patch, columns, jacobian))
-
-    def _keys(self) -> dict:
-        """Per key, its (table, rows, Jacobian, patches, columns, outputs)."""
-        def whole(table, parts, jacobian):
-            return id(table), b"".join(order.tobytes() for order, _ in parts), jacobian
-
-        sharing: dict = {}
-        for table, parts, _, _, jacobian in self.pieces:
-            key = whole(table, parts, jacobian)
-            sharing[key] = sharing.get(key, 0) + 1
-        keys: dict = {}
-
-        def add(table, order, patch, columns, outputs, jacobian):
-            key = (id(table), order.tobytes(), jacobian)
-            if key not in keys:
-                keys[key] = (table, [int(x) for x in order], jacobian, [], [], [])
-            entry = keys[key]
-            entry[3].append(patch)
-            entry[4].append(columns)
-            entry[5].append(outputs)
-
-        for table, parts, patch, columns, jacobian in self.pieces:
-            members = sharing[whole(table, parts, jacobian)]
-            rows = sum(len(order) for order, _ in parts)
-            if len(parts) > 1 and members >= _SHARED_MEMBERS and members * rows >= _SHARED_ROWS:
-                parts = [tuple(np.concatenate(arrays) for arrays in zip(*parts))]
-            for order, outputs in parts:
-                add(table, order, patch, columns, outputs, jacobian)
-        return keys
+    def add_shared(self, table, order: np.ndarray, patch: int, columns, outputs: np.ndarray, jacobian=None) -> None:
+        key = (id(table), order.tobytes(), jacobian)
+        if key not in self.shared:
+            self.shared[key] = (table, [int(x) for x in order], jacobian, [], [], [])
+        entry = self.shared[key]
+        entry[3].append(patch)
+        entry[4].append(columns)
+        entry[5].append(outputs)
 
     def groups(self, kinds, renumber: np.ndarray | None) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs.
@@ -677,7 +645,7 @@ class _ShareGroups:
 
         groups = []
         blocks = []  # pieces stacked with others: (patch, outputs, support, {kind: (float64, float32)})
-        for table, order, jacobian, members, columns, outputs in self._keys().values():
+        for table, order, jacobian, members, columns, outputs in self.shared.values():
             if len(members) >= _SHARED_MEMBERS and len(members) * len(order) >= _SHARED_ROWS:
                 arrays = [_table_rows(table, order, jacobian, kind, np.float64) if kind in kinds else None
                           for kind in ("values", "du", "dv")]
