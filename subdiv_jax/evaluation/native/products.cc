@@ -49,6 +49,7 @@
 #include <cstdint>
 #include <memory>
 #include <mutex>
+#include <type_traits>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -129,7 +130,7 @@ inline void normalised_cross(T (*acc)[kLanes], bool safe) {
 
 // The first count lanes of three accumulators (x, y, z) as (count, 3) rows, `stride` rows apart.
 template <typename T, int kLanes>
-inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride = 1) {
+inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride) {
   for (int64_t f = 0; f < count; ++f) {
     T* row = out + 3 * f * stride;
     row[0] = acc[0][f];
@@ -198,7 +199,8 @@ inline void write_lanes(const GroupView& g, const Task& t, int64_t base, int64_t
 
 // Output rows a shared chunk writes this many sample rows ahead are prefetched for writing: its outputs
 // are new cache lines (tens of MB a call), and without it their reads for ownership stall the stores
-// (1.1-1.25x faster calls at n = 16; 2 and 4 rows ahead alike).
+// (calls at n = 16 1.06x faster for Butterfly, 1.13-1.27x for Catmull-Clark, Kobbelt and Loop; 2 and 4
+// rows ahead alike).
 constexpr int64_t kPrefetchRowsAhead = 2;
 
 // Output row s of a shared group's chunk (its block is sample-major).
@@ -233,27 +235,23 @@ inline void lane_products(const GroupView& g, const T* control, const Task& t, c
     // Unsigned minima: a bad list gives wrong rows, never a read outside the buffers.
     const int64_t count = std::min<uint32_t>(list[0], m);
     auto column = [&](int64_t j) -> int64_t { return std::min<uint32_t>(list[1 + j], m - 1); };
-    if (count == 0) {
-      for (auto& lanes : acc) std::fill(lanes, lanes + kLanes, T(0));
-    } else {
-      const int64_t k = column(0);
-      const T* x = gathered + k * 3 * kLanes;
-      accumulate<T, kLanes, true>(acc, w[k * column_stride], x);
-      if constexpr (kNormals) {
-        accumulate<T, kLanes, true>(acc + 3, w[k * column_stride + du], x);
-        accumulate<T, kLanes, true>(acc + 6, w[k * column_stride + dv], x);
-      }
-    }
-    for (int64_t j = 1; j < count; ++j) {
+    // Column j's terms of every kind; the first sets the accumulators (first: a std::bool_constant).
+    auto add = [&](int64_t j, auto first) {
+      constexpr bool kFirst = decltype(first)::value;
       const int64_t k = column(j);
       const T* x = gathered + k * 3 * kLanes;
       const T* entry = w + k * column_stride;
-      accumulate<T, kLanes>(acc, entry[0], x);
+      accumulate<T, kLanes, kFirst>(acc, entry[0], x);
       if constexpr (kNormals) {
-        accumulate<T, kLanes>(acc + 3, entry[du], x);
-        accumulate<T, kLanes>(acc + 6, entry[dv], x);
+        accumulate<T, kLanes, kFirst>(acc + 3, entry[du], x);
+        accumulate<T, kLanes, kFirst>(acc + 6, entry[dv], x);
       }
-    }
+    };
+    if (count == 0)
+      for (auto& lanes : acc) std::fill(lanes, lanes + kLanes, T(0));
+    else
+      add(0, std::true_type{});
+    for (int64_t j = 1; j < count; ++j) add(j, std::false_type{});
     write(s, acc);
   }
 }
