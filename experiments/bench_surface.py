@@ -96,9 +96,11 @@ def _opensubdiv(binary: Path, cage: Cage, scheme: str, n: int, folder: Path) -> 
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=int, nargs="+", default=[4, 8, 16, 32])
+def _setup(description: str, default_n: list[int]):
+    """Parsed ``--n`` and ``--schemes``, with the command and machine printed, and the benchmark's
+    cage for each scheme (the same for every benchmark script)."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--n", type=int, nargs="+", default=default_n)
     parser.add_argument("--schemes", nargs="+", default=["catmull-clark", "loop", "butterfly", "kobbelt"])
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
@@ -106,11 +108,16 @@ def main() -> int:
     quads = _refined(load_cage(SHARED / "cages" / "spot_control_mesh.obj"), "bilinear", 3)
     triangles = _refined(load_cage(SHARED / "targets" / "spot_remeshed_tri_lowres.obj"), "loop", 1)
     print(f"cages: {len(quads.faces)} quads, {len(triangles.faces)} triangles")
+    cages = {scheme: triangles if scheme in ("loop", "loop-warren", "butterfly") else quads for scheme in args.schemes}
+    return args, cages
+
+
+def main() -> int:
+    args, cages = _setup(__doc__.splitlines()[0], [4, 8, 16, 32])
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-bench-"))
     osd = _opensubdiv_binary(folder)
     rows = []
-    for scheme in args.schemes:
-        cage = triangles if scheme in ("loop", "loop-warren", "butterfly") else quads
+    for scheme, cage in cages.items():
         control = jnp.asarray(cage.vertices, dtype=jnp.float32)
         for n in args.n:
             start = time.perf_counter()

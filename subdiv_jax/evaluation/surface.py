@@ -167,9 +167,11 @@ def _fused(products: str, progress: bool) -> bool:
 
 
 def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
-    if fused and control.shape[1] == 3:
-        return _primal_fused(partial(native.points, layout), partial(_points, layout, False), control, linear=True)
-    return _evaluate(layout, control, layout.groups, ("values",))[0]
+    def rows(control, in_place):
+        return _evaluate(layout, control, layout.groups, ("values",), in_place=in_place)[0]
+
+    native_call = partial(native.points, layout) if fused and control.shape[1] == 3 else None
+    return _with_derivatives(rows, native_call, control, linear=True)
 
 
 def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
@@ -177,7 +179,10 @@ def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
 
 
 def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
-    parts = _evaluate(layout, control, layout.groups + layout.repeat_groups, ("du", "dv"))
+    def rows(control, in_place):
+        return tuple(_evaluate(layout, control, layout.groups + layout.repeat_groups, ("du", "dv"), in_place=in_place))
+
+    parts = _with_derivatives(rows, None, control, linear=True)
     # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
     mask = jnp.asarray(layout.sample_undefined)[:, None]
     nan = jnp.asarray(jnp.nan, control.dtype)
@@ -185,18 +190,24 @@ def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> t
 
 
 def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
-    derivatives = layout.groups[0].du is not None  # C^0 schemes have no derivative tables
-    if fused and derivatives:
-        return _primal_fused(partial(native.points_and_normals, layout), partial(_points_and_normals, layout, False),
-                             control, linear=False)
-    if not derivatives:
+    if layout.groups[0].du is None:  # C^0 schemes have no derivative tables
         points = _points(layout, fused, control)
-        normal = jnp.zeros_like(points)
-    else:
-        def combine(safe):
-            return lambda values, du, dv: (values, _unit(_cross(du, dv), safe))
+        return points, _estimated_normals(layout, control, points, jnp.zeros_like(points))
+    native_call = partial(native.points_and_normals, layout) if fused else None
+    return _with_derivatives(partial(_xla_points_and_normals, layout), native_call, control, linear=False)
 
-        points, normal = _evaluate(layout, control, layout.groups, ("values", "du", "dv"), combine)
+
+def _xla_points_and_normals(layout: SurfaceLayout, control: Array, in_place: bool) -> tuple[Array, Array]:
+    def combine(safe):
+        return lambda values, du, dv: (values, _unit(_cross(du, dv), safe))
+
+    points, normal = _evaluate(layout, control, layout.groups, ("values", "du", "dv"), combine, in_place)
+    return points, _estimated_normals(layout, control, points, normal)
+
+
+def _estimated_normals(layout: SurfaceLayout, control: Array, points: Array, normal: Array) -> Array:
+    """``normal`` with the points without ``du x dv`` set: limit tangents' normals where the
+    layout has tangent masks, else the area-weighted normal of the triangles around them."""
     if len(layout.undefined):
         t = layout.fallback_triangles
         cross = _cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
@@ -209,28 +220,35 @@ def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> t
             side = jnp.where(jnp.sum(limit * estimate[layout.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
             estimate = estimate.at[layout.tangent_rows].set(side * limit)
         normal = normal.at[layout.undefined].set(_unit(estimate, False))
-    return points, normal
+    return normal
 
 
-def _primal_fused(native_call, xla, control: Array, linear: bool):
-    """``native_call(control)`` on the CPU (``xla`` elsewhere), with the derivatives of ``xla``.
+def _with_derivatives(rows, native_call, control: Array, linear: bool):
+    """``rows(control, in_place=True)``, or ``native_call(control)`` on the CPU where given, with
+    the derivatives of ``rows(control, in_place=False)``.
 
-    The fused call has no derivative rules; tangents are those of the XLA
-    formulation of the same map, so ``grad``, ``jvp`` and ``vmap`` work as for
-    it. A ``linear`` map's tangent is the map of the tangent, so the fused
-    primal is kept; otherwise (normals) the tangent needs XLA's own primal
-    products and the JVP returns XLA's primal too, rather than computing the
-    primal twice.
+    The two XLA formulations compute the same rows (see :func:`_evaluate`):
+    writing in place is the faster primal, concatenating has the faster
+    transpose, which every gradient runs. The fused call has no derivative
+    rules of its own. A ``linear`` map's tangent is the map of the tangent, so
+    the primal is kept; otherwise (normals) the tangent needs the products'
+    own primal, and the JVP returns that primal too, rather than computing
+    the primal twice.
     """
+    primal = partial(rows, in_place=True)
+    derivative = partial(rows, in_place=False)
+
     @jax.custom_jvp
     def run(control):
-        return jax.lax.platform_dependent(control, cpu=native_call, default=xla)
+        if native_call is None:
+            return primal(control)
+        return jax.lax.platform_dependent(control, cpu=native_call, default=primal)
 
     @run.defjvp
     def run_jvp(primals, tangents):
         if linear:
-            return run(*primals), xla(*tangents)
-        return jax.jvp(xla, primals, tangents)
+            return run(*primals), derivative(*tangents)
+        return jax.jvp(derivative, primals, tangents)
 
     return run(control)
 
@@ -248,7 +266,8 @@ class _Compiled:
         return _Compiled, ()
 
 
-def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, ...], combine=None) -> list[Array]:
+def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, ...], combine=None,
+              in_place: bool = True) -> list[Array]:
     """Per kind (values, du, dv), the groups' output rows in layout order.
 
     One gather and one product per group; a large shared group runs block by
@@ -256,13 +275,18 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
     ``combine(safe)`` (optional) gives a map from the kinds' rows of a block
     to other per-row outputs (e.g. du, dv to normals), applied inside the
     block so that intermediate rows stay in cache; ``safe`` is True when
-    the group has rows without a derivative (zeroed here). Every block
-    writes its rows in place into the outputs (``dynamic_update_slice``):
-    concatenating the pieces would copy all the rows again.
+    the group has rows without a derivative (zeroed here).
+
+    ``in_place`` writes every block's rows into the outputs
+    (``dynamic_update_slice``), which saves the copy that concatenating the
+    pieces costs; but the transpose of those writes costs about a pass over
+    the outputs per group, so derivatives use the concatenated form (1.3-40x
+    faster gradients, see docs/benchmarks.md).
     """
-    total = sum(len(group.samples) for group in groups)
     control = _extended(layout, control)
-    outputs = None
+    total = sum(len(group.samples) for group in groups)
+    outputs = None  # in place: the outputs so far; else the pieces, concatenated at the end
+    pieces = []
     offset = 0
     for group in groups:
         # NaN rows (no derivative at an EV) would poison gradients even where masked out: zeroed.
@@ -285,25 +309,34 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
         gathered = control[group.gather]  # (F, m, d)
         per_block = group.block_faces
         count = len(gathered) // per_block
-        if outputs is None:
+        if in_place and outputs is None:
             shapes = jax.eval_shape(block, gathered[:per_block])
             outputs = tuple(jnp.zeros((total, *x.shape[1:]), x.dtype) for x in shapes)
         if count > 1:
-            block_rows = per_block * len(group.samples) // len(gathered)
-
-            def step(outputs, inputs, block=block, start=offset, block_rows=block_rows):
-                index, faces = inputs
-                return _write(outputs, block(faces), start + index * block_rows), None
-
             blocks = gathered[: count * per_block].reshape(count, per_block, *gathered.shape[1:])
-            outputs, _ = jax.lax.scan(step, outputs, (jnp.arange(count), blocks))
-            offset += count * block_rows
+            if in_place:
+                block_rows = per_block * len(group.samples) // len(gathered)
+
+                def step(outputs, inputs, block=block, start=offset, block_rows=block_rows):
+                    index, faces = inputs
+                    return _write(outputs, block(faces), start + index * block_rows), None
+
+                outputs, _ = jax.lax.scan(step, outputs, (jnp.arange(count), blocks))
+                offset += count * block_rows
+            else:
+                _, stacks = jax.lax.scan(lambda carry, faces, block=block: (carry, block(faces)), None, blocks)
+                pieces.append(tuple(stack.reshape(-1, *stack.shape[2:]) for stack in stacks))
             gathered = gathered[count * per_block :]
         if len(gathered):
-            pieces = block(gathered)
-            outputs = _write(outputs, pieces, offset)
-            offset += len(pieces[0])
-    return list(outputs)
+            piece = block(gathered)
+            if in_place:
+                outputs = _write(outputs, piece, offset)
+                offset += len(piece[0])
+            else:
+                pieces.append(piece)
+    if in_place:
+        return list(outputs)
+    return [jnp.concatenate(parts) if len(parts) > 1 else parts[0] for parts in zip(*pieces)]
 
 
 def _extended(layout: SurfaceLayout, control: Float[Array, "V d"]) -> Float[Array, "V+R d"]:
