@@ -197,7 +197,7 @@ def test_bank_runs_without_leading_valid_rows_run_one_face_at_a_time(x64, drop):
             np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("block_rows", [9, 40, 200])
+@pytest.mark.parametrize("block_rows", [9, 40, 120])
 def test_fused_rows_follow_the_block_order(x64, monkeypatch, block_rows):
     """Blocks of faces, remainders, and groups of one to two blocks (which run as a single block)."""
     import subdiv_jax.topology.layout as layout_module
@@ -207,7 +207,7 @@ def test_fused_rows_follow_the_block_order(x64, monkeypatch, block_rows):
     monkeypatch.setattr(layout_module, "_BLOCK_ROWS", block_rows)
     surface = Surface(cage, "catmull-clark", 4, progress=False)
     blocks = {(len(g.gather), g.faces_per_block) for g in surface.layout.groups if g.shared}
-    if block_rows == 200:
+    if block_rows == 120:
         assert any(per_block < faces < 2 * per_block for faces, per_block in blocks), blocks
     control = jnp.asarray(np.random.default_rng(3).normal(size=cage.vertices.shape))
     _assert_same_rows(surface, control, atol=1e-12)

@@ -240,6 +240,30 @@ def test_a_used_surface_pickles_and_evaluates_the_same():
     assert np.array_equal(np.asarray(normals), np.asarray(copied_normals))
 
 
+@pytest.mark.parametrize("members", [8, 12])
+def test_a_patch_s_samples_share_one_key_where_enough_patches_share_them(x64, monkeypatch, members):
+    """A patch's interior, corner and side rows are one shared key where enough patches share them all, else one per class.
+
+    On this 25-face torus at n = 4 the commonest whole piece (interior, two sides
+    and a corner) belongs to 9 patches; the interior alone to all 25.
+    """
+    import subdiv_jax.topology.layout as layout_module
+
+    monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)  # a small cage: share its tables anyway
+    monkeypatch.setattr(layout_module, "_SHARED_MEMBERS", members)
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    surface = Surface(cage, "catmull-clark", 4, progress=False)
+    shared = {(len(g.gather), frozenset(layout_module._sample_class("quad", 4, *g.table.samples[row]) for row in g.rows))
+              for g in surface.layout.groups if g.shared}
+    if members == 8:
+        assert (9, frozenset({0, 2, 5, 6})) in shared and (16, frozenset({0})) in shared, shared
+    else:  # no whole piece has 12 patches: every patch's interior in one key
+        assert (25, frozenset({0})) in shared and all(len(classes) == 1 for _, classes in shared), shared
+    control = jnp.asarray(np.random.default_rng(5).normal(size=(len(cage.vertices), 3)))
+    np.testing.assert_allclose(np.asarray(surface.sample_values(control)), _exact_matrix(surface, cage) @ np.asarray(control),
+                               rtol=0, atol=1e-12)
+
+
 def test_float32_tables_are_correctly_rounded_not_double_rounded(monkeypatch):
     import subdiv_jax.topology.layout as layout_module
 

@@ -482,16 +482,19 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
         f, c, _ = patches[p]
         tiles, count = face_tiles(cage.mesh, scheme, f, s, c)
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
-        for owned, chosen, rows in pieces[(s, p)]:
+        for owned, work in ((True, owned_work), (False, repeated_work)):
             if not owned and not derivative:
                 continue  # repeated samples only serve per-patch derivatives
-            work = owned_work if owned else repeated_work
+            classes = [(chosen, rows) for is_owned, chosen, rows in pieces[(s, p)] if is_owned == owned]
             for tile, lookup in zip(tiles, lookups):
-                table_rows = lookup[rows]
-                inside = table_rows >= 0
-                if inside.any():
-                    work.add_shared(tile.table, table_rows[inside], p, refined.columns(tile.level, tile.columns),
-                                    chosen[inside], tile.jacobian)
+                parts = []
+                for chosen, rows in classes:
+                    table_rows = lookup[rows]
+                    inside = table_rows >= 0
+                    if inside.any():
+                        parts.append((table_rows[inside], chosen[inside]))
+                if parts:
+                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian)
     *extension, final_columns = refined.arrays()
     groups, row_sample = owned_work.groups(kinds, final_columns)
     repeat_groups, repeat_sample = repeated_work.groups(kinds, final_columns)
@@ -620,19 +623,48 @@ class _Samples:
 
 
 class _ShareGroups:
-    """Pieces collected for batched products, by (table, rows, Jacobian)."""
+    """Pieces collected for batched products, by (table, rows, Jacobian).
+
+    A piece is one patch's samples on one tile, in parts by sample class
+    (interior, each corner, each side). The whole piece is one key where enough
+    patches share it to make a shared group (fewer, longer products); otherwise
+    its parts are keys of their own, which small cages share more often.
+    """
 
     def __init__(self):
-        self.shared: dict = {}
+        self.pieces: list = []  # (table, [(table rows, output samples)], patch, columns, jacobian)
 
-    def add_shared(self, table, order: np.ndarray, patch: int, columns, outputs: np.ndarray, jacobian=None) -> None:
-        key = (id(table), order.tobytes(), jacobian)
-        if key not in self.shared:
-            self.shared[key] = (table, [int(x) for x in order], jacobian, [], [], [])
-        entry = self.shared[key]
-        entry[3].append(patch)
-        entry[4].append(columns)
-        entry[5].append(outputs)
+    def add_piece(self, table, parts, patch: int, columns, jacobian=None) -> None:
+        self.pieces.append((table, parts, patch, columns, jacobian))
+
+    def _keys(self) -> dict:
+        """Per key, its (table, rows, Jacobian, patches, columns, outputs)."""
+        def whole(table, parts, jacobian):
+            return id(table), b"".join(order.tobytes() for order, _ in parts), jacobian
+
+        sharing: dict = {}
+        for table, parts, _, _, jacobian in self.pieces:
+            key = whole(table, parts, jacobian)
+            sharing[key] = sharing.get(key, 0) + 1
+        keys: dict = {}
+
+        def add(table, order, patch, columns, outputs, jacobian):
+            key = (id(table), order.tobytes(), jacobian)
+            if key not in keys:
+                keys[key] = (table, [int(x) for x in order], jacobian, [], [], [])
+            entry = keys[key]
+            entry[3].append(patch)
+            entry[4].append(columns)
+            entry[5].append(outputs)
+
+        for table, parts, patch, columns, jacobian in self.pieces:
+            members = sharing[whole(table, parts, jacobian)]
+            rows = sum(len(order) for order, _ in parts)
+            if len(parts) > 1 and members >= _SHARED_MEMBERS and members * rows >= _SHARED_ROWS:
+                parts = [tuple(np.concatenate(arrays) for arrays in zip(*parts))]
+            for order, outputs in parts:
+                add(table, order, patch, columns, outputs, jacobian)
+        return keys
 
     def groups(self, kinds, renumber: np.ndarray | None) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs.
@@ -645,7 +677,7 @@ class _ShareGroups:
 
         groups = []
         blocks = []  # pieces stacked with others: (patch, outputs, support, {kind: (float64, float32)})
-        for table, order, jacobian, members, columns, outputs in self.shared.values():
+        for table, order, jacobian, members, columns, outputs in self._keys().values():
             if len(members) >= _SHARED_MEMBERS and len(members) * len(order) >= _SHARED_ROWS:
                 arrays = [_table_rows(table, order, jacobian, kind, np.float64) if kind in kinds else None
                           for kind in ("values", "du", "dv")]
@@ -754,8 +786,10 @@ class _RefinedVertices:
 
 
 # Rows per block of a large shared group: one block's products (values, du, dv) stay in the L3 cache
-# (about 5 MB in float32); in experiments/bench_surface.py's setting 2^16..2^18 rows were equally fast, one block 2x slower.
-_BLOCK_ROWS = 1 << 17
+# (about 2.5 MB in float32). In experiments/bench_surface.py's setting 2^16..2^18 rows were equally fast, one block 2x
+# slower; with whole pieces as keys (groups of 1-2 blocks of 2^17 rows, run as one) XLA's points and normals of
+# Loop n = 16 took 1.1-1.24x the time of the per-class layout, at 2^16 rows 0.95-1.06x.
+_BLOCK_ROWS = 1 << 16
 
 
 def _block_order(per_face: np.ndarray, faces_per_block: int) -> np.ndarray:
