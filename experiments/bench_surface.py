@@ -5,7 +5,7 @@
 Cages of about 10k faces built from the shared data: quad schemes use the
 Spot cage split three times at edge midpoints (11712 quads), triangle
 schemes the low-resolution Spot remesh refined once with Loop (6616
-triangles). Times are medians of 7 runs after compilation. Peers in the
+triangles). Times are medians of 7 runs after compilation and a second of warm-up calls. Peers in the
 same run: trimesh's Loop subdivision (``trimesh.remesh.subdivide_loop``) at
 the matching level for n = 2^L (its refined vertex positions, not limit
 points), OpenSubdiv 3.5's CPU limit stencils at the same samples
@@ -55,8 +55,14 @@ def _refined(cage: Cage, scheme: str, steps: int) -> Cage:
     return Cage.from_arrays(points, mesh.faces)
 
 
-def _median(run, control, repeats=7) -> float:
+def _median(run, control, repeats=7, warm_up_seconds=1.0) -> float:
+    """Median seconds of ``repeats`` calls, after compiling and a second of calls: right after a large
+    surface is freed, calls ran 1.3-1.5x slower for a second or two on this VM (Butterfly n = 32
+    after Catmull-Clark n = 32: 20-24 ms, then 14 ms)."""
     jax.block_until_ready(run(control))
+    end = time.perf_counter() + warm_up_seconds
+    while time.perf_counter() < end:
+        jax.block_until_ready(run(control))
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
