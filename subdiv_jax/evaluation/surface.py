@@ -280,13 +280,13 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
     ``in_place`` writes every block's rows into the outputs
     (``dynamic_update_slice``), which saves the copy that concatenating the
     pieces costs; but the transpose of those writes costs about a pass over
-    the outputs per group, so derivatives use the concatenated form (1.3-40x
-    faster gradients, see docs/benchmarks.md).
+    the outputs per block, so derivatives use the concatenated form (gradients
+    1.1-9x faster on the benchmark cages at n = 8, 16; see docs/benchmarks.md).
     """
     control = _extended(layout, control)
     total = sum(len(group.samples) for group in groups)
-    outputs = None  # in place: the outputs so far; else the pieces, concatenated at the end
-    pieces = []
+    outputs = None  # in place: the outputs, written block by block
+    pieces = []  # otherwise: each group's rows, concatenated at the end
     offset = 0
     for group in groups:
         # NaN rows (no derivative at an EV) would poison gradients even where masked out: zeroed.
