@@ -39,10 +39,15 @@ from bench_surface import _median, _setup  # noqa: E402
 from subdiv_jax.evaluation.surface import Surface, _evaluate, _xla_points_and_normals  # noqa: E402
 
 
-def _medians_in_turn(functions, repeats=9) -> list[float]:
-    """Median seconds of each function (no arguments), called in turn ``repeats`` times after a first call."""
+def _medians_in_turn(functions, repeats=9, warm_up_seconds=1.0) -> list[float]:
+    """Median seconds of each function (no arguments), called in turn ``repeats`` times after
+    compiling and a second of calls in turn (see ``bench_surface._median``)."""
+    end = time.perf_counter() + warm_up_seconds
     for function in functions:
         jax.block_until_ready(function())
+    while time.perf_counter() < end:
+        for function in functions:
+            jax.block_until_ready(function())
     times = [[] for _ in functions]
     for _ in range(repeats):
         for function, spent in zip(functions, times):

@@ -18,7 +18,7 @@ from conftest import SHARED
 from jax.test_util import check_grads
 
 from subdiv_jax.evaluation import native
-from subdiv_jax.evaluation.surface import Surface, _points, _points_and_normals
+from subdiv_jax.evaluation.surface import Surface, _evaluate, _points, _points_and_normals, _xla_points_and_normals
 from subdiv_jax.tables.cache import cache_directory
 from subdiv_jax.topology.cage import Cage, load_cage
 
@@ -234,10 +234,12 @@ def test_derivatives_of_fused_surfaces(x64):
     control = jnp.asarray(cage.vertices)
     check_grads(surface.points, (control,), order=2, modes=("fwd", "rev"))
     check_grads(surface.normals, (control,), order=1, modes=("fwd", "rev"))
-    # The primal is the fused call, the gradient that of the XLA formulation of the same map.
+    # The primal is the fused call, the gradient that of the XLA formulation of the same map; the reference
+    # is JAX's own derivative of the in-place form (no custom rule), Surface's that of the concatenated form.
+    layout = surface.layout
     loss = lambda p: jnp.sum(surface.normals(p)[:, 2] ** 2) + jnp.sum(surface.points(p) ** 2)  # noqa: E731
-    reference = lambda p: (jnp.sum(_points_and_normals(surface.layout, False, p)[1][:, 2] ** 2)  # noqa: E731
-                           + jnp.sum(_points(surface.layout, False, p) ** 2))
+    reference = lambda p: (jnp.sum(_xla_points_and_normals(layout, p, in_place=True)[1][:, 2] ** 2)  # noqa: E731
+                           + jnp.sum(_evaluate(layout, p, layout.groups, ("values",), in_place=True)[0] ** 2))
     value, gradient = jax.value_and_grad(loss)(control)
     np.testing.assert_allclose(float(value), float(reference(control)), rtol=1e-12)
     np.testing.assert_allclose(np.asarray(gradient), np.asarray(jax.grad(reference)(control)), rtol=1e-10, atol=1e-12)

@@ -13,7 +13,7 @@ import pytest
 from conftest import SHARED
 from jax.test_util import check_grads
 
-from subdiv_jax.evaluation.surface import Surface, _evaluate, _extended
+from subdiv_jax.evaluation.surface import Surface, _evaluate, _extended, _xla_points_and_normals
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.topology.cage import Cage, load_cage
 from subdiv_jax.topology.patches import mesh_face_rows
@@ -118,15 +118,21 @@ def test_blockwise_products_keep_the_exact_samples(x64, monkeypatch, path, schem
         np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=1e-12)
     normals = [np.asarray(s.normals(control))[s.layout.sample_point] for s in (blocked, whole)]
     np.testing.assert_allclose(normals[0], normals[1], rtol=0, atol=1e-12)
-    # Primals write each block in place, derivatives concatenate the blocks: the same rows, bit for bit.
-    kinds = ("values", "du", "dv")
-    in_place, concatenated = (jax.jit(lambda p, flag=flag: _evaluate(blocked.layout, p, blocked.layout.groups, kinds,
-                                                                     in_place=flag))(control) for flag in (True, False))
-    for mine, reference in zip(concatenated, in_place):
-        np.testing.assert_array_equal(np.asarray(mine), np.asarray(reference))
+    # Primals write each block in place, derivatives concatenate the blocks: the same rows, bit for bit
+    # (values, du and dv of owned and repeated samples; points and normals with the normals formed per block).
+    layout = blocked.layout
+    forms = (lambda p, flag: _evaluate(layout, p, layout.groups + layout.repeat_groups, ("values", "du", "dv"),
+                                       in_place=flag),
+             lambda p, flag: _xla_points_and_normals(layout, p, in_place=flag))
+    for form in forms:
+        in_place, concatenated = (jax.jit(form, static_argnums=1)(control, flag) for flag in (True, False))
+        for mine, reference in zip(concatenated, in_place):
+            np.testing.assert_array_equal(np.asarray(mine), np.asarray(reference))
     check_grads(blocked.points, (control,), order=1, modes=("fwd", "rev"))
     # Normals of random control points curve sharply: a small step keeps the finite differences accurate.
     check_grads(blocked.normals, (control,), order=1, modes=("fwd", "rev"), eps=1e-6)
+    xla = Surface(cage, scheme, 4, progress=False, products="xla")  # the in-place primal with the concatenated tangents
+    check_grads(xla.normals, (control,), order=1, modes=("fwd", "rev"), eps=1e-6)
     batch = jnp.stack([control, 2 * control])
     np.testing.assert_allclose(np.asarray(jax.vmap(blocked.points)(batch)[1]), 2 * np.asarray(blocked.points(control)), atol=1e-12)
 

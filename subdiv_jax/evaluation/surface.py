@@ -186,7 +186,7 @@ def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> t
     # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
     mask = jnp.asarray(layout.sample_undefined)[:, None]
     nan = jnp.asarray(jnp.nan, control.dtype)
-    return tuple(jnp.where(mask, nan, rows[layout.sample_row]) for rows in parts)
+    return tuple(jnp.where(mask, nan, part[layout.sample_row]) for part in parts)
 
 
 def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
@@ -280,8 +280,8 @@ def _evaluate(layout: SurfaceLayout, control: Array, groups, kinds: tuple[str, .
     ``in_place`` writes every block's rows into the outputs
     (``dynamic_update_slice``), which saves the copy that concatenating the
     pieces costs; but the transpose of those writes costs about a pass over
-    the outputs per block, so derivatives use the concatenated form (gradients
-    1.1-9x faster on the benchmark cages at n = 8, 16; see docs/benchmarks.md).
+    the outputs per block, so derivatives use the concatenated form (on the
+    benchmark cages at n = 16, gradients 1.35-9x faster; docs/src/benchmarks.md).
     """
     control = _extended(layout, control)
     total = sum(len(group.samples) for group in groups)

@@ -627,7 +627,8 @@ class _ShareGroups:
 
     A piece is one patch's samples on one tile, in parts by sample class
     (interior, each corner, each side). The whole piece is one key where enough
-    patches share it to make a shared group (fewer, longer products); otherwise
+    patches share it to make a shared group (one gather and one longer product
+    for all its rows); otherwise
     its parts are keys of their own, which small cages share more often.
     """
 
