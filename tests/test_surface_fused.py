@@ -18,7 +18,7 @@ from conftest import SHARED
 from jax.test_util import check_grads
 
 from subdiv_jax.evaluation import native
-from subdiv_jax.evaluation.surface import Surface, _evaluate, _points, _points_and_normals, _xla_points_and_normals
+from subdiv_jax.evaluation.surface import Surface, _evaluate, _points_and_normals, _xla_points_and_normals
 from subdiv_jax.tables.cache import cache_directory
 from subdiv_jax.topology.cage import Cage, load_cage
 
