@@ -1,4 +1,4 @@
-"""Gradients of Surface's points and normals (float32) on the benchmark cages, against the in-place formulation.
+"""Gradients and JVPs of Surface's points and normals (float32) on the benchmark cages, against XLA's formulations.
 
     python experiments/bench_gradients.py [--n 8 16] [--schemes catmull-clark loop butterfly kobbelt]
 
@@ -11,13 +11,18 @@ same spells of this VM's noisy timing):
 * ``grad points``: the gradient of ``sum(w * points)`` for a random ``w``,
   the reverse pass of a least-squares fit;
 * ``grad normals``: the gradient of ``sum(w * points) + sum(w * normals)``,
-  as in a fit with ``FitEnergy(differentiate_normals=True)``.
+  as in a fit with ``FitEnergy(differentiate_normals=True)``;
+* ``jvp points``: ``jax.jvp`` of ``points`` (forward mode, as ``jacfwd``,
+  ``jax.linearize`` and Gauss-Newton's Jacobian products take it).
 
-Peer in the same run: the same gradients taken by differentiating the
-formulation that writes each block in place (``_evaluate(..., in_place=True)``,
-the primal's form, and what Surface differentiated before 2026-12-13).
-Surface differentiates the form that concatenates the blocks; both give the
-same rows.
+Peers in the same run: for the gradients, the same gradients taken by
+differentiating the formulation that writes each block in place
+(``_evaluate(..., in_place=True)``, the primal's form, and what Surface
+differentiated before 2026-12-13); Surface transposes the form that
+concatenates the blocks, and both give the same rows. For the JVP, the JVP
+of that concatenating form (what Surface's JVP was before 2026-12-20; its
+points are now a linear map whose tangent is the same map, the fused call
+on the CPU).
 """
 
 from __future__ import annotations
@@ -82,6 +87,15 @@ def main() -> int:
                 row[f"{name}_seconds"], row[f"{name}_in_place_seconds"] = _medians_in_turn(gradients)
                 row[f"{name}_ratio_vs_in_place"] = row[f"{name}_seconds"] / row[f"{name}_in_place_seconds"]
                 row[f"{name}_ratio_vs_primal"] = row[f"{name}_seconds"] / row["primal_seconds"]
+            tangent = jax.random.normal(jax.random.key(1), control.shape, jnp.float32)
+
+            def concatenated_points(p):
+                return _evaluate(layout, p, layout.groups, ("values",), in_place=False)[0]
+
+            jvps = [partial(jax.jit(lambda p, t, f=f: jax.jvp(f, (p,), (t,))), control, tangent)
+                    for f in (surface.points, concatenated_points)]
+            row["jvp_points_seconds"], row["jvp_points_concatenated_seconds"] = _medians_in_turn(jvps)
+            row["jvp_points_ratio_vs_concatenated"] = row["jvp_points_seconds"] / row["jvp_points_concatenated_seconds"]
             row["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
             print(json.dumps(row), flush=True)
     return 0

@@ -246,6 +246,32 @@ def test_derivatives_of_fused_surfaces(x64):
     batch = jnp.stack([control, 2 * control, control + 1])
     for mine, one in zip(jax.vmap(surface.points_and_normals)(batch), zip(*[surface.points_and_normals(p) for p in batch])):
         np.testing.assert_allclose(np.asarray(mine), np.asarray(jnp.stack(one)), atol=1e-12)
+    # Points are linear: their tangent is the same fused call on the tangent, bit for bit.
+    tangent = jnp.asarray(np.random.default_rng(0).normal(size=control.shape))
+    primal, pushed = jax.jvp(surface.points, (control,), (tangent,))
+    assert np.array_equal(np.asarray(primal), np.asarray(surface.points(control)))
+    assert np.array_equal(np.asarray(pushed), np.asarray(surface.points(tangent)))
+    weights = jnp.asarray(np.random.default_rng(1).normal(size=primal.shape))
+    per_point = jax.vmap(jax.grad(lambda p: jnp.sum(weights * surface.points(p) ** 2)))(batch)
+    whole = jax.grad(lambda b: jnp.sum(weights * jax.vmap(surface.points)(b) ** 2))(batch)
+    in_place = lambda p: jnp.sum(weights * _evaluate(layout, p, layout.groups, ("values",))[0] ** 2)  # noqa: E731
+    expected = jnp.stack([jax.grad(in_place)(p) for p in batch])
+    np.testing.assert_allclose(np.asarray(per_point), np.asarray(expected), rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(np.asarray(whole), np.asarray(expected), rtol=1e-10, atol=1e-10)
+
+
+def test_lineax_least_squares_through_the_fused_points(x64):
+    """A least-squares solver that transposes the operator (LSMR) recovers the control points from samples."""
+    import lineax as lx
+
+    cage = load_cage(CAGES / "torus_quad_cgal.off")
+    surface = Surface(cage, "catmull-clark", 3, progress=False)
+    assert surface.fused
+    offsets = np.random.default_rng(2).normal(scale=0.1, size=cage.vertices.shape)
+    control = jnp.asarray(cage.vertices + offsets)
+    operator = lx.FunctionLinearOperator(surface.points, jax.ShapeDtypeStruct(control.shape, control.dtype))
+    solution = lx.linear_solve(operator, surface.points(control), lx.LSMR(rtol=1e-12, atol=1e-12), throw=True)
+    np.testing.assert_allclose(np.asarray(solution.value), np.asarray(control), rtol=0, atol=1e-8)
 
 
 def test_other_dimensions_and_the_xla_choice_agree(x64):
@@ -258,6 +284,17 @@ def test_other_dimensions_and_the_xla_choice_agree(x64):
     control = jnp.asarray(cage.vertices)
     for mine, reference in zip(fused.points_and_normals(control), xla.points_and_normals(control)):
         np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), atol=1e-12)
+    # XLA's forward maps (2-D points, products="xla") have the same tangent and transpose rules.
+    rng = np.random.default_rng(3)
+    for surface, points in ((fused, plane), (xla, control)):
+        tangent = jnp.asarray(rng.normal(size=points.shape))
+        _, pushed = jax.jvp(surface.points, (points,), (tangent,))
+        assert np.array_equal(np.asarray(pushed), np.asarray(surface.points(tangent)))
+        cotangent = jnp.asarray(rng.normal(size=(surface.layout.num_points, points.shape[1])))
+        (pulled,) = jax.linear_transpose(surface.points, points)(cotangent)
+        layout = surface.layout
+        gradient = jax.grad(lambda p: jnp.sum(cotangent * _evaluate(layout, p, layout.groups, ("values",))[0]))
+        np.testing.assert_allclose(np.asarray(pulled), np.asarray(gradient(points)), rtol=1e-10, atol=1e-10)
     with pytest.raises(ValueError, match="products must be"):
         Surface(cage, "loop", 3, progress=False, products="gpu")
 

@@ -56,6 +56,13 @@ def test_samples_and_jacobian_equal_the_exact_tables(x64, path, scheme):
     np.testing.assert_allclose(np.asarray(surface.sample_values(control)), exact @ np.asarray(control), rtol=0, atol=1e-12)
     jacobian = jax.jacobian(lambda p: surface.sample_values(p)[:, 0])(control)[:, :, 0]
     np.testing.assert_allclose(np.asarray(jacobian), exact, rtol=0, atol=1e-15)
+    # The map's own tangent and transpose, as jax.linearize and lineax's operators take them.
+    rng = np.random.default_rng(1)
+    tangent, cotangent = rng.normal(size=control.shape), rng.normal(size=(len(exact), 3))
+    _, pushed = jax.jvp(surface.sample_values, (control,), (jnp.asarray(tangent),))
+    np.testing.assert_allclose(np.asarray(pushed), exact @ tangent, rtol=0, atol=1e-12)
+    (pulled,) = jax.linear_transpose(surface.sample_values, control)(jnp.asarray(cotangent))
+    np.testing.assert_allclose(np.asarray(pulled), exact.T @ cotangent, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize("path, scheme", [(SHAPES / "catmark_pyramid.obj", "catmull-clark"), (SHAPES / "loop_cube.obj", "butterfly"),
@@ -225,14 +232,23 @@ def test_eager_calls_trace_the_products_once_per_shape_and_dtype(monkeypatch):
     assert len(traces) == 3
     jax.jit(surface.points)(control)  # inside a user's jit: the cached trace is reused
     assert len(traces) == 3
-    # The compiled functions hold the layout, not the surface: it is freed without the cycle collector.
+    # No tracer outlives its trace, through the derivatives' rules either.
+    with jax.checking_leaks():
+        surface.points(control)
+        jax.grad(lambda p: jnp.sum(surface.points(p) ** 2))(jnp.asarray(control))
+    jax.linear_transpose(surface.points, control)(surface.points(control))
+    jax.vmap(surface.points)(jnp.stack([control, control]))
+    # The compiled functions hold the layout, not the surface: it is freed without the cycle collector,
+    # and the layout (its tables) with it, once traced code that used it is gone.
     gc.disable()
     try:
-        alive = weakref.ref(surface)
+        alive, layout = weakref.ref(surface), weakref.ref(surface.layout)
         del surface
         assert alive() is None
     finally:
         gc.enable()
+    gc.collect()
+    assert layout() is None
 
 
 def test_a_used_surface_pickles_and_evaluates_the_same():

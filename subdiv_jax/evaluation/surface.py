@@ -7,8 +7,10 @@ points ``P`` (V, 3): ``points = B @ X[I]`` per group of patches, over the
 extended control points ``X = E P`` (the cage's, then the refined-mesh
 vertices that pieces needing refinement gather). On the CPU
 the primal products of 3-D points run in one fused call
-(:mod:`subdiv_jax.evaluation.native`); derivatives with respect to ``P``
-(``grad``, ``jvp``, ``jacfwd``) always differentiate the XLA formulation.
+(:mod:`subdiv_jax.evaluation.native`). Derivatives with respect to ``P``:
+a linear map's tangent is the same map (fused again), its transpose
+(``grad``, ``jax.linear_transpose``) that of the XLA formulation; the
+normals' JVP differentiates the XLA formulation.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import numpy as np
 from jaxtyping import Array, ArrayLike, Float, Int
 
 from subdiv_jax.evaluation import native
+from subdiv_jax.evaluation.linear_map import linear_map
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.topology.layout import SurfaceLayout, surface_layout
 
@@ -49,9 +52,10 @@ class Surface(eqx.Module):
     XLA's own dots (portable, and what ``jax.export`` can serialise), or
     ``"auto"`` (default): fused when JAX's default backend is the CPU and the
     build works (else XLA's, with a warning when the build fails). Other
-    backends always run XLA's. Both give the same rows up to float rounding;
-    derivatives always come from the XLA formulation (JVPs of normals from
-    its primal too).
+    backends always run XLA's. Both give the same rows up to float rounding.
+    Points and derivatives are linear maps: their tangents run the same
+    products, their transposes (``grad``, ``jax.linear_transpose``) XLA's;
+    JVPs of normals come from the XLA formulation, primal included.
 
     Attributes:
         layout: patches, shared points, triangles and the float tables.
@@ -168,10 +172,12 @@ def _fused(products: str, progress: bool) -> bool:
 
 def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
     def rows(control, in_place):
-        return _evaluate(layout, control, layout.groups, ("values",), in_place=in_place)[0]
+        return tuple(_evaluate(layout, control, layout.groups, ("values",), in_place=in_place))
 
-    native_call = partial(native.points, layout) if fused and control.shape[1] == 3 else None
-    return _with_derivatives(rows, native_call, control, linear=True)
+    def native_call(control):
+        return (native.points(layout, control),)
+
+    return _with_derivatives(rows, native_call if fused and control.shape[1] == 3 else None, control, linear=True)[0]
 
 
 def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
@@ -224,30 +230,39 @@ def _estimated_normals(layout: SurfaceLayout, control: Array, points: Array, nor
 
 
 def _with_derivatives(rows, native_call, control: Array, linear: bool):
-    """``rows(control, in_place=True)``, or ``native_call(control)`` on the CPU where given, with
-    the derivatives of ``rows(control, in_place=False)``.
+    """``rows(control, in_place=True)``, or ``native_call(control)`` on the CPU where given (tuples
+    of arrays), transposed (and, for normals, differentiated) through ``rows(control, in_place=False)``.
 
     The two XLA formulations compute the same rows (see :func:`_evaluate`):
     writing in place is the faster primal, concatenating has the faster
     transpose, which every gradient runs. The fused call has no derivative
-    rules of its own. A ``linear`` map's tangent is the map of the tangent, so
-    the primal is kept; otherwise (normals) the tangent needs the products'
-    own primal, and the JVP returns that primal too, rather than computing
-    the primal twice.
+    rules of its own. A ``linear`` map (points, derivatives) is one
+    :func:`~subdiv_jax.evaluation.linear_map.linear_map`: its tangent is the
+    same map of the tangent (the fused call again) and its transpose that of
+    the concatenating form, so ``jax.linear_transpose`` works too. Otherwise
+    (normals) the tangent needs the products' own primal, and the JVP
+    returns that primal too, rather than computing the primal twice.
     """
     primal = partial(rows, in_place=True)
     derivative = partial(rows, in_place=False)
 
-    @jax.custom_jvp
     def run(control):
         if native_call is None:
             return primal(control)
         return jax.lax.platform_dependent(control, cpu=native_call, default=primal)
 
+    if linear:
+        struct = jax.ShapeDtypeStruct(control.shape, control.dtype)  # not the tracer: the transpose outlives the trace
+
+        def transpose(*cotangents):
+            return jax.linear_transpose(derivative, struct)(cotangents)
+
+        return linear_map(run, transpose, control)
+
+    run = jax.custom_jvp(run)
+
     @run.defjvp
     def run_jvp(primals, tangents):
-        if linear:
-            return run(*primals), derivative(*tangents)
         return jax.jvp(derivative, primals, tangents)
 
     return run(control)

@@ -13,7 +13,8 @@ up to the order of float additions; where it runs faces in SIMD lanes it
 skips exact zero weights, so an inf or NaN control point spoils only the rows
 that weigh it (XLA's ``0 * inf`` spoils every row that gathers it). It has no derivative rules of its own:
 :class:`~subdiv_jax.evaluation.surface.Surface` uses it for primal values
-only and differentiates the XLA formulation.
+and for tangents of linear maps, and transposes or differentiates the XLA
+formulation.
 """
 
 from __future__ import annotations

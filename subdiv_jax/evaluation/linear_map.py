@@ -1,0 +1,111 @@
+"""A linear map with its own transpose, as one JAX primitive.
+
+``linear_map(forward, transpose, *xs)`` is ``forward(*xs)``, a tuple of
+arrays linear in the arrays ``xs``, whose transpose is ``transpose(*cts)``
+(a tuple with one cotangent per ``x``). Its rules follow from linearity:
+the JVP of ``y = A x`` is ``A dx`` (the same map on the tangents), the
+transpose is ``A^T``, and a batch maps through ``vmap`` of both. So the
+forward map may be a call with no derivative rules of its own (the fused
+CPU products), and ``jax.linear_transpose``, ``jvp``, ``grad`` and ``vmap``
+of it still work, in any order and nesting. (JAX's own
+``jax.custom_derivatives.linear_call`` has no batching rule.)
+
+The primitive's parameters are jaxprs, which JAX's caches hold weakly: a map
+and what its functions close over (a surface's layout) live as long as the
+traced code that uses them. ``forward`` is traced when bound, ``transpose``
+when first transposed (once per trace of the code that transposes it); they
+must not close over traced values. Called outside ``jit``, the map runs op
+by op.
+"""
+
+from __future__ import annotations
+
+import weakref
+
+import jax
+import jax.numpy as jnp
+from jax.extend.core import ClosedJaxpr, Primitive, jaxpr_as_fun
+from jax.interpreters import ad, batching, mlir
+
+__all__ = ["linear_map"]
+
+# Each bound forward jaxpr without a traced transpose -> its transpose function. Keyed weakly, and no
+# value refers to its key, so an entry goes with the traced code that holds its jaxpr.
+_TRANSPOSES: weakref.WeakKeyDictionary[ClosedJaxpr, object] = weakref.WeakKeyDictionary()
+
+
+def linear_map(forward, transpose, *xs: jax.Array) -> tuple[jax.Array, ...]:
+    """``forward(*xs)``, linear in ``xs``, transposed by ``transpose``."""
+    jaxpr = _traced(forward, [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in xs], "forward")
+    _TRANSPOSES[jaxpr] = transpose
+    return tuple(_linear_map_p.bind(*xs, jaxpr=jaxpr, transpose=None))
+
+
+def _traced(function, structs, role: str) -> ClosedJaxpr:
+    def checked(*xs):
+        outs = function(*xs)
+        if not isinstance(outs, (tuple, list)):
+            raise TypeError(f"linear_map's {role} must return a tuple of arrays, got {type(outs).__name__}")
+        return tuple(outs)
+
+    return jax.make_jaxpr(checked)(*structs)
+
+
+def _structs(avals) -> list[jax.ShapeDtypeStruct]:
+    return [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in avals]
+
+
+def _transposed(jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None) -> ClosedJaxpr:
+    if transpose is not None:
+        return transpose
+    return _traced(_TRANSPOSES[jaxpr], _structs(jaxpr.out_avals), "transpose")
+
+
+def _impl(*xs, jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None):
+    return jaxpr_as_fun(jaxpr)(*xs)
+
+
+def _abstract_eval(*xs, jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None):
+    return jaxpr.out_avals
+
+
+def _jvp(primals, tangents, *, jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None):
+    outs = _linear_map_p.bind(*primals, jaxpr=jaxpr, transpose=transpose)
+    if all(type(t) is ad.Zero for t in tangents):
+        return outs, [ad.Zero(jax.typeof(out).to_tangent_aval()) for out in outs]
+    return outs, _linear_map_p.bind(*(ad.instantiate_zeros(t) for t in tangents), jaxpr=jaxpr, transpose=transpose)
+
+
+def _transpose(cotangents, *xs, jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None):
+    cotangents = [ad.instantiate_zeros(ct) for ct in cotangents]
+    pulled = _linear_map_p.bind(*cotangents, jaxpr=_transposed(jaxpr, transpose), transpose=jaxpr)
+    # Inputs other than the linear ones can only be zeros a JVP instantiated: no cotangent flows to them.
+    return [ct if ad.is_undefined_primal(x) else None for ct, x in zip(pulled, xs)]
+
+
+def _batch(xs, axes, *, jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None):
+    size = next(x.shape[a] for x, a in zip(xs, axes) if a is not None)
+    xs = [jnp.broadcast_to(x, (size, *x.shape)) if a is None else jnp.moveaxis(x, a, 0) for x, a in zip(xs, axes)]
+
+    def batched(jaxpr):
+        in_structs = [jax.ShapeDtypeStruct((size, *s.shape), s.dtype) for s in _structs(jaxpr.in_avals)]
+        return _traced(jax.vmap(jaxpr_as_fun(jaxpr)), in_structs, "batched map")
+
+    batched_jaxpr = batched(jaxpr)
+    if transpose is None:  # still untraced: batch it when first transposed
+        _TRANSPOSES[batched_jaxpr] = jax.vmap(_TRANSPOSES[jaxpr])
+        batched_transpose = None
+    else:
+        batched_transpose = batched(transpose)
+    outs = _linear_map_p.bind(*xs, jaxpr=batched_jaxpr, transpose=batched_transpose)
+    return outs, [0] * len(outs)
+
+
+_linear_map_p = Primitive("subdiv_jax_linear_map")
+_linear_map_p.multiple_results = True
+_linear_map_p.def_impl(_impl)
+_linear_map_p.def_abstract_eval(_abstract_eval)
+ad.primitive_jvps[_linear_map_p] = _jvp
+ad.primitive_transposes[_linear_map_p] = _transpose
+batching.primitive_batchers[_linear_map_p] = _batch
+mlir.register_lowering(_linear_map_p, mlir.lower_fun(_impl, multiple_results=True))
