@@ -140,41 +140,26 @@ inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride)
 }
 
 // acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x (acc[0..2] = w * x when kFirst: zeroing
-// the accumulators in memory first would cost about as much as a column). kVectors writes the lanes as explicit
-// 64-byte vectors, for the points-only kernels: there GCC 12 vectorised the plain loop across columns instead,
-// with hardware gathers (Loop's points 3x slower than its points and normals); with normals the plain loop is
-// as fast or faster (Butterfly's points and normals 1.2x slower in vectors).
-template <typename T, int kLanes, bool kFirst = false, bool kVectors = false>
+// the accumulators in memory first would cost about as much as a column). In explicit 64-byte vectors: as a plain
+// loop over the lanes, GCC 12 vectorised the points-only kernels across columns instead, with hardware gathers
+// (Loop's points 3x slower than its points and normals).
+template <typename T, int kLanes, bool kFirst = false>
 inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
-  if constexpr (kVectors) {
-    typedef T Vector __attribute__((vector_size(64)));  // (GCC ignores the attribute on a dependent `using`)
-    constexpr int kPerVector = 64 / sizeof(T);
-    static_assert(sizeof(Vector) == 64 && kLanes % kPerVector == 0, "lanes come in whole 64-byte vectors");
-    for (int c = 0; c < 3; ++c)
-      for (int h = 0; h < kLanes; h += kPerVector) {
-        Vector lanes, sum;
-        __builtin_memcpy(&lanes, x + c * kLanes + h, sizeof(Vector));
-        if constexpr (kFirst) {
-          sum = w * lanes;
-        } else {
-          __builtin_memcpy(&sum, acc[c] + h, sizeof(Vector));
-          sum += w * lanes;
-        }
-        __builtin_memcpy(acc[c] + h, &sum, sizeof(Vector));
-      }
-  } else {
-    for (int f = 0; f < kLanes; ++f) {
+  typedef T Vector __attribute__((vector_size(64)));  // (GCC ignores the attribute on a dependent `using`)
+  constexpr int kPerVector = 64 / sizeof(T);
+  static_assert(sizeof(Vector) == 64 && kLanes % kPerVector == 0, "lanes come in whole 64-byte vectors");
+  for (int c = 0; c < 3; ++c)
+    for (int h = 0; h < kLanes; h += kPerVector) {
+      Vector lanes, sum;
+      __builtin_memcpy(&lanes, x + c * kLanes + h, sizeof(Vector));
       if constexpr (kFirst) {
-        acc[0][f] = w * x[f];
-        acc[1][f] = w * x[kLanes + f];
-        acc[2][f] = w * x[2 * kLanes + f];
+        sum = w * lanes;
       } else {
-        acc[0][f] += w * x[f];
-        acc[1][f] += w * x[kLanes + f];
-        acc[2][f] += w * x[2 * kLanes + f];
+        __builtin_memcpy(&sum, acc[c] + h, sizeof(Vector));
+        sum += w * lanes;
       }
+      __builtin_memcpy(acc[c] + h, &sum, sizeof(Vector));
     }
-  }
 }
 
 // A control point's x, y, z, all loaded before the caller stores any: a gather's scratch might alias the
@@ -262,7 +247,7 @@ inline void lane_products(const GroupView& g, const T* control, const Task& t, c
       const int64_t k = column(j);
       const T* x = gathered + k * 3 * kLanes;
       const T* entry = w + k * column_stride;
-      accumulate<T, kLanes, kFirst, !kNormals>(acc, entry[0], x);
+      accumulate<T, kLanes, kFirst>(acc, entry[0], x);
       if constexpr (kNormals) {
         accumulate<T, kLanes, kFirst>(acc + 3, entry[du], x);
         accumulate<T, kLanes, kFirst>(acc + 6, entry[dv], x);
@@ -329,23 +314,22 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
         const T* y = (e == 0 ? Y : Yv) + j * nb;
         for (int64_t a = 0; a < na; ++a) {
           alignas(64) T acc[3][kLanes];
-          accumulate<T, kLanes, true, !kNormals>(acc, y[0], gathered + a * nb * 3 * kLanes);
-          for (int64_t b = 1; b < nb; ++b)
-            accumulate<T, kLanes, false, !kNormals>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
+          accumulate<T, kLanes, true>(acc, y[0], gathered + a * nb * 3 * kLanes);
+          for (int64_t b = 1; b < nb; ++b) accumulate<T, kLanes>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
           std::copy(&acc[0][0], &acc[0][0] + 3 * kLanes, contracted + (e * na + a) * 3 * kLanes);
         }
       }
       current = j;
     }
     alignas(64) T acc[kNormals ? 9 : 3][kLanes];
-    accumulate<T, kLanes, true, !kNormals>(acc, X[i * na], contracted);
+    accumulate<T, kLanes, true>(acc, X[i * na], contracted);
     if constexpr (kNormals) {
       accumulate<T, kLanes, true>(acc + 3, Xu[i * na], contracted);
       accumulate<T, kLanes, true>(acc + 6, X[i * na], contracted + na * 3 * kLanes);
     }
     for (int64_t a = 1; a < na; ++a) {
       const T* x = contracted + a * 3 * kLanes;
-      accumulate<T, kLanes, false, !kNormals>(acc, X[i * na + a], x);
+      accumulate<T, kLanes>(acc, X[i * na + a], x);
       if constexpr (kNormals) {
         accumulate<T, kLanes>(acc + 3, Xu[i * na + a], x);
         accumulate<T, kLanes>(acc + 6, X[i * na + a], contracted + (na + a) * 3 * kLanes);
