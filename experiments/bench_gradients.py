@@ -71,12 +71,12 @@ def main() -> int:
             layout = surface.layout
             w = jax.random.normal(jax.random.key(0), (layout.num_points, 3), jnp.float32)
 
-            def in_place_points(p):
-                return _evaluate(layout, p, layout.groups, ("values",), in_place=True)[0]
+            def xla_points(p, in_place=True):
+                return _evaluate(layout, p, layout.groups, ("values",), in_place=in_place)[0]
 
             losses = {
                 "grad_points": (lambda p, w: jnp.sum(w * surface.points(p)),
-                                lambda p, w: jnp.sum(w * in_place_points(p))),
+                                lambda p, w: jnp.sum(w * xla_points(p))),
                 "grad_normals": (lambda p, w: jnp.sum(w * sum(surface.points_and_normals(p))),
                                  lambda p, w: jnp.sum(w * sum(_xla_points_and_normals(layout, p, in_place=True)))),
             }
@@ -88,12 +88,8 @@ def main() -> int:
                 row[f"{name}_ratio_vs_in_place"] = row[f"{name}_seconds"] / row[f"{name}_in_place_seconds"]
                 row[f"{name}_ratio_vs_primal"] = row[f"{name}_seconds"] / row["primal_seconds"]
             tangent = jax.random.normal(jax.random.key(1), control.shape, jnp.float32)
-
-            def concatenated_points(p):
-                return _evaluate(layout, p, layout.groups, ("values",), in_place=False)[0]
-
             jvps = [partial(jax.jit(lambda p, t, f=f: jax.jvp(f, (p,), (t,))), control, tangent)
-                    for f in (surface.points, concatenated_points)]
+                    for f in (surface.points, partial(xla_points, in_place=False))]
             row["jvp_points_seconds"], row["jvp_points_concatenated_seconds"] = _medians_in_turn(jvps)
             row["jvp_points_ratio_vs_concatenated"] = row["jvp_points_seconds"] / row["jvp_points_concatenated_seconds"]
             row["peak_rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

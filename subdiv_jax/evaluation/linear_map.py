@@ -29,14 +29,14 @@ from jax.interpreters import ad, batching, mlir
 
 __all__ = ["linear_map"]
 
-# Each bound forward jaxpr without a traced transpose -> its transpose function. Keyed weakly, and no
+# Each bound jaxpr without a traced transpose -> its transpose function. Keyed weakly, and no
 # value refers to its key, so an entry goes with the traced code that holds its jaxpr.
 _TRANSPOSES: weakref.WeakKeyDictionary[ClosedJaxpr, object] = weakref.WeakKeyDictionary()
 
 
 def linear_map(forward, transpose, *xs: jax.Array) -> tuple[jax.Array, ...]:
     """``forward(*xs)``, linear in ``xs``, transposed by ``transpose``."""
-    jaxpr = _traced(forward, [jax.ShapeDtypeStruct(x.shape, x.dtype) for x in xs], "forward")
+    jaxpr = _traced(forward, _structs(xs), "forward")
     _TRANSPOSES[jaxpr] = transpose
     return tuple(_linear_map_p.bind(*xs, jaxpr=jaxpr, transpose=None))
 
@@ -51,8 +51,9 @@ def _traced(function, structs, role: str) -> ClosedJaxpr:
     return jax.make_jaxpr(checked)(*structs)
 
 
-def _structs(avals) -> list[jax.ShapeDtypeStruct]:
-    return [jax.ShapeDtypeStruct(a.shape, a.dtype) for a in avals]
+def _structs(arrays, batch: tuple[int, ...] = ()) -> list[jax.ShapeDtypeStruct]:
+    """Shapes and dtypes of arrays or avals, with leading ``batch`` axes."""
+    return [jax.ShapeDtypeStruct((*batch, *a.shape), a.dtype) for a in arrays]
 
 
 def _transposed(jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None) -> ClosedJaxpr:
@@ -87,17 +88,10 @@ def _batch(xs, axes, *, jaxpr: ClosedJaxpr, transpose: ClosedJaxpr | None):
     size = next(x.shape[a] for x, a in zip(xs, axes) if a is not None)
     xs = [jnp.broadcast_to(x, (size, *x.shape)) if a is None else jnp.moveaxis(x, a, 0) for x, a in zip(xs, axes)]
 
-    def batched(jaxpr):
-        in_structs = [jax.ShapeDtypeStruct((size, *s.shape), s.dtype) for s in _structs(jaxpr.in_avals)]
-        return _traced(jax.vmap(jaxpr_as_fun(jaxpr)), in_structs, "batched map")
-
-    batched_jaxpr = batched(jaxpr)
-    if transpose is None:  # still untraced: batch it when first transposed
-        _TRANSPOSES[batched_jaxpr] = jax.vmap(_TRANSPOSES[jaxpr])
-        batched_transpose = None
-    else:
-        batched_transpose = batched(transpose)
-    outs = _linear_map_p.bind(*xs, jaxpr=batched_jaxpr, transpose=batched_transpose)
+    batched = _traced(jax.vmap(jaxpr_as_fun(jaxpr)), _structs(jaxpr.in_avals, (size,)), "batched map")
+    # The batched transpose is traced when first needed, as an unbatched map's is.
+    _TRANSPOSES[batched] = jax.vmap(_TRANSPOSES[jaxpr] if transpose is None else jaxpr_as_fun(transpose))
+    outs = _linear_map_p.bind(*xs, jaxpr=batched, transpose=None)
     return outs, [0] * len(outs)
 
 

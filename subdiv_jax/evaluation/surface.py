@@ -177,7 +177,7 @@ def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
     def native_call(control):
         return (native.points(layout, control),)
 
-    return _with_derivatives(rows, native_call if fused and control.shape[1] == 3 else None, control, linear=True)[0]
+    return _linear_rows(rows, native_call if fused and control.shape[1] == 3 else None, control)[0]
 
 
 def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
@@ -188,7 +188,7 @@ def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> t
     def rows(control, in_place):
         return tuple(_evaluate(layout, control, layout.groups + layout.repeat_groups, ("du", "dv"), in_place=in_place))
 
-    parts = _with_derivatives(rows, None, control, linear=True)
+    parts = _linear_rows(rows, None, control)
     # NaN where undefined, but through a where on finite products, so gradients elsewhere stay finite.
     mask = jnp.asarray(layout.sample_undefined)[:, None]
     nan = jnp.asarray(jnp.nan, control.dtype)
@@ -200,7 +200,7 @@ def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> t
         points = _points(layout, fused, control)
         return points, _estimated_normals(layout, control, points, jnp.zeros_like(points))
     native_call = partial(native.points_and_normals, layout) if fused else None
-    return _with_derivatives(partial(_xla_points_and_normals, layout), native_call, control, linear=False)
+    return _with_derivatives(partial(_xla_points_and_normals, layout), native_call, control)
 
 
 def _xla_points_and_normals(layout: SurfaceLayout, control: Array, in_place: bool) -> tuple[Array, Array]:
@@ -229,41 +229,46 @@ def _estimated_normals(layout: SurfaceLayout, control: Array, points: Array, nor
     return normal
 
 
-def _with_derivatives(rows, native_call, control: Array, linear: bool):
-    """``rows(control, in_place=True)``, or ``native_call(control)`` on the CPU where given (tuples
-    of arrays), transposed (and, for normals, differentiated) through ``rows(control, in_place=False)``.
+def _primal(rows, native_call):
+    """``rows(control, in_place=True)``, or ``native_call(control)`` on the CPU where given (tuples of arrays).
 
     The two XLA formulations compute the same rows (see :func:`_evaluate`):
     writing in place is the faster primal, concatenating has the faster
     transpose, which every gradient runs. The fused call has no derivative
-    rules of its own. A ``linear`` map (points, derivatives) is one
-    :func:`~subdiv_jax.evaluation.linear_map.linear_map`: its tangent is the
-    same map of the tangent (the fused call again) and its transpose that of
-    the concatenating form, so ``jax.linear_transpose`` works too. Otherwise
-    (normals) the tangent needs the products' own primal, and the JVP
-    returns that primal too, rather than computing the primal twice.
+    rules of its own.
     """
-    primal = partial(rows, in_place=True)
-    derivative = partial(rows, in_place=False)
-
     def run(control):
         if native_call is None:
-            return primal(control)
-        return jax.lax.platform_dependent(control, cpu=native_call, default=primal)
+            return rows(control, in_place=True)
+        return jax.lax.platform_dependent(control, cpu=native_call, default=partial(rows, in_place=True))
 
-    if linear:
-        struct = jax.ShapeDtypeStruct(control.shape, control.dtype)  # not the tracer: the transpose outlives the trace
+    return run
 
-        def transpose(*cotangents):
-            return jax.linear_transpose(derivative, struct)(cotangents)
 
-        return linear_map(run, transpose, control)
+def _linear_rows(rows, native_call, control: Array):
+    """The :func:`_primal` of a linear map (points, derivatives) as one
+    :func:`~subdiv_jax.evaluation.linear_map.linear_map`: its tangent is the
+    same map of the tangent (the fused call again), its transpose that of
+    ``rows(control, in_place=False)``, so ``jax.linear_transpose`` works too.
+    """
+    struct = jax.ShapeDtypeStruct(control.shape, control.dtype)  # not the tracer: the transpose outlives the trace
 
-    run = jax.custom_jvp(run)
+    def transpose(*cotangents):
+        return jax.linear_transpose(partial(rows, in_place=False), struct)(cotangents)
+
+    return linear_map(_primal(rows, native_call), transpose, control)
+
+
+def _with_derivatives(rows, native_call, control: Array):
+    """The :func:`_primal` of a map that is not linear (normals), with the derivatives of
+    ``rows(control, in_place=False)``: its tangent needs the products' own primal, and the
+    JVP returns that primal too, rather than computing the primal twice.
+    """
+    run = jax.custom_jvp(_primal(rows, native_call))
 
     @run.defjvp
     def run_jvp(primals, tangents):
-        return jax.jvp(derivative, primals, tangents)
+        return jax.jvp(partial(rows, in_place=False), primals, tangents)
 
     return run(control)
 
