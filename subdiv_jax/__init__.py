@@ -9,7 +9,7 @@ from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
 from subdiv_jax.exact import PolygonMesh, certified_smoothness, curve_basis, dense_curve_basis, refine
-from subdiv_jax.rules import CurveScheme, curve_scheme
+from subdiv_jax.rules import CurveScheme, SurfaceScheme, curve_scheme, surface_scheme
 from subdiv_jax.tables import CurveTable, curve_table, ev_face_table, face_table, regular_face_table
 from subdiv_jax.topology import Cage, FaceRows, load_cage, mesh_face_rows
 
@@ -58,6 +58,8 @@ __all__ = [
     "mesh_face_rows",
     "refine",
     "regular_face_table",
+    "SurfaceScheme",
+    "surface_scheme",
 ]
 
 

@@ -8,7 +8,7 @@ import sys
 
 from subdiv_jax.exact import certified_smoothness, curve_basis
 from subdiv_jax.rules import curve_scheme, scheme_names
-from subdiv_jax.rules.surfaces import SURFACE_SCHEMES
+from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, SurfaceScheme, surface_scheme
 
 
 def _mask_argument(text: str):
@@ -210,7 +210,7 @@ def _bench(args: argparse.Namespace) -> int:
         times.append(time.perf_counter() - start)
     median = float(np.median(times))
     print(json.dumps({
-        "scheme": args.scheme, "faces": len(cage.faces), "n": args.n,
+        "scheme": args.scheme.name, "faces": len(cage.faces), "n": args.n,
         "triangles": int(len(surface.triangles)), "points": int(surface.layout.num_points),
         "median_seconds": median,
         "triangles_per_second": len(surface.triangles) / median,
@@ -282,7 +282,7 @@ def build_parser() -> argparse.ArgumentParser:
     curve.set_defaults(handler=_curve)
 
     tables = commands.add_parser("tables", help="precompute exact surface tables into the disk cache")
-    tables.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
+    tables.add_argument("--scheme", required=True, type=_scheme_argument, help=", ".join(SURFACE_SCHEMES))
     tables.add_argument("--valence", type=_integer_range, default=_integer_range("3-12"), help="EV valences, e.g. 3-12")
     tables.add_argument("--n", type=_integer_range, default=_integer_range("1-16"), help="resolutions, e.g. 1-16")
     tables.set_defaults(handler=_tables)
@@ -290,7 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     def cage_command(name: str, help: str, n_required: bool = True) -> argparse.ArgumentParser:
         command = commands.add_parser(name, help=help)
         command.add_argument("cage", help="OBJ, OFF or PLY control cage (closed)")
-        command.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
+        command.add_argument("--scheme", required=True, type=_scheme_argument, help=", ".join(SURFACE_SCHEMES))
         command.add_argument("--n", type=int, required=n_required, help="samples per face edge (uniform)")
         command.add_argument("--products", choices=("auto", "fused", "xla"), default="auto",
                              help="what runs the products: the fused CPU call, XLA's dots, or auto (default)")
@@ -320,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
     fit = commands.add_parser("fit", help="fit a cage's control points so its exact limit surface fits a target")
     fit.add_argument("cage", help="OBJ, OFF or PLY control cage (closed): the topology and the starting positions")
     fit.add_argument("target", help="any mesh or point cloud trimesh reads (mesh: welded vertices and their normals)")
-    fit.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
+    fit.add_argument("--scheme", required=True, type=_scheme_argument, help=", ".join(SURFACE_SCHEMES))
     fit.add_argument("-o", "--output", required=True, help="fitted cage: .obj, .off or .ply (polygons kept)")
     fit.add_argument("--report", default=None, help="write the report (history, timings, distances) as JSON")
     fit.add_argument("--surface", default=None, help="also write the fitted limit surface (any format trimesh writes)")
@@ -345,6 +345,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--n", type=int, default=3, help="exact samples per edge to mark (default 3)")
     demo.set_defaults(handler=_demo)
     return parser
+
+
+def _scheme_argument(name: str) -> SurfaceScheme:
+    """``--scheme``: the name resolved once, here, into the scheme object every command passes on."""
+    try:
+        return surface_scheme(name)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -10,7 +10,7 @@ from references import child_sample, limit_stencil, read_obj
 
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import refine
-from subdiv_jax.rules.surfaces import surface_rules
+from subdiv_jax.rules.surfaces import surface_scheme
 from subdiv_jax.topology.patches import mesh_face_rows
 
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
@@ -85,7 +85,7 @@ def test_faces_that_see_an_ev_off_their_corners_are_refined_onto_shared_tables(m
 
 def _assert_rows_equal_refinement(mesh: PolygonMesh, scheme: str, faces) -> None:
     """Dyadic samples (n = 4) of the faces: exact rows equal 2 refinement steps and the limit stencil."""
-    lattice = surface_rules(scheme).LATTICE
+    lattice = surface_scheme(scheme).lattice.name
     size = 3 if lattice == "triangle" else 4
     levels, n = 2, 4
     extra = 1 if (scheme == "kobbelt" and any(len(f) != 4 for f in mesh.faces)) else 0
@@ -130,7 +130,7 @@ def _assert_rows_equal_refinement(mesh: PolygonMesh, scheme: str, faces) -> None
 def test_shared_edges_agree_exactly_between_faces(shape, scheme, n):
     """The two faces of an edge give identical exact rows for its samples, at non-dyadic n too."""
     mesh = _mesh(shape)
-    lattice = surface_rules(scheme).LATTICE
+    lattice = surface_scheme(scheme).lattice.name
     rows = {f: mesh_face_rows(mesh, scheme, f, n) for f in range(len(mesh.faces))}
 
     def edge_rows(f, a, b):

@@ -13,7 +13,7 @@ from scipy.spatial import cKDTree
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import refine
-from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, surface_rules
+from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, surface_scheme
 
 OPENSUBDIV = SHARED / "data" / "opensubdiv"
 SCHEME_OF_PREFIX = {"catmark": "catmull-clark", "loop": "loop", "bilinear": "bilinear"}
@@ -52,9 +52,9 @@ def _triangle_offset(torus_size: int, p: tuple[int, int], q: tuple[int, int]) ->
 @pytest.mark.parametrize("scheme", list(SURFACE_SCHEMES))
 def test_rules_on_a_regular_mesh_give_the_regular_mask(scheme):
     """Refining a regular torus must reproduce the hand-written lattice mask exactly."""
-    rules = surface_rules(scheme)
+    triangular = surface_scheme(scheme).lattice.name == "triangle"
     size = 8
-    faces, position = lattice_torus(size, rules.LATTICE == "triangle")
+    faces, position = lattice_torus(size, triangular)
     mesh = PolygonMesh.from_faces(faces)
     step = refine(mesh, scheme)
     fine_position = {v: (2 * i, 2 * j) for v, (i, j) in position.items()}
@@ -62,11 +62,11 @@ def test_rules_on_a_regular_mesh_give_the_regular_mask(scheme):
         pa, pb = position[a], position[b]
         delta = [((pb[k] - pa[k] + size // 2) % size) - size // 2 for k in range(2)]
         fine_position[step.edge_point(a, b)] = ((2 * pa[0] + delta[0]) % (2 * size), (2 * pa[1] + delta[1]) % (2 * size))
-    if rules.LATTICE == "quad":
+    if not triangular:
         for f, face in enumerate(mesh.faces):
             i, j = position[face[0]]
             fine_position[step.face_point(f)] = ((2 * i + 1) % (2 * size), (2 * j + 1) % (2 * size))
-    mask = rules.regular_mask()
+    mask = surface_scheme(scheme).rules.regular_mask()
     for fine, row in enumerate(step.rows):
         q = fine_position[fine]
         got = {_triangle_offset(size, position[v], q): w for v, w in row.items()}
@@ -78,7 +78,7 @@ def test_rules_on_a_regular_mesh_give_the_regular_mask(scheme):
 @pytest.mark.parametrize("scheme", list(SURFACE_SCHEMES))
 def test_rows_are_affine_combinations(scheme):
     """Every refined vertex is an affine combination (weights sum to exactly 1), irrational weights included."""
-    if surface_rules(scheme).LATTICE == "triangle":
+    if surface_scheme(scheme).lattice.name == "triangle":
         _, faces = read_obj(OPENSUBDIV / "shapes" / "loop_icosahedron.obj")  # valence 5: Q(cos 2pi/5)
     else:
         _, faces = read_obj(OPENSUBDIV / "shapes" / "catmark_cube.obj")
@@ -86,7 +86,7 @@ def test_rows_are_affine_combinations(scheme):
     for row in step.rows:
         assert sum(row.values(), Fraction(0)) == 1
     irrational = any(isinstance(w, FieldElement) for row in step.rows for w in row.values())
-    assert irrational == (scheme in ("loop", "butterfly") and surface_rules(scheme).LATTICE == "triangle")
+    assert irrational == (scheme in ("loop", "butterfly") and surface_scheme(scheme).lattice.name == "triangle")
 
 
 def test_interpolatory_schemes_keep_vertices():

@@ -11,8 +11,8 @@ from references import child_sample, limit_stencil
 from subdiv_jax.exact.extraordinary import ev_disk
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.exact.refinement import refine
-from subdiv_jax.rules.surfaces import surface_rules
-from subdiv_jax.tables.surfaces import ev_face_table, face_samples, regular_face_table
+from subdiv_jax.rules.surfaces import surface_scheme
+from subdiv_jax.tables.surfaces import clear_memory_caches, ev_face_table, regular_face_table
 
 TRIANGLE_DIRECTIONS = [(1, 0), (1, 1), (0, 1), (-1, 0), (-1, -1), (0, -1)]
 QUAD_DIRECTIONS = [(1, 0), (0, 1), (-1, 0), (0, -1)]
@@ -29,7 +29,7 @@ def _lattice_point(lattice: str, coordinate: tuple[int, int, int]) -> tuple[int,
                                              ("kobbelt", 4), ("bilinear", 4)])
 @pytest.mark.parametrize("n", [1, 2, 3, 5])
 def test_regular_valence_reproduces_the_regular_table(scheme, valence, n):
-    lattice = surface_rules(scheme).LATTICE
+    lattice = surface_scheme(scheme).lattice.name
     ev, regular = ev_face_table(scheme, valence, n), regular_face_table(scheme, n)
     assert ev.samples == regular.samples
     columns = {_lattice_point(lattice, c): k for k, c in enumerate(ev.support)}
@@ -51,7 +51,7 @@ CASES = [("loop", k) for k in (3, 4, 5, 7, 8)] + [("loop-warren", k) for k in (3
 @pytest.mark.parametrize("n", [1, 2, 3, 6])
 def test_partition_of_unity_and_derivative_sums(scheme, valence, n):
     table = ev_face_table(scheme, valence, n)
-    assert len(table.values) == len(face_samples(surface_rules(scheme).LATTICE, n))
+    assert len(table.values) == len(surface_scheme(scheme).lattice.samples(n))
     for r, row in enumerate(table.values):
         assert sum(row, Fraction(0)) == 1
         for derivative in (table.du[r], table.dv[r]):
@@ -97,7 +97,7 @@ def test_dyadic_samples_equal_direct_mesh_refinement(scheme, valence, levels, wh
 
     ``near``: a face next to the EV that sees it in its support but not at a corner.
     """
-    lattice = surface_rules(scheme).LATTICE
+    lattice = surface_scheme(scheme).lattice.name
     disk = ev_disk(scheme, valence)
     n = 2**levels
     if where == "corner":
@@ -194,17 +194,17 @@ def test_irrational_tables_are_certified_floats():
 def test_disk_cache_round_trips_exact_tables(tmp_path, monkeypatch):
     monkeypatch.setenv("SUBDIV_JAX_CACHE", str(tmp_path))
     computed = ev_face_table("loop", 7, 3, use_cache=False)
-    ev_face_table.cache_clear()
+    clear_memory_caches()
     first = ev_face_table("loop", 7, 3)  # computes and writes
     files = list(tmp_path.glob("face-table-*.json"))
     assert len(files) == 1
-    ev_face_table.cache_clear()
+    clear_memory_caches()
     second = ev_face_table("loop", 7, 3)  # reads the file
     for table in (first, second):
         assert table.values == computed.values and table.du == computed.du and table.support == computed.support
     assert any(isinstance(w, FieldElement) for row in second.values for w in row)
     files[0].write_text(files[0].read_text().replace('"n":3', '"n":4'))  # a foreign key: never trusted
-    ev_face_table.cache_clear()
+    clear_memory_caches()
     third = ev_face_table("loop", 7, 3)  # support and samples from the small header entry
     assert third.support == computed.support
     with pytest.warns(RuntimeWarning):  # the exact rows are read when first used, and the file refused

@@ -15,6 +15,7 @@ from jax.test_util import check_grads
 
 from subdiv_jax.evaluation.surface import Surface, _evaluate, _extended, _xla_points_and_normals
 from subdiv_jax.exact.fields import FieldElement
+from subdiv_jax.rules.parameterisation import QUAD
 from subdiv_jax.topology.cage import Cage, load_cage
 from subdiv_jax.topology.patches import mesh_face_rows
 
@@ -275,7 +276,7 @@ def test_a_patch_s_samples_share_one_key_where_enough_patches_share_them(x64, mo
     monkeypatch.setattr(layout_module, "_SHARED_MEMBERS", members)
     cage = load_cage(CAGES / "torus_quad_cgal.off")
     surface = Surface(cage, "catmull-clark", 4, progress=False)
-    shared = {(len(g.gather), frozenset(layout_module._sample_class("quad", 4, *g.table.samples[row]) for row in g.rows))
+    shared = {(len(g.gather), frozenset(layout_module._sample_class(QUAD, 4, *g.table.samples[row]) for row in g.rows))
               for g in surface.layout.groups if g.shared}
     if members == 8:
         assert (9, frozenset({0, 2, 5, 6})) in shared and (16, frozenset({0})) in shared, shared

@@ -10,8 +10,8 @@ from references import box_spline, bspline_closed_form
 
 from subdiv_jax.exact import curve_basis
 from subdiv_jax.exact.lattice import dense_lattice_values, lattice_values
-from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, surface_rules
-from subdiv_jax.tables.surfaces import ev_face_table, face_samples, regular_face_table, regular_lattice_mask, tensor_factors
+from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, surface_scheme
+from subdiv_jax.tables.surfaces import ev_face_table, regular_face_table, regular_lattice_mask, tensor_factors
 
 LOOP_DIRECTIONS = [(1, 0), (1, 0), (0, 1), (0, 1), (1, 1), (1, 1)]
 RESOLUTIONS = [1, 2, 3, 5, 6]
@@ -121,7 +121,7 @@ def _reproduces(scheme: str, n: int, degree: int) -> bool:
     """sum_d p(d) N(x - d) == p(x) at every sample, for all monomials of total degree `degree`."""
     table = regular_face_table(scheme, n)
     for row, (i, j) in enumerate(table.samples):
-        x = _phi(table.lattice, i, j, n)
+        x = _phi(table.lattice.name, i, j, n)
         for a in range(degree + 1):
             def p(y):
                 return y[0] ** a * y[1] ** (degree - a)
@@ -145,7 +145,7 @@ def test_butterfly_interpolates_and_reproduces_cubics(n):
 @pytest.mark.parametrize("n", [1, 2, 3, 4, 7])
 def test_partition_of_unity_and_linear_precision(scheme, n):
     table = regular_face_table(scheme, n)
-    assert len(table.samples) == len(face_samples(table.lattice, n))
+    assert len(table.samples) == len(table.lattice.samples(n))
     for row in range(len(table.samples)):
         assert sum(table.values[row]) == 1
         if table.du is not None:
@@ -157,7 +157,7 @@ def test_partition_of_unity_and_linear_precision(scheme, n):
 def test_cycle_method_equals_dense_system_in_2d(scheme):
     mask = regular_lattice_mask(scheme)
     for n in (1, 2, 3):
-        for order in range(min(surface_rules(scheme).REGULAR_SMOOTHNESS, 1) + 1):
+        for order in range(min(surface_scheme(scheme).regular_smoothness, 1) + 1):
             assert lattice_values(mask, n, order).values == dense_lattice_values(mask, n, order).values
 
 

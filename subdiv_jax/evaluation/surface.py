@@ -27,6 +27,7 @@ from jaxtyping import Array, ArrayLike, Float, Int
 
 from subdiv_jax.evaluation import native
 from subdiv_jax.evaluation.linear_map import linear_map
+from subdiv_jax.rules.surfaces import SchemeLike
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.topology.layout import SurfaceLayout, surface_layout
 
@@ -66,7 +67,7 @@ class Surface(eqx.Module):
     fused: bool = eqx.field(static=True)
     _compiled: "_Compiled" = eqx.field(static=True, repr=False)
 
-    def __init__(self, cage: Cage, scheme: str, n: int | Int[ArrayLike, " faces"], *, progress: bool = True,
+    def __init__(self, cage: Cage, scheme: SchemeLike, n: int | Int[ArrayLike, " faces"], *, progress: bool = True,
                  products: Literal["auto", "fused", "xla"] = "auto"):
         self.fused = _fused(products, progress)
         self.layout = surface_layout(cage, scheme, n, progress=progress)
@@ -111,7 +112,7 @@ class Surface(eqx.Module):
         """d/du and d/dv of every sample in its own patch's parameters (NaN where they do not exist)."""
         control = self._controls(control)
         if self.layout.groups[0].du is None:
-            raise ValueError(f"scheme {self.layout.scheme!r} is only C^0: no derivative tables")
+            raise ValueError(f"scheme {self.layout.scheme.name!r} is only C^0: no derivative tables")
         return self._jitted(_sample_derivatives)(control)
 
     def points(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "points d"]:

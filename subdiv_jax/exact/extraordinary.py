@@ -31,17 +31,14 @@ from subdiv_jax.exact._rationals import coprime_fraction, fraction
 from subdiv_jax.exact.fields import FieldElement, field_nullspace
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine_part
-from subdiv_jax.rules.surfaces import surface_rules
+from subdiv_jax.rules.parameterisation import Jacobian, Lattice
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["EVDisk", "canonical_coordinate", "ev_disk", "ev_face_rows", "regular_valence"]
+__all__ = ["EVDisk", "canonical_coordinate", "ev_disk", "ev_face_rows"]
 
 Exact = Union[Fraction, FieldElement]
 Row = dict[int, Exact]
 Coordinate = tuple[int, int, int]  # (sector, i, j)
-
-
-def regular_valence(lattice: str) -> int:
-    return 6 if lattice == "triangle" else 4
 
 
 def canonical_coordinate(k: int, s: int, i: int, j: int) -> Coordinate:
@@ -53,16 +50,12 @@ def canonical_coordinate(k: int, s: int, i: int, j: int) -> Coordinate:
     return (s % k, i, j)
 
 
-def _ring(lattice: str, i: int, j: int) -> int:
-    return i + j if lattice == "triangle" else max(i, j)
-
-
-def _sector_faces(lattice: str, rings: int) -> list[tuple[tuple[int, int], ...]]:
+def _sector_faces(lattice: Lattice, rings: int) -> list[tuple[tuple[int, int], ...]]:
     """Faces of one sector as lattice points (i, j), counter-clockwise, within the rings."""
     faces = []
     for i in range(rings):
         for j in range(rings):
-            if lattice == "quad":
+            if not lattice.triangular:
                 faces.append(((i, j), (i + 1, j), (i + 1, j + 1), (i, j + 1)))
             else:
                 if i + j + 1 <= rings:
@@ -88,7 +81,7 @@ class EVDisk:
         index: ``index[coordinate]`` = the disk vertex there (read only).
     """
 
-    scheme: str
+    scheme: SurfaceScheme
     valence: int
     rings: int
     mesh: PolygonMesh
@@ -102,7 +95,7 @@ class EVDisk:
     index: dict[Coordinate, int]
 
 
-def _disk_connectivity(lattice: str, k: int, rings: int) -> tuple[list[Coordinate], list[tuple[int, ...]], list[tuple[tuple[int, int, int], ...]]]:
+def _disk_connectivity(lattice: Lattice, k: int, rings: int) -> tuple[list[Coordinate], list[tuple[int, ...]], list[tuple[tuple[int, int, int], ...]]]:
     index: dict[Coordinate, int] = {(0, 0, 0): 0}
     coordinates: list[Coordinate] = [(0, 0, 0)]
     faces, face_coordinates = [], []
@@ -120,14 +113,17 @@ def _disk_connectivity(lattice: str, k: int, rings: int) -> tuple[list[Coordinat
     return coordinates, faces, face_coordinates
 
 
-@lru_cache(maxsize=64)
-def ev_disk(scheme: str, valence: int, rings: int | None = None) -> EVDisk:
+def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None) -> EVDisk:
     """The EV disk of a scheme for valence K (>= 3), built and refined once."""
-    rules = surface_rules(scheme)
+    return _ev_disk(surface_scheme(scheme), valence, rings)
+
+
+@lru_cache(maxsize=64)
+def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None) -> EVDisk:
     if not isinstance(valence, int) or valence < 3:
         raise ValueError(f"valence must be an integer >= 3, got {valence!r}")
-    lattice = rules.LATTICE
-    rings = rings or _default_rings(scheme)
+    lattice = scheme.lattice
+    rings = rings or scheme.disk_rings
     coordinates, faces, face_coordinates = _disk_connectivity(lattice, valence, rings)
     index = {c: v for v, c in enumerate(coordinates)}
     mesh = PolygonMesh.from_faces(faces, len(coordinates))
@@ -139,7 +135,7 @@ def ev_disk(scheme: str, valence: int, rings: int | None = None) -> EVDisk:
     for fine_vertex, v in as_disk.items():
         row = fine.rows[fine_vertex]
         if row is None:
-            raise ValueError(f"internal: disk of {rings} rings too small for {scheme!r} (vertex {coordinates[v]})")
+            raise ValueError(f"internal: disk of {rings} rings too small for {scheme.name!r} (vertex {coordinates[v]})")
         step[v] = row
     vertex_point = {v: as_disk[v] for v in range(len(coordinates)) if v in as_disk}
     edge_point = {}
@@ -148,7 +144,7 @@ def ev_disk(scheme: str, valence: int, rings: int | None = None) -> EVDisk:
         if fine_vertex in as_disk:
             edge_point[(a, b)] = as_disk[fine_vertex]
     face_point = {}
-    if lattice == "quad":
+    if not lattice.triangular:
         for f, face in enumerate(faces):
             if fine.face_point(f) in as_disk:
                 face_point[frozenset(face)] = as_disk[fine.face_point(f)]
@@ -158,7 +154,7 @@ def ev_disk(scheme: str, valence: int, rings: int | None = None) -> EVDisk:
                   index)
 
 
-def _fine_names(mesh: PolygonMesh, lattice: str, valence: int, coordinates, face_coordinates) -> dict[int, Coordinate]:
+def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, face_coordinates) -> dict[int, Coordinate]:
     """Every fine vertex of the refined disk, named by its disk coordinate at the finer level (doubling)."""
     fine_name: dict[int, Coordinate] = {}
     for v, (s, i, j) in enumerate(coordinates):
@@ -171,36 +167,23 @@ def _fine_names(mesh: PolygonMesh, lattice: str, valence: int, coordinates, face
             (i1, j1), (i2, j2) = points[c], points[(c + 1) % len(points)]
             edge_point = edge_point_index(mesh, ids[c], ids[(c + 1) % len(ids)])
             fine_name[edge_point] = canonical_coordinate(valence, s, i1 + i2, j1 + j2)
-        if lattice == "quad":
+        if not lattice.triangular:
             i, j = points[0]
             fine_name[face_point_index(mesh, f)] = canonical_coordinate(valence, s, 2 * i + 1, 2 * j + 1)
     return fine_name
 
 
-def _children(disk: EVDisk, face: tuple[int, ...], lattice: str) -> list[tuple[int, ...] | None]:
-    """The child faces of a disk face, in the order and orientation of refinement.py, for this rotation."""
-    def vp(v):
-        return disk.vertex_point.get(v)
-
-    def ep(a, b):
+def _children(disk: EVDisk, face: tuple[int, ...], lattice: Lattice) -> list[tuple[int, ...] | None]:
+    """The child faces of a disk face in split order, for this rotation; None where a child leaves the disk."""
+    def edge_point(a, b):
         return disk.edge_point.get((min(a, b), max(a, b)))
 
-    if lattice == "triangle":
-        a, b, c = face
-        kids = [(vp(a), ep(a, b), ep(c, a)), (ep(a, b), vp(b), ep(b, c)), (ep(c, a), ep(b, c), vp(c)),
-                (ep(b, c), ep(c, a), ep(a, b))]
-    else:
-        k = len(face)
-        centre = disk.face_point.get(frozenset(face))
-        kids = [(vp(face[c]), ep(face[c], face[(c + 1) % k]), centre, ep(face[c - 1], face[c])) for c in range(k)]
+    centre = None if lattice.triangular else disk.face_point.get(frozenset(face))
+    kids = lattice.child_faces(face, disk.vertex_point.get, edge_point, centre)
     return [None if any(v is None for v in kid) else kid for kid in kids]
 
 
-def _default_rings(scheme: str) -> int:
-    return {"loop": 7, "loop-warren": 7, "catmull-clark": 6, "bilinear": 4, "butterfly": 10, "kobbelt": 10}[scheme]
-
-
-def _limit_mask(step: list[Row], mesh: PolygonMesh, lattice: str) -> Row:
+def _limit_mask(step: list[Row], mesh: PolygonMesh, lattice: Lattice) -> Row:
     """Left eigenvector l of S for eigenvalue 1 on the smallest closed neighbourhood of the EV, sum 1."""
     closed = {0}
     while True:  # grow until S maps the set into itself
@@ -235,10 +218,10 @@ def _simplify(x: Exact) -> Exact:
 # ---------------------------------------------------------------- regularity
 
 
-def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int], ...], lattice: str) -> dict[tuple[int, int], int] | None:
+def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int], ...], lattice: Lattice) -> dict[tuple[int, int], int] | None:
     """Map the regular table's support points to disk vertices, or None if the face is not regular."""
     mesh = disk.mesh
-    base = [(0, 0), (1, 0), (1, 1)] if lattice == "triangle" else [(0, 0), (1, 0), (1, 1), (0, 1)]
+    base = lattice.unit_face
     wanted = set(support)
     position: dict[int, tuple[int, int]] = dict(zip(face, base))
     vertex_at: dict[tuple[int, int], int] = {p: v for v, p in position.items()}
@@ -277,7 +260,7 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
                 queue.append(cycle)
     if not wanted <= set(vertex_at):
         return None
-    regular = regular_valence(lattice)
+    regular = lattice.regular_valence
     for p in wanted:
         v = vertex_at[p]
         if v in mesh.boundary_vertices or len(mesh.vertex_faces[v]) != regular:
@@ -288,48 +271,20 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
 # ---------------------------------------------------------------- samples
 
 
-def _child_samples(lattice: str, n: int, a: int, b: int) -> tuple[int, int, int, tuple[tuple[int, int], tuple[int, int]]]:
-    """(child index, new numerators, Jacobian d(u', v')/d(u, v)) for the sample (a/n, b/n)."""
-    if lattice == "triangle":
-        if 2 * (a + b) <= n:
-            return 0, 2 * a, 2 * b, ((2, 0), (0, 2))
-        if 2 * a >= n:
-            return 1, 2 * a - n, 2 * b, ((2, 0), (0, 2))
-        if 2 * b >= n:
-            return 2, 2 * a, 2 * b - n, ((2, 0), (0, 2))
-        return 3, n - 2 * a, n - 2 * b, ((-2, 0), (0, -2))
-    left, low = 2 * a <= n, 2 * b <= n
-    if left and low:
-        return 0, 2 * a, 2 * b, ((2, 0), (0, 2))
-    if not left and low:
-        return 1, 2 * b, 2 * n - 2 * a, ((0, 2), (-2, 0))
-    if not left and not low:
-        return 2, 2 * n - 2 * a, 2 * n - 2 * b, ((-2, 0), (0, -2))
-    return 3, 2 * n - 2 * b, 2 * a, ((0, -2), (2, 0))
-
-
-def _corner_numerators(lattice: str, n: int) -> dict[tuple[int, int], int]:
-    """Sample numerators of the face corners -> corner index."""
-    if lattice == "triangle":
-        return {(0, 0): 0, (n, 0): 1, (0, n): 2}
-    return {(0, 0): 0, (n, 0): 1, (n, n): 2, (0, n): 3}
-
-
-def _compose(outer, inner):
+def _compose(outer: Jacobian, inner: Jacobian) -> Jacobian:
     """Jacobian of the composition: outer (2x2) times inner (2x2)."""
     return tuple(tuple(sum(outer[i][k] * inner[k][j] for k in range(2)) for j in range(2)) for i in range(2))
 
 
-def ev_face_rows(scheme: str, valence: int, n: int, samples: list[tuple[int, int]], regular_rows, regular_support, face: tuple[int, ...] | None = None):
+def ev_face_rows(scheme: SurfaceScheme, valence: int, n: int, samples: list[tuple[int, int]], regular_rows, regular_support, face: tuple[int, ...] | None = None):
     """Exact rows (values, d/du, d/dv) over the disk's level-0 vertices for samples (i, j) of a disk face.
 
     ``regular_rows(i, j)`` gives the regular table's (values, du, dv) rows for a
     regular face's sample (Fractions or flint fmpq); ``regular_support`` its column lattice points.
     ``face`` defaults to the EV-corner face. Returns three lists of rows.
     """
-    rules = surface_rules(scheme)
-    lattice = rules.LATTICE
-    disk = ev_disk(scheme, valence)
+    lattice = scheme.lattice
+    disk = _ev_disk(scheme, valence, None)
     face = face or disk.corner_face
     values: list[Row | None] = [None] * len(samples)
     du: list[Row | None] = [None] * len(samples)
@@ -355,19 +310,19 @@ def ev_face_rows(scheme: str, valence: int, n: int, samples: list[tuple[int, int
             continue
         ordered = _children(disk, current, lattice)
         grouped: dict[int, list] = {}
-        corners = _corner_numerators(lattice, n)
+        corners = {sample: c for c, sample in enumerate(lattice.corners(n))}
         for k, a, b, jac in items:
             if (a, b) in corners and current[corners[(a, b)]] == 0:
                 # The EV itself: the limit mask. Its u, v derivatives do not exist in the face's
                 # parameterisation unless the subdominant eigenvalue is 1/2; they stay None.
                 values[k] = dict(disk.limit)
                 continue
-            child, a2, b2, local = _child_samples(lattice, n, a, b)
+            child, a2, b2, local = lattice.child_sample(n, a, b)
             grouped.setdefault(child, []).append((k, a2, b2, _compose(local, jac)))
         for child, child_items in grouped.items():
             sub = ordered[child]
             if sub is None:
-                raise ValueError(f"internal: the EV disk is too small for {scheme!r} at n = {n}")
+                raise ValueError(f"internal: the EV disk is too small for {scheme.name!r} at n = {n}")
             pending.append((sub, level + 1, child_items))
     powers = _PowerRows(disk, {level: {mapping[p] for mapping, _ in entries for p in regular_support}
                                for level, entries in tiles.items()})

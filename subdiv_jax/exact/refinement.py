@@ -27,15 +27,13 @@ from subdiv_jax.exact.fields import FieldElement, _as_fmpq, field
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules import bilinear, butterfly, catmull_clark, kobbelt, loop, loop_warren
 from subdiv_jax.rules._cosines import CosineSum
-from subdiv_jax.rules.surfaces import surface_rules
+from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["Refinement", "refine", "exact_weight", "TRIANGLE_SCHEMES", "QUAD_SCHEMES"]
+__all__ = ["Refinement", "refine", "exact_weight"]
 
 Exact = Union[Fraction, FieldElement]
 Row = dict[int, Exact]
-
-TRIANGLE_SCHEMES = ("loop", "loop-warren", "butterfly")
-QUAD_SCHEMES = ("catmull-clark", "kobbelt", "bilinear")
 
 
 def exact_weight(weight) -> Exact:
@@ -93,7 +91,7 @@ def _clean(row: Row) -> Row:
 
 
 class _Refiner:
-    def __init__(self, mesh: PolygonMesh, scheme: str, local: bool, wanted: Collection[int] | None = None):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: Collection[int] | None = None):
         self.mesh = mesh
         self.scheme = scheme
         self.local = local
@@ -132,30 +130,18 @@ class _NeedsRing(ValueError):
         super().__init__(f"vertex {vertex} is on a boundary; boundary rules are not implemented yet")
 
 
-def _triangle_topology(mesh: PolygonMesh) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
-    v = mesh.num_vertices
+def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
+    """The fine faces in split order (:meth:`Lattice.child_faces`), and each coarse face's children."""
     faces, children = [], []
-    for face in mesh.faces:
-        a, b, c = face
-        ab, bc, ca = (v + mesh.edge_id(a, b), v + mesh.edge_id(b, c), v + mesh.edge_id(c, a))
-        start = len(faces)
-        faces += [(a, ab, ca), (ab, b, bc), (ca, bc, c), (bc, ca, ab)]
-        children.append(tuple(range(start, start + 4)))
-    return faces, children
 
+    def edge_point(a: int, b: int) -> int:
+        return edge_point_index(mesh, a, b)
 
-def _quad_topology(mesh: PolygonMesh) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
-    v, e = mesh.num_vertices, len(mesh.edges)
-    faces, children = [], []
     for f, face in enumerate(mesh.faces):
-        k = len(face)
-        centre = v + e + f
         start = len(faces)
-        for c in range(k):
-            after = v + mesh.edge_id(face[c], face[(c + 1) % k])
-            before = v + mesh.edge_id(face[c - 1], face[c])
-            faces.append((face[c], after, centre, before))
-        children.append(tuple(range(start, start + k)))
+        centre = None if lattice.triangular else face_point_index(mesh, f)
+        faces += lattice.child_faces(face, int, edge_point, centre)
+        children.append(tuple(range(start, len(faces))))
     return faces, children
 
 
@@ -342,17 +328,17 @@ _ROWS = {
 }
 
 
-def refine(mesh: PolygonMesh, scheme: str, *, local: bool = False) -> Refinement:
+def refine(mesh: PolygonMesh, scheme: SchemeLike, *, local: bool = False) -> Refinement:
     """One exact refinement step of ``mesh`` with the named scheme's rules.
 
     ``local=True`` is for patches cut out of a larger mesh: rows whose rule
     needs a ring that the patch's boundary cuts are returned as None instead
     of raising. Closed meshes need no flag.
     """
-    return _refine(mesh, scheme, local, None)
+    return _refine(mesh, surface_scheme(scheme), local, None)
 
 
-def refine_part(mesh: PolygonMesh, scheme: str, wanted: Collection[int]) -> Refinement:
+def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int]) -> Refinement:
     """:func:`refine` of a local patch (``local=True``) with the rows of the fine vertices in ``wanted`` only.
 
     Every other row is None. For a disk cropped after refinement most rows are
@@ -361,23 +347,21 @@ def refine_part(mesh: PolygonMesh, scheme: str, wanted: Collection[int]) -> Refi
     :func:`edge_point_index` and :func:`face_point_index`).
     """
     wanted = frozenset(wanted)
-    refinement = _refine(mesh, scheme, True, wanted)
+    refinement = _refine(mesh, surface_scheme(scheme), True, wanted)
     rows = tuple(row if v in wanted else None for v, row in enumerate(refinement.rows))
     return Refinement(refinement.coarse, refinement.mesh, rows, refinement.children)
 
 
-def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] | None) -> Refinement:
-    rules = surface_rules(scheme)
-    if scheme in TRIANGLE_SCHEMES:
+def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: frozenset[int] | None) -> Refinement:
+    rules = scheme.rules
+    if scheme.lattice.triangular:
         bad = [f for f, face in enumerate(mesh.faces) if len(face) != 3]
         if bad:
-            raise ValueError(f"scheme {scheme!r} needs a triangle mesh; face {bad[0]} has {len(mesh.faces[bad[0]])} vertices")
-        faces, children = _triangle_topology(mesh)
-    else:
-        faces, children = _quad_topology(mesh)
+            raise ValueError(f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(mesh.faces[bad[0]])} vertices")
+    faces, children = _child_topology(mesh, scheme.lattice)
     refiner = _Refiner(mesh, scheme, local, wanted)
-    step_rules = _ROWS[scheme]
-    if scheme == kobbelt.NAME and mesh.has_non_quads:
+    step_rules = _ROWS[scheme.name]
+    if scheme.quad_net_first and mesh.has_non_quads:
         # Kobbelt's rules need a quad net: a net with other faces is first made one by a
         # midpoint split. It keeps every vertex, so the limit still interpolates the cage.
         step_rules = _bilinear_rows

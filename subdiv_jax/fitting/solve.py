@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.fitting.correspondences import DIRECTIONS, nearest_correspondences, point_mesh_distance
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy
+from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
 from subdiv_jax.topology.cage import Cage
 
 __all__ = ["FitReport", "FitResult", "IterationRecord", "SOLVERS", "check_target", "fit", "stiffness_schedule"]
@@ -351,7 +352,7 @@ def _print_progress(record: IterationRecord) -> None:
 
 def fit(
     cage: Cage,
-    scheme: str,
+    scheme: SchemeLike,
     target: Float[ArrayLike, "targets 3"],
     target_normals: Float[ArrayLike, "targets 3"] | None = None,
     *,
@@ -387,7 +388,7 @@ def fit(
 
     Args:
         cage: the control cage; its vertices are the starting point and its faces the topology.
-        scheme: a surface scheme name (``loop``, ``catmull-clark``, ``butterfly``, ``kobbelt``, ...).
+        scheme: a surface scheme or its name (``loop``, ``catmull-clark``, ``butterfly``, ``kobbelt``, ...).
         target: (N, 3) target points (a scan, or samples of a mesh).
         target_normals: optional (N, 3) target normals (any length > 0) for the surface -> target
             plane term; without them the surface's own normals are used there.
@@ -456,6 +457,7 @@ def fit(
     if not directions or set(directions) - set(DIRECTIONS):
         raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {directions}")
     target, target_normals = check_target(target, target_normals)
+    scheme = surface_scheme(scheme)
     cage.check(scheme)
     _check_scales(cage, target)
     weights = EnergyWeights(
@@ -467,7 +469,7 @@ def fit(
     report_progress = _print_progress if progress is True else (progress or None)
     dtype = jnp.dtype(dtype if dtype is not None else jnp.result_type(float))
     diagonal = float(np.linalg.norm(target.max(axis=0) - target.min(axis=0)))
-    report = FitReport(scheme=scheme, solver=solver_name, levels=levels, diagonal=diagonal,
+    report = FitReport(scheme=scheme.name, solver=solver_name, levels=levels, diagonal=diagonal,
                        weights={**{k: getattr(weights, k) for k in ("point_weight", "plane_weight", "smoothness",
                                                                     "huber")},
                                 "directions": list(directions), "smoothness_reference": smoothness_reference,

@@ -6,10 +6,11 @@ Regular part: the tensor product of hat functions, mask ``h_i h_j`` with
 
 from fractions import Fraction
 
+from subdiv_jax.rules.parameterisation import QUAD
 from subdiv_jax.rules._lattice import tensor_mask
 
 NAME = "bilinear"
-LATTICE = "quad"
+LATTICE = QUAD
 ARITY = 2
 REGULAR_SMOOTHNESS = 0
 # No stencil depends on valence: a face's limit is the bilinear patch of its corners.

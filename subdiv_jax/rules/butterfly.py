@@ -17,11 +17,12 @@ reproduces cubic polynomials; C^1 on the regular lattice.
 
 from fractions import Fraction
 
+from subdiv_jax.rules.parameterisation import TRIANGLE
 from subdiv_jax.rules._cosines import CosineSum, Weight, cosine
 from subdiv_jax.rules._lattice import interpolatory_triangle_mask
 
 NAME = "butterfly"
-LATTICE = "triangle"
+LATTICE = TRIANGLE
 ARITY = 2
 REGULAR_SMOOTHNESS = 1
 # Edge stencils next to an extraordinary vertex change too, so every vertex of a face's

@@ -13,10 +13,11 @@ Regular part: the bicubic tensor-product B-spline, mask ``b_i b_j`` with
 
 from fractions import Fraction
 
+from subdiv_jax.rules.parameterisation import QUAD
 from subdiv_jax.rules._lattice import tensor_mask
 
 NAME = "catmull-clark"
-LATTICE = "quad"
+LATTICE = QUAD
 ARITY = 2
 REGULAR_SMOOTHNESS = 2
 # Only a vertex's own vertex point depends on its valence (edge stencils never do; face points depend only on their face's size),

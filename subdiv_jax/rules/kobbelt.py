@@ -44,10 +44,11 @@ regular nets). C^1 on the regular lattice.
 
 from fractions import Fraction
 
+from subdiv_jax.rules.parameterisation import QUAD
 from subdiv_jax.rules._lattice import tensor_mask
 
 NAME = "kobbelt"
-LATTICE = "quad"
+LATTICE = QUAD
 ARITY = 2
 REGULAR_SMOOTHNESS = 1
 # Edge stencils next to an extraordinary vertex change too, so every vertex of a face's

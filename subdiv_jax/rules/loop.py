@@ -15,11 +15,12 @@ regular lattice.
 
 from fractions import Fraction
 
+from subdiv_jax.rules.parameterisation import TRIANGLE
 from subdiv_jax.rules._cosines import CosineSum, Weight
 from subdiv_jax.rules._lattice import polynomial_mask
 
 NAME = "loop"
-LATTICE = "triangle"
+LATTICE = TRIANGLE
 ARITY = 2
 REGULAR_SMOOTHNESS = 2
 # Only a vertex's own vertex point depends on its valence (edge stencils never do),

@@ -8,10 +8,11 @@ weight is rational.
 
 from fractions import Fraction
 
+from subdiv_jax.rules.parameterisation import TRIANGLE
 from subdiv_jax.rules.loop import EDGE_END, EDGE_OPPOSITE, REGULAR_SMOOTHNESS, VALENCE_ONLY_IN_VERTEX_RULE, regular_mask
 
 NAME = "loop-warren"
-LATTICE = "triangle"
+LATTICE = TRIANGLE
 ARITY = 2
 
 __all__ = ["NAME", "LATTICE", "ARITY", "REGULAR_SMOOTHNESS", "VALENCE_ONLY_IN_VERTEX_RULE", "EDGE_END", "EDGE_OPPOSITE", "beta", "vertex_weights", "regular_mask"]

@@ -22,11 +22,12 @@ import flint
 import numpy as np
 
 from subdiv_jax.exact._rationals import cyclic_gc_paused, fraction
-from subdiv_jax.exact.extraordinary import _face_mirror, _flint_step, canonical_coordinate, ev_disk, ev_face_rows
+from subdiv_jax.exact.extraordinary import _ev_disk, _face_mirror, _flint_step, canonical_coordinate, ev_disk, ev_face_rows
 from subdiv_jax.exact.fields import FieldElement, field
 from subdiv_jax.exact.lattice import LatticeMask, check_resolution, lattice_values, lattice_values_fmpq
 from subdiv_jax.exact.refinement import _scaled_virtual_weights
-from subdiv_jax.rules.surfaces import surface_rules
+from subdiv_jax.rules.parameterisation import Lattice, Point
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.cache import TableCache
 from subdiv_jax.tables.rounding import round_array, round_to_float
 
@@ -35,7 +36,6 @@ __all__ = [
     "RegularFaceTable",
     "TensorFactors",
     "ev_face_table",
-    "face_samples",
     "face_support",
     "face_table",
     "regular_face_table",
@@ -43,21 +43,14 @@ __all__ = [
     "tensor_factors",
 ]
 
-Point = tuple[int, int]
-
-
-def face_samples(lattice: str, n: int) -> list[Point]:
-    """Sample numerators (i, j) of a face at resolution n, row-major in j then i."""
-    if lattice == "quad":
-        return [(i, j) for j in range(n + 1) for i in range(n + 1)]
-    return [(i, j) for j in range(n + 1) for i in range(n + 1 - j)]
+def regular_lattice_mask(scheme: SchemeLike) -> LatticeMask:
+    """The scheme's regular mask as a :class:`LatticeMask`."""
+    return _regular_lattice_mask(surface_scheme(scheme))
 
 
 @lru_cache(maxsize=32)
-def regular_lattice_mask(scheme: str) -> LatticeMask:
-    """The scheme's regular mask as a :class:`LatticeMask`."""
-    rules = surface_rules(scheme)
-    return LatticeMask.from_mapping(rules.regular_mask(), rules.ARITY, rules.NAME)
+def _regular_lattice_mask(scheme: SurfaceScheme) -> LatticeMask:
+    return LatticeMask.from_mapping(scheme.rules.regular_mask(), scheme.arity, scheme.name)
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,16 +58,16 @@ class RegularFaceTable:
     """Exact table of a regular face: rows are samples, columns support points.
 
     Attributes:
-        scheme: surface scheme name.
-        lattice: ``"quad"`` or ``"triangle"``.
+        scheme: the surface scheme.
+        lattice: its split (quads or triangles).
         n: resolution; samples are ``(u, v) = (i/n, j/n)``.
         samples: the numerators ``(i, j)``, one per row.
         support: lattice points d of the control points, one per column.
         values, du, dv: exact rows (``None`` for derivatives of a C^0 scheme).
     """
 
-    scheme: str
-    lattice: str
+    scheme: SurfaceScheme
+    lattice: Lattice
     n: int
     samples: tuple[Point, ...]
     support: tuple[Point, ...]
@@ -85,7 +78,7 @@ class RegularFaceTable:
     def array(self, kind: str = "values", dtype=np.float64) -> np.ndarray:
         """A correctly rounded float matrix of ``values``, ``du`` or ``dv``."""
         if getattr(self, kind) is None:
-            raise ValueError(f"scheme {self.scheme!r} is only C^0: no derivative tables")
+            raise ValueError(f"scheme {self.scheme.name!r} is only C^0: no derivative tables")
         return _regular_array(self, kind, np.dtype(dtype).name)
 
 
@@ -110,12 +103,15 @@ def _separated(first: list, second: list) -> bool:
     return False
 
 
-@lru_cache(maxsize=32)
-def face_support(scheme: str) -> tuple[Point, ...]:
+def face_support(scheme: SchemeLike) -> tuple[Point, ...]:
     """Lattice points d whose basis function's open support meets the closed regular face."""
-    rules = surface_rules(scheme)
-    face = [(0, 0), (1, 0), (1, 1), (0, 1)] if rules.LATTICE == "quad" else [(0, 0), (1, 0), (1, 1)]
-    hull = regular_lattice_mask(scheme).support_polygon()
+    return _face_support(surface_scheme(scheme))
+
+
+@lru_cache(maxsize=32)
+def _face_support(scheme: SurfaceScheme) -> tuple[Point, ...]:
+    face = list(scheme.lattice.unit_face)
+    hull = _regular_lattice_mask(scheme).support_polygon()
     radius = max(max(abs(x), abs(y)) for x, y in hull)
     span = range(-int(radius) - 2, int(radius) + 3)
     return tuple(
@@ -161,7 +157,7 @@ class _RegularWeights:
     Fractions only to convert them back was a large part of an EV table's time.
     """
 
-    lattice: str
+    lattice: Lattice
     samples: tuple[Point, ...]
     support: tuple[Point, ...]
     values: tuple[tuple[flint.fmpq, ...], ...]
@@ -170,32 +166,33 @@ class _RegularWeights:
 
 
 @lru_cache(maxsize=64)
-def _regular_weights(scheme: str, n: int) -> _RegularWeights:
-    rules = surface_rules(scheme)
-    mask = regular_lattice_mask(scheme)
+def _regular_weights(scheme: SurfaceScheme, n: int) -> _RegularWeights:
+    lattice = scheme.lattice
+    mask = _regular_lattice_mask(scheme)
     values = lattice_values_fmpq(mask, n, 0)
-    gradients = lattice_values_fmpq(mask, n, 1) if rules.REGULAR_SMOOTHNESS >= 1 else None
-    samples = face_samples(rules.LATTICE, n)
+    gradients = lattice_values_fmpq(mask, n, 1) if scheme.regular_smoothness >= 1 else None
+    samples = lattice.samples(n)
 
     # Work on integer numerators k = n x: hashing tuples of Fractions dominates otherwise.
-    points = [(i, j) if rules.LATTICE == "quad" else (i + j, j) for i, j in samples]
-    support = face_support(scheme)
+    points = [lattice.lattice_point(i, j) for i, j in samples]
+    support = _face_support(scheme)
     value_rows = _face_rows(values, (0, 0), _argument_index(values, points, support))
     du = dv = None
     if gradients is not None:
         index = _argument_index(gradients, points, support)  # both first derivatives share their points
         d1, d2 = _face_rows(gradients, (1, 0), index), _face_rows(gradients, (0, 1), index)
         du = d1
-        if rules.LATTICE == "quad":
-            dv = d2
-        else:
-            dv = tuple(tuple(a + b for a, b in zip(r1, r2)) for r1, r2 in zip(d1, d2))
-    return _RegularWeights(rules.LATTICE, tuple(samples), tuple(support), value_rows, du, dv)
+        dv = tuple(lattice.dv_from_lattice(r1, r2) for r1, r2 in zip(d1, d2))
+    return _RegularWeights(lattice, tuple(samples), tuple(support), value_rows, du, dv)
+
+
+def regular_face_table(scheme: SchemeLike, n: int) -> RegularFaceTable:
+    """The exact regular-face table of a surface scheme at resolution n."""
+    return _regular_face_table(surface_scheme(scheme), n)
 
 
 @lru_cache(maxsize=64)
-def regular_face_table(scheme: str, n: int) -> RegularFaceTable:
-    """The exact regular-face table of a surface scheme at resolution n."""
+def _regular_face_table(scheme: SurfaceScheme, n: int) -> RegularFaceTable:
     weights = _regular_weights(scheme, n)
     zero = Fraction(0)
 
@@ -243,14 +240,14 @@ def _factor_arrays(factors: TensorFactors, dtype_name: str) -> tuple[np.ndarray,
 
 
 @lru_cache(maxsize=64)
-def _regular_factors(scheme: str, n: int) -> tuple[TensorFactors, RegularFaceTable] | None:
+def _regular_factors(scheme: SurfaceScheme, n: int) -> tuple[TensorFactors, RegularFaceTable] | None:
     """The factors of the regular table over its support (a, b), with that table; None if not a product.
 
     Partition of unity, ``sum_b Y_b = 1``, gives ``X_a(u_i) = sum_b N_(a,b)(u_i, 0)``
     (``X'`` from ``du``) and likewise ``Y_b(v_j) = sum_a N_(a,b)(0, v_j)``.
     """
-    table = regular_face_table(scheme, n)
-    if table.lattice != "quad" or table.du is None:
+    table = _regular_face_table(scheme, n)
+    if table.lattice.triangular or table.du is None:
         return None
     first = sorted({a for a, _ in table.support})
     second = sorted({b for _, b in table.support})
@@ -357,7 +354,7 @@ class EVFaceTable:
     ``(sector, i, j)`` around the EV: the EV is ``(0, 0, 0)``, ``(s, i, j)`` is
     ``i a_s + j a_(s+1)`` in sector s (the edge rays a_0 .. a_(K-1) counter-
     clockwise, a_0 along the face's edge v0 -> v1). Rows are the samples
-    ``(i/n, j/n)`` as in :func:`face_samples`. ``du``/``dv`` rows are None at
+    ``(i/n, j/n)`` as in :meth:`~subdiv_jax.rules.parameterisation.Lattice.samples`. ``du``/``dv`` rows are None at
     the EV itself, where the face's parameterisation has no derivative unless
     the subdominant eigenvalue is 1/2.
 
@@ -366,7 +363,7 @@ class EVFaceTable:
     first used (layouts need only the support and the float matrices).
     """
 
-    scheme: str
+    scheme: SurfaceScheme
     valence: int
     n: int
     samples: tuple[Point, ...]
@@ -402,8 +399,8 @@ class EVFaceTable:
         Certified rounding of field elements is slow, so the rounded matrix of a
         cached table is itself kept in the disk cache, next to the exact table.
         """
-        if kind != "values" and surface_rules(self.scheme).REGULAR_SMOOTHNESS < 1:
-            raise ValueError(f"scheme {self.scheme!r} is only C^0: no derivative tables")
+        if kind != "values" and self.scheme.regular_smoothness < 1:
+            raise ValueError(f"scheme {self.scheme.name!r} is only C^0: no derivative tables")
         if kind not in ("values", "du", "dv"):
             raise ValueError(f"kind must be 'values', 'du' or 'dv', got {kind!r}")
         return _ev_array(self, kind, np.dtype(dtype).name)
@@ -483,7 +480,7 @@ def _encode_table(table: "EVFaceTable") -> dict:
             "values": rows("values"), "du": rows("du"), "dv": rows("dv")}
 
 
-def _decode_table(scheme: str, valence: int, n: int, payload: dict, key: str = "") -> "EVFaceTable":
+def _decode_table(scheme: SurfaceScheme, valence: int, n: int, payload: dict, key: str = "") -> "EVFaceTable":
     def rows(kind):
         return tuple(None if row is None else tuple(_decode(x) for x in row) for row in payload[kind])
 
@@ -491,9 +488,8 @@ def _decode_table(scheme: str, valence: int, n: int, payload: dict, key: str = "
                        tuple(tuple(c) for c in payload["support"]), (rows("values"), rows("du"), rows("dv")), key)
 
 
-@lru_cache(maxsize=256)
 def ev_face_table(
-    scheme: str, valence: int, n: int, use_cache: bool = True, corners: tuple[tuple[int, int, int], ...] | None = None
+    scheme: SchemeLike, valence: int, n: int, use_cache: bool = True, corners: tuple[tuple[int, int, int], ...] | None = None
 ) -> EVFaceTable:
     """The exact table of a face near an EV of valence K, at resolution n.
 
@@ -504,15 +500,20 @@ def ev_face_table(
     (:mod:`subdiv_jax.tables.cache`) when present, else computed and stored
     there; ``use_cache=False`` always computes.
     """
-    surface_rules(scheme)
+    scheme = surface_scheme(scheme)
     check_resolution(n, 0)
     if not isinstance(valence, int) or isinstance(valence, bool) or valence < 3:
         raise ValueError(f"valence must be an integer >= 3, got {valence!r}")
     corners = None if corners is None else tuple(tuple(int(x) for x in c) for c in corners)
+    return _ev_face_table(scheme, valence, n, use_cache, corners)
+
+
+@lru_cache(maxsize=256)
+def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool, corners) -> EVFaceTable:
     if not use_cache:
         return _compute_ev_face_table(scheme, valence, n, corners)
     configuration = "ev-corner" if corners is None else [list(c) for c in corners]
-    key = {"scheme": scheme, "configuration": configuration, "valence": valence, "n": n, "version": TABLE_VERSION}
+    key = {"scheme": scheme.name, "configuration": configuration, "valence": valence, "n": n, "version": TABLE_VERSION}
     cache, name = TableCache(), json.dumps(key, sort_keys=True)
 
     def load() -> EVFaceTable:
@@ -558,13 +559,12 @@ def _disk_face(disk, corners) -> tuple[int, ...]:
     return face
 
 
-def _compute_ev_face_table(scheme: str, valence: int, n: int, corners=None) -> EVFaceTable:
+def _compute_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners=None) -> EVFaceTable:
     with cyclic_gc_paused():
         return _build_ev_face_table(scheme, valence, n, corners)
 
 
-def _build_ev_face_table(scheme: str, valence: int, n: int, corners) -> EVFaceTable:
-    rules = surface_rules(scheme)
+def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners) -> EVFaceTable:
     regular = _regular_weights(scheme, n)
     index = {s: r for r, s in enumerate(regular.samples)}
 
@@ -574,7 +574,7 @@ def _build_ev_face_table(scheme: str, valence: int, n: int, corners) -> EVFaceTa
             return regular.values[r], None, None
         return regular.values[r], regular.du[r], regular.dv[r]
 
-    samples = face_samples(rules.LATTICE, n)
+    samples = scheme.lattice.samples(n)
     disk = ev_disk(scheme, valence)
     face = None if corners is None else _disk_face(disk, corners)
     values, du, dv = ev_face_rows(scheme, valence, n, samples, regular_rows, regular.support, face)
@@ -594,7 +594,7 @@ def _build_ev_face_table(scheme: str, valence: int, n: int, corners) -> EVFaceTa
     )
 
 
-def face_table(scheme: str, n: int, *, sides: int | None = None, valence: int | None = None):
+def face_table(scheme: SchemeLike, n: int, *, sides: int | None = None, valence: int | None = None):
     """The table of one face configuration: regular (``valence`` None) or with an EV at corner 0.
 
     ``sides`` (optional) is the face's number of corners, checked against the
@@ -602,12 +602,12 @@ def face_table(scheme: str, n: int, *, sides: int | None = None, valence: int | 
     faces of quad schemes, and faces with two or more EVs, are handled by
     one refinement step in the topology layer, not by a table of their own.
     """
-    rules = surface_rules(scheme)
-    expected = 3 if rules.LATTICE == "triangle" else 4
+    scheme = surface_scheme(scheme)
+    expected = scheme.face_size
     if sides is not None and sides != expected:
-        kind = "triangle" if expected == 3 else "quad"
+        kind = scheme.lattice.name
         raise ValueError(
-            f"scheme {scheme!r} is a {kind} scheme; it has no table for a face with {sides} sides"
+            f"scheme {scheme.name!r} is a {kind} scheme; it has no table for a face with {sides} sides"
             + ("" if expected == 3 else " (non-quads are split by one refinement step first)")
         )
     if valence is None:
@@ -621,7 +621,7 @@ def clear_memory_caches() -> None:
     For timing tables from scratch, as the benchmarks in experiments/ do.
     """
     _FACTORS.clear()
-    for cached in (ev_face_table, regular_face_table, _regular_factors, _factor_arrays, _regular_weights, lattice_values,
-                   ev_disk, _face_mirror, _flint_step, _scaled_virtual_weights):
+    for cached in (_ev_face_table, _regular_face_table, _regular_factors, _factor_arrays, _regular_weights, lattice_values,
+                   _ev_disk, _face_mirror, _flint_step, _scaled_virtual_weights):
         cached.cache_clear()
 

@@ -17,6 +17,7 @@ from functools import lru_cache
 import numpy as np
 
 from subdiv_jax.exact.extraordinary import ev_disk
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
 __all__ = ["ev_tangent_masks"]
 
@@ -31,12 +32,16 @@ def _closed_neighbourhood(step) -> list[int]:
         closed = grown
 
 
-@lru_cache(maxsize=64)
-def ev_tangent_masks(scheme: str, valence: int) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray] | None:
+def ev_tangent_masks(scheme: SchemeLike, valence: int) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray] | None:
     """``(coordinates, masks)``: two rows (2, m) over disk vertices whose products with P span the tangent plane.
 
     None when the subdominant eigenvalue is not a double real one (no tangent plane from it).
     """
+    return _ev_tangent_masks(surface_scheme(scheme), valence)
+
+
+@lru_cache(maxsize=64)
+def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
     disk = ev_disk(scheme, valence)
     members = _closed_neighbourhood(disk.step)
     position = {v: i for i, v in enumerate(members)}

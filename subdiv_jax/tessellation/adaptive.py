@@ -36,16 +36,12 @@ import numpy as np
 from jaxtyping import ArrayLike, Float
 
 from subdiv_jax.evaluation.surface import Surface
-from subdiv_jax.rules.surfaces import surface_rules
-from subdiv_jax.tables.surfaces import face_samples
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
 
 __all__ = ["Camera", "adaptive_levels", "screen_levels", "tolerance_levels"]
 
 # Grid edge directions (di, dj) whose interpolation error the tolerance estimate bounds.
-_DIRECTIONS = {"quad": ((1, 0), (0, 1), (1, 1)), "triangle": ((1, 0), (0, 1), (-1, 1))}
-
-
 @dataclass(frozen=True)
 class Camera:
     """A pinhole camera, OpenCV convention: the camera looks along +z, image y points down.
@@ -93,7 +89,7 @@ class Camera:
         return pixels, front
 
 
-def _probe(cage: Cage, scheme: str, control, probe: int, progress: bool):
+def _probe(cage: Cage, scheme: SurfaceScheme, control, probe: int, progress: bool):
     """Per patch, its probe samples as a (patches, samples, 3) array per resolution."""
     surface = Surface(cage, scheme, probe, progress=progress)
     layout = surface.layout
@@ -102,7 +98,7 @@ def _probe(cage: Cage, scheme: str, control, probe: int, progress: bool):
     by_resolution = {}
     for r in np.unique(layout.patch_n):
         members = np.flatnonzero(layout.patch_n == r)
-        count = len(face_samples(surface_rules(scheme).LATTICE, int(r)))
+        count = len(scheme.lattice.samples(int(r)))
         rows = start[members][:, None] + np.arange(count)
         by_resolution[int(r)] = (members, values[rows])
     return layout, by_resolution
@@ -128,7 +124,7 @@ def _check_budget(name: str, value: float):
 
 
 def tolerance_levels(
-    cage: Cage, scheme: str, control: Float[ArrayLike, "V 3"], tolerance: float, *,
+    cage: Cage, scheme: SchemeLike, control: Float[ArrayLike, "V 3"], tolerance: float, *,
     probe: int = 8, max_level: int = 64, progress: bool = True,
 ) -> np.ndarray:
     """Per-face counts whose triangulation stays within ``tolerance`` of the limit surface (estimated).
@@ -136,18 +132,19 @@ def tolerance_levels(
     See the module docstring for the estimate. Counts are clamped to ``1..max_level``.
     """
     _check_budget("tolerance", tolerance)
+    scheme = surface_scheme(scheme)
     probed = _probe(cage, scheme, _check_control(cage, control), probe, progress)
     return _tolerance_counts(probed, scheme, tolerance, len(cage.faces), max_level)
 
 
-def _tolerance_counts(probed, scheme: str, tolerance: float, faces: int, max_level: int) -> np.ndarray:
+def _tolerance_counts(probed, scheme: SurfaceScheme, tolerance: float, faces: int, max_level: int) -> np.ndarray:
     layout, by_resolution = probed
-    lattice = surface_rules(scheme).LATTICE
+    lattice = scheme.lattice
     needed = np.zeros(len(layout.patch_n))
     for r, (members, values) in by_resolution.items():
-        index = {ij: k for k, ij in enumerate(face_samples(lattice, r))}
+        index = {ij: k for k, ij in enumerate(lattice.samples(r))}
         worst = np.zeros(len(members))
-        for di, dj in _DIRECTIONS[lattice]:
+        for di, dj in lattice.grid_directions:
             triples = [(index[(i - di, j - dj)], k, index[(i + di, j + dj)]) for (i, j), k in index.items()
                        if (i - di, j - dj) in index and (i + di, j + dj) in index]
             if not triples:
@@ -161,11 +158,12 @@ def _tolerance_counts(probed, scheme: str, tolerance: float, faces: int, max_lev
 
 
 def screen_levels(
-    cage: Cage, scheme: str, control: Float[ArrayLike, "V 3"], camera: Camera, pixels: float, *,
+    cage: Cage, scheme: SchemeLike, control: Float[ArrayLike, "V 3"], camera: Camera, pixels: float, *,
     probe: int = 8, max_level: int = 64, progress: bool = True,
 ) -> np.ndarray:
     """Per-face counts whose grid segments span at most about ``pixels`` pixels on screen."""
     _check_screen(camera, pixels)
+    scheme = surface_scheme(scheme)
     probed = _probe(cage, scheme, _check_control(cage, control), probe, progress)
     return _screen_counts(probed, scheme, camera, pixels, len(cage.faces), max_level)
 
@@ -176,13 +174,13 @@ def _check_screen(camera, pixels) -> None:
         raise ValueError(f"camera must be a Camera, got {type(camera).__name__}")
 
 
-def _screen_counts(probed, scheme: str, camera: Camera, pixels: float, faces: int, max_level: int) -> np.ndarray:
+def _screen_counts(probed, scheme: SurfaceScheme, camera: Camera, pixels: float, faces: int, max_level: int) -> np.ndarray:
     layout, by_resolution = probed
-    lattice = surface_rules(scheme).LATTICE
+    lattice = scheme.lattice
     needed = np.ones(len(layout.patch_n))
     size = np.array([camera.width, camera.height])
     for r, (members, values) in by_resolution.items():
-        index = {ij: k for k, ij in enumerate(face_samples(lattice, r))}
+        index = {ij: k for k, ij in enumerate(lattice.samples(r))}
         pairs = [(k, index[(i + di, j + dj)]) for (i, j), k in index.items()
                  for di, dj in ((1, 0), (0, 1)) if (i + di, j + dj) in index]
         a, b = (np.array(t) for t in zip(*pairs))
@@ -197,7 +195,7 @@ def _screen_counts(probed, scheme: str, camera: Camera, pixels: float, faces: in
 
 
 def adaptive_levels(
-    cage: Cage, scheme: str, control: Float[ArrayLike, "V 3"] | None = None, *,
+    cage: Cage, scheme: SchemeLike, control: Float[ArrayLike, "V 3"] | None = None, *,
     tolerance: float | None = None, pixels: float | None = None, camera: Camera | None = None,
     levels: ArrayLike | None = None, probe: int = 8, max_level: int = 64, progress: bool = True,
 ) -> np.ndarray:
@@ -215,6 +213,7 @@ def adaptive_levels(
         max_level: the largest count a criterion may ask for.
         progress: show progress bars while the probe is built.
     """
+    scheme = surface_scheme(scheme)
     if tolerance is None and pixels is None and levels is None:
         raise ValueError("give at least one criterion: tolerance, pixels (with camera) or levels")
     if (pixels is None) != (camera is None):

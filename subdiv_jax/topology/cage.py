@@ -18,7 +18,7 @@ from typing import Sequence
 import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.rules.surfaces import surface_rules
+from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
 
 __all__ = ["Cage", "load_cage"]
 
@@ -70,14 +70,14 @@ class Cage:
             if scale == 0 or np.linalg.norm(normal) <= 1e-14 * scale**2:
                 raise ValueError(f"face {index} {face} is degenerate (no area)")
 
-    def check(self, scheme: str) -> None:
+    def check(self, scheme: SchemeLike) -> None:
         """Raise ValueError unless the scheme can evaluate this cage."""
-        rules = surface_rules(scheme)
-        if rules.LATTICE == "triangle":
+        scheme = surface_scheme(scheme)
+        if scheme.lattice.triangular:
             bad = [f for f, face in enumerate(self.faces) if len(face) != 3]
             if bad:
                 raise ValueError(
-                    f"scheme {scheme!r} needs a triangle mesh; face {bad[0]} has {len(self.faces[bad[0]])} "
+                    f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(self.faces[bad[0]])} "
                     f"vertices ({len(bad)} such faces)"
                 )
         if self.mesh.boundary_vertices:

@@ -41,8 +41,8 @@ from functools import lru_cache
 import numpy as np
 from tqdm import tqdm
 
-from subdiv_jax.rules.surfaces import surface_rules
-from subdiv_jax.tables.surfaces import face_samples
+from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.tables.tangents import ev_tangent_masks
 from subdiv_jax.topology.patches import _hierarchy, ev_neighbourhood, face_tiles
@@ -167,7 +167,7 @@ class SurfaceLayout:
             points before its first (``refined_blocks[-1]`` is R; see :meth:`extension`).
     """
 
-    scheme: str
+    scheme: SurfaceScheme
     n: int
     patch_face: np.ndarray
     patch_subface: np.ndarray
@@ -226,29 +226,17 @@ def _edge_key(a: int, b: int, t: Fraction):
     return ("e", a, b, t) if a < b else ("e", b, a, 1 - t)
 
 
-def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: str, r: int):
+def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: Lattice, r: int):
     """A function (i, j) -> key for samples on the patch boundary, or None inside."""
     if subface is None:
         k = len(face)
 
         def key(i, j):
-            if lattice == "triangle":
-                if j == 0:
-                    return _edge_key(face[0], face[1], Fraction(i, r))
-                if i + j == r:
-                    return _edge_key(face[1], face[2], Fraction(j, r))
-                if i == 0:
-                    return _edge_key(face[2], face[0], Fraction(r - j, r))
+            position = lattice.boundary_position(r, i, j)
+            if position is None:
                 return None
-            if j == 0:
-                return _edge_key(face[0], face[1], Fraction(i, r))
-            if i == r:
-                return _edge_key(face[1], face[2], Fraction(j, r))
-            if j == r:
-                return _edge_key(face[2], face[3], Fraction(r - i, r))
-            if i == 0:
-                return _edge_key(face[3], face[0], Fraction(r - j, r))
-            return None
+            side, t = position
+            return _edge_key(face[side], face[(side + 1) % k], t)
 
         return key
     k, c = len(face), subface
@@ -276,7 +264,7 @@ def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: str, r: 
     return key
 
 
-def _grid_triangles(lattice: str, r: int, index, offset: int = 0) -> list[tuple[int, int, int]]:
+def _grid_triangles(lattice: Lattice, r: int, index, offset: int = 0) -> list[tuple[int, int, int]]:
     """The regular triangulation of a size-r grid whose point (i, j) is ``index[(i + offset, j + offset)]``."""
     out = []
 
@@ -284,8 +272,8 @@ def _grid_triangles(lattice: str, r: int, index, offset: int = 0) -> list[tuple[
         return index[(i + offset, j + offset)]
 
     for j in range(r):
-        for i in range(r if lattice == "quad" else r - j):
-            if lattice == "quad":
+        for i in range(r - j if lattice.triangular else r):
+            if not lattice.triangular:
                 out += [(at(i, j), at(i + 1, j), at(i + 1, j + 1)), (at(i, j), at(i + 1, j + 1), at(i, j + 1))]
             else:
                 out.append((at(i, j), at(i + 1, j), at(i, j + 1)))
@@ -294,20 +282,13 @@ def _grid_triangles(lattice: str, r: int, index, offset: int = 0) -> list[tuple[
     return out
 
 
-# Side k of a patch, in counter-clockwise order: its samples at resolution s, from its first corner.
-_SIDES = {
-    "quad": (lambda s, t: (t, 0), lambda s, t: (s, t), lambda s, t: (s - t, s), lambda s, t: (0, s - t)),
-    "triangle": (lambda s, t: (t, 0), lambda s, t: (s - t, t), lambda s, t: (0, s - t)),
-}
-
-
-def _inner_ring(lattice: str, r: int) -> tuple[list[list[tuple[int, int, int]]], int]:
+def _inner_ring(lattice: Lattice, r: int) -> tuple[list[list[tuple[int, int, int]]], int]:
     """Per side, the inner ring's samples ``(resolution, i, j)`` that a stitching strip joins to the side.
 
     The ring is the patch grid one step in from the boundary; when the grid has no
     such ring (quads with r = 1, triangles with r <= 2) it is the patch centre.
     """
-    if lattice == "quad":
+    if not lattice.triangular:
         if r <= 2:
             return [[(2, 1, 1)]] * 4, 0
         m = r - 2
@@ -322,14 +303,14 @@ def _inner_ring(lattice: str, r: int) -> tuple[list[list[tuple[int, int, int]]],
     return [[(r, i, j) for i, j in side] for side in sides], m
 
 
-def _metric(lattice: str, sample_a, sample_b) -> Fraction:
-    """Squared parameter distance; the triangle lattice is measured as equilateral (its grid edges all 1/r)."""
+def _metric(lattice: Lattice, sample_a, sample_b) -> Fraction:
+    """Squared parameter distance of two samples ``(resolution, i, j)`` (:meth:`Lattice.metric`)."""
     du = Fraction(sample_a[1], sample_a[0]) - Fraction(sample_b[1], sample_b[0])
     dv = Fraction(sample_a[2], sample_a[0]) - Fraction(sample_b[2], sample_b[0])
-    return du * du + dv * dv + (du * dv if lattice == "triangle" else 0)
+    return lattice.metric(du, dv)
 
 
-def _strip(lattice: str, outer, inner) -> list[tuple]:
+def _strip(lattice: Lattice, outer, inner) -> list[tuple]:
     """Triangles joining two parallel polylines (outer on a patch side, inner one ring in).
 
     Both run the same way. Each step adds the triangle whose new edge across the
@@ -349,7 +330,7 @@ def _strip(lattice: str, outer, inner) -> list[tuple]:
     return out
 
 
-def _patch_samples(lattice: str, r: int, sides: tuple[int, ...]):
+def _patch_samples(lattice: Lattice, r: int, sides: tuple[int, ...]):
     """A patch's samples ``(resolution, i, j)`` and its triangles over them, for sides not all at r.
 
     The grid keeps its interior at r, side k carries ``sides[k]`` segments, and a strip joins each
@@ -363,15 +344,15 @@ def _patch_samples(lattice: str, r: int, sides: tuple[int, ...]):
     if m == 0:
         interior, triangles = ring[0], []
     else:
-        interior = [(r, i, j) for i, j in face_samples(lattice, r) if _strictly_inside(lattice, r, i, j)]
+        interior = [(r, i, j) for i, j in lattice.samples(r) if lattice.strictly_inside(r, i, j)]
         triangles = _grid_triangles(lattice, m, {(i, j): (r, i, j) for _, i, j in interior}, offset=1)
     count = len(sides)
     outer = []
     for k, s in enumerate(sides):
         # A corner is named by the side that starts there, so both sides meeting there use one sample.
         following = sides[(k + 1) % count]
-        outer.append([(s, *_SIDES[lattice][k](s, t)) for t in range(s)]
-                     + [(following, *_SIDES[lattice][(k + 1) % count](following, 0))])
+        outer.append([(s, *lattice.side_sample(k, s, t)) for t in range(s)]
+                     + [(following, *lattice.side_sample((k + 1) % count, following, 0))])
     if m == 0:
         for k in range(count):
             triangles += _strip(lattice, outer[k], ring[k])
@@ -388,11 +369,7 @@ def _patch_samples(lattice: str, r: int, sides: tuple[int, ...]):
     return interior + [sample for side in outer for sample in side[:-1]], triangles
 
 
-def _strictly_inside(lattice: str, r: int, i: int, j: int) -> bool:
-    return i > 0 and j > 0 and (i + j < r if lattice == "triangle" else i < r and j < r)
-
-
-def _patch_sides(cage: Cage, patches, lattice: str) -> list[tuple[int, ...]]:
+def _patch_sides(cage: Cage, patches, lattice: Lattice) -> list[tuple[int, ...]]:
     """Segments on every patch side; a cage edge takes the largest demand of its two faces.
 
     A whole face at r asks for r segments on each of its edges; a split non-quad
@@ -424,7 +401,7 @@ def _patch_sides(cage: Cage, patches, lattice: str) -> list[tuple[int, ...]]:
     return sides
 
 
-def _face_levels(cage: Cage, n, lattice: str) -> tuple[int, np.ndarray | None]:
+def _face_levels(cage: Cage, n) -> tuple[int, np.ndarray | None]:
     """Validate n: an integer, or one integer >= 1 per cage face."""
     if isinstance(n, (int, np.integer)) and not isinstance(n, bool):
         if n < 1:
@@ -441,18 +418,18 @@ def _face_levels(cage: Cage, n, lattice: str) -> tuple[int, np.ndarray | None]:
     return int(levels.max()), levels.astype(np.int64)
 
 
-def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> SurfaceLayout:
+def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> SurfaceLayout:
     """Build the layout of a cage's limit surface (exact tables, then floats).
 
     ``n`` is an integer (uniform resolution) or one integer per face (adaptive:
     each face's patches at their own count, edges shared as in :func:`_patch_sides`).
     """
-    rules = surface_rules(scheme)
-    lattice = rules.LATTICE
-    nominal, levels = _face_levels(cage, n, lattice)
+    scheme = surface_scheme(scheme)
+    lattice = scheme.lattice
+    nominal, levels = _face_levels(cage, n)
     cage.check(scheme)
-    size = 3 if lattice == "triangle" else 4
-    mixed = lattice == "quad" and cage.mesh.has_non_quads
+    size = lattice.face_size
+    mixed = not lattice.triangular and cage.mesh.has_non_quads
     patches = []
     for f, face in enumerate(cage.faces):
         r = nominal if levels is None else int(levels[f])
@@ -462,7 +439,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
             patches += [(f, c, r) for c in range(len(face))]
     sides = _patch_sides(cage, patches, lattice)
     hierarchy = _hierarchy(cage.mesh, scheme)
-    derivative = rules.REGULAR_SMOOTHNESS >= 1
+    derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _Samples()
     pieces: dict[tuple[int, int], list] = {}  # (resolution, patch) -> [(owned, sample indices, table rows)]
@@ -478,7 +455,7 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
     refined = _RefinedVertices(hierarchy, len(cage.vertices))
     rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
     # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
-    for s, p in tqdm(sorted(pieces), desc=f"{scheme} patch tables", unit="piece", disable=not progress):
+    for s, p in tqdm(sorted(pieces), desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
         f, c, _ = patches[p]
         tiles, count = face_tiles(cage.mesh, scheme, f, s, c)
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
@@ -527,21 +504,18 @@ def surface_layout(cage: Cage, scheme: str, n, progress: bool = True) -> Surface
 
 
 # Sample classes: 0 inside a patch, then its corners, then its sides (both counter-clockwise from corner 0).
-def _sample_class(lattice: str, s: int, i: int, j: int) -> int:
-    corners = ((0, 0), (s, 0), (0, s)) if lattice == "triangle" else ((0, 0), (s, 0), (s, s), (0, s))
+def _sample_class(lattice: Lattice, s: int, i: int, j: int) -> int:
+    corners = lattice.corners(s)
     if (i, j) in corners:
         return 1 + corners.index((i, j))
-    if lattice == "triangle":
-        on_side = (j == 0, i + j == s, i == 0)
-    else:
-        on_side = (j == 0, i == s, j == s, i == 0)
+    on_side = lattice.on_sides(s, i, j)
     return 1 + len(corners) + on_side.index(True) if any(on_side) else 0
 
 
 @lru_cache(maxsize=64)
-def _grid_template(lattice: str, r: int):
+def _grid_template(lattice: Lattice, r: int):
     """A plain grid patch at r: its samples (S, 2) in table order, its triangles (T, 3) and its sample classes."""
-    ij = face_samples(lattice, r)
+    ij = lattice.samples(r)
     triangles = np.array(_grid_triangles(lattice, r, _sample_index(lattice, r)), dtype=np.int64).reshape(-1, 3)
     classes = np.array([_sample_class(lattice, r, i, j) for i, j in ij], dtype=np.int64)
     members = {int(k): np.flatnonzero(classes == k) for k in np.unique(classes) if k != 0}
@@ -565,7 +539,7 @@ class _Samples:
         self.num_points += 1
         return self.num_points - 1, True
 
-    def add_patch(self, patch: int, face, subface, lattice: str, r: int, sides) -> np.ndarray:
+    def add_patch(self, patch: int, face, subface, lattice: Lattice, r: int, sides) -> np.ndarray:
         """Add a patch's samples; its triangles (T, 3) over its own sample indices."""
         if all(s == r for s in sides):
             ij, triangles, classes, members = _grid_template(lattice, r)
@@ -831,7 +805,7 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray) -> tuple[n
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: str, vertex_of: dict[int, int], undefined: np.ndarray):
+def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray):
     """Limit tangent masks of the undefined points that are EVs matched at level 0 (others keep None).
 
     ``vertex_of`` maps the global points at cage vertices to those vertices.
@@ -862,8 +836,8 @@ def _ev_tangents(cage: Cage, scheme: str, vertex_of: dict[int, int], undefined: 
 
 
 @lru_cache(maxsize=128)
-def _sample_index(lattice: str, n: int) -> dict[tuple[int, int], int]:
-    return {ij: k for k, ij in enumerate(face_samples(lattice, n))}
+def _sample_index(lattice: Lattice, n: int) -> dict[tuple[int, int], int]:
+    return {ij: k for k, ij in enumerate(lattice.samples(n))}
 
 
 # Shared groups with fewer members are stacked with other small pieces, to keep the number of products small.

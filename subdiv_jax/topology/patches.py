@@ -29,11 +29,12 @@ from functools import lru_cache
 from fractions import Fraction
 
 
-from subdiv_jax.exact.extraordinary import EVDisk, _child_samples, _compose, ev_disk, regular_valence
+from subdiv_jax.exact.extraordinary import EVDisk, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import Refinement, refine
-from subdiv_jax.rules.surfaces import surface_rules
-from subdiv_jax.tables.surfaces import ev_face_table, face_samples
+from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
+from subdiv_jax.tables.surfaces import ev_face_table
 
 __all__ = ["FaceRows", "Tile", "face_tiles", "mesh_face_rows"]
 
@@ -45,7 +46,7 @@ class FaceRows:
     """Exact rows of one face's samples over the mesh's vertices.
 
     Attributes:
-        samples: the sample numerators (i, j), as :func:`subdiv_jax.tables.surfaces.face_samples`.
+        samples: the sample numerators (i, j), as :meth:`subdiv_jax.rules.parameterisation.Lattice.samples`.
         values, du, dv: one ``{mesh vertex: weight}`` row per sample (du/dv None where undefined).
         levels: how many refinement steps the deepest sample needed before a table applied.
     """
@@ -78,7 +79,7 @@ class Tile:
 class _Hierarchy:
     """A mesh and its exact refinements, built on demand, with rows back to level 0."""
 
-    def __init__(self, mesh: PolygonMesh, scheme: str):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme):
         self.scheme = scheme
         self.meshes = [mesh]
         self.steps: list[Refinement] = []
@@ -174,14 +175,14 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
     return pairs
 
 
-def ev_neighbourhood(mesh: PolygonMesh, scheme: str, vertex: int) -> dict[tuple[int, int, int], int] | None:
+def ev_neighbourhood(mesh: PolygonMesh, scheme: SchemeLike, vertex: int) -> dict[tuple[int, int, int], int] | None:
     """Disk coordinate -> mesh vertex for the faces around ``vertex``, or None if they are not the scheme's faces.
 
     Only the faces touching the vertex are matched (any valences beyond them):
     enough for masks supported there, such as the limit tangents.
     """
-    lattice = surface_rules(scheme).LATTICE
-    size = 3 if lattice == "triangle" else 4
+    scheme = surface_scheme(scheme)
+    size = scheme.face_size
     faces = mesh.vertex_faces[vertex]
     if vertex in mesh.boundary_vertices or len(faces) < 3 or any(len(mesh.faces[f]) != size for f in faces):
         return None
@@ -194,21 +195,16 @@ def ev_neighbourhood(mesh: PolygonMesh, scheme: str, vertex: int) -> dict[tuple[
     return {disk.coordinates[d]: m for d, m in pairs.items() if d in needed}
 
 
-def _ring(lattice: str, coordinate: tuple[int, int, int]) -> int:
-    _, i, j = coordinate
-    return i + j if lattice == "triangle" else max(i, j)
-
-
 def _cycle_from(face: tuple[int, ...], start: int) -> tuple[int, ...]:
     i = face.index(start)
     return face[i:] + face[:i]
 
 
-def _irregular_vertices(mesh: PolygonMesh, lattice: str) -> frozenset[int]:
+def _irregular_vertices(mesh: PolygonMesh, lattice: Lattice) -> frozenset[int]:
     """The mesh's irregular vertices: on a boundary, of another valence, or on a face of another size (once per mesh)."""
     key = ("irregular", lattice)
     if key not in mesh._cache:
-        size, valence = (3 if lattice == "triangle" else 4), regular_valence(lattice)
+        size, valence = lattice.face_size, lattice.regular_valence
         mesh._cache[key] = frozenset(
             v for v in range(mesh.num_vertices)
             if v in mesh.boundary_vertices or len(mesh.vertex_faces[v]) != valence
@@ -216,10 +212,7 @@ def _irregular_vertices(mesh: PolygonMesh, lattice: str) -> frozenset[int]:
     return mesh._cache[key]
 
 
-_SUPPORT_RINGS = {"loop": 2, "loop-warren": 2, "catmull-clark": 2, "bilinear": 1, "butterfly": 4, "kobbelt": 4}
-
-
-def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
+def _match(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None.
 
     The centre is the face's one irregular corner, or none (a regular patch)
@@ -228,19 +221,18 @@ def _match(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int):
     For schemes whose valences matter only at vertex points only corners
     count. Two irregular corners need refinement.
     """
-    lattice = surface_rules(scheme).LATTICE
-    size = 3 if lattice == "triangle" else 4
-    if len(face) != size:
+    lattice = scheme.lattice
+    if len(face) != lattice.face_size:
         return None
     # Layouts refuse boundaries up front (Cage.check): the walk over the face's rings runs only when there is one.
-    if mesh.boundary_vertices and any(v in mesh.boundary_vertices for v in _near(mesh, face, _SUPPORT_RINGS[scheme])):
+    if mesh.boundary_vertices and any(v in mesh.boundary_vertices for v in _near(mesh, face, scheme.support_rings)):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
     # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
     # its descendants are regular (or at an EV corner) within a few steps, with tables that many share.
     irregular_vertices = _irregular_vertices(mesh, lattice)
     centres = [v for v in face if v in irregular_vertices]
     if not centres:  # the support walk decides whether the irregular vertices nearby are in the support
-        return _match_centre(mesh, scheme, face, n, face[0], regular_valence(lattice))
+        return _match_centre(mesh, scheme, face, n, face[0], lattice.regular_valence)
     if len(centres) > 1:
         return None
     return _match_centre(mesh, scheme, face, n, centres[0], len(mesh.vertex_faces[centres[0]]))
@@ -256,9 +248,9 @@ def _near(mesh: PolygonMesh, face: tuple[int, ...], rings: int) -> set[int]:
     return near
 
 
-def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int, centre_vertex: int, valence: int):
-    lattice = surface_rules(scheme).LATTICE
-    size = 3 if lattice == "triangle" else 4
+def _match_centre(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int, centre_vertex: int, valence: int):
+    lattice = scheme.lattice
+    size = lattice.face_size
     disk = ev_disk(scheme, valence)
     corner = disk.corner_face
     # Locate the face in the disk: align the disk's corner face with a mesh face at the centre vertex.
@@ -266,7 +258,7 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
         disk_face = corner  # the face is the configuration's corner face: nothing to locate
     else:
         start_face = _cycle_from(mesh.faces[mesh.vertex_faces[centre_vertex][0]], centre_vertex)
-        near = _disk_within(scheme, valence, _SUPPORT_RINGS[scheme] + 1)
+        near = _disk_within(scheme, valence, scheme.support_rings + 1)
         # Only locates the face: the walk over the support below checks the whole region.
         pairs = _walk(disk, corner, mesh, start_face, near, until=face)
         if pairs is None:
@@ -281,13 +273,13 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
     table = ev_face_table(scheme, valence, n, corners=corners)
     # Map the table's support, walking over the disk's faces out to the support's farthest ring.
     index = disk.index
-    corners_only = surface_rules(scheme).VALENCE_ONLY_IN_VERTEX_RULE
+    corners_only = scheme.valence_only_in_vertex_rule
     support = {index[c] for c in table.support}
     if corners_only:
         # Valences further out do not matter: walk the support's own faces only.
         region = support | set(disk_face)
     else:
-        region = _disk_within(scheme, valence, max(_ring(lattice, c) for c in table.support)) | set(disk_face)
+        region = _disk_within(scheme, valence, max(lattice.ring(i, j) for _, i, j in table.support)) | set(disk_face)
 
     irregular_vertices = _irregular_vertices(mesh, lattice)
 
@@ -301,7 +293,7 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
             return len(mesh.vertex_faces[m]) == valence and all(len(mesh.faces[f]) == size for f in mesh.vertex_faces[m])
         if corners_only:
             return d not in disk_face or m not in irregular_vertices
-        return len(mesh.vertex_faces[m]) == regular_valence(lattice)
+        return len(mesh.vertex_faces[m]) == lattice.regular_valence
 
     pairs = _walk(disk, disk_face, mesh, face, region, admit=admit)
     if pairs is None or not all(d in pairs for d in support):
@@ -310,47 +302,40 @@ def _match_centre(mesh: PolygonMesh, scheme: str, face: tuple[int, ...], n: int,
 
 
 @lru_cache(maxsize=1024)
-def _disk_within(scheme: str, valence: int, radius: int) -> frozenset[int]:
+def _disk_within(scheme: SurfaceScheme, valence: int, radius: int) -> frozenset[int]:
     """The disk vertices within ``radius`` rings of the centre."""
-    lattice = surface_rules(scheme).LATTICE
-    return frozenset(v for v, c in enumerate(ev_disk(scheme, valence).coordinates) if _ring(lattice, c) <= radius)
+    ring = scheme.lattice.ring
+    return frozenset(v for v, (_, i, j) in enumerate(ev_disk(scheme, valence).coordinates) if ring(i, j) <= radius)
 
 
-def _child_face(step: Refinement, face: tuple[int, ...], lattice: str, child: int) -> tuple[int, ...]:
-    """Child ``child`` of a face given in any rotation (in the mesh's orientation), in the order refinement.py documents."""
-    def ep(a, b):
-        return step.edge_point(a, b)
-
-    if lattice == "triangle":
-        a, b, c = face
-        kids = [(a, ep(a, b), ep(c, a)), (ep(a, b), b, ep(b, c)), (ep(c, a), ep(b, c), c), (ep(b, c), ep(c, a), ep(a, b))]
-        return kids[child]
-    f = step.coarse.halfedges[(face[0], face[1])][0]
-    if _cycle_from(step.coarse.faces[f], face[0]) != tuple(face):
-        raise ValueError(f"{face} is not a face of the mesh in its orientation")
-    k = len(face)
-    centre = step.face_point(f)
-    c = child
-    return (face[c], ep(face[c], face[(c + 1) % k]), centre, ep(face[c - 1], face[c]))
+def _child_face(step: Refinement, face: tuple[int, ...], lattice: Lattice, child: int) -> tuple[int, ...]:
+    """Child ``child`` of a face given in any rotation (in the mesh's orientation), in split order."""
+    centre = None
+    if not lattice.triangular:
+        f = step.coarse.halfedges[(face[0], face[1])][0]
+        if _cycle_from(step.coarse.faces[f], face[0]) != tuple(face):
+            raise ValueError(f"{face} is not a face of the mesh in its orientation")
+        centre = step.face_point(f)
+    return lattice.child_faces(face, int, step.edge_point, centre)[child]
 
 
-def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | None = None) -> tuple[list[Tile], int]:
+def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None) -> tuple[list[Tile], int]:
     """The tiles covering face f's samples at resolution n, and the number of samples.
 
     For a non-quad face of a quad scheme, ``subface`` c selects the corner
     sub-face of conventions.md (required there, refused elsewhere).
     """
-    rules = surface_rules(scheme)
-    lattice = rules.LATTICE
+    scheme = surface_scheme(scheme)
+    lattice = scheme.lattice
     face = mesh.faces[f]
-    size = 3 if lattice == "triangle" else 4
+    size = lattice.face_size
     hierarchy = _hierarchy(mesh, scheme)
-    samples = face_samples(lattice, n)
+    samples = lattice.samples(n)
     start_level = 0
     start_face = face
     if len(face) != size:
-        if lattice == "triangle":
-            raise ValueError(f"scheme {scheme!r} needs triangles; face {f} has {len(face)} corners")
+        if lattice.triangular:
+            raise ValueError(f"scheme {scheme.name!r} needs triangles; face {f} has {len(face)} corners")
         if subface is None or not 0 <= subface < len(face):
             raise ValueError(f"face {f} has {len(face)} corners: choose its corner sub-face 0..{len(face) - 1}")
         hierarchy.mesh(1)
@@ -358,7 +343,7 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     elif subface is not None:
         raise ValueError(f"face {f} is a {'triangle' if size == 3 else 'quad'}; it has no sub-faces")
     items = [(k, a, b) for k, (a, b) in enumerate(samples)]
-    if scheme == "kobbelt" and start_level == 0 and mesh.has_non_quads:
+    if scheme.quad_net_first and start_level == 0 and mesh.has_non_quads:
         # The Kobbelt net of a mixed cage is its midpoint split: start one level down.
         hierarchy.mesh(1)
         work = [(_child_face(hierarchy.steps[0], face, lattice, c), 1, jac, child_items)
@@ -383,14 +368,14 @@ def face_tiles(mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | No
     return tiles, len(samples)
 
 
-def _by_child(lattice: str, n: int, jacobian, items) -> dict[int, tuple[tuple, list]]:
+def _by_child(lattice: Lattice, n: int, jacobian, items) -> dict[int, tuple[tuple, list]]:
     """Samples (k, a, b) of a face by the child holding them: child -> (its Jacobian composed with ``jacobian``, samples there).
 
-    A child's Jacobian depends on the child alone (see :func:`~subdiv_jax.exact.extraordinary._child_samples`).
+    A child's Jacobian depends on the child alone (see :meth:`~subdiv_jax.rules.parameterisation.Lattice.child_sample`).
     """
     children: dict[int, tuple[tuple, list]] = {}
     for k, a, b in items:
-        child, a2, b2, local = _child_samples(lattice, n, a, b)
+        child, a2, b2, local = lattice.child_sample(n, a, b)
         if child not in children:
             children[child] = (local if jacobian is None else _compose(local, jacobian), [])
         children[child][1].append((k, a2, b2))
@@ -398,16 +383,17 @@ def _by_child(lattice: str, n: int, jacobian, items) -> dict[int, tuple[tuple, l
 
 
 def mesh_face_rows(
-    mesh: PolygonMesh, scheme: str, f: int, n: int, subface: int | None = None, only: set | None = None
+    mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None
 ) -> FaceRows:
     """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`).
 
     ``only`` (a set of sample numerators (i, j)) restricts the work to those
     samples; the others get ``{}`` rows (values) and None (derivatives).
     """
+    scheme = surface_scheme(scheme)
     tiles, count = face_tiles(mesh, scheme, f, n, subface)
     hierarchy = _hierarchy(mesh, scheme)
-    samples = face_samples(surface_rules(scheme).LATTICE, n)
+    samples = scheme.lattice.samples(n)
     values: list = [{}] * count
     du: list = [None] * count
     dv: list = [None] * count
@@ -444,7 +430,7 @@ def _mix(a: int, first: Row, b: int, second: Row) -> Row:
     return {t: x for t, x in row.items() if x != 0}
 
 
-def _hierarchy(mesh: PolygonMesh, scheme: str) -> _Hierarchy:
+def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme) -> _Hierarchy:
     """The mesh's refinement hierarchy for a scheme, kept with the mesh (freed with it)."""
     key = ("hierarchy", scheme)
     if key not in mesh._cache:
