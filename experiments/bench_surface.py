@@ -29,7 +29,6 @@ import time
 from functools import partial
 from pathlib import Path
 
-import shutil
 import subprocess
 import tempfile
 
@@ -38,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 
+from _opensubdiv import opensubdiv_binary
 from subdiv_jax.evaluation.surface import Surface, _points_and_normals
 from subdiv_jax.exact.refinement import refine
 from subdiv_jax.topology.cage import Cage, load_cage
@@ -80,17 +80,6 @@ def _write_only(points: int):
     return jax.jit(lambda p: (jnp.broadcast_to(p[0], (points, 3)) * 1.5, jnp.broadcast_to(p[1], (points, 3)) * 0.5))
 
 
-def _opensubdiv_binary(folder: Path) -> Path | None:
-    """Build the OpenSubdiv peer, or None (with a note) when libosd-dev or g++ is missing."""
-    source = Path(__file__).parent / "opensubdiv" / "limit_bench.cpp"
-    if shutil.which("g++") is None or not Path("/usr/include/opensubdiv").exists():
-        print("note: OpenSubdiv peer skipped (needs g++ and Debian's libosd-dev: apt-get install libosd-dev)")
-        return None
-    binary = folder / "limit_bench"
-    subprocess.run(["g++", "-O2", "-o", str(binary), str(source), "-losdCPU"], check=True)
-    return binary
-
-
 def _opensubdiv(binary: Path, cage: Cage, scheme: str, n: int, folder: Path) -> dict:
     path = folder / f"cage-{len(cage.faces)}.obj"
     if not path.exists():
@@ -121,7 +110,7 @@ def _setup(description: str, default_n: list[int]):
 def main() -> int:
     args, cages = _setup(__doc__.splitlines()[0], [4, 8, 16, 32])
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-bench-"))
-    osd = _opensubdiv_binary(folder)
+    osd = opensubdiv_binary("limit_bench", folder)
     rows = []
     for scheme, cage in cages.items():
         control = jnp.asarray(cage.vertices, dtype=jnp.float32)
