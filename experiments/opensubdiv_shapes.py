@@ -12,10 +12,15 @@ otherwise, uniform creasing, Catmark triangles), and runs
 ``experiments/opensubdiv/limit_shapes.cpp`` (built with g++ against Debian's
 ``libosd-dev``). That program evaluates every Ptex face's samples
 (i/n, j/n) with two OpenSubdiv evaluators: a Far::PatchTable from adaptive
-refinement at level 10 with ``useInfSharpPatch`` (Gregory end caps), and Bfr
-(approximation levels 10). Where the two differ by more than 1e-12 of the
-cage's bounding-box diagonal (end-cap regions, edge-only boundary corners),
-OpenSubdiv has no single answer and the samples are left out of our error.
+refinement at level 10 with ``useInfSharpPatch`` (Gregory end caps) and
+``generateLegacySharpCornerPatches = false`` (with OpenSubdiv's default, true,
+the PatchTable differs from Bfr by up to 3e-7 of the diagonal at edge-only
+boundary corners; ``--legacy-corners`` shows it), and Bfr (approximation
+levels 10). Where the two differ by more than 1e-12 of the cage's
+bounding-box diagonal, OpenSubdiv has no single answer and the samples are
+left out of our error. ``--oracle-level L`` checks, at the samples on Ptex
+face corners, which of the two is right: against the exact limit points of
+the vertices after L uniform steps (PrimvarRefiner::Limit).
 
 Ours: ``Surface(load_cage(path), scheme, n)`` in float64, matched to
 OpenSubdiv's samples by (face, sub-face, i, j); a cage that Surface refuses
@@ -135,12 +140,13 @@ def write_shape(shape: Shape, path: Path) -> None:
     path.write_text("\n".join(lines) + "\n")
 
 
-def run_opensubdiv(binary: Path, shape: Shape, n: int, folder: Path, legacy_corners: bool) -> dict:
-    """Samples and times of OpenSubdiv's two evaluators for one shape."""
+def run_opensubdiv(binary: Path, shape: Shape, n: int, folder: Path, patch_options: str = "default", oracle_level: int = 0) -> dict:
+    """Samples and times of OpenSubdiv's two evaluators for one shape (and, with ``oracle_level``,
+    the exact limit points of the vertices of that uniform level)."""
     text, out = folder / f"{shape.name}.txt", folder / f"{shape.name}.bin"
     write_shape(shape, text)
     start = time.perf_counter()
-    result = subprocess.run([str(binary), str(text), str(n), str(out), "legacy-corners" if legacy_corners else "no-legacy-corners"],
+    result = subprocess.run([str(binary), str(text), str(n), str(out), patch_options, str(oracle_level)],
                             capture_output=True, text=True)
     wall = time.perf_counter() - start
     if result.returncode != 0:
@@ -151,7 +157,28 @@ def run_opensubdiv(binary: Path, shape: Shape, n: int, folder: Path, legacy_corn
     count = info["samples"]
     keys = np.frombuffer(raw, dtype=np.int32, count=4 * count).reshape(count, 4).astype(np.int64)
     values = np.frombuffer(raw, dtype=np.float64, offset=16 * count).reshape(count, 18)
-    return {"info": info, "keys": keys, "patch": values[:, :9], "bfr": values[:, 9:]}
+    oracle = np.fromfile(f"{out}.limit", dtype=np.float64).reshape(-1, 3) if oracle_level > 0 else None
+    return {"info": info, "keys": keys, "patch": values[:, :9], "bfr": values[:, 9:], "oracle": oracle}
+
+
+def oracle_distances(osd: dict, n: int, diagonal: float, agree: np.ndarray) -> dict:
+    """At the samples on Ptex face corners, each evaluator's distance / diagonal to the nearest
+    exact limit point of the uniform level (0 where it is right, the corner being one of them)."""
+    from scipy.spatial import cKDTree
+
+    keys = osd["keys"]
+    corner = np.isin(keys[:, 2], (0, n)) & np.isin(keys[:, 3], (0, n))
+    tree = cKDTree(osd["oracle"])
+    result = {}
+    for name in ("patch", "bfr"):
+        points = osd[name][:, :3]
+        ok = corner & np.isfinite(points).all(axis=1)
+        distance = np.full(len(keys), np.nan)
+        distance[ok] = tree.query(points[ok])[0] / diagonal
+        result[name] = {"agreeing_corners_max": float(np.nanmax(distance[ok & agree])) if (ok & agree).any() else None,
+                        "disagreeing_corners_max": float(np.nanmax(distance[ok & ~agree])) if (ok & ~agree).any() else None,
+                        "disagreeing_corners": int((ok & ~agree).sum())}
+    return result
 
 
 def _key(face, subface, i, j, n, denominator: int) -> np.ndarray:
@@ -217,6 +244,8 @@ def compare(shape: Shape, osd: dict, mine: dict, n: int) -> dict:
         "osd_disagree_samples": [[int(x) for x in k] for k in keys[both & ~agree][:50]],
         "osd": {k: v for k, v in osd["info"].items()},
     }
+    if osd["oracle"] is not None:
+        row["oracle"] = oracle_distances(osd, n, diagonal, agree)
     if "refused" in mine:
         row["ours"] = mine["refused"]
         return row
@@ -276,8 +305,14 @@ def main() -> int:
     parser.add_argument("--n", type=int, default=5)
     parser.add_argument("--shapes", nargs="+", default=["*"], help="shape names or globs (without .obj)")
     parser.add_argument("--output", type=Path, default=None, help="JSON results (default: a new temporary folder)")
-    parser.add_argument("--no-legacy-corners", action="store_true",
-                        help="PatchTableFactory::Options::generateLegacySharpCornerPatches = false")
+    parser.add_argument("--legacy-corners", action="store_true",
+                        help="PatchTableFactory::Options::generateLegacySharpCornerPatches = true (OpenSubdiv's default; "
+                             "then the PatchTable differs from Bfr at edge-only boundary corners)")
+    parser.add_argument("--no-inf-sharp", action="store_true",
+                        help="PatchTableFactory::Options::useInfSharpPatch = false (OpenSubdiv's default; Gregory end caps "
+                             "along infinitely sharp creases)")
+    parser.add_argument("--oracle-level", type=int, default=0,
+                        help="also check Ptex-corner samples against exact limit points after this many uniform steps")
     parser.add_argument("--skip-ours", action="store_true", help="only OpenSubdiv's two evaluators")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-osd-shapes-"))
@@ -289,18 +324,25 @@ def main() -> int:
     if binary is None:
         return 1
     paths = sorted(p for p in SHAPES.glob("*.obj") if any(fnmatch.fnmatch(p.stem, s) for s in args.shapes))
+    patch_options = ",".join([f for f, on in (("legacy-corners", args.legacy_corners), ("no-inf-sharp", args.no_inf_sharp)) if on]) or "default"
     rows = []
     start = time.perf_counter()
     for path in tqdm(paths, desc="shapes", file=sys.stderr):
         shape = parse_shape(path)
-        osd = run_opensubdiv(binary, shape, args.n, folder, not args.no_legacy_corners)
+        osd = run_opensubdiv(binary, shape, args.n, folder, patch_options, args.oracle_level)
         mine = {"refused": "skipped (--skip-ours)"} if args.skip_ours else ours(path, shape.scheme, args.n)
         rows.append(compare(shape, osd, mine, args.n))
     total = time.perf_counter() - start
     print(markdown(rows))
     print(f"{len(rows)} shapes in {total:.1f} s; accepted by Surface: {sum(r['ours'] == 'ok' for r in rows)}")
+    for r in rows:
+        if "oracle" in r and r["oracle"]["patch"]["disagreeing_corners"]:
+            o = r["oracle"]
+            print(f"oracle (level {args.oracle_level}) at the {o['patch']['disagreeing_corners']} Ptex-corner samples where "
+                  f"OpenSubdiv's two disagree on {r['shape']}: distance / diag PatchTable {_e(o['patch']['disagreeing_corners_max'])}, "
+                  f"Bfr {_e(o['bfr']['disagreeing_corners_max'])} (where they agree: {_e(o['patch']['agreeing_corners_max'])})")
     output.write_text(json.dumps({"n": args.n, "agree_tolerance": AGREE, "opensubdiv": opensubdiv_version(),
-                                  "legacy_corners": not args.no_legacy_corners, "seconds": total, "shapes": rows}, indent=1))
+                                  "legacy_corners": args.legacy_corners, "inf_sharp_patch": not args.no_inf_sharp, "seconds": total, "shapes": rows}, indent=1))
     print(f"wrote {output}")
     return 0
 

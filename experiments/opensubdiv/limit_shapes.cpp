@@ -1,7 +1,7 @@
 // OpenSubdiv side of experiments/opensubdiv_shapes.py: limit samples of one
 // shape with two of OpenSubdiv's evaluators.
 //
-//   limit_shapes SHAPE.txt N OUT.bin [legacy-corners|no-legacy-corners]
+//   limit_shapes SHAPE.txt N OUT.bin [PATCH-OPTIONS [LEVEL]]
 //
 // SHAPE.txt is the simple text form that opensubdiv_shapes.py writes (tags
 // already parsed and mapped to options as OpenSubdiv's regression code does):
@@ -23,6 +23,12 @@
 //   (a) a Far::PatchTable from adaptive refinement at level 10 with
 //       useInfSharpPatch (patches in double precision, Gregory end caps),
 //       PatchMap::FindPatch on the Ptex face, PatchTable::EvaluateBasis;
+//       generateLegacySharpCornerPatches false unless PATCH-OPTIONS has
+//       "legacy-corners" (OpenSubdiv's default, true, makes smooth boundary
+//       corners sharp-corner patches: off by up to 3e-7 of the diagonal from
+//       Bfr at edge-only boundary corners); PATCH-OPTIONS "no-inf-sharp"
+//       gives OpenSubdiv's default useInfSharpPatch = false (for comparison;
+//       PATCH-OPTIONS is a comma-separated list, "default" for none);
 //   (b) Bfr::RefinerSurfaceFactory / Bfr::Surface<double>, approximation
 //       levels 10 (smooth and sharp), sub-face (u, v) mapped with
 //       Parameterization::ConvertNormalizedSubFaceToCoord and its
@@ -34,6 +40,12 @@
 // (P, du, dv of (a), then of (b)); NaN where an evaluator has no limit
 // surface there (hole faces, faces that boundary "none" drops). One JSON line
 // on stdout with counts and times.
+//
+// With LEVEL > 0, an oracle for the points where the two disagree: uniform
+// refinement to LEVEL and PrimvarRefiner::Limit of every vertex of that level
+// (exact limit points, once LEVEL exceeds every semi-sharp sharpness),
+// written as doubles (count x 3) to OUT.bin.limit. A sample at a Ptex face's
+// corner is the limit of one of them.
 #include <opensubdiv/far/topologyDescriptor.h>
 #include <opensubdiv/far/primvarRefiner.h>
 #include <opensubdiv/far/patchTableFactory.h>
@@ -152,10 +164,12 @@ static double seconds_since(std::chrono::steady_clock::time_point start) {
 }
 
 int main(int argc, char ** argv) {
-    if (argc < 4) { std::fprintf(stderr, "usage: limit_shapes SHAPE.txt N OUT.bin [legacy-corners|no-legacy-corners]\n"); return 2; }
+    if (argc < 4) { std::fprintf(stderr, "usage: limit_shapes SHAPE.txt N OUT.bin [default|legacy-corners,no-inf-sharp [LEVEL]]\n"); return 2; }
     Shape shape = read_shape(argv[1]);
     int n = std::atoi(argv[2]);
-    bool legacyCorners = !(argc > 4 && std::string(argv[4]) == "no-legacy-corners");
+    std::string flags = argc > 4 ? argv[4] : "default";
+    bool legacyCorners = flags.find("legacy-corners") != std::string::npos;
+    bool infSharp = flags.find("no-inf-sharp") == std::string::npos;
     bool loop = shape.scheme == Sdc::SCHEME_LOOP;
     const double nan = std::numeric_limits<double>::quiet_NaN();
 
@@ -179,7 +193,7 @@ int main(int argc, char ** argv) {
     auto start = std::chrono::steady_clock::now();
     std::unique_ptr<Far::TopologyRefiner> refiner(make_refiner(shape));
     Far::PatchTableFactory::Options patchOptions(10);
-    patchOptions.useInfSharpPatch = true;
+    patchOptions.useInfSharpPatch = infSharp;
     patchOptions.generateLegacySharpCornerPatches = legacyCorners;
     patchOptions.SetEndCapType(Far::PatchTableFactory::Options::ENDCAP_GREGORY_BASIS);
     patchOptions.SetPatchPrecision<double>();
@@ -264,12 +278,36 @@ int main(int argc, char ** argv) {
     }
     std::fwrite(values.data(), sizeof(double), values.size(), file);
     std::fclose(file);
+
+    int oracleLevel = argc > 5 ? std::atoi(argv[5]) : 0;
+    if (oracleLevel > 0) {
+        std::unique_ptr<Far::TopologyRefiner> uniform(make_refiner(shape));
+        Far::TopologyRefiner::UniformOptions uniformOptions(oracleLevel);
+        uniformOptions.fullTopologyInLastLevel = true;
+        uniform->RefineUniform(uniformOptions);
+        std::vector<Point> all(uniform->GetNumVerticesTotal());
+        std::copy(shape.vertices.begin(), shape.vertices.end(), all.begin());
+        Far::PrimvarRefinerReal<double> uniformPrimvar(*uniform);
+        Point * from = all.data();
+        for (int level = 1; level <= oracleLevel; ++level) {
+            Point * to = from + uniform->GetLevel(level - 1).GetNumVertices();
+            uniformPrimvar.Interpolate(level, from, to);
+            from = to;
+        }
+        std::vector<Point> limit(uniform->GetLevel(oracleLevel).GetNumVertices());
+        Point * limitPoints = limit.data();
+        uniformPrimvar.Limit(from, limitPoints);
+        std::FILE * oracle = std::fopen((std::string(argv[3]) + ".limit").c_str(), "wb");
+        if (!oracle) fail("cannot write the oracle file");
+        std::fwrite(limit.data(), sizeof(Point), limit.size(), oracle);
+        std::fclose(oracle);
+    }
     std::printf("{\"samples\": %zu, \"ptex_faces\": %d, \"refined_vertices\": %d, \"local_points\": %d, "
                 "\"patches\": %d, \"max_level\": %d, \"patch_missing\": %ld, \"bfr_no_limit\": %ld, "
-                "\"bfr_irregular_faces\": %ld, \"legacy_corners\": %s, "
+                "\"bfr_irregular_faces\": %ld, \"legacy_corners\": %s, \"inf_sharp_patch\": %s, "
                 "\"patch_setup_seconds\": %.6g, \"patch_evaluate_seconds\": %.6g, \"bfr_seconds\": %.6g}\n",
                 samples.size(), ptex.GetNumFaces(), refined, local, table->GetNumPatchesTotal(),
-                refiner->GetMaxLevel(), patchMissing, bfrNoLimit, irregularFaces, legacyCorners ? "true" : "false",
+                refiner->GetMaxLevel(), patchMissing, bfrNoLimit, irregularFaces, legacyCorners ? "true" : "false", infSharp ? "true" : "false",
                 patchSetup, patchEvaluate, bfrSeconds);
     return 0;
 }
