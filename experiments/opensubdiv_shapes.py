@@ -205,23 +205,33 @@ def ours(path: Path, scheme: str, n: int) -> dict:
         first = (str(error).strip().splitlines() or [type(error).__name__])[0]
         return {"refused": f"{type(error).__name__}: {first}"}
     control = np.asarray(cage.vertices, dtype=np.float64)
-    start = time.perf_counter()
-    points = np.asarray(surface.sample_values(control))
-    first_call = time.perf_counter() - start  # includes compilation
-    start = time.perf_counter()
-    points = np.asarray(surface.sample_values(control))
-    if surface.layout.groups[0].du is not None:
-        du, dv = (np.asarray(x) for x in surface.sample_derivatives(control))
-    else:  # bilinear: C^0, no derivative tables
-        du = dv = np.full_like(points, np.nan)
-    evaluate = time.perf_counter() - start
+    derivatives = surface.layout.groups[0].du is not None  # bilinear: C^0, no derivative tables
+
+    def evaluate():
+        points = np.asarray(surface.sample_values(control))
+        if derivatives:
+            du, dv = (np.asarray(x) for x in surface.sample_derivatives(control))
+        else:
+            du = dv = np.full_like(points, np.nan)
+        return points, du, dv
+
+    try:
+        start = time.perf_counter()
+        evaluate()
+        first_call = time.perf_counter() - start  # includes compilation
+        start = time.perf_counter()
+        points, du, dv = evaluate()
+        evaluate_seconds = time.perf_counter() - start
+    except Exception as error:  # noqa: BLE001
+        first = (str(error).strip().splitlines() or [type(error).__name__])[0]
+        return {"refused": f"accepted, then evaluation failed: {type(error).__name__}: {first}"}
     layout = surface.layout
     face = layout.patch_face[layout.sample_patch]
     subface = layout.patch_subface[layout.sample_patch]
     denominator = int(np.lcm.reduce(np.append(layout.sample_n, n)))
     keys = _key(face, subface, layout.sample_ij[:, 0], layout.sample_ij[:, 1], layout.sample_n, denominator)
     return {"keys": keys, "denominator": denominator, "values": np.concatenate([points, du, dv], axis=1), "build_seconds": build,
-            "first_call_seconds": first_call, "evaluate_seconds": evaluate}
+            "first_call_seconds": first_call, "evaluate_seconds": evaluate_seconds}
 
 
 def compare(shape: Shape, osd: dict, mine: dict, n: int) -> dict:
@@ -281,7 +291,7 @@ def _e(x) -> str:
 
 
 def markdown(rows: list[dict]) -> str:
-    lines = ["| shape | V | F | scheme | tags | OSD patch vs Bfr / diag | agree | ours: max error / diag (du, dv) | ours: build, eval s | OSD: patch setup + eval, Bfr s |",
+    lines = ["| shape | V | F | scheme | tags | OSD patch vs Bfr / diag | agree | ours: max error / diag (du, dv) | ours: build, 1st call, eval s | OSD: patch setup + eval, Bfr s |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         tags = " ".join(t for t in r["tags"]) or "-"
@@ -289,7 +299,7 @@ def markdown(rows: list[dict]) -> str:
             ours = f"{_e(r['max_error'])} ({_e(r['max_derivative_error'])}) on {r['compared']}"
             if r["osd_samples_we_lack"]:
                 ours += f"; {r['osd_samples_we_lack']} of OSD's samples missing"
-            times = f"{r['our_build_seconds']:.2f}, {r['our_evaluate_seconds']:.3f}"
+            times = f"{r['our_build_seconds']:.2f}, {r['our_first_call_seconds']:.2f}, {r['our_evaluate_seconds']:.4f}"
         else:
             ours, times = r["ours"].replace("|", "\\|"), "-"
         o = r["osd"]
