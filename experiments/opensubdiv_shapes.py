@@ -203,7 +203,7 @@ def ours(path: Path, scheme: str, n: int) -> dict:
         build = time.perf_counter() - start
     except Exception as error:  # noqa: BLE001  (any refusal is a result)
         first = (str(error).strip().splitlines() or [type(error).__name__])[0]
-        return {"refused": f"{type(error).__name__}: {first}"}
+        return {"refused": f"refused: {type(error).__name__}: {first}"}
     control = np.asarray(cage.vertices, dtype=np.float64)
     derivatives = surface.layout.groups[0].du is not None  # bilinear: C^0, no derivative tables
 
