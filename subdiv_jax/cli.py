@@ -104,10 +104,17 @@ def _surface(args: argparse.Namespace, float64: bool = True, resolution=None):
     if float64:
         jax.config.update("jax_enable_x64", True)  # the CLI writes float64; the library never flips this
     from subdiv_jax.evaluation.surface import Surface
+
+    cage = _load(args)
+    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage), products=args.products)
+
+
+def _load(args: argparse.Namespace):
+    """The cage of ``args.cage``, without its sharp features when ``--drop-features`` says so."""
     from subdiv_jax.topology.cage import load_cage
 
     cage = load_cage(args.cage)
-    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage), products=args.products)
+    return cage.without_features() if args.drop_features else cage
 
 
 def _evaluate(args: argparse.Namespace) -> int:
@@ -227,10 +234,10 @@ def _fit(args: argparse.Namespace) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)  # the CLI fits and writes float64; the library never flips this
-    from subdiv_jax.fitting import fit, load_target, stiffness_schedule, write_cage
-    from subdiv_jax.topology.cage import load_cage
+    from subdiv_jax.fitting import check_cage_path, fit, load_target, stiffness_schedule, write_cage
 
-    cage = load_cage(args.cage)
+    cage = _load(args)
+    check_cage_path(args.output, cage.features)  # before the fit: OFF/PLY cannot keep the cage's tags
     target = load_target(args.target, samples=args.samples)
     kind = "point cloud" if target.triangles is None else "mesh"
     print(f"fitting {len(cage.vertices)} control points ({len(cage.faces)} faces, {args.scheme}) to "
@@ -247,7 +254,7 @@ def _fit(args: argparse.Namespace) -> int:
             stiffness=stiffness_schedule(args.stiffness) if args.stiffness else (),
             target_mesh=None if target.triangles is None else (target.vertices, target.triangles),
         )
-    write_cage(args.output, result.control, cage.faces)
+    write_cage(args.output, result.cage)  # the input's faces, sharp features and scheme hint
     message = f"wrote {args.output}: {len(cage.vertices)} vertices, {len(cage.faces)} faces (polygons kept)"
     if args.surface:
         result.surface.to_trimesh(result.control).export(args.surface)
@@ -260,6 +267,10 @@ def _fit(args: argparse.Namespace) -> int:
     if args.quiet:
         print(result.report.summary())
     return 0
+
+
+DROP_HELP = ("drop the cage's sharp features (creases, corners, holes, options), which are read but not "
+             "evaluated yet, and use the smooth surface")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -289,7 +300,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     def cage_command(name: str, help: str, n_required: bool = True) -> argparse.ArgumentParser:
         command = commands.add_parser(name, help=help)
-        command.add_argument("cage", help="OBJ, OFF or PLY control cage (closed)")
+        command.add_argument("cage", help="OBJ, OFF, PLY or USD control cage (closed)")
+        command.add_argument("--drop-features", action="store_true", help=DROP_HELP)
         command.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
         command.add_argument("--n", type=int, required=n_required, help="samples per face edge (uniform)")
         command.add_argument("--products", choices=("auto", "fused", "xla"), default="auto",
@@ -318,10 +330,13 @@ def build_parser() -> argparse.ArgumentParser:
     bench.set_defaults(handler=_bench)
 
     fit = commands.add_parser("fit", help="fit a cage's control points so its exact limit surface fits a target")
-    fit.add_argument("cage", help="OBJ, OFF or PLY control cage (closed): the topology and the starting positions")
+    fit.add_argument("cage", help="OBJ, OFF, PLY or USD control cage (closed): the topology and the starting positions")
     fit.add_argument("target", help="any mesh or point cloud trimesh reads (mesh: welded vertices and their normals)")
     fit.add_argument("--scheme", required=True, help=", ".join(SURFACE_SCHEMES))
-    fit.add_argument("-o", "--output", required=True, help="fitted cage: .obj, .off or .ply (polygons kept)")
+    fit.add_argument("-o", "--output", required=True,
+                     help="fitted cage: .obj or .usda/.usdc/.usd (polygons and sharp-feature tags kept), "
+                          ".off or .ply (polygons only: a cage with tags needs --drop-features)")
+    fit.add_argument("--drop-features", action="store_true", help=DROP_HELP)
     fit.add_argument("--report", default=None, help="write the report (history, timings, distances) as JSON")
     fit.add_argument("--surface", default=None, help="also write the fitted limit surface (any format trimesh writes)")
     fit.add_argument("--n", type=_integer_range, default=[1, 2], help="resolutions coarse to fine, e.g. 1,2 (default)")

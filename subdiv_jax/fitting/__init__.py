@@ -9,7 +9,7 @@
 from subdiv_jax.fitting.correspondences import Correspondences, nearest_correspondences, point_mesh_distance
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
 from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit, stiffness_schedule
-from subdiv_jax.fitting.targets import Target, load_target, write_cage
+from subdiv_jax.fitting.targets import Target, check_cage_path, load_target, write_cage
 
 __all__ = [
     "Correspondences",
@@ -21,6 +21,7 @@ __all__ = [
     "IterationRecord",
     "SOLVERS",
     "Target",
+    "check_cage_path",
     "check_target",
     "fit",
     "huber",

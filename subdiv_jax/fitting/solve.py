@@ -581,4 +581,4 @@ def fit(
     fitted = np.asarray(control, dtype=np.float64)
     if not np.isfinite(fitted).all():
         raise FloatingPointError("the fit produced non-finite control points; try more smoothness or Huber")
-    return FitResult(control=fitted, cage=Cage(fitted, cage.mesh), surface=surface, report=report)
+    return FitResult(control=fitted, cage=Cage(fitted, cage.mesh, cage.features, cage.scheme_hint), surface=surface, report=report)

@@ -7,8 +7,11 @@ position), so every surface point is one target point. A file with
 vertices and no faces (e.g. an OFF point set) is a point cloud, without
 normals unless the file carries them.
 
-``write_cage(path, vertices, faces)`` writes OBJ, OFF or PLY with the faces
-as given (quads and n-gons kept; trimesh would triangulate them).
+``write_cage(path, vertices, faces, features=...)`` (or ``write_cage(path, cage)``)
+writes OBJ, OFF, PLY or USD with the faces as given (quads and n-gons kept;
+trimesh would triangulate them). OBJ keeps sharp features as ``t`` lines and
+USD as the UsdGeomMesh attributes; OFF and PLY cannot store them, so writing
+a cage with features there is a ValueError unless ``drop_features=True``.
 """
 
 from __future__ import annotations
@@ -20,7 +23,13 @@ from typing import Sequence
 import numpy as np
 from jaxtyping import Float, Int
 
-__all__ = ["Target", "load_target", "write_cage"]
+from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures
+from subdiv_jax.topology.cage import USD_SUFFIXES, Cage
+from subdiv_jax.topology.features import describe_features, has_features, obj_tag_lines
+
+__all__ = ["Target", "check_cage_path", "load_target", "write_cage"]
+
+CAGE_SUFFIXES = (".obj", ".off", ".ply", *USD_SUFFIXES)
 
 
 @dataclass(frozen=True)
@@ -82,20 +91,68 @@ def load_target(path: str | Path, samples: int = 0, seed: int = 0) -> Target:
                   np.asarray(mesh.faces, np.int64))
 
 
-def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"], faces: Sequence[Sequence[int]]) -> None:
-    """Write a polygon mesh as OBJ, OFF or PLY, faces exactly as given (counter-clockwise, 0-based in)."""
+def check_cage_path(path: str | Path, features: SharpFeatures = NO_FEATURES, drop_features: bool = False) -> None:
+    """Raise ValueError unless ``write_cage`` can write a cage with these features to ``path``.
+
+    OBJ and USD hold every feature; OFF and PLY hold none, so features (anything but no creases,
+    corners, holes and OBJ's default options) there need ``drop_features=True``.
+    """
+    suffix = Path(path).suffix.lower()
+    if suffix not in CAGE_SUFFIXES:
+        raise ValueError(f"unsupported cage format {Path(path).suffix!r}; use {', '.join(CAGE_SUFFIXES)} (polygons kept)")
+    if suffix in (".off", ".ply") and has_features(features) and not drop_features:
+        raise ValueError(
+            f"{path}: {suffix[1:].upper()} cannot store the cage's sharp features ({describe_features(features)}); "
+            "write .obj or .usda to keep them, or drop them explicitly (drop_features=True, the CLI's --drop-features)"
+        )
+
+
+def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"] | Cage, faces: Sequence[Sequence[int]] | None = None,
+               *, features: SharpFeatures | None = None, scheme_hint: str | None = None,
+               drop_features: bool = False) -> None:
+    """Write a polygon mesh as OBJ, OFF, PLY or USD, faces exactly as given (counter-clockwise, 0-based in).
+
+    Args:
+        path: ``.obj`` (features as ``t`` lines, which ``load_cage`` reads back equal), ``.off``, ``.ply``
+            (no features), or ``.usda``/``.usdc``/``.usd`` (UsdGeomMesh; needs ``subdiv-jax[usd]``;
+            positions and sharpness are float32 there).
+        vertices: (V, 3) positions, or a ``Cage`` (then faces, features and scheme hint default to its own).
+        faces: the faces (any polygon sizes).
+        features: sharp features to write (default: the cage's, or none).
+        scheme_hint: for USD, the ``subdivisionScheme`` to author (default: the cage's hint, or none).
+        drop_features: write no features; needed to write a cage with features to OFF or PLY.
+
+    Raises:
+        ValueError: an unsupported suffix, features OFF/PLY cannot store, or a sharpness the format
+            cannot hold exactly (e.g. 1/3 as a decimal).
+    """
+    if isinstance(vertices, Cage):
+        cage = vertices
+        vertices, faces = cage.vertices, cage.faces if faces is None else faces
+        features = cage.features if features is None else features
+        scheme_hint = cage.scheme_hint if scheme_hint is None else scheme_hint
+    if faces is None:
+        raise ValueError("write_cage needs faces (or a Cage)")
+    features = NO_FEATURES if features is None or drop_features else features
+    check_cage_path(path, features)
     path = Path(path)
     vertices = np.asarray(vertices, dtype=np.float64)
     suffix = path.suffix.lower()
+    if suffix in USD_SUFFIXES:
+        from subdiv_jax.topology.usd import write_usd
+
+        write_usd(path, vertices, faces, features, scheme_hint)
+        return
     if suffix == ".obj":
         lines = ["# written by subdiv-jax fit"]
         lines += [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in vertices]
         lines += ["f " + " ".join(str(v + 1) for v in face) for face in faces]
+        lines += obj_tag_lines(features)
     elif suffix == ".off":
         lines = ["OFF", f"{len(vertices)} {len(faces)} 0"]
         lines += [f"{x:.17g} {y:.17g} {z:.17g}" for x, y, z in vertices]
         lines += [f"{len(face)} " + " ".join(str(v) for v in face) for face in faces]
-    elif suffix == ".ply":
+    else:
         from plyfile import PlyData, PlyElement
 
         vertex = np.array([tuple(v) for v in vertices], dtype=[("x", "f8"), ("y", "f8"), ("z", "f8")])
@@ -103,6 +160,4 @@ def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"], faces: Sequ
         face["vertex_indices"] = [np.asarray(f, dtype=np.int32) for f in faces]
         PlyData([PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")]).write(str(path))
         return
-    else:
-        raise ValueError(f"unsupported cage format {path.suffix!r}; use .obj, .off or .ply (polygons kept)")
     path.write_text("\n".join(lines) + "\n")

@@ -1,47 +1,65 @@
-"""Control cages: loading with polygon faces intact, and topology checks.
+"""Control cages: loading with polygon faces and sharp features intact, and topology checks.
 
 ``load_cage(path)`` reads OBJ (``v``/``f`` records; texture and normal
-indices are ignored, so vertices are never split at seams), OFF and PLY
-(via plyfile) without triangulating polygons. ``Cage.from_arrays`` takes
-arrays. ``Cage.check(scheme)`` raises a ValueError that names the problem:
-non-manifold edges or vertices, repeated or out-of-range indices, degenerate
-faces, non-finite coordinates, boundaries (not supported yet), or faces the
+indices are ignored, so vertices are never split at seams; ``t`` tag lines
+give the sharp features, see :mod:`subdiv_jax.topology.features`), OFF and
+PLY (via plyfile; no features), and USD (``.usda``/``.usdc``/``.usd``, a
+UsdGeomMesh with its creases, corners, holes and boundary interpolation; needs
+the ``usd`` extra) without triangulating polygons. ``Cage.from_arrays``
+takes arrays (and ``features`` from ``sharp_features``). ``Cage.check(scheme)``
+raises a ValueError that names the problem: non-manifold edges or vertices,
+repeated or out-of-range indices, degenerate faces, non-finite coordinates,
+boundaries and sharp features (read but not evaluated yet), or faces the
 scheme cannot take.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
+from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, TriangleSubdivision
 from subdiv_jax.rules.surfaces import surface_rules
+from subdiv_jax.topology.features import check_features, describe_features, parse_obj_tags
 
 __all__ = ["Cage", "load_cage"]
 
 
 @dataclass(frozen=True, eq=False)
 class Cage:
-    """A control mesh: vertex positions and polygon faces (counter-clockwise).
+    """A control mesh: vertex positions, polygon faces (counter-clockwise) and sharp features.
 
     Attributes:
         vertices: float64 array (V, 3).
         mesh: the connectivity (faces as vertex-index tuples).
+        features: edge and vertex sharpness, holes and options (default: none, OBJ's default options).
+        scheme_hint: the scheme a file names (USD's ``subdivisionScheme``: ``"catmull-clark"``,
+            ``"loop"``, ``"bilinear"`` or ``"none"``), else None. Only a hint: evaluation always
+            takes the scheme as an argument.
     """
 
     vertices: np.ndarray
     mesh: PolygonMesh
+    features: SharpFeatures = NO_FEATURES
+    scheme_hint: str | None = None
 
     @property
     def faces(self) -> tuple[tuple[int, ...], ...]:
         return self.mesh.faces
 
     @classmethod
-    def from_arrays(cls, vertices, faces: Sequence[Sequence[int]]) -> "Cage":
-        """A cage from (V, 3) positions and a list of faces (any polygon sizes)."""
+    def from_arrays(cls, vertices, faces: Sequence[Sequence[int]], *, features: SharpFeatures | None = None,
+                    scheme_hint: str | None = None) -> "Cage":
+        """A cage from (V, 3) positions, a list of faces (any polygon sizes) and optional sharp features.
+
+        ``features`` (e.g. from :func:`subdiv_jax.topology.features.sharp_features`) is checked against
+        the mesh: a crease on a vertex pair that is not an edge, or a vertex or face index out of range,
+        is a ValueError.
+        """
         vertices = np.asarray(vertices, dtype=np.float64)
         if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
             raise ValueError(f"vertices must have shape (V, 3) with V >= 1, got {vertices.shape}")
@@ -56,9 +74,19 @@ class Cage:
             if out:
                 raise ValueError(f"face {index} refers to vertex {out[0]}, outside 0..{len(vertices) - 1}")
         mesh = PolygonMesh.from_faces(faces, len(vertices))
-        cage = cls(vertices, mesh)
+        cage = cls(vertices, mesh, scheme_hint=scheme_hint)
         cage._check_geometry()
-        return cage
+        return cage if features is None else cage.with_features(features)
+
+    def with_features(self, features: SharpFeatures) -> "Cage":
+        """The same cage with other sharp features (checked against the mesh)."""
+        check_features(features, self.mesh)
+        return replace(self, features=features)
+
+    def without_features(self) -> "Cage":
+        """The same cage with no creases, corners or holes and default options: the explicit way to
+        evaluate the smooth surface of a tagged cage."""
+        return replace(self, features=NO_FEATURES)
 
     def _check_geometry(self) -> None:
         for index, face in enumerate(self.mesh.faces):
@@ -71,8 +99,26 @@ class Cage:
                 raise ValueError(f"face {index} {face} is degenerate (no area)")
 
     def check(self, scheme: str) -> None:
-        """Raise ValueError unless the scheme can evaluate this cage."""
+        """Raise ValueError unless the scheme can evaluate this cage.
+
+        Sharp features (creases, corners, holes, and smooth triangles for Catmull-Clark) are read but
+        not evaluated yet: a cage that carries them is refused rather than evaluated as if smooth;
+        :meth:`without_features` drops them explicitly.
+        """
         rules = surface_rules(scheme)
+        if self.features.tagged:
+            raise ValueError(
+                f"the cage carries {describe_features(self.features)}; sharp features are read but not "
+                "evaluated yet, so the surface would ignore them: drop them explicitly with "
+                "cage.without_features() (the CLI's --drop-features) to evaluate the smooth surface"
+            )
+        triangles = [f for f, face in enumerate(self.faces) if len(face) == 3]
+        if self.features.options.triangles is TriangleSubdivision.SMOOTH and rules.LATTICE == "quad" and triangles:
+            raise ValueError(
+                f"the cage asks for smooth triangles (t smoothtriangles smooth) and has {len(triangles)} "
+                f"triangles (face {triangles[0]} first); that rule is not evaluated yet: drop it with "
+                "cage.without_features() (the CLI's --drop-features) to use the standard Catmull-Clark weights"
+            )
         if rules.LATTICE == "triangle":
             bad = [f for f, face in enumerate(self.faces) if len(face) != 3]
             if bad:
@@ -94,8 +140,9 @@ class Cage:
             self.mesh.ring(v)  # raises on non-manifold vertices
 
 
-def _read_obj(path: Path) -> tuple[list, list]:
-    vertices, faces = [], []
+def _read_obj(path: Path) -> tuple[list, list, list]:
+    """Vertices, faces and the tag lines ``(line number, words after 't')``; other records are skipped."""
+    vertices, faces, tags = [], [], []
     with open(path) as handle:
         for number, line in enumerate(handle, 1):
             parts = line.split()
@@ -110,9 +157,11 @@ def _read_obj(path: Path) -> tuple[list, list]:
                         index = int(token.split("/")[0])
                         face.append(index - 1 if index > 0 else len(vertices) + index)
                     faces.append(face)
+                elif parts[0] == "t":
+                    tags.append((number, parts[1:]))
             except ValueError as error:
                 raise ValueError(f"{path}:{number}: cannot read {line.strip()!r}") from error
-    return vertices, faces
+    return vertices, faces, tags
 
 
 def _read_off(path: Path) -> tuple[list, list]:
@@ -153,14 +202,36 @@ def _read_ply(path: Path) -> tuple[list, list]:
     return vertices.tolist(), faces
 
 
-def load_cage(path: str | Path) -> Cage:
-    """Read a control cage from OBJ, OFF or PLY, keeping quads and n-gons intact."""
+USD_SUFFIXES = (".usda", ".usdc", ".usd")
+
+
+def load_cage(path: str | Path, *, prim: str | None = None) -> Cage:
+    """Read a control cage from OBJ, OFF, PLY or USD, keeping quads, n-gons and sharp features intact.
+
+    Args:
+        path: ``.obj`` (with ``t`` tag lines), ``.off``, ``.ply``, or ``.usda``/``.usdc``/``.usd``
+            (needs ``pip install subdiv-jax[usd]``).
+        prim: for USD, the path of the UsdGeomMesh to read (default: the first mesh on the stage).
+
+    Raises:
+        ValueError: a missing or malformed file, bad topology, or a bad tag (naming ``path:line``).
+    """
     path = Path(path)
     if not path.exists():
         raise ValueError(f"no such file: {path}")
+    suffix = path.suffix.lower()
+    if prim is not None and suffix not in USD_SUFFIXES:
+        raise ValueError(f"prim= is for USD files; {path} is {suffix!r}")
+    if suffix in USD_SUFFIXES:
+        from subdiv_jax.topology.usd import read_usd
+
+        return read_usd(path, prim)
     readers = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply}
-    reader = readers.get(path.suffix.lower())
+    reader = readers.get(suffix)
     if reader is None:
-        raise ValueError(f"unsupported cage format {path.suffix!r}; use .obj, .off or .ply")
-    vertices, faces = reader(path)
-    return Cage.from_arrays(vertices, faces)
+        raise ValueError(f"unsupported cage format {path.suffix!r}; use .obj, .off, .ply, .usda, .usdc or .usd")
+    vertices, faces, *tags = reader(path)
+    cage = Cage.from_arrays(vertices, faces)
+    if tags and tags[0]:
+        cage = replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags[0]), cage.mesh))
+    return cage
