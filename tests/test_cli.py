@@ -139,3 +139,43 @@ def test_fit_refusals_and_scale_warning(tmp_path):
                   "-o", str(tmp_path / "out.off"))
     assert "(point cloud)" in result.stderr and "warning: the cage and the target are at wildly different scales" in result.stderr
     assert "fit catmull-clark" in result.stdout
+
+
+def test_fit_keeps_the_cages_tags_and_refuses_to_drop_them_silently(tmp_path):
+    import numpy as np
+
+    from conftest import SHARED
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.fitting import write_cage
+    from subdiv_jax.topology.cage import load_cage
+    from subdiv_jax.topology.features import features_equal, sharp_features
+
+    torus = load_cage(SHARED / "data" / "cages" / "torus_quad_cgal.off")
+    target = tmp_path / "target.ply"
+    Surface(torus, "catmull-clark", 1, progress=False).to_trimesh(torus.vertices).export(target)
+    options = sharp_features(boundary="edge-and-corner", crease_method="chaikin")  # no effect on a closed cage
+    start = tmp_path / "start.obj"
+    write_cage(start, torus.with_features(options))
+    fitted = tmp_path / "fitted.obj"
+    _run("fit", str(start), str(target), "--scheme", "catmull-clark", "--n", "1", "--iterations", "1", "--quiet",
+         "-o", str(fitted))
+    assert "t creasemethod 0/0/1 chaikin" in fitted.read_text()
+    assert features_equal(load_cage(fitted).features, options)
+
+    def fails(*args):
+        result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", *args], capture_output=True, text=True)
+        assert result.returncode == 2, result.stderr
+        return result.stderr
+
+    assert "OFF cannot store the cage's sharp features" in fails(
+        "fit", str(start), str(target), "--scheme", "catmull-clark", "-o", str(tmp_path / "out.off"))
+    creased = tmp_path / "creased.obj"
+    pairs = np.array([(f[0], f[1]) for f in torus.faces[:3]])
+    write_cage(creased, torus.with_features(sharp_features(pairs, 2.6)))
+    assert "carries 3 creases" in fails("fit", str(creased), str(target), "--scheme", "catmull-clark",
+                                        "-o", str(tmp_path / "out.obj"))
+    assert "carries 3 creases" in fails("evaluate", str(creased), "--scheme", "catmull-clark", "--n", "1",
+                                        "-o", str(tmp_path / "out.npz"))
+    _run("fit", str(creased), str(target), "--scheme", "catmull-clark", "--n", "1", "--iterations", "1", "--quiet",
+         "--drop-features", "-o", str(tmp_path / "smooth.off"))
+    assert load_cage(tmp_path / "smooth.off").faces == torus.faces
