@@ -33,6 +33,7 @@ from fractions import Fraction
 from typing import Iterable, Sequence
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules.sharpness import (
@@ -132,8 +133,11 @@ def _weights(values, count: int, what: str) -> list[Fraction]:
     return [exact_sharpness(s, f"{what} {i}" if count > 1 else what) for i, s in enumerate(items)]
 
 
-def sharp_features(creases=None, crease_sharpness=None, corners=None, corner_sharpness=None, holes=None, *,
-                   boundary="edge-only", crease_method="normal", triangles="catmark") -> SharpFeatures:
+def sharp_features(creases: ArrayLike | None = None, crease_sharpness: ArrayLike | str | Fraction | None = None,
+                   corners: ArrayLike | None = None, corner_sharpness: ArrayLike | str | Fraction | None = None,
+                   holes: ArrayLike | None = None, *, boundary: BoundaryInterpolation | int | str = "edge-only",
+                   crease_method: CreaseMethod | str = "normal",
+                   triangles: TriangleSubdivision | str = "catmark") -> SharpFeatures:
     """Sharp features from arrays.
 
     Args:
