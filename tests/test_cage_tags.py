@@ -175,6 +175,8 @@ def test_arrays_constructor():
     (lambda: sharp_features([[2, 2]], [1.0]), "no edge"),
     (lambda: sharp_features(corners=[-1], corner_sharpness=1), "negative index"),
     (lambda: sharp_features(corners=[1]), "need corner_sharpness"),
+    (lambda: sharp_features(crease_sharpness=2.0), "crease_sharpness given without creases"),
+    (lambda: sharp_features(corner_sharpness=[1.0]), "corner_sharpness given without corners"),
     (lambda: sharp_features(boundary=3), "unknown boundary interpolation 3"),
     (lambda: sharp_features(boundary="edgeAndCorner"), "unknown boundary interpolation"),
     (lambda: sharp_features(crease_method="sharp"), "unknown crease method"),

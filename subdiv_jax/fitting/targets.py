@@ -99,7 +99,8 @@ def check_cage_path(path: str | Path, features: SharpFeatures = NO_FEATURES, dro
     """
     suffix = Path(path).suffix.lower()
     if suffix not in CAGE_SUFFIXES:
-        raise ValueError(f"unsupported cage format {Path(path).suffix!r}; use {', '.join(CAGE_SUFFIXES)} (polygons kept)")
+        raise ValueError(f"unsupported cage format {Path(path).suffix!r}; "
+                         f"use {', '.join(CAGE_SUFFIXES)} (polygons kept)")
     if suffix in (".off", ".ply") and has_features(features) and not drop_features:
         raise ValueError(
             f"{path}: {suffix[1:].upper()} cannot store the cage's sharp features ({describe_features(features)}); "
@@ -107,8 +108,8 @@ def check_cage_path(path: str | Path, features: SharpFeatures = NO_FEATURES, dro
         )
 
 
-def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"] | Cage, faces: Sequence[Sequence[int]] | None = None,
-               *, features: SharpFeatures | None = None, scheme_hint: str | None = None,
+def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"] | Cage,
+               faces: Sequence[Sequence[int]] | None = None, *, features: SharpFeatures | None = None, scheme_hint: str | None = None,
                drop_features: bool = False) -> None:
     """Write a polygon mesh as OBJ, OFF, PLY or USD, faces exactly as given (counter-clockwise, 0-based in).
 

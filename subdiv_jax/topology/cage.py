@@ -117,7 +117,7 @@ class Cage:
             raise ValueError(
                 f"the cage asks for smooth triangles (t smoothtriangles smooth) and has {len(triangles)} "
                 f"triangles (face {triangles[0]} first); that rule is not evaluated yet: drop it with "
-                "cage.without_features() (the CLI's --drop-features) to use the standard Catmull-Clark weights"
+                "cage.without_features() (the CLI's --drop-features) to use the scheme's standard weights"
             )
         if rules.LATTICE == "triangle":
             bad = [f for f, face in enumerate(self.faces) if len(face) != 3]
@@ -226,12 +226,11 @@ def load_cage(path: str | Path, *, prim: str | None = None) -> Cage:
         from subdiv_jax.topology.usd import read_usd
 
         return read_usd(path, prim)
-    readers = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply}
-    reader = readers.get(suffix)
-    if reader is None:
+    if suffix == ".obj":
+        vertices, faces, tags = _read_obj(path)
+        cage = Cage.from_arrays(vertices, faces)
+        return replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags), cage.mesh))
+    readers = {".off": _read_off, ".ply": _read_ply}  # no place for features in either
+    if suffix not in readers:
         raise ValueError(f"unsupported cage format {path.suffix!r}; use .obj, .off, .ply, .usda, .usdc or .usd")
-    vertices, faces, *tags = reader(path)
-    cage = Cage.from_arrays(vertices, faces)
-    if tags and tags[0]:
-        cage = replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags[0]), cage.mesh))
-    return cage
+    return Cage.from_arrays(*readers[suffix](path))

@@ -9,7 +9,10 @@ and ``far_utils.h``) are lines ``t NAME ni/nf/ns ints... floats... strings...``
 with 0-based indices:
 
 * ``t crease 2k/1/0 a0 b0 ... s`` or ``t crease 2k/k/0 a0 b0 ... s0 ...``:
-  edge sharpness, one weight for all k pairs or one per pair;
+  edge sharpness, one weight for all k pairs or one per pair (weight k for
+  pair k; OpenSubdiv's ``far_utils.h`` indexes the weights by the pair's
+  first integer, ``floatargs[2k]``, which differs only for several pairs
+  with several weights, a form none of its shapes uses);
 * ``t corner n/1/0 v... s`` or ``t corner n/n/0 v... s...``: vertex sharpness;
 * ``t hole n/0/0 f...``: faces without surface;
 * ``t interpolateboundary 1/0/0 m``: 0 none, 1 edge and corner, 2 edge only (default);
@@ -167,14 +170,14 @@ def sharp_features(creases: ArrayLike | None = None, crease_sharpness: ArrayLike
             if a == b:
                 raise ValueError(f"crease ({a}, {b}) is no edge: both ends are vertex {a}")
             edges[(min(a, b), max(a, b))] = s
-    elif crease_sharpness is not None and np.size(crease_sharpness) > 1:
+    elif crease_sharpness is not None and np.size(crease_sharpness) > 0:
         raise ValueError("crease_sharpness given without creases")
     sharp = {}
     if len(vertices):
         if corner_sharpness is None:
             raise ValueError("corners need corner_sharpness (one value for all or one per vertex)")
         sharp = dict(zip(vertices.tolist(), _weights(corner_sharpness, len(vertices), "corner sharpness")))
-    elif corner_sharpness is not None and np.size(corner_sharpness) > 1:
+    elif corner_sharpness is not None and np.size(corner_sharpness) > 0:
         raise ValueError("corner_sharpness given without corners")
     options = SubdivisionOptions(
         boundary=_option(boundary, BoundaryInterpolation, _BOUNDARY, "boundary interpolation"),
