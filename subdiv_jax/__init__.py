@@ -11,7 +11,7 @@ from importlib.metadata import PackageNotFoundError, version
 from subdiv_jax.exact import PolygonMesh, certified_smoothness, curve_basis, dense_curve_basis, refine
 from subdiv_jax.rules import CurveScheme, curve_scheme
 from subdiv_jax.tables import CurveTable, curve_table, ev_face_table, face_table, regular_face_table
-from subdiv_jax.topology import Cage, FaceRows, load_cage, mesh_face_rows
+from subdiv_jax.topology import Cage, FaceRows, load_cage, mesh_face_rows, sharp_features
 
 try:
     __version__ = version("subdiv-jax")
@@ -58,6 +58,7 @@ __all__ = [
     "mesh_face_rows",
     "refine",
     "regular_face_table",
+    "sharp_features",
 ]
 
 

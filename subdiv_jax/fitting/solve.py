@@ -581,4 +581,5 @@ def fit(
     fitted = np.asarray(control, dtype=np.float64)
     if not np.isfinite(fitted).all():
         raise FloatingPointError("the fit produced non-finite control points; try more smoothness or Huber")
-    return FitResult(control=fitted, cage=Cage(fitted, cage.mesh, cage.features, cage.scheme_hint), surface=surface, report=report)
+    fitted_cage = Cage(fitted, cage.mesh, cage.features, cage.scheme_hint)  # the input's tags kept
+    return FitResult(control=fitted, cage=fitted_cage, surface=surface, report=report)
