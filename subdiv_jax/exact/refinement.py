@@ -19,14 +19,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import Callable, Collection, Union
 
 from subdiv_jax.exact._rationals import fraction
 from subdiv_jax.exact.fields import FieldElement, _as_fmpq, field
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules import bilinear, butterfly, catmull_clark, kobbelt, loop, loop_warren
+from subdiv_jax.rules import sharpness as sdc
 from subdiv_jax.rules._cosines import CosineSum
+from subdiv_jax.rules.sharpness import NO_FEATURES, BoundaryInterpolation, SharpFeatures, VertexMask
 from subdiv_jax.rules.surfaces import surface_rules
 
 __all__ = ["Refinement", "refine", "exact_weight", "TRIANGLE_SCHEMES", "QUAD_SCHEMES"]
@@ -59,12 +61,17 @@ class Refinement:
         rows: ``rows[i]`` = ``{coarse vertex: weight}`` of fine vertex i, or None where a
             rule needed a full ring that a boundary cuts (local patches only).
         children: for each coarse face, its child faces (indices into ``mesh.faces``) in the fixed order.
+        features: the fine mesh's sharp features, so that ``refine(r.mesh, scheme, features=r.features)``
+            gives the next level as OpenSubdiv does: decayed sharpness on the child edges and vertices
+            (boundary edges and sharpened corners included, as infinitely sharp), the children of hole
+            faces as holes, the same options.
     """
 
     coarse: PolygonMesh
     mesh: PolygonMesh
     rows: tuple[Row | None, ...]
     children: tuple[tuple[int, ...], ...]
+    features: SharpFeatures = NO_FEATURES
 
     def edge_point(self, a: int, b: int) -> int:
         return edge_point_index(self.coarse, a, b)
@@ -93,11 +100,13 @@ def _clean(row: Row) -> Row:
 
 
 class _Refiner:
-    def __init__(self, mesh: PolygonMesh, scheme: str, local: bool, wanted: Collection[int] | None = None):
+    def __init__(self, mesh: PolygonMesh, scheme: str, local: bool, wanted: Collection[int] | None = None,
+                 sharpness: "_Sharpness | None" = None):
         self.mesh = mesh
         self.scheme = scheme
         self.local = local
         self.wanted = wanted
+        self.sharpness = sharpness
 
     def wants(self, fine_vertex: int) -> bool:
         """Whether the caller asked for this fine vertex's row (all rows unless ``wanted`` was given)."""
@@ -123,6 +132,120 @@ class _Refiner:
         if entry is None:
             raise _NeedsRing(a)
         return self.mesh.next_in_face(entry[0], b)
+
+
+class _Sharpness:
+    """A mesh's sharpness as OpenSubdiv's level 0 sees it (``prepareComponentTagsAndSharpness``,
+    ``far/topologyRefinerFactory.cpp``), and its decay to the child level.
+
+    Boundary edges are infinitely sharp; with ``EDGE_AND_CORNER`` a vertex with one face and two
+    edges is an infinitely sharp corner; a vertex whose faces do not form one fan (a bow-tie) is
+    infinitely sharp. With ``BoundaryInterpolation.NONE`` (schemes with a neighbourhood, not
+    bilinear), every face at a boundary vertex with a boundary edge not tagged infinitely sharp by
+    the caller is a hole. On a local patch (``local=True``) the mesh's boundary is a cut, not a
+    boundary: only the given features count.
+    """
+
+    def __init__(self, mesh: PolygonMesh, features: SharpFeatures, local: bool, sharpen: bool):
+        self.mesh, self.options = mesh, features.options
+        _validate(mesh, features)
+        given = [features.edge(a, b) for a, b in mesh.edges]
+        self.edges = list(given)
+        self.vertices = [features.vertex(v) for v in range(mesh.num_vertices)]
+        holes = set(features.holes)
+        if not local and sharpen:
+            boundary_edges = [e for e, (a, b) in enumerate(mesh.edges) if mesh.face_across(a, b) is None or mesh.face_across(b, a) is None]
+            boundary = self.options.boundary
+            for e in boundary_edges:
+                self.edges[e] = sdc.INFINITELY_SHARP
+            for v in mesh.boundary_vertices:
+                edges = self.vertex_edges[v]
+                if boundary is BoundaryInterpolation.NONE and any(
+                    e in boundary_edges and not sdc.is_infinite(given[e]) for e in edges
+                ):
+                    holes.update(mesh.vertex_faces[v])
+                if boundary is BoundaryInterpolation.EDGE_AND_CORNER and len(mesh.vertex_faces[v]) == 1 and len(edges) == 2:
+                    self.vertices[v] = sdc.INFINITELY_SHARP
+            for v in range(mesh.num_vertices):
+                if not self._single_fan(v):
+                    self.vertices[v] = sdc.INFINITELY_SHARP
+        self.holes = frozenset(holes)
+
+    @cached_property
+    def vertex_edges(self) -> tuple[tuple[int, ...], ...]:
+        lists: list[list[int]] = [[] for _ in range(self.mesh.num_vertices)]
+        for e, (a, b) in enumerate(self.mesh.edges):
+            lists[a].append(e)
+            lists[b].append(e)
+        return tuple(tuple(x) for x in lists)
+
+    def _single_fan(self, v: int) -> bool:
+        """Whether v's faces form one fan (a disk, or a half disk at a boundary): a manifold vertex.
+
+        A vertex in no face is not one either: it stays put (the corner rule), having no neighbours."""
+        mesh = self.mesh
+        if not mesh.vertex_faces[v]:
+            return False
+        if v not in mesh.boundary_vertices:
+            try:
+                mesh.ring(v)
+            except ValueError:
+                return False
+            return True
+        outgoing = [w for w in (mesh.next_in_face(f, v) for f in mesh.vertex_faces[v]) if mesh.face_across(v, w) is None]
+        if len(outgoing) != 1:
+            return False
+        # Walk from the face after the boundary edge v -> w round v, face by face.
+        count, entry = 0, mesh.halfedges[(v, outgoing[0])]
+        while entry is not None and count <= len(mesh.vertex_faces[v]):
+            count += 1
+            before = mesh.next_in_face(entry[0], v, -1)
+            entry = mesh.halfedges.get((v, before))
+        return count == len(mesh.vertex_faces[v])
+
+    def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
+        """The far ends of v's edges and v's faces: in ring order for an interior manifold vertex."""
+        mesh = self.mesh
+        if v not in mesh.boundary_vertices and self._single_fan(v):
+            ring = mesh.ring(v)
+            return ring.neighbours, ring.faces
+        return tuple(a + b - v for a, b in (mesh.edges[e] for e in self.vertex_edges[v])), mesh.vertex_faces[v]
+
+    def child_edge(self, a: int, b: int, at: int) -> Fraction:
+        """Sharpness of the child of the edge (a, b) that ends at its end ``at``."""
+        s = self.edges[self.mesh.edge_id(a, b)]
+        if s <= 0:
+            return Fraction(0)
+        around = [self.edges[e] for e in self.vertex_edges[at]]
+        return sdc.child_edge_sharpness(s, around, self.options.crease_method)
+
+    def child_features(self, coarse_to_fine_edge: Callable[[int, int], int], children) -> SharpFeatures:
+        """The child level's features: decayed sharpness on the two children of each edge and on vertex
+        children (edge and face children start smooth), holes' children as holes, the same options."""
+        edges = {}
+        for a, b in self.mesh.edges:
+            if self.edges[self.mesh.edge_id(a, b)] > 0:
+                m = coarse_to_fine_edge(a, b)
+                for end in (a, b):
+                    s = self.child_edge(a, b, end)
+                    if s > 0:
+                        edges[(min(end, m), max(end, m))] = s
+        vertices = {v: sdc.decay(s) for v, s in enumerate(self.vertices) if sdc.decay(s) > 0}
+        holes = frozenset(c for f in self.holes for c in children[f])
+        return SharpFeatures(edges, vertices, holes, self.options)
+
+
+def _validate(mesh: PolygonMesh, features: SharpFeatures) -> None:
+    """Refuse features that do not belong to the mesh."""
+    for (a, b) in features.edges:
+        if (a, b) not in mesh.edge_index:
+            raise ValueError(f"sharpness is given for the edge ({a}, {b}), which is not an edge of the mesh")
+    for v in features.vertices:
+        if not 0 <= v < mesh.num_vertices:
+            raise ValueError(f"sharpness is given for vertex {v}, but the mesh has {mesh.num_vertices} vertices")
+    for f in features.holes:
+        if not 0 <= f < len(mesh.faces):
+            raise ValueError(f"face {f} is tagged as a hole, but the mesh has {len(mesh.faces)} faces")
 
 
 class _NeedsRing(ValueError):
@@ -157,24 +280,6 @@ def _quad_topology(mesh: PolygonMesh) -> tuple[list[tuple[int, ...]], list[tuple
             faces.append((face[c], after, centre, before))
         children.append(tuple(range(start, start + k)))
     return faces, children
-
-
-def _loop_rows(r: _Refiner, rules) -> list[Row | None]:
-    mesh = r.mesh
-
-    def vertex(v: int) -> Row:
-        ring = r.ring(v)
-        centre, neighbour = (exact_weight(w) for w in rules.vertex_weights(ring.valence))
-        row: Row = {v: centre}
-        for w in ring.neighbours:
-            row[w] = row.get(w, Fraction(0)) + neighbour
-        return row
-
-    def edge(a: int, b: int) -> Row:
-        c, d = r.opposite(a, b), r.opposite(b, a)
-        return {a: rules.EDGE_END, b: rules.EDGE_END, c: rules.EDGE_OPPOSITE, d: rules.EDGE_OPPOSITE}
-
-    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, a, b) for a, b in mesh.edges]
 
 
 def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
@@ -213,27 +318,70 @@ def _face_points(mesh: PolygonMesh) -> list[Row]:
     return [{v: Fraction(1, len(face)) for v in face} for face in mesh.faces]
 
 
-def _catmull_clark_rows(r: _Refiner, rules) -> list[Row | None]:
-    mesh = r.mesh
-    faces = _face_points(mesh)
+@lru_cache(maxsize=None)
+def _vertex_mask(rules, rule: sdc.VertexRule, edges: int, faces: int, ends: tuple[int, int] | None) -> VertexMask:
+    """The scheme's mask of one rule, its weights exact (:func:`exact_weight`); the same few recur everywhere."""
+    mask = rules.vertex_mask(rule, edges, faces, ends)
+    return VertexMask(exact_weight(mask.vertex), tuple(map(exact_weight, mask.edges)), tuple(map(exact_weight, mask.faces)))
+
+
+@lru_cache(maxsize=None)
+def _edge_mask(rules, rule: sdc.VertexRule, face_sizes: tuple[int, ...], triangles) -> sdc.EdgeMask:
+    return rules.edge_mask(rule, face_sizes, triangles)
+
+
+def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
+    """Catmull-Clark and Loop (either beta) with OpenSubdiv's rules for boundaries, creases and corners.
+
+    Each vertex and edge gets ``sdc.vertex_vertex_mask`` / ``sdc.edge_vertex_mask`` of the scheme's
+    ``vertex_mask`` / ``edge_mask``; the face weights of a mask go to face points (Catmull-Clark) or to
+    the vertices opposite the edge (Loop).
+    """
+    mesh, sharp = r.mesh, r.sharpness
+    quads = rules.LATTICE == "quad"
+    faces = _face_points(mesh) if quads else []
+    method = sharp.options.crease_method
 
     def vertex(v: int) -> Row:
-        ring = r.ring(v)
-        own, neighbour, face = rules.vertex_weights(ring.valence)
-        row: Row = {v: own}
-        for w in ring.neighbours:
-            row[w] = row.get(w, Fraction(0)) + neighbour
-        for f in ring.faces:
-            _add(row, faces[f], face)
+        neighbours, around = sharp.neighbourhood(v)
+        if r.local and v in mesh.boundary_vertices:
+            raise _NeedsRing(v)  # the cut hides some of its edges: its rule is unknown
+        edge_sharpness = [sharp.edges[mesh.edge_id(v, w)] for w in neighbours]
+        mask = sdc.vertex_vertex_mask(
+            lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
+            sharp.vertices[v], edge_sharpness, method,
+        )
+        row: Row = {v: mask.vertex}
+        for w, weight in zip(neighbours, mask.edges):
+            if weight:
+                row[w] = row.get(w, Fraction(0)) + weight
+        if quads:
+            for f, weight in zip(around, mask.faces):
+                if weight:
+                    _add(row, faces[f], weight)
         return row
 
     def edge(a: int, b: int) -> Row:
-        f, g = mesh.face_across(b, a), mesh.face_across(a, b)
-        if f is None or g is None:
-            raise _NeedsRing(a)
-        row: Row = {a: rules.EDGE_END, b: rules.EDGE_END}
-        _add(row, faces[f], rules.EDGE_FACE)
-        _add(row, faces[g], rules.EDGE_FACE)
+        s = sharp.edges[mesh.edge_id(a, b)]
+        # Each incident face with the vertex after the edge in it (Loop's opposite vertex).
+        incident = [(f, end) for f, end in ((mesh.face_across(b, a), b), (mesh.face_across(a, b), a)) if f is not None]
+        if r.local and (len(incident) < 2 or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
+                                              ({a, b} & mesh.boundary_vertices))):
+            raise _NeedsRing(a)  # a cut edge, or a Chaikin decay that depends on edges beyond the cut
+        # The new vertex's rule, from its two child edges (only needed when the edge is sharp).
+        child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(a, b, a)) + sdc.is_sharp(sharp.child_edge(a, b, b))) \
+            if s > 0 else sdc.VertexRule.SMOOTH
+        sizes = tuple(len(mesh.faces[f]) for f, _ in incident)
+        mask = sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule)
+        row: Row = {a: mask.ends, b: mask.ends}
+        for (f, end), weight in zip(incident, mask.faces):
+            if not weight:
+                continue
+            if quads:
+                _add(row, faces[f], weight)
+            else:
+                far = mesh.next_in_face(f, end)
+                row[far] = row.get(far, Fraction(0)) + weight
         return row
 
     return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, a, b) for a, b in mesh.edges] + faces
@@ -333,26 +481,46 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
 
 
 _ROWS = {
-    loop.NAME: _loop_rows,
-    loop_warren.NAME: _loop_rows,
+    loop.NAME: _sharp_rows,
+    loop_warren.NAME: _sharp_rows,
     butterfly.NAME: _butterfly_rows,
-    catmull_clark.NAME: _catmull_clark_rows,
+    catmull_clark.NAME: _sharp_rows,
     bilinear.NAME: _bilinear_rows,
     kobbelt.NAME: _kobbelt_rows,
 }
+# Schemes with OpenSubdiv's sharp features; bilinear needs none (its rules interpolate already) but
+# carries them to the children, holes included.
+SHARP_SCHEMES = (catmull_clark.NAME, loop.NAME, loop_warren.NAME, bilinear.NAME)
 
 
-def refine(mesh: PolygonMesh, scheme: str, *, local: bool = False) -> Refinement:
+def refine(mesh: PolygonMesh, scheme: str, *, features: SharpFeatures = NO_FEATURES, local: bool = False) -> Refinement:
     """One exact refinement step of ``mesh`` with the named scheme's rules.
 
-    ``local=True`` is for patches cut out of a larger mesh: rows whose rule
-    needs a ring that the patch's boundary cuts are returned as None instead
-    of raising. Closed meshes need no flag.
+    For Catmull-Clark and Loop (and Loop with Warren's beta) the step follows
+    OpenSubdiv's Sdc semantics (``sdc/crease.cpp``, ``sdc/scheme.h``,
+    ``vtr/refinement.cpp``, ``far/topologyRefinerFactory.cpp``): boundary edges
+    are infinitely sharp; ``features`` adds edge and vertex sharpness (integer,
+    fractional or infinite), holes and the options (boundary interpolation,
+    uniform or Chaikin crease decay, Catmull-Clark's smooth triangles). Each
+    vertex gets the mask of its rule (smooth, dart, crease, corner; see
+    :func:`subdiv_jax.rules.sharpness.vertex_rule`), blended with the child's
+    rule where a semi-sharp value decays to 0; each edge the smooth or crease
+    mask, or their blend for ``0 < s < 1``. Holes change no mask: their faces
+    are refined and their children are holes (``Refinement.features``), so
+    repeated calls give OpenSubdiv's levels 2, 3, ...
+
+    ``local=True`` is for patches cut out of a larger mesh: the patch's
+    boundary is a cut, not a boundary (only ``features`` are sharp), and rows
+    whose rule needs what the cut removes are returned as None instead of
+    raising. Closed meshes need no flag.
+
+    Raises ValueError for features that name edges, vertices or faces not in
+    the mesh, and for sharp features with a scheme that has no rules for them.
     """
-    return _refine(mesh, scheme, local, None)
+    return _refine(mesh, scheme, local, None, features)
 
 
-def refine_part(mesh: PolygonMesh, scheme: str, wanted: Collection[int]) -> Refinement:
+def refine_part(mesh: PolygonMesh, scheme: str, wanted: Collection[int], *, features: SharpFeatures = NO_FEATURES) -> Refinement:
     """:func:`refine` of a local patch (``local=True``) with the rows of the fine vertices in ``wanted`` only.
 
     Every other row is None. For a disk cropped after refinement most rows are
@@ -361,12 +529,13 @@ def refine_part(mesh: PolygonMesh, scheme: str, wanted: Collection[int]) -> Refi
     :func:`edge_point_index` and :func:`face_point_index`).
     """
     wanted = frozenset(wanted)
-    refinement = _refine(mesh, scheme, True, wanted)
+    refinement = _refine(mesh, scheme, True, wanted, features)
     rows = tuple(row if v in wanted else None for v, row in enumerate(refinement.rows))
-    return Refinement(refinement.coarse, refinement.mesh, rows, refinement.children)
+    return Refinement(refinement.coarse, refinement.mesh, rows, refinement.children, refinement.features)
 
 
-def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] | None) -> Refinement:
+def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] | None,
+            features: SharpFeatures = NO_FEATURES) -> Refinement:
     rules = surface_rules(scheme)
     if scheme in TRIANGLE_SCHEMES:
         bad = [f for f, face in enumerate(mesh.faces) if len(face) != 3]
@@ -375,7 +544,13 @@ def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] 
         faces, children = _triangle_topology(mesh)
     else:
         faces, children = _quad_topology(mesh)
-    refiner = _Refiner(mesh, scheme, local, wanted)
+    sharpness = None
+    if scheme in SHARP_SCHEMES:
+        # Bilinear has no neighbourhood: OpenSubdiv makes no holes and sharpens nothing for it.
+        sharpness = _Sharpness(mesh, features, local, sharpen=scheme != bilinear.NAME)
+    elif features.tagged:
+        raise ValueError(f"scheme {scheme!r} has no rules for sharp features; they exist for {', '.join(SHARP_SCHEMES)}")
+    refiner = _Refiner(mesh, scheme, local, wanted, sharpness)
     step_rules = _ROWS[scheme]
     if scheme == kobbelt.NAME and mesh.has_non_quads:
         # Kobbelt's rules need a quad net: a net with other faces is first made one by a
@@ -383,4 +558,6 @@ def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] 
         step_rules = _bilinear_rows
     rows = tuple(None if row is None else _clean(row) for row in step_rules(refiner, rules))
     fine = PolygonMesh.from_faces(faces, len(rows))
-    return Refinement(mesh, fine, rows, tuple(children))
+    child_features = NO_FEATURES if sharpness is None else sharpness.child_features(
+        lambda a, b: edge_point_index(mesh, a, b), children)
+    return Refinement(mesh, fine, rows, tuple(children), child_features)

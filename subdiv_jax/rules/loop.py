@@ -7,6 +7,11 @@ takes ``beta`` from each neighbour, with Loop's original
 ``beta(K) = (5/8 - (3/8 + cos(2 pi / K) / 4)^2) / K`` (as in OpenSubdiv);
 expanded, ``beta = (29/64 - 3/16 cos(2pi/K) - 1/32 cos(4pi/K)) / K``.
 
+Sharp features (OpenSubdiv ``sdc/loopScheme.h``): :func:`vertex_mask` and
+:func:`edge_mask` give the mask of each rule; crease and corner masks, and
+the blends of semi-sharp transitions, are shared with Catmull-Clark in
+:mod:`subdiv_jax.rules.sharpness`.
+
 Regular part: the quartic three-direction box spline M_222 with directions
 (1,0), (0,1), (1,1); symbol ``(1+z1)^2 (1+z2)^2 (1+z1 z2)^2 / 16``. Even
 vertices: 5/8 centre, 1/16 per neighbour; odd: 3/8, 3/8, 1/8, 1/8. C^2 on the
@@ -17,6 +22,14 @@ from fractions import Fraction
 
 from subdiv_jax.rules._cosines import CosineSum, Weight
 from subdiv_jax.rules._lattice import polynomial_mask
+from subdiv_jax.rules.sharpness import (
+    EdgeMask,
+    VertexMask,
+    VertexRule,
+    corner_vertex_mask,
+    crease_edge_mask,
+    crease_vertex_mask,
+)
 
 NAME = "loop"
 LATTICE = "triangle"
@@ -40,16 +53,54 @@ EDGE_END = Fraction(3, 8)
 EDGE_OPPOSITE = Fraction(1, 8)
 
 
-def beta(valence: int) -> Weight:
-    """Loop's neighbour weight beta(K) for a vertex of valence K (exact, possibly irrational)."""
-    if valence < 3:
-        raise ValueError(f"valence must be >= 3, got {valence}")
+def beta(valence: int, minimum: int = 3) -> Weight:
+    """Loop's neighbour weight beta(K) for a vertex of valence K (exact, possibly irrational).
+
+    OpenSubdiv also applies it at interior vertices of valence 2 (``minimum=2``): beta(2) = 39/128.
+    """
+    if valence < minimum:
+        raise ValueError(f"valence must be >= {minimum}, got {valence}")
     value = CosineSum.of(valence, {0: Fraction(29, 64), 1: Fraction(-3, 16), 2: Fraction(-1, 32)}) / valence
     rational = value.rational_value()
     return value if rational is None else rational
 
 
-def vertex_weights(valence: int) -> tuple[Weight, Weight]:
+def vertex_weights(valence: int, minimum: int = 3) -> tuple[Weight, Weight]:
     """(weight of the vertex itself, weight of each of its K neighbours)."""
-    b = beta(valence)
+    b = beta(valence, minimum)
     return 1 - valence * b, b
+
+
+def vertex_mask(rule: VertexRule, edges: int, faces: int, crease_ends: tuple[int, int] | None = None) -> VertexMask:
+    """The vertex-vertex mask of one rule (no face weights: Loop has no face points).
+
+    Smooth and dart: ``1 - K beta(K)``, beta per neighbour (an interior vertex,
+    ``edges == faces == K``); crease: 3/4 and 1/8 at the two ``crease_ends``;
+    corner: 1.
+    """
+    return smooth_or_sharp_vertex_mask(vertex_weights, rule, edges, faces, crease_ends)
+
+
+def smooth_or_sharp_vertex_mask(weights, rule: VertexRule, edges: int, faces: int, crease_ends=None) -> VertexMask:
+    """:func:`vertex_mask` with the smooth rule's ``weights(K, minimum)`` (Loop's or Warren's beta)."""
+    if rule in (VertexRule.SMOOTH, VertexRule.DART):
+        if edges != faces:
+            raise ValueError(f"the smooth rule needs an interior vertex; this one has {edges} edges and {faces} faces")
+        own, neighbour = weights(edges, 2)
+        return VertexMask(own, (neighbour,) * edges, (Fraction(0),) * faces)
+    if rule is VertexRule.CREASE:
+        return crease_vertex_mask(edges, faces, crease_ends)
+    return corner_vertex_mask(edges, faces)
+
+
+def edge_mask(rule: VertexRule, face_sizes: tuple[int, ...], triangles=None) -> EdgeMask:
+    """The edge-vertex mask (face weights: the vertex of each face opposite the edge).
+
+    Smooth: 3/8 each end, 1/8 each opposite vertex (``1/(4n)`` with n != 2
+    faces, as OpenSubdiv); crease: 1/2, 1/2. ``triangles`` is Catmull-Clark's
+    option and ignored.
+    """
+    n = len(face_sizes)
+    if rule is not VertexRule.SMOOTH:
+        return crease_edge_mask(n)
+    return EdgeMask(EDGE_END, (EDGE_OPPOSITE,) * 2 if n == 2 else (Fraction(1, 4 * n),) * n)
