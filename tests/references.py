@@ -159,3 +159,109 @@ def child_sample(lattice, n, a, b):
     if 2 * a > n and 2 * b > n:
         return 2, 2 * n - 2 * a, 2 * n - 2 * b
     return 3, 2 * n - 2 * b, 2 * a
+
+
+def read_shape_features(path):
+    """The sharp features of an OpenSubdiv regression shape from its ``t`` tag lines.
+
+    ``t NAME ni/nf/ns ints floats strings``: crease (vertex pairs; one weight
+    for all or one per pair), corner (vertices; the same), hole (faces),
+    interpolateboundary (0 none, 1 edge and corner, 2 edge only), creasemethod
+    (normal | chaikin), smoothtriangles (catmark | smooth); the mapping of
+    OpenSubdiv's ``regression/common/far_utils.h``: a later tag overrides an
+    earlier one, negative weights are 0, and decimal weights are the exact
+    rationals of their text. Face-varying tags are ignored (no geometry).
+    """
+    from subdiv_jax.rules.sharpness import (
+        BoundaryInterpolation,
+        CreaseMethod,
+        SharpFeatures,
+        SubdivisionOptions,
+        TriangleSubdivision,
+    )
+
+    edges, vertices, holes = {}, {}, set()
+    options = {}
+    with open(path) as handle:
+        for line in handle:
+            parts = line.split()
+            if not parts or parts[0] != "t":
+                continue
+            name, counts, values = parts[1], parts[2], parts[3:]
+            ni, nf, ns = (int(c) for c in counts.split("/"))
+            ints = [int(x) for x in values[:ni]]
+            floats = [max(Fraction(x), Fraction(0)) for x in values[ni : ni + nf]]
+            strings = values[ni + nf : ni + nf + ns]
+            if name == "crease":
+                for j in range(0, len(ints) - 1, 2):
+                    a, b = ints[j], ints[j + 1]
+                    edges[(min(a, b), max(a, b))] = floats[j // 2] if len(floats) > 1 else floats[0]
+            elif name == "corner":
+                for j, v in enumerate(ints):
+                    vertices[v] = floats[j] if len(floats) > 1 else floats[0]
+            elif name == "hole":
+                holes.update(ints)
+            elif name == "interpolateboundary":
+                options["boundary"] = {0: BoundaryInterpolation.NONE, 1: BoundaryInterpolation.EDGE_AND_CORNER,
+                                       2: BoundaryInterpolation.EDGE_ONLY}[ints[0]]
+            elif name == "creasemethod":
+                options["crease_method"] = {"normal": CreaseMethod.UNIFORM, "chaikin": CreaseMethod.CHAIKIN}[strings[0]]
+            elif name == "smoothtriangles":
+                options["triangles"] = {"catmark": TriangleSubdivision.CATMARK, "smooth": TriangleSubdivision.SMOOTH}[strings[0]]
+            elif name != "facevaryinginterpolateboundary":
+                raise ValueError(f"unknown tag {name!r} in {path}")
+    return SharpFeatures(edges, vertices, frozenset(holes), SubdivisionOptions(**options))
+
+
+def far_refinement(vertices, faces, features, scheme: str, levels: int, build_dir):
+    """Refine with OpenSubdiv's Far itself (Debian's libosd-dev), via ``tests/opensubdiv_far/far_refine.cpp``.
+
+    Returns ``[(points, faces, holes)]`` for levels 1..levels in Far's vertex
+    order (float64 arithmetic, Far's own masks), or None where g++ or the
+    library is missing. ``build_dir`` caches the compiled program.
+    """
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    import numpy as np
+
+    from subdiv_jax.rules.sharpness import BoundaryInterpolation, CreaseMethod, TriangleSubdivision
+
+    source = Path(__file__).parent / "opensubdiv_far" / "far_refine.cpp"
+    program = Path(build_dir) / "far_refine"
+    if not program.exists():
+        if shutil.which("g++") is None or not Path("/usr/include/opensubdiv/far/primvarRefiner.h").exists():
+            return None
+        built = subprocess.run(["g++", "-O1", "-std=c++14", "-o", str(program), str(source), "-losdCPU"],
+                               capture_output=True, text=True)
+        if built.returncode != 0:
+            return None
+    options = features.options
+    header = [
+        {"bilinear": 0, "catmull-clark": 1, "loop": 2}[scheme],
+        {BoundaryInterpolation.NONE: 0, BoundaryInterpolation.EDGE_ONLY: 1, BoundaryInterpolation.EDGE_AND_CORNER: 2}[options.boundary],
+        {CreaseMethod.UNIFORM: 0, CreaseMethod.CHAIKIN: 1}[options.crease_method],
+        {TriangleSubdivision.CATMARK: 0, TriangleSubdivision.SMOOTH: 1}[options.triangles],
+        levels,
+    ]
+    lines = [" ".join(map(str, header)), str(len(vertices))]
+    lines += [" ".join(repr(float(x)) for x in p) for p in vertices]
+    lines += [str(len(faces))] + [" ".join(map(str, (len(f), *f))) for f in faces]
+    lines += [str(len(features.edges))] + [f"{a} {b} {float(s)!r}" for (a, b), s in features.edges.items()]
+    lines += [str(len(features.vertices))] + [f"{v} {float(s)!r}" for v, s in features.vertices.items()]
+    lines += [str(len(features.holes))] + [str(f) for f in sorted(features.holes)]
+    run = subprocess.run([str(program)], input="\n".join(lines) + "\n", capture_output=True, text=True, check=True)
+    tokens = iter(run.stdout.split("\n"))
+    result = []
+    for _ in range(levels):
+        _, _, nv, nf = next(tokens).split()
+        points = np.array([[float(x) for x in next(tokens).split()] for _ in range(int(nv))])
+        level_faces, holes = [], set()
+        for f in range(int(nf)):
+            numbers = [int(x) for x in next(tokens).split()]
+            level_faces.append(tuple(numbers[1 : 1 + numbers[0]]))
+            if numbers[-1]:
+                holes.add(f)
+        result.append((points, level_faces, holes))
+    return result

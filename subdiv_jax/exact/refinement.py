@@ -344,8 +344,8 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
 
     def vertex(v: int) -> Row:
         neighbours, around = sharp.neighbourhood(v)
-        if r.local and v in mesh.boundary_vertices:
-            raise _NeedsRing(v)  # the cut hides some of its edges: its rule is unknown
+        if r.local and (v in mesh.boundary_vertices or not mesh.vertex_faces[v]):
+            raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
         edge_sharpness = [sharp.edges[mesh.edge_id(v, w)] for w in neighbours]
         mask = sdc.vertex_vertex_mask(
             lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),

@@ -1,0 +1,401 @@
+"""Exact refinement with OpenSubdiv's sharp features: boundaries, creases, corners, holes, options.
+
+References: OpenSubdiv's Hbr refinements of its regression shapes (float32,
+``hbr_baseline``), OpenSubdiv's Far library itself where Debian's libosd-dev
+is installed (``references.far_refinement``), and masks worked out by hand
+from ``sdc/crease.cpp``, ``sdc/scheme.h`` and the schemes' rules.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from conftest import SHARED
+from references import far_refinement, lattice_torus, read_obj, read_shape_features
+from scipy.spatial import cKDTree
+
+from subdiv_jax.exact.fields import FieldElement
+from subdiv_jax.exact.meshes import PolygonMesh
+from subdiv_jax.exact.refinement import refine
+from subdiv_jax.rules import sharpness as sdc
+from subdiv_jax.rules.sharpness import (
+    INFINITELY_SHARP,
+    NO_FEATURES,
+    BoundaryInterpolation,
+    CreaseMethod,
+    SharpFeatures,
+    SubdivisionOptions,
+    TriangleSubdivision,
+)
+
+OPENSUBDIV = SHARED / "data" / "opensubdiv"
+SCHEME_OF_PREFIX = {"catmark": "catmull-clark", "loop": "loop", "bilinear": "bilinear"}
+HBR_SHAPES = sorted(p.name[: -len("_sub1.obj")] for p in (OPENSUBDIV / "hbr_baseline").glob("*_sub1.obj"))
+# Hbr's Chaikin rule is not Far's (hbr/subdivision.h SubdivideCreaseWeight averages in infinitely
+# sharp edges and takes 3/4 s - 1 for a lone edge; hbr/vertex.h GetFractionalMask blends by edges
+# with s < 1): from level 2 on these follow Far, checked against the library below.
+HBR_CHAIKIN = {"catmark_chaikin1", "loop_chaikin1"}
+# Edges with more than two faces (or repeated in a face) need more than half-edges.
+NON_MANIFOLD_EDGES = {"catmark_fan", "catmark_nonman_edges", "loop_nonman_edges", "loop_val2_interior"}
+ALL_SHAPES = sorted(p.stem for p in (OPENSUBDIV / "shapes").glob("*.obj"))
+
+
+def _apply(rows, points: np.ndarray) -> np.ndarray:
+    def value(w) -> float:
+        return float(w.to_float()) if isinstance(w, FieldElement) else float(w)
+
+    return np.array([sum(value(w) * points[v] for v, w in row.items()) for row in rows])
+
+
+def _levels(shape: str, levels: int):
+    """(mesh, points, refinement) of levels 1..levels of a regression shape, features from its tags."""
+    vertices, faces = read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")
+    features = read_shape_features(OPENSUBDIV / "shapes" / f"{shape}.obj")
+    scheme = SCHEME_OF_PREFIX[shape.split("_")[0]]
+    mesh, points = PolygonMesh.from_faces(faces, len(vertices)), np.array(vertices)
+    for _ in range(levels):
+        step = refine(mesh, scheme, features=features)
+        mesh, points, features = step.mesh, _apply(step.rows, points), step.features
+        yield step, points
+
+
+def _canonical(face) -> tuple[int, ...]:
+    return min(tuple(face[i:]) + tuple(face[:i]) for i in range(len(face)))
+
+
+def _assert_same_surface(step, points, expected, expected_faces, tolerance, expected_holes=None):
+    """A bijection of the vertices within tolerance, and the same faces (and holes) through it."""
+    assert len(points) == len(expected)
+    distance, match = cKDTree(expected).query(points)
+    assert distance.max() < tolerance, distance.max()
+    assert len(set(match.tolist())) == len(points)
+    ours = {_canonical([int(match[v]) for v in face]) for face in step.mesh.faces}
+    assert ours == {_canonical(face) for face in expected_faces}
+    if expected_holes is not None:
+        holes = {_canonical([int(match[v]) for v in step.mesh.faces[f]]) for f in step.features.holes}
+        assert holes == {_canonical(expected_faces[f]) for f in expected_holes}
+
+
+def test_all_hbr_shapes_are_tested():
+    assert len(HBR_SHAPES) == 33
+
+
+@pytest.mark.parametrize("shape", HBR_SHAPES)
+def test_refinement_matches_opensubdiv_hbr(shape):
+    """Levels 1-3 against Hbr's float32 refinements (printed to 9 digits): a bijection of points, the same faces."""
+    scale = np.ptp(np.array(read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")[0]), axis=0).max()
+    for level, (step, points) in enumerate(_levels(shape, 3), start=1):
+        if shape in HBR_CHAIKIN and level > 1:
+            break
+        expected, expected_faces = read_obj(OPENSUBDIV / "hbr_baseline" / f"{shape}_sub{level}.obj")
+        _assert_same_surface(step, points, np.array(expected), expected_faces, 1e-5 * scale)
+
+
+def _float32_exact(features: SharpFeatures) -> bool:
+    """Whether Far (float sharpness, float transition arithmetic) sees exactly our sharpness values."""
+    values = list(features.edges.values()) + list(features.vertices.values())
+    return all(s == int(s) for s in values)
+
+
+@pytest.fixture(scope="module")
+def far_build(tmp_path_factory):
+    return tmp_path_factory.mktemp("far")
+
+
+@pytest.mark.parametrize("shape", [s for s in ALL_SHAPES if s not in NON_MANIFOLD_EDGES])
+def test_refinement_matches_opensubdiv_far(shape, far_build):
+    """Every manifold-edged regression shape against OpenSubdiv's Far library (float64 positions):
+    holes, VTX_BOUNDARY_NONE, Chaikin, smooth triangles and bow-tie vertices included."""
+    vertices, faces = read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")
+    features = read_shape_features(OPENSUBDIV / "shapes" / f"{shape}.obj")
+    levels = 3 if len(faces) < 200 else 1
+    far = far_refinement(vertices, faces, features, SCHEME_OF_PREFIX[shape.split("_")[0]], levels, far_build)
+    if far is None:
+        pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
+    scale = np.ptp(np.array(vertices), axis=0).max()
+    # Far keeps sharpness as float: fractional decimals (0.7) differ from ours (7/10) by float rounding.
+    tolerance = (1e-12 if _float32_exact(features) else 1e-6) * scale
+    for (step, points), (expected, expected_faces, holes) in zip(_levels(shape, levels), far):
+        _assert_same_surface(step, points, expected, expected_faces, tolerance, holes)
+
+
+# ---------------------------------------------------------------------------
+# Exact masks, worked out by hand.
+# ---------------------------------------------------------------------------
+
+SIZE = 6
+
+
+def _torus(triangles: bool = False):
+    """A regular torus; ``vid(i, j)`` its vertex at lattice point (i, j)."""
+    faces, position = lattice_torus(SIZE, triangles)
+    return PolygonMesh.from_faces(faces), {p: v for v, p in position.items()}
+
+
+def _loop_edges(vid, j: int = 0):
+    """The closed lattice line j = const as vertex pairs."""
+    return [(vid[(i, j)], vid[((i + 1) % SIZE, j)]) for i in range(SIZE)]
+
+
+def _features(edges=(), s=INFINITELY_SHARP, vertices=None, **options):
+    return SharpFeatures({e: s for e in edges}, vertices or {}, options=SubdivisionOptions(**options))
+
+
+def _face_point(mesh, f) -> dict:
+    return {v: Fraction(1, len(mesh.faces[f])) for v in mesh.faces[f]}
+
+
+def _combination(*parts) -> dict:
+    """sum of weight * row, rows given as dicts or single vertices."""
+    row: dict = {}
+    for weight, part in parts:
+        for v, w in (part.items() if isinstance(part, dict) else [(part, Fraction(1))]):
+            row[v] = row.get(v, Fraction(0)) + weight * w
+    return {v: w for v, w in row.items() if w}
+
+
+def _edge_faces(mesh, a, b):
+    return mesh.face_across(b, a), mesh.face_across(a, b)
+
+
+@pytest.mark.parametrize("scheme", ["catmull-clark", "loop", "loop-warren"])
+def test_infinitely_sharp_crease_line(scheme):
+    mesh, vid = _torus(triangles=scheme != "catmull-clark")
+    crease = _loop_edges(vid)
+    step = refine(mesh, scheme, features=_features(crease))
+    for i in range(SIZE):
+        v, left, right = vid[(i, 0)], vid[((i - 1) % SIZE, 0)], vid[((i + 1) % SIZE, 0)]
+        assert step.rows[v] == {v: Fraction(3, 4), left: Fraction(1, 8), right: Fraction(1, 8)}
+    for a, b in crease:
+        assert step.rows[step.edge_point(a, b)] == {a: Fraction(1, 2), b: Fraction(1, 2)}
+    # The children of the crease are the infinitely sharp edges of the next level.
+    assert set(step.features.edges.values()) == {INFINITELY_SHARP} and len(step.features.edges) == 2 * SIZE
+
+
+def test_corner_stays_put_and_dart_is_smooth():
+    mesh, vid = _torus()
+    v, w = vid[(2, 2)], vid[(3, 2)]
+    smooth = refine(mesh, "catmull-clark")
+    corner = refine(mesh, "catmull-clark", features=_features(vertices={v: INFINITELY_SHARP}))
+    assert corner.rows[v] == {v: 1}
+    assert corner.features.vertices == {v: INFINITELY_SHARP}
+    dart = refine(mesh, "catmull-clark", features=_features([(v, w)]))
+    # Both ends have one sharp edge: darts, whose vertex rule is the smooth one; the edge is a crease.
+    assert dart.rows[v] == smooth.rows[v] and dart.rows[w] == smooth.rows[w]
+    assert dart.rows[dart.edge_point(v, w)] == {v: Fraction(1, 2), w: Fraction(1, 2)}
+
+
+def _chain(mesh, scheme, features, levels):
+    steps = []
+    for _ in range(levels):
+        steps.append(refine(mesh, scheme, features=features))
+        mesh, features = steps[-1].mesh, steps[-1].features
+    return steps
+
+
+@pytest.mark.parametrize("scheme", ["catmull-clark", "loop"])
+def test_sharpness_two_is_two_crease_steps_then_smooth(scheme):
+    mesh, vid = _torus(triangles=scheme == "loop")
+    crease = _loop_edges(vid)
+    two = _chain(mesh, scheme, _features(crease, 2), 3)
+    sharp = _chain(mesh, scheme, _features(crease), 2)
+    assert two[0].rows == sharp[0].rows and two[1].rows == sharp[1].rows
+    assert set(two[0].features.edges.values()) == {1} and not two[1].features.edges
+    assert two[2].rows == refine(two[2].coarse, scheme).rows
+
+
+def test_fractional_sharpness_blends_by_hand():
+    """s = 1/2: edge ends 1/2 * 1/2 + 1/2 * 1/4, face points 1/2 * 1/4; the crease vertex
+    1/2 crease + 1/2 smooth (t = avg of the decaying edges = 1/2)."""
+    mesh, vid = _torus()
+    crease = _loop_edges(vid)
+    step = refine(mesh, "catmull-clark", features=_features(crease, Fraction(1, 2)))
+    a, b = crease[2]
+    f, g = _edge_faces(mesh, a, b)
+    eighth = Fraction(1, 8)
+    assert step.rows[step.edge_point(a, b)] == _combination(
+        (Fraction(3, 8), a), (Fraction(3, 8), b), (eighth, _face_point(mesh, f)), (eighth, _face_point(mesh, g))
+    )
+    v = vid[(2, 0)]
+    ring = mesh.ring(v)
+    along = {vid[(1, 0)], vid[(3, 0)]}
+    parts = [(Fraction(5, 8), v)]  # 1/2 * 3/4 + 1/2 * (4 - 2)/4
+    parts += [(Fraction(3, 32) if w in along else Fraction(1, 32), w) for w in ring.neighbours]  # 1/2 (1/8) + 1/2 (1/16)
+    parts += [(Fraction(1, 32), _face_point(mesh, f)) for f in ring.faces]
+    assert step.rows[v] == _combination(*parts)
+    assert not step.features.edges  # 1/2 decays to 0
+
+
+def test_sharpness_thirteen_fifths_blends_at_the_third_level():
+    """13/5 -> 8/5 -> 3/5: two crease levels, then the blend with t = 3/5."""
+    mesh, vid = _torus()
+    crease = _loop_edges(vid)
+    steps = _chain(mesh, "catmull-clark", _features(crease, Fraction(13, 5)), 3)
+    assert set(steps[0].features.edges.values()) == {Fraction(8, 5)}
+    assert set(steps[1].features.edges.values()) == {Fraction(3, 5)}
+    third, coarse = steps[2], steps[2].coarse
+    (a, b), s = next(iter(steps[1].features.edges.items()))
+    f, g = _edge_faces(coarse, a, b)
+    assert third.rows[third.edge_point(a, b)] == _combination(
+        (Fraction(2, 5), a), (Fraction(2, 5), b),  # 3/5 * 1/2 + 2/5 * 1/4
+        (Fraction(1, 10), _face_point(coarse, f)), (Fraction(1, 10), _face_point(coarse, g)),  # 2/5 * 1/4
+    )
+    v = vid[(2, 0)]  # a vertex of the cage keeps its index on every level
+    ring = coarse.ring(v)
+    along = {w for w in ring.neighbours if (min(v, w), max(v, w)) in steps[1].features.edges}
+    assert len(along) == 2
+    parts = [(Fraction(13, 20), v)]  # 3/5 * 3/4 + 2/5 * 1/2
+    parts += [(Fraction(1, 10) if w in along else Fraction(1, 40), w) for w in ring.neighbours]
+    parts += [(Fraction(1, 40), _face_point(coarse, f)) for f in ring.faces]
+    assert third.rows[v] == _combination(*parts)
+
+
+def test_fractional_vertex_sharpness():
+    """A vertex of sharpness 1/2: 1/2 corner + 1/2 smooth."""
+    mesh, vid = _torus()
+    v = vid[(2, 2)]
+    step = refine(mesh, "catmull-clark", features=_features(vertices={v: Fraction(1, 2)}))
+    ring = mesh.ring(v)
+    parts = [(Fraction(3, 4), v)] + [(Fraction(1, 32), w) for w in ring.neighbours]
+    parts += [(Fraction(1, 32), _face_point(mesh, f)) for f in ring.faces]
+    assert step.rows[v] == _combination(*parts)
+    assert not step.features.vertices
+
+
+def test_chaikin_decay_by_hand():
+    """Edges of sharpness 1, 2, 3 and an infinite one at a vertex: s' = 3/4 s + 1/4 avg(other semi-sharp) - 1."""
+    assert sdc.child_edge_sharpness(Fraction(2), [Fraction(1), Fraction(2), Fraction(3), INFINITELY_SHARP, Fraction(0)],
+                                    CreaseMethod.CHAIKIN) == 1
+    assert sdc.child_edge_sharpness(Fraction(1), [Fraction(1), Fraction(2), Fraction(3)], CreaseMethod.CHAIKIN) == Fraction(3, 8)
+    assert sdc.child_edge_sharpness(Fraction(3), [Fraction(1), Fraction(2), Fraction(3)], CreaseMethod.CHAIKIN) == Fraction(13, 8)
+    assert sdc.child_edge_sharpness(Fraction(3), [Fraction(3), Fraction(0)], CreaseMethod.CHAIKIN) == 2  # alone: s - 1
+    assert sdc.child_edge_sharpness(Fraction(3), [Fraction(1), Fraction(3)], CreaseMethod.UNIFORM) == 2
+    # Through refine: the child edges at v carry those values, the ones at the far ends s - 1.
+    mesh, vid = _torus()
+    v = vid[(2, 2)]
+    others = [vid[(3, 2)], vid[(2, 3)], vid[(1, 2)]]
+    edges = {(min(v, w), max(v, w)): Fraction(s) for w, s in zip(others, (1, 2, 3))}
+    step = refine(mesh, "catmull-clark", features=SharpFeatures(edges, options=SubdivisionOptions(crease_method=CreaseMethod.CHAIKIN)))
+    got = {}
+    for w, s in zip(others, (1, 2, 3)):
+        m = step.edge_point(v, w)
+        got[s] = (step.features.edge(v, m), step.features.edge(m, w))
+    assert got == {1: (Fraction(3, 8), 0), 2: (1, 1), 3: (Fraction(13, 8), 2)}
+    assert step.rows[v] == {v: 1}  # three sharp edges: a corner
+
+
+def test_smooth_triangles_use_47_100():
+    vertices, faces = read_obj(OPENSUBDIV / "shapes" / "catmark_smoothtris1.obj")
+    features = read_shape_features(OPENSUBDIV / "shapes" / "catmark_smoothtris1.obj")
+    assert features.options.triangles is TriangleSubdivision.SMOOTH
+    mesh = PolygonMesh.from_faces(faces, len(vertices))
+    step = refine(mesh, "catmull-clark", features=features)
+    a, b = mesh.edges[0]
+    f, g = _edge_faces(mesh, a, b)
+    face = Fraction(47, 100)
+    assert step.rows[step.edge_point(a, b)] == _combination(
+        (Fraction(3, 100), a), (Fraction(3, 100), b), (face, _face_point(mesh, f)), (face, _face_point(mesh, g))
+    )
+    plain = refine(mesh, "catmull-clark")
+    assert plain.rows[plain.edge_point(a, b)] == _combination(
+        (Fraction(1, 4), a), (Fraction(1, 4), b), (Fraction(1, 4), _face_point(mesh, f)), (Fraction(1, 4), _face_point(mesh, g))
+    )
+
+
+def _grid(n: int):
+    """An open n x n grid of quads; ``vid(i, j)``, 0 <= i, j <= n."""
+    def vid(i, j):
+        return i * (n + 1) + j
+
+    faces = [(vid(i, j), vid(i + 1, j), vid(i + 1, j + 1), vid(i, j + 1)) for i in range(n) for j in range(n)]
+    return PolygonMesh.from_faces(faces), vid
+
+
+@pytest.mark.parametrize("scheme", ["catmull-clark", "loop"])
+def test_boundary_interpolation_options(scheme):
+    mesh, vid = _grid(3)
+    if scheme == "loop":
+        mesh = PolygonMesh.from_faces([t for a, b, c, d in mesh.faces for t in ((a, b, c), (a, c, d))])
+    corner, side = vid(0, 0), vid(0, 1)
+    edge_only = refine(mesh, scheme)  # EDGE_ONLY is the default
+    # A corner of one quad (Loop: of the quad's one triangle at (0, 0)... two here) gets the crease rule.
+    if len(mesh.vertex_faces[corner]) == 1:
+        assert edge_only.rows[corner] == {corner: Fraction(3, 4), vid(1, 0): Fraction(1, 8), vid(0, 1): Fraction(1, 8)}
+    assert edge_only.rows[side] == {side: Fraction(3, 4), vid(0, 0): Fraction(1, 8), vid(0, 2): Fraction(1, 8)}
+    assert edge_only.rows[edge_only.edge_point(corner, side)] == {corner: Fraction(1, 2), side: Fraction(1, 2)}
+    with_corners = refine(mesh, scheme, features=_features(boundary=BoundaryInterpolation.EDGE_AND_CORNER))
+    one_face = [v for v in range(mesh.num_vertices) if len(mesh.vertex_faces[v]) == 1]
+    assert one_face and all(with_corners.rows[v] == {v: 1} for v in one_face)
+    assert all(with_corners.features.vertex(v) == INFINITELY_SHARP for v in one_face)
+    assert not edge_only.features.vertices and not edge_only.features.holes
+
+
+def test_boundary_none_makes_holes_where_the_boundary_was_not_tagged():
+    """VTX_BOUNDARY_NONE: every face at a boundary vertex with an untagged boundary edge is a hole
+    (far/topologyRefinerFactory.cpp); tagging the whole boundary infinitely sharp keeps every face."""
+    mesh, vid = _grid(3)
+    none = SubdivisionOptions(boundary=BoundaryInterpolation.NONE)
+    step = refine(mesh, "catmull-clark", features=SharpFeatures(options=none))
+    boundary = {f for v in mesh.boundary_vertices for f in mesh.vertex_faces[v]}
+    assert boundary == set(range(9)) - {4}
+    assert step.features.holes == {c for f in boundary for c in step.children[f]}
+    assert step.rows == refine(mesh, "catmull-clark").rows  # holes change no mask
+    ring = {(a, b) for a, b in mesh.edges if mesh.face_across(a, b) is None or mesh.face_across(b, a) is None}
+    tagged = refine(mesh, "catmull-clark", features=SharpFeatures({e: INFINITELY_SHARP for e in ring}, options=none))
+    assert not tagged.features.holes
+    # One untagged boundary edge makes holes of the faces at its two ends only.
+    a, b = vid(0, 1), vid(0, 2)
+    partly = refine(mesh, "catmull-clark", features=SharpFeatures(
+        {e: INFINITELY_SHARP for e in ring if e != (a, b)}, options=none))
+    assert partly.features.holes == {c for f in set(mesh.vertex_faces[a]) | set(mesh.vertex_faces[b]) for c in partly.children[f]}
+    # The next level makes no new holes: the children of boundary edges are now tagged.
+    again = refine(step.mesh, "catmull-clark", features=step.features)
+    assert again.features.holes == {c for f in step.features.holes for c in again.children[f]}
+
+
+def test_holes_are_refined_and_change_no_mask():
+    mesh, _ = _torus()
+    step = refine(mesh, "catmull-clark", features=SharpFeatures(holes={3}))
+    assert step.rows == refine(mesh, "catmull-clark").rows
+    assert step.features.holes == set(step.children[3])
+
+
+def test_local_patches_treat_the_cut_as_unknown_not_as_a_boundary():
+    mesh, vid = _torus()
+    keep = [f for f, face in enumerate(mesh.faces) if all(v in {vid[(i, j)] for i in range(4) for j in range(4)} for v in face)]
+    patch = PolygonMesh.from_faces([mesh.faces[f] for f in keep], mesh.num_vertices)
+    full, local = refine(mesh, "catmull-clark"), refine(patch, "catmull-clark", local=True)
+    inner = vid[(1, 1)]
+    assert local.rows[inner] == full.rows[inner]
+    cut = vid[(0, 1)]
+    assert local.rows[cut] is None and local.rows[local.edge_point(vid[(0, 1)], vid[(0, 2)])] is None
+    assert not local.features.edges  # the cut is not made sharp
+
+
+def test_bad_features_are_refused():
+    mesh, vid = _torus()
+    with pytest.raises(ValueError, match="not an edge of the mesh"):
+        refine(mesh, "catmull-clark", features=SharpFeatures({(vid[(0, 0)], vid[(2, 2)]): 1}))
+    with pytest.raises(ValueError, match="vertex 999"):
+        refine(mesh, "catmull-clark", features=SharpFeatures(vertices={999: 1}))
+    with pytest.raises(ValueError, match="face 999"):
+        refine(mesh, "catmull-clark", features=SharpFeatures(holes={999}))
+    with pytest.raises(ValueError, match="no rules for sharp features"):
+        refine(PolygonMesh.from_faces(lattice_torus(SIZE, True)[0]), "butterfly", features=SharpFeatures(vertices={0: 1}))
+    assert refine(mesh, "kobbelt", features=NO_FEATURES).rows  # untagged features are fine for every scheme
+
+
+def test_rule_helpers():
+    assert sdc.vertex_rule(Fraction(0), 0) is sdc.VertexRule.SMOOTH
+    assert sdc.vertex_rule(Fraction(0), 1) is sdc.VertexRule.DART
+    assert sdc.vertex_rule(Fraction(0), 2) is sdc.VertexRule.CREASE
+    assert sdc.vertex_rule(Fraction(0), 3) is sdc.VertexRule.CORNER
+    assert sdc.vertex_rule(Fraction(1, 10), 0) is sdc.VertexRule.CORNER
+    assert [sdc.decay(Fraction(s)) for s in (0, Fraction(1, 2), 1, Fraction(13, 5), 10, 12)] == [0, 0, 0, Fraction(8, 5), 10, 10]
+    # Uniform: edges with 0 < s <= 1 decay; Chaikin: those sharp in the parent and smooth in the child.
+    assert sdc.transition_fraction(Fraction(0), Fraction(0), [Fraction(1, 2), Fraction(1, 4), INFINITELY_SHARP],
+                                   [0, 0, INFINITELY_SHARP], CreaseMethod.UNIFORM) == Fraction(3, 8)
+    assert sdc.transition_fraction(Fraction(3, 2), Fraction(1, 2), [Fraction(2)], [1], CreaseMethod.UNIFORM) == 0
+    assert sdc.transition_fraction(Fraction(1, 2), Fraction(0), [Fraction(3, 2)], [0], CreaseMethod.CHAIKIN) == 1
