@@ -84,13 +84,16 @@ def test_all_hbr_shapes_are_tested():
 
 @pytest.mark.parametrize("shape", HBR_SHAPES)
 def test_refinement_matches_opensubdiv_hbr(shape):
-    """Levels 1-3 against Hbr's float32 refinements (printed to 9 digits): a bijection of points, the same faces."""
-    scale = np.ptp(np.array(read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")[0]), axis=0).max()
+    """Levels 1-3 against Hbr's float32 refinements (printed to 9 digits): a bijection of points, the same faces.
+
+    Hbr computed in float32: a few units in the last place of the largest coordinate (seen: 2e-7 of it).
+    """
+    magnitude = np.abs(np.array(read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")[0])).max()
     for level, (step, points) in enumerate(_levels(shape, 3), start=1):
         if shape in HBR_CHAIKIN and level > 1:
             break
         expected, expected_faces = read_obj(OPENSUBDIV / "hbr_baseline" / f"{shape}_sub{level}.obj")
-        _assert_same_surface(step, points, np.array(expected), expected_faces, 1e-5 * scale)
+        _assert_same_surface(step, points, np.array(expected), expected_faces, 1e-6 * magnitude)
 
 
 def _float32_exact(features: SharpFeatures) -> bool:

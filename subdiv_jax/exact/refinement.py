@@ -8,6 +8,12 @@ Butterfly's K >= 5 stencils). Fine vertices: the vertex points first (same
 indices), then one edge point per coarse edge (in ``mesh.edges`` order),
 then, for quad schemes, one face point per coarse face.
 
+Catmull-Clark and Loop follow OpenSubdiv's Sdc semantics for boundaries,
+creases, corners and holes (see :func:`refine`): the scheme-independent logic
+is in :mod:`subdiv_jax.rules.sharpness`, each scheme's masks per rule in its
+rules module (``vertex_mask``, ``edge_mask``); this module only gathers each
+vertex's and edge's neighbourhood and sharpness and applies them.
+
 Child faces keep a fixed order that the evaluation relies on: triangle
 ``(a, b, c)`` -> ``(a, ab, ca), (ab, b, bc), (ca, bc, c), (bc, ca, ab)``;
 a k-gon ``(v_0 .. v_{k-1})`` -> ``(v_c, e_c, F, e_{c-1})`` for c = 0 .. k-1

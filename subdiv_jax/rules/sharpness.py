@@ -4,6 +4,14 @@ Sources: OpenSubdiv ``opensubdiv/sdc/options.h`` (the options and their
 defaults), ``opensubdiv/sdc/crease.h`` (sharpness values: smooth ``s <= 0``,
 infinitely sharp ``s >= 10``, semi-sharp in between).
 
+Also the scheme-independent rules of those features (``sdc/crease.cpp``,
+``sdc/scheme.h``): the vertex rule, the decay of sharpness per level
+(uniform or Chaikin), the transition fraction, the crease and corner masks
+(the same for Catmull-Clark and Loop) and the blends of a semi-sharp
+feature's masks, written against a neighbourhood (:class:`VertexMask`,
+:class:`EdgeMask`) so that the exact engine applies them generically; each
+scheme's rules module gives its own masks per :class:`VertexRule`.
+
 Sharpness values are exact rationals: a decimal ``2.6`` in a file is ``13/5``.
 Edge keys are vertex pairs ``(min, max)`` of the cage's numbering; only
 positive sharpness is stored (a zero entry means smooth and is dropped).
