@@ -402,3 +402,26 @@ def test_rule_helpers():
                                    [0, 0, INFINITELY_SHARP], CreaseMethod.UNIFORM) == Fraction(3, 8)
     assert sdc.transition_fraction(Fraction(3, 2), Fraction(1, 2), [Fraction(2)], [1], CreaseMethod.UNIFORM) == 0
     assert sdc.transition_fraction(Fraction(1, 2), Fraction(0), [Fraction(3, 2)], [0], CreaseMethod.CHAIKIN) == 1
+
+
+def test_loop_blend_in_the_cosine_field():
+    """A valence-5 vertex of sharpness 1/2 under Loop: 1/2 corner + 1/2 Loop's smooth rule, in Q(cos 2pi/5)."""
+    _, faces = read_obj(OPENSUBDIV / "shapes" / "loop_icosahedron.obj")
+    mesh = PolygonMesh.from_faces(faces)
+    v = 0
+    smooth = refine(mesh, "loop").rows[v]
+    assert any(isinstance(w, FieldElement) for w in smooth.values())
+    blended = refine(mesh, "loop", features=SharpFeatures(vertices={v: Fraction(1, 2)})).rows[v]
+    half = Fraction(1, 2)
+    assert blended == {w: (half if w == v else 0) + half * weight for w, weight in smooth.items()}
+
+
+def test_refine_part_carries_the_features():
+    from subdiv_jax.exact.refinement import refine_part
+
+    mesh, vid = _torus()
+    features = _features(_loop_edges(vid), 3)
+    whole = refine(mesh, "catmull-clark", features=features)
+    part = refine_part(mesh, "catmull-clark", {vid[(2, 0)]}, features=features)
+    assert part.rows[vid[(2, 0)]] == whole.rows[vid[(2, 0)]]
+    assert dict(part.features.edges) == dict(whole.features.edges)

@@ -119,6 +119,15 @@ class PolygonMesh:
         return tuple(tuple(x) for x in lists)
 
     @cached_property
+    def vertex_edges(self) -> tuple[tuple[int, ...], ...]:
+        """For each vertex, the indices (into ``edges``) of its edges, in ``edges`` order."""
+        lists: list[list[int]] = [[] for _ in range(self.num_vertices)]
+        for e, (a, b) in enumerate(self.edges):
+            lists[a].append(e)
+            lists[b].append(e)
+        return tuple(tuple(x) for x in lists)
+
+    @cached_property
     def boundary_vertices(self) -> frozenset[int]:
         return frozenset(a for (a, b) in self.halfedges if (b, a) not in self.halfedges) | frozenset(
             b for (a, b) in self.halfedges if (b, a) not in self.halfedges

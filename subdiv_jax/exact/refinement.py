@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from fractions import Fraction
-from functools import cached_property, lru_cache
+from functools import lru_cache
 from typing import Callable, Collection, Union
 
 from subdiv_jax.exact._rationals import fraction
@@ -160,12 +160,12 @@ class _Sharpness:
         self.vertices = [features.vertex(v) for v in range(mesh.num_vertices)]
         holes = set(features.holes)
         if not local and sharpen:
-            boundary_edges = [e for e, (a, b) in enumerate(mesh.edges) if mesh.face_across(a, b) is None or mesh.face_across(b, a) is None]
+            boundary_edges = {e for e, (a, b) in enumerate(mesh.edges) if mesh.face_across(a, b) is None or mesh.face_across(b, a) is None}
             boundary = self.options.boundary
             for e in boundary_edges:
                 self.edges[e] = sdc.INFINITELY_SHARP
             for v in mesh.boundary_vertices:
-                edges = self.vertex_edges[v]
+                edges = self.mesh.vertex_edges[v]
                 if boundary is BoundaryInterpolation.NONE and any(
                     e in boundary_edges and not sdc.is_infinite(given[e]) for e in edges
                 ):
@@ -176,14 +176,6 @@ class _Sharpness:
                 if not self._single_fan(v):
                     self.vertices[v] = sdc.INFINITELY_SHARP
         self.holes = frozenset(holes)
-
-    @cached_property
-    def vertex_edges(self) -> tuple[tuple[int, ...], ...]:
-        lists: list[list[int]] = [[] for _ in range(self.mesh.num_vertices)]
-        for e, (a, b) in enumerate(self.mesh.edges):
-            lists[a].append(e)
-            lists[b].append(e)
-        return tuple(tuple(x) for x in lists)
 
     def _single_fan(self, v: int) -> bool:
         """Whether v's faces form one fan (a disk, or a half disk at a boundary): a manifold vertex.
@@ -215,14 +207,14 @@ class _Sharpness:
         if v not in mesh.boundary_vertices and self._single_fan(v):
             ring = mesh.ring(v)
             return ring.neighbours, ring.faces
-        return tuple(a + b - v for a, b in (mesh.edges[e] for e in self.vertex_edges[v])), mesh.vertex_faces[v]
+        return tuple(a + b - v for a, b in (mesh.edges[e] for e in self.mesh.vertex_edges[v])), mesh.vertex_faces[v]
 
     def child_edge(self, a: int, b: int, at: int) -> Fraction:
         """Sharpness of the child of the edge (a, b) that ends at its end ``at``."""
         s = self.edges[self.mesh.edge_id(a, b)]
         if s <= 0:
             return Fraction(0)
-        around = [self.edges[e] for e in self.vertex_edges[at]]
+        around = [self.edges[e] for e in self.mesh.vertex_edges[at]]
         return sdc.child_edge_sharpness(s, around, self.options.crease_method)
 
     def child_features(self, coarse_to_fine_edge: Callable[[int, int], int], children) -> SharpFeatures:
