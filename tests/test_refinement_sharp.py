@@ -37,8 +37,12 @@ HBR_SHAPES = sorted(p.name[: -len("_sub1.obj")] for p in (OPENSUBDIV / "hbr_base
 # sharp edges and takes 3/4 s - 1 for a lone edge; hbr/vertex.h GetFractionalMask blends by edges
 # with s < 1): from level 2 on these follow Far, checked against the library below.
 HBR_CHAIKIN = {"catmark_chaikin1", "loop_chaikin1"}
-# Edges with more than two faces (or repeated in a face) need more than half-edges.
-NON_MANIFOLD_EDGES = {"catmark_fan", "catmark_nonman_edges", "loop_nonman_edges", "loop_val2_interior"}
+# Non-manifold input that refine() takes (an edge of three faces, edges of two faces of the same winding).
+NON_MANIFOLD = {"catmark_fan"}
+# Degenerate edges, an edge twice in one face, and (Loop) two faces sharing two edges at a vertex, whose
+# children are parallel edges: OpenSubdiv keeps such edges apart, edges keyed by their vertices cannot.
+UNSUPPORTED = {"catmark_nonman_edges": "degenerate or repeated", "loop_nonman_edges": "degenerate or repeated",
+               "loop_val2_interior": "parallel edges"}
 ALL_SHAPES = sorted(p.stem for p in (OPENSUBDIV / "shapes").glob("*.obj"))
 
 
@@ -54,7 +58,8 @@ def _levels(shape: str, levels: int):
     vertices, faces = read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")
     features = read_shape_features(OPENSUBDIV / "shapes" / f"{shape}.obj")
     scheme = SCHEME_OF_PREFIX[shape.split("_")[0]]
-    mesh, points = PolygonMesh.from_faces(faces, len(vertices)), np.array(vertices)
+    mesh = PolygonMesh.from_faces(faces, len(vertices), manifold=shape not in NON_MANIFOLD | set(UNSUPPORTED))
+    points = np.array(vertices)
     for _ in range(levels):
         step = refine(mesh, scheme, features=features)
         mesh, points, features = step.mesh, _apply(step.rows, points), step.features
@@ -107,7 +112,7 @@ def far_build(tmp_path_factory):
     return tmp_path_factory.mktemp("far")
 
 
-@pytest.mark.parametrize("shape", [s for s in ALL_SHAPES if s not in NON_MANIFOLD_EDGES])
+@pytest.mark.parametrize("shape", [s for s in ALL_SHAPES if s not in UNSUPPORTED])
 def test_refinement_matches_opensubdiv_far(shape, far_build):
     """Every manifold-edged regression shape against OpenSubdiv's Far library (float64 positions):
     holes, VTX_BOUNDARY_NONE, Chaikin, smooth triangles and bow-tie vertices included."""
@@ -122,6 +127,18 @@ def test_refinement_matches_opensubdiv_far(shape, far_build):
     tolerance = (1e-12 if _float32_exact(features) else 1e-6) * scale
     for (step, points), (expected, expected_faces, holes) in zip(_levels(shape, levels), far):
         _assert_same_surface(step, points, expected, expected_faces, tolerance, holes)
+
+
+@pytest.mark.parametrize("shape", sorted(UNSUPPORTED))
+def test_unsupported_non_manifold_input_is_refused_clearly(shape):
+    with pytest.raises(ValueError, match=UNSUPPORTED[shape]):
+        list(_levels(shape, 1))
+
+
+def test_non_manifold_input_needs_the_flag():
+    _, faces = read_obj(OPENSUBDIV / "shapes" / "catmark_fan.obj")
+    with pytest.raises(ValueError, match="non-manifold"):
+        PolygonMesh.from_faces(faces)
 
 
 # ---------------------------------------------------------------------------

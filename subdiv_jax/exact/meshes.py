@@ -53,14 +53,22 @@ class PolygonMesh:
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     @classmethod
-    def from_faces(cls, faces: Sequence[Sequence[int]], num_vertices: int | None = None) -> "PolygonMesh":
+    def from_faces(cls, faces: Sequence[Sequence[int]], num_vertices: int | None = None, *,
+                   manifold: bool = True) -> "PolygonMesh":
+        """The mesh of the given faces, checked.
+
+        ``manifold=False`` accepts non-manifold input as OpenSubdiv does (an edge in more than two
+        faces, two faces of the same winding on an edge, a face repeating a vertex); only
+        :func:`subdiv_jax.exact.refinement.refine` with Catmull-Clark, Loop or bilinear handles such a
+        mesh (``halfedges``, ``ring`` and ``face_across`` refuse it).
+        """
         faces = tuple(tuple(int(v) for v in face) for face in faces)
         if not faces:
             raise ValueError("the mesh has no faces")
         for index, face in enumerate(faces):
             if len(face) < 3:
                 raise ValueError(f"face {index} has {len(face)} vertices; faces need at least 3")
-            if len(set(face)) != len(face):
+            if manifold and len(set(face)) != len(face):
                 raise ValueError(f"face {index} repeats a vertex: {face}")
             if min(face) < 0:
                 raise ValueError(f"face {index} has a negative vertex index: {face}")
@@ -70,7 +78,8 @@ class PolygonMesh:
         elif num_vertices < used:
             raise ValueError(f"a face refers to vertex {used - 1} but the mesh has {num_vertices} vertices")
         mesh = cls(faces, num_vertices)
-        mesh.halfedges  # validates manifoldness now
+        if manifold:
+            mesh.halfedges  # validates manifoldness now
         return mesh
 
     @cached_property

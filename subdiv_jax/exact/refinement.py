@@ -144,93 +144,176 @@ class _Sharpness:
     """A mesh's sharpness as OpenSubdiv's level 0 sees it (``prepareComponentTagsAndSharpness``,
     ``far/topologyRefinerFactory.cpp``), and its decay to the child level.
 
-    Boundary edges are infinitely sharp; with ``EDGE_AND_CORNER`` a vertex with one face and two
-    edges is an infinitely sharp corner; a vertex whose faces do not form one fan (a bow-tie) is
-    infinitely sharp. With ``BoundaryInterpolation.NONE`` (schemes with a neighbourhood, not
-    bilinear), every face at a boundary vertex with a boundary edge not tagged infinitely sharp by
-    the caller is a hole. On a local patch (``local=True``) the mesh's boundary is a cut, not a
-    boundary: only the given features count.
+    Boundary edges are infinitely sharp, and so are non-manifold edges (more than two faces, two
+    faces of the same winding, or both ends one vertex). With ``EDGE_AND_CORNER`` a vertex with one
+    face and two edges is an infinitely sharp corner. A non-manifold vertex (on a non-manifold edge,
+    or whose faces do not form one fan: a bow-tie) is infinitely sharp, except on an interior
+    non-manifold crease (two non-manifold edges, no boundary edge, more faces than edges). With
+    ``BoundaryInterpolation.NONE`` (schemes with a neighbourhood, not bilinear), every face at a
+    boundary vertex with a boundary edge not tagged infinitely sharp by the caller is a hole. Like
+    OpenSubdiv this happens on the base level only: ``features.sharpened`` (set on every
+    ``Refinement.features``) says it is done. On a local patch (``local=True``) the mesh's boundary
+    is a cut, not a boundary: only the given features count.
+
+    Topology comes from the faces alone (no half-edges), so that non-manifold meshes work.
     """
 
     def __init__(self, mesh: PolygonMesh, features: SharpFeatures, local: bool, sharpen: bool):
         self.mesh, self.options = mesh, features.options
         _validate(mesh, features)
+        # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
+        # that run from the lower vertex to the higher come first (the order rows have always used).
+        sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
+        for f, face in enumerate(mesh.faces):
+            for c, a in enumerate(face):
+                b = face[(c + 1) % len(face)]
+                sides[mesh.edge_id(a, b)].append((f, c, a > b))
+        for e, x in enumerate(sides):
+            a, b = mesh.edges[e]
+            repeated = [f for f, _, _ in x if [g for g, _, _ in x].count(f) > 1]
+            if a == b or repeated:
+                raise ValueError(
+                    f"edge ({a}, {b}) is degenerate or repeated in face {(repeated or [x[0][0]])[0]}: OpenSubdiv "
+                    "gives each such occurrence its own edge, which edges keyed by their two vertices cannot represent")
+        self.edge_faces = [tuple((f, c) for f, c, _ in sorted(x, key=lambda side: side[2])) for x in sides]
+        self.boundary_edges = {e for e, x in enumerate(sides) if len(x) == 1}
+        self.non_manifold_edges = {
+            e for e, x in enumerate(sides)
+            if len(x) > 2 or (len(x) == 2 and x[0][2] == x[1][2])
+        }
+        self.boundary_vertices = {v for e in self.boundary_edges for v in mesh.edges[e]}
+        self.rings = [self._fan(v) for v in range(mesh.num_vertices)]
         given = [features.edge(a, b) for a, b in mesh.edges]
         self.edges = list(given)
         self.vertices = [features.vertex(v) for v in range(mesh.num_vertices)]
         holes = set(features.holes)
-        if not local and sharpen:
-            boundary_edges = {e for e, (a, b) in enumerate(mesh.edges) if mesh.face_across(a, b) is None or mesh.face_across(b, a) is None}
-            boundary = self.options.boundary
-            for e in boundary_edges:
-                self.edges[e] = sdc.INFINITELY_SHARP
-            for v in mesh.boundary_vertices:
-                edges = self.mesh.vertex_edges[v]
-                if boundary is BoundaryInterpolation.NONE and any(
-                    e in boundary_edges and not sdc.is_infinite(given[e]) for e in edges
-                ):
-                    holes.update(mesh.vertex_faces[v])
-                if boundary is BoundaryInterpolation.EDGE_AND_CORNER and len(mesh.vertex_faces[v]) == 1 and len(edges) == 2:
-                    self.vertices[v] = sdc.INFINITELY_SHARP
-            for v in range(mesh.num_vertices):
-                if not self._single_fan(v):
-                    self.vertices[v] = sdc.INFINITELY_SHARP
+        if not local and sharpen and not features.sharpened:
+            self._sharpen(given, holes)
         self.holes = frozenset(holes)
 
-    def _single_fan(self, v: int) -> bool:
-        """Whether v's faces form one fan (a disk, or a half disk at a boundary): a manifold vertex.
+    def _sharpen(self, given: list[Fraction], holes: set[int]) -> None:
+        mesh, boundary = self.mesh, self.options.boundary
+        for e in self.boundary_edges | self.non_manifold_edges:
+            self.edges[e] = sdc.INFINITELY_SHARP
+        for v in range(mesh.num_vertices):
+            edges, faces = mesh.vertex_edges[v], mesh.vertex_faces[v]
+            bounding = [e for e in edges if e in self.boundary_edges]
+            non_manifold = self.rings[v] is None and not self._boundary_fan(v)
+            if boundary is BoundaryInterpolation.NONE and any(not sdc.is_infinite(given[e]) for e in bounding):
+                holes.update(faces)
+            if boundary is BoundaryInterpolation.EDGE_AND_CORNER and len(faces) == 1 and len(edges) == 2:
+                self.vertices[v] = sdc.INFINITELY_SHARP
+            elif non_manifold:
+                crease = sum(e in self.non_manifold_edges for e in edges) == 2 and not bounding and len(faces) > len(edges)
+                if not crease:
+                    self.vertices[v] = sdc.INFINITELY_SHARP
 
-        A vertex in no face is not one either: it stays put (the corner rule), having no neighbours."""
+    def _corners(self, v: int) -> dict | None:
+        """v's face corners as {previous vertex: face} and {next vertex: face}, or None if v is not manifold there."""
         mesh = self.mesh
-        if not mesh.vertex_faces[v]:
+        into, out = {}, {}
+        for f in mesh.vertex_faces[v]:
+            face = mesh.faces[f]
+            if face.count(v) != 1:
+                return None
+            c = face.index(v)
+            u, w = face[c - 1], face[(c + 1) % len(face)]
+            if u in into or w in out:
+                return None
+            into[u], out[w] = f, f
+        if any(e in self.non_manifold_edges for e in mesh.vertex_edges[v]):
+            return None
+        return into, out
+
+    def _fan(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+        """The ring of an interior manifold vertex, as ``PolygonMesh.ring`` orders it; else None."""
+        mesh = self.mesh
+        corners = self._corners(v) if mesh.vertex_faces[v] and v not in self.boundary_vertices else None
+        if corners is None:
+            return None
+        into, _ = corners
+        start = f = mesh.vertex_faces[v][0]
+        neighbours, faces = [], []
+        while True:
+            w = mesh.next_in_face(f, v)
+            neighbours.append(w)
+            faces.append(f)
+            f = into.get(w)
+            if f is None or f == start or len(faces) > len(mesh.vertex_faces[v]):
+                break
+        return (tuple(neighbours), tuple(faces)) if f == start and len(faces) == len(mesh.vertex_faces[v]) else None
+
+    def _boundary_fan(self, v: int) -> bool:
+        """Whether a boundary vertex's faces form one fan (a half disk)."""
+        mesh = self.mesh
+        corners = self._corners(v) if v in self.boundary_vertices else None
+        if corners is None:
             return False
-        if v not in mesh.boundary_vertices:
-            try:
-                mesh.ring(v)
-            except ValueError:
-                return False
-            return True
-        outgoing = [w for w in (mesh.next_in_face(f, v) for f in mesh.vertex_faces[v]) if mesh.face_across(v, w) is None]
-        if len(outgoing) != 1:
+        into, out = corners
+        starts = [f for u, f in into.items() if u not in out]  # the face after the boundary edge u -> v
+        if len(starts) != 1:
             return False
-        # Walk from the face after the boundary edge v -> w round v, face by face.
-        count, entry = 0, mesh.halfedges[(v, outgoing[0])]
-        while entry is not None and count <= len(mesh.vertex_faces[v]):
+        count, f = 0, starts[0]
+        while f is not None and count <= len(mesh.vertex_faces[v]):
             count += 1
-            before = mesh.next_in_face(entry[0], v, -1)
-            entry = mesh.halfedges.get((v, before))
+            f = into.get(mesh.next_in_face(f, v))
         return count == len(mesh.vertex_faces[v])
 
-    def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]]:
-        """The far ends of v's edges and v's faces: in ring order for an interior manifold vertex."""
+    def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        """The far ends of v's edges, those edges, and v's faces: in ring order for an interior manifold vertex."""
         mesh = self.mesh
-        if v not in mesh.boundary_vertices and self._single_fan(v):
-            ring = mesh.ring(v)
-            return ring.neighbours, ring.faces
-        return tuple(a + b - v for a, b in (mesh.edges[e] for e in self.mesh.vertex_edges[v])), mesh.vertex_faces[v]
+        if self.rings[v] is not None:
+            neighbours, faces = self.rings[v]
+            return neighbours, tuple(mesh.edge_id(v, w) for w in neighbours), faces
+        edges = mesh.vertex_edges[v]
+        return tuple(sum(mesh.edges[e]) - v for e in edges), edges, mesh.vertex_faces[v]
 
-    def child_edge(self, a: int, b: int, at: int) -> Fraction:
-        """Sharpness of the child of the edge (a, b) that ends at its end ``at``."""
-        s = self.edges[self.mesh.edge_id(a, b)]
+    def child_edge(self, e: int, at: int) -> Fraction:
+        """Sharpness of the child of edge e that ends at its end ``at``."""
+        s = self.edges[e]
         if s <= 0:
             return Fraction(0)
-        around = [self.edges[e] for e in self.mesh.vertex_edges[at]]
+        around = [self.edges[d] for d in self.mesh.vertex_edges[at]]
         return sdc.child_edge_sharpness(s, around, self.options.crease_method)
 
     def child_features(self, coarse_to_fine_edge: Callable[[int, int], int], children) -> SharpFeatures:
         """The child level's features: decayed sharpness on the two children of each edge and on vertex
         children (edge and face children start smooth), holes' children as holes, the same options."""
         edges = {}
-        for a, b in self.mesh.edges:
-            if self.edges[self.mesh.edge_id(a, b)] > 0:
+        for e, (a, b) in enumerate(self.mesh.edges):
+            if self.edges[e] > 0:
                 m = coarse_to_fine_edge(a, b)
                 for end in (a, b):
-                    s = self.child_edge(a, b, end)
+                    s = self.child_edge(e, end)
                     if s > 0:
                         edges[(min(end, m), max(end, m))] = s
         vertices = {v: sdc.decay(s) for v, s in enumerate(self.vertices) if sdc.decay(s) > 0}
         holes = frozenset(c for f in self.holes for c in children[f])
-        return SharpFeatures(edges, vertices, holes, self.options)
+        return SharpFeatures(edges, vertices, holes, self.options, sharpened=True)
+
+
+def _refuse_parallel_edges(coarse: PolygonMesh, sharpness: _Sharpness, fine_faces) -> None:
+    """Refuse a step whose child faces meet along an edge that is no child of a non-manifold edge.
+
+    Two triangles sharing two edges at a vertex give, split in four, two child edges with the same two
+    vertices, which OpenSubdiv keeps apart as parallel edges; edges keyed by their vertices cannot.
+    (On a manifold mesh ``PolygonMesh.from_faces`` refuses the child already.)
+    """
+    allowed = set()
+    for e in sharpness.non_manifold_edges:
+        a, b = coarse.edges[e]
+        m = edge_point_index(coarse, a, b)
+        allowed |= {(min(a, m), max(a, m)), (min(b, m), max(b, m))}
+    count: dict[tuple[int, int], int] = {}
+    for face in fine_faces:
+        for c, a in enumerate(face):
+            b = face[(c + 1) % len(face)]
+            key = (min(a, b), max(a, b))
+            count[key] = count.get(key, 0) + 1
+    bad = [key for key, n in count.items() if n > 2 and key not in allowed]
+    if bad:
+        raise ValueError(f"refining gives parallel edges between the fine vertices {bad[0]}, which this mesh "
+                         "representation (edges keyed by their two vertices) does not support")
 
 
 def _validate(mesh: PolygonMesh, features: SharpFeatures) -> None:
@@ -341,13 +424,12 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
     method = sharp.options.crease_method
 
     def vertex(v: int) -> Row:
-        neighbours, around = sharp.neighbourhood(v)
-        if r.local and (v in mesh.boundary_vertices or not mesh.vertex_faces[v]):
+        if r.local and (v in sharp.boundary_vertices or not mesh.vertex_faces[v]):
             raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
-        edge_sharpness = [sharp.edges[mesh.edge_id(v, w)] for w in neighbours]
+        neighbours, edges, around = sharp.neighbourhood(v)
         mask = sdc.vertex_vertex_mask(
             lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
-            sharp.vertices[v], edge_sharpness, method,
+            sharp.vertices[v], [sharp.edges[e] for e in edges], method,
         )
         row: Row = {v: mask.vertex}
         for w, weight in zip(neighbours, mask.edges):
@@ -359,30 +441,31 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
                     _add(row, faces[f], weight)
         return row
 
-    def edge(a: int, b: int) -> Row:
-        s = sharp.edges[mesh.edge_id(a, b)]
-        # Each incident face with the vertex after the edge in it (Loop's opposite vertex).
-        incident = [(f, end) for f, end in ((mesh.face_across(b, a), b), (mesh.face_across(a, b), a)) if f is not None]
+    def edge(e: int) -> Row:
+        a, b = mesh.edges[e]
+        s = sharp.edges[e]
+        incident = sharp.edge_faces[e]
         if r.local and (len(incident) < 2 or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
-                                              ({a, b} & mesh.boundary_vertices))):
+                                              ({a, b} & sharp.boundary_vertices))):
             raise _NeedsRing(a)  # a cut edge, or a Chaikin decay that depends on edges beyond the cut
         # The new vertex's rule, from its two child edges (only needed when the edge is sharp).
-        child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(a, b, a)) + sdc.is_sharp(sharp.child_edge(a, b, b))) \
+        child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(e, a)) + sdc.is_sharp(sharp.child_edge(e, b))) \
             if s > 0 else sdc.VertexRule.SMOOTH
         sizes = tuple(len(mesh.faces[f]) for f, _ in incident)
         mask = sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule)
         row: Row = {a: mask.ends, b: mask.ends}
-        for (f, end), weight in zip(incident, mask.faces):
+        for (f, corner), weight in zip(incident, mask.faces):
             if not weight:
                 continue
             if quads:
                 _add(row, faces[f], weight)
             else:
-                far = mesh.next_in_face(f, end)
+                far = mesh.faces[f][(corner + 2) % 3]  # the vertex opposite the edge
                 row[far] = row.get(far, Fraction(0)) + weight
         return row
 
-    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, a, b) for a, b in mesh.edges] + faces
+    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, e) for e in range(len(mesh.edges))] + faces
+
 
 
 def _bilinear_rows(r: _Refiner, rules) -> list[Row | None]:
@@ -555,7 +638,10 @@ def _refine(mesh: PolygonMesh, scheme: str, local: bool, wanted: frozenset[int] 
         # midpoint split. It keeps every vertex, so the limit still interpolates the cage.
         step_rules = _bilinear_rows
     rows = tuple(None if row is None else _clean(row) for row in step_rules(refiner, rules))
-    fine = PolygonMesh.from_faces(faces, len(rows))
+    if sharpness is not None and sharpness.non_manifold_edges:
+        _refuse_parallel_edges(mesh, sharpness, faces)
+    # Non-manifold edges have non-manifold children.
+    fine = PolygonMesh.from_faces(faces, len(rows), manifold=not (sharpness and sharpness.non_manifold_edges))
     child_features = NO_FEATURES if sharpness is None else sharpness.child_features(
         lambda a, b: edge_point_index(mesh, a, b), children)
     return Refinement(mesh, fine, rows, tuple(children), child_features)

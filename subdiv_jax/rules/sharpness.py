@@ -98,12 +98,17 @@ class SharpFeatures:
         vertices: ``{v: s}`` with ``s > 0`` (Fractions).
         holes: indices of faces that have no surface.
         options: boundary interpolation, crease method, triangle subdivision.
+        sharpened: whether the base level's implicit sharpening (boundary and non-manifold edges,
+            corners, non-manifold vertices, the holes of ``BoundaryInterpolation.NONE``) is already in
+            ``edges``, ``vertices`` and ``holes``: true for the features of a refined level, which
+            OpenSubdiv does not sharpen again (``prepareComponentTagsAndSharpness`` runs on level 0).
     """
 
     edges: Mapping[tuple[int, int], Fraction] = field(default_factory=dict)
     vertices: Mapping[int, Fraction] = field(default_factory=dict)
     holes: frozenset[int] = frozenset()
     options: SubdivisionOptions = SubdivisionOptions()
+    sharpened: bool = False
 
     def __post_init__(self):
         edges = {}
