@@ -442,3 +442,17 @@ def test_refine_part_carries_the_features():
     part = refine_part(mesh, "catmull-clark", {vid[(2, 0)]}, features=features)
     assert part.rows[vid[(2, 0)]] == whole.rows[vid[(2, 0)]]
     assert dict(part.features.edges) == dict(whole.features.edges)
+
+
+def test_non_manifold_sharpening_happens_on_the_base_level_only():
+    """A vertex new on a misoriented edge (two faces running 0 -> 1) is a crease on the next level, not a
+    corner: OpenSubdiv sharpens non-manifold vertices on level 0 only (prepareComponentTagsAndSharpness)."""
+    faces = [(0, 1, 2, 3), (0, 1, 5, 4), (1, 6, 7, 2)]
+    first = refine(PolygonMesh.from_faces(faces, manifold=False), "catmull-clark")
+    assert first.features.sharpened and first.features.vertex(0) == INFINITELY_SHARP
+    m = first.edge_point(0, 1)
+    assert first.rows[m] == {0: Fraction(1, 2), 1: Fraction(1, 2)}
+    second = refine(first.mesh, "catmull-clark", features=first.features)
+    assert second.rows[m] == {m: Fraction(3, 4), 0: Fraction(1, 8), 1: Fraction(1, 8)}
+    unsharpened = SharpFeatures(first.features.edges, first.features.vertices, options=first.features.options)
+    assert refine(first.mesh, "catmull-clark", features=unsharpened).rows[m] == {m: 1}  # as a base level

@@ -588,7 +588,11 @@ def refine(mesh: PolygonMesh, scheme: str, *, features: SharpFeatures = NO_FEATU
     rule where a semi-sharp value decays to 0; each edge the smooth or crease
     mask, or their blend for ``0 < s < 1``. Holes change no mask: their faces
     are refined and their children are holes (``Refinement.features``), so
-    repeated calls give OpenSubdiv's levels 2, 3, ...
+    repeated calls give OpenSubdiv's levels 2, 3, ... Non-manifold meshes
+    (``PolygonMesh.from_faces(..., manifold=False)``) are refined as
+    OpenSubdiv does (non-manifold edges infinitely sharp, non-manifold
+    vertices corners), except degenerate or repeated edges and steps that
+    would make parallel edges (ValueError).
 
     ``local=True`` is for patches cut out of a larger mesh: the patch's
     boundary is a cut, not a boundary (only ``features`` are sharp), and rows
