@@ -222,7 +222,7 @@ def transition_fraction(
     vertex_sharpness: Fraction,
     child_vertex_sharpness: Fraction,
     edge_sharpness: Sequence[Fraction],
-    child_edge_sharpness: Sequence[Fraction],
+    child_edges: Sequence[Fraction],
     method: CreaseMethod,
 ) -> Fraction:
     """The weight t of the parent's mask when a vertex's rule changes (``Crease::ComputeFractionalWeightAtVertex``).
@@ -236,7 +236,7 @@ def transition_fraction(
     decayed = []
     if is_sharp(vertex_sharpness) and not is_sharp(child_vertex_sharpness):
         decayed.append(vertex_sharpness)
-    for s, child in zip(edge_sharpness, child_edge_sharpness):
+    for s, child in zip(edge_sharpness, child_edges):
         if is_sharp(s) and ((s <= 1) if method is CreaseMethod.UNIFORM else not is_sharp(child)):
             decayed.append(s)
     if not decayed:
@@ -302,7 +302,7 @@ def vertex_vertex_mask(
     edge_sharpness: Sequence[Fraction],
     method: CreaseMethod,
     child_vertex_sharpness: Fraction | None = None,
-    child_edge_sharpness: Sequence[Fraction] | None = None,
+    child_edges: Sequence[Fraction] | None = None,
 ) -> VertexMask:
     """``Scheme::ComputeVertexVertexMask`` (``sdc/scheme.h``) with the rules of parent and child determined here.
 
@@ -318,23 +318,18 @@ def vertex_vertex_mask(
     parent_mask = mask(parent, crease_ends(edge_sharpness) if parent is VertexRule.CREASE else None)
     if child_vertex_sharpness is None:
         child_vertex_sharpness = decay(vertex_sharpness)
-    if child_edge_sharpness is None:
-        child_edge_sharpness = [child_edge_sharpness_at(edge_sharpness, i, method) for i in range(len(edge_sharpness))]
-    child = vertex_rule(child_vertex_sharpness, sum(map(is_sharp, child_edge_sharpness)))
+    if child_edges is None:
+        child_edges = [child_edge_sharpness(s, edge_sharpness, method) for s in edge_sharpness]
+    child = vertex_rule(child_vertex_sharpness, sum(map(is_sharp, child_edges)))
     if child is parent:
         return parent_mask
-    child_mask = mask(child, crease_ends(child_edge_sharpness) if child is VertexRule.CREASE else None)
-    t = transition_fraction(vertex_sharpness, child_vertex_sharpness, edge_sharpness, child_edge_sharpness, method)
+    child_mask = mask(child, crease_ends(child_edges) if child is VertexRule.CREASE else None)
+    t = transition_fraction(vertex_sharpness, child_vertex_sharpness, edge_sharpness, child_edges, method)
     return VertexMask(
         _blend(parent_mask.vertex, child_mask.vertex, t),
         tuple(_blend(p, c, t) for p, c in zip(parent_mask.edges, child_mask.edges)),
         tuple(_blend(p, c, t) for p, c in zip(parent_mask.faces, child_mask.faces)),
     )
-
-
-def child_edge_sharpness_at(edge_sharpness: Sequence[Fraction], i: int, method: CreaseMethod) -> Fraction:
-    """:func:`child_edge_sharpness` of the i-th of the edges around one vertex."""
-    return child_edge_sharpness(edge_sharpness[i], edge_sharpness, method)
 
 
 def edge_vertex_mask(mask: Callable[[VertexRule], EdgeMask], sharpness: Fraction, child_rule: VertexRule) -> EdgeMask:
