@@ -95,9 +95,11 @@ def test_refinement_matches_opensubdiv_hbr(shape):
     """
     magnitude = np.abs(np.array(read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")[0])).max()
     for level, (step, points) in enumerate(_levels(shape, 3), start=1):
-        if shape in HBR_CHAIKIN and level > 1:
-            break
         expected, expected_faces = read_obj(OPENSUBDIV / "hbr_baseline" / f"{shape}_sub{level}.obj")
+        if shape in HBR_CHAIKIN and level > 1:
+            # Not a tolerance: Hbr's rule moves points by about 1% of the shape (Far agrees with us).
+            assert cKDTree(np.array(expected)).query(points)[0].max() > 1e-3 * magnitude
+            continue
         _assert_same_surface(step, points, np.array(expected), expected_faces, 1e-6 * magnitude)
 
 
