@@ -144,8 +144,8 @@ class _Sharpness:
     """A mesh's sharpness as OpenSubdiv's level 0 sees it (``prepareComponentTagsAndSharpness``,
     ``far/topologyRefinerFactory.cpp``), and its decay to the child level.
 
-    Boundary edges are infinitely sharp, and so are non-manifold edges (more than two faces, two
-    faces of the same winding, or both ends one vertex). With ``EDGE_AND_CORNER`` a vertex with one
+    Boundary edges are infinitely sharp, and so are non-manifold edges (more than two faces, or two
+    faces of the same winding; degenerate edges and an edge twice in one face are refused). With ``EDGE_AND_CORNER`` a vertex with one
     face and two edges is an infinitely sharp corner. A non-manifold vertex (on a non-manifold edge,
     or whose faces do not form one fan: a bow-tie) is infinitely sharp, except on an interior
     non-manifold crease (two non-manifold edges, no boundary edge, more faces than edges). With
