@@ -458,3 +458,32 @@ def test_non_manifold_sharpening_happens_on_the_base_level_only():
     assert second.rows[m] == {m: Fraction(3, 4), 0: Fraction(1, 8), 1: Fraction(1, 8)}
     unsharpened = SharpFeatures(first.features.edges, first.features.vertices, options=first.features.options)
     assert refine(first.mesh, "catmull-clark", features=unsharpened).rows[m] == {m: 1}  # as a base level
+
+
+def test_chaikin_edge_above_one_whose_children_decay_extrapolates(far_build):
+    """Chaikin, edges 5/4 and 1/4 alternating on a crease loop: the 5/4 edge's children are
+    3/4 (5/4) + 1/4 (1/4) - 1 = 0, so its new vertex is smooth and OpenSubdiv blends with s = 5/4
+    unclamped (far/primvarRefiner.h passes both rules to Scheme::ComputeEdgeVertexMask):
+    ends 5/8 - 1/4 (1/4) = 9/16, face points -1/4 (1/4) = -1/16. Far agrees."""
+    mesh, vid = _torus()
+    crease = _loop_edges(vid)
+    edges = {(min(a, b), max(a, b)): Fraction(5, 4) if i % 2 == 0 else Fraction(1, 4) for i, (a, b) in enumerate(crease)}
+    features = SharpFeatures(edges, options=SubdivisionOptions(crease_method=CreaseMethod.CHAIKIN))
+    step = refine(mesh, "catmull-clark", features=features)
+    a, b = crease[0]
+    f, g = _edge_faces(mesh, a, b)
+    assert step.rows[step.edge_point(a, b)] == _combination(
+        (Fraction(9, 16), a), (Fraction(9, 16), b), (Fraction(-1, 16), _face_point(mesh, f)), (Fraction(-1, 16), _face_point(mesh, g))
+    )
+    position = {v: p for p, v in vid.items()}
+    angle = 2 * np.pi / SIZE
+    vertices = [[(2 + np.cos(angle * j)) * np.cos(angle * i), (2 + np.cos(angle * j)) * np.sin(angle * i), np.sin(angle * j)]
+                for i, j in (position[v] for v in range(mesh.num_vertices))]
+    far = far_refinement(vertices, mesh.faces, features, "catmull-clark", 2, far_build)
+    if far is None:
+        pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
+    points, level = np.array(vertices), features
+    for (expected, expected_faces, _) in far:
+        step = refine(mesh, "catmull-clark", features=level)
+        mesh, points, level = step.mesh, _apply(step.rows, points), step.features
+        _assert_same_surface(step, points, expected, expected_faces, 1e-12)
