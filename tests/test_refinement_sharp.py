@@ -342,14 +342,16 @@ def test_boundary_interpolation_options(scheme):
         mesh = PolygonMesh.from_faces([t for a, b, c, d in mesh.faces for t in ((a, b, c), (a, c, d))])
     corner, side = vid(0, 0), vid(0, 1)
     edge_only = refine(mesh, scheme)  # EDGE_ONLY is the default
-    # A corner of one quad (Loop: of the quad's one triangle at (0, 0)... two here) gets the crease rule.
-    if len(mesh.vertex_faces[corner]) == 1:
-        assert edge_only.rows[corner] == {corner: Fraction(3, 4), vid(1, 0): Fraction(1, 8), vid(0, 1): Fraction(1, 8)}
     assert edge_only.rows[side] == {side: Fraction(3, 4), vid(0, 0): Fraction(1, 8), vid(0, 2): Fraction(1, 8)}
     assert edge_only.rows[edge_only.edge_point(corner, side)] == {corner: Fraction(1, 2), side: Fraction(1, 2)}
-    with_corners = refine(mesh, scheme, features=_features(boundary=BoundaryInterpolation.EDGE_AND_CORNER))
+    # A vertex of one face (and two edges) gets the crease rule along its two boundary edges.
     one_face = [v for v in range(mesh.num_vertices) if len(mesh.vertex_faces[v]) == 1]
-    assert one_face and all(with_corners.rows[v] == {v: 1} for v in one_face)
+    assert len(one_face) == (4 if scheme == "catmull-clark" else 2)
+    for v in one_face:
+        u, w = (sum(mesh.edges[e]) - v for e in mesh.vertex_edges[v])
+        assert edge_only.rows[v] == {v: Fraction(3, 4), u: Fraction(1, 8), w: Fraction(1, 8)}
+    with_corners = refine(mesh, scheme, features=_features(boundary=BoundaryInterpolation.EDGE_AND_CORNER))
+    assert all(with_corners.rows[v] == {v: 1} for v in one_face)
     assert all(with_corners.features.vertex(v) == INFINITELY_SHARP for v in one_face)
     assert not edge_only.features.vertices and not edge_only.features.holes
 
