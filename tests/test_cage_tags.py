@@ -19,7 +19,7 @@ from subdiv_jax.rules.sharpness import (
     TriangleSubdivision,
 )
 from subdiv_jax.topology.cage import Cage, load_cage
-from subdiv_jax.topology.features import features_equal, sharp_features
+from subdiv_jax.topology.features import sharp_features
 
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
 TAGGED = sorted(p.stem for p in SHAPES.glob("*.obj") if any(line.startswith("t ") for line in p.open()))
@@ -69,7 +69,7 @@ def test_every_tagged_shape_loads_with_the_features_of_its_tags(shape):
         return
     cage = load_cage(path)
     expected = _independent_tags(path)
-    assert features_equal(cage.features, expected), shape
+    assert cage.features == expected, shape
     assert all(isinstance(s, Fraction) for s in [*cage.features.edges.values(), *cage.features.vertices.values()])
 
 
@@ -85,7 +85,7 @@ def test_known_values_are_exact():
     holes = load_cage(SHAPES / "catmark_hole_test2.obj")
     assert holes.features.holes == {5, 6, 9, 10}
     untagged = load_cage(CUBE)
-    assert features_equal(untagged.features, NO_FEATURES) and untagged.scheme_hint is None
+    assert untagged.features == NO_FEATURES and untagged.scheme_hint is None
 
 
 def _cube_with(tmp_path, *lines: str, name: str = "tagged.obj") -> Path:
@@ -160,7 +160,7 @@ def test_arrays_constructor():
     assert cage.features is features
     one = sharp_features([[0, 1], [2, 3]], "2.6", boundary=BoundaryInterpolation.NONE)  # one value for all, text
     assert set(one.edges.values()) == {Fraction(13, 5)} and one.options.boundary is BoundaryInterpolation.NONE
-    assert features_equal(sharp_features(), NO_FEATURES)
+    assert sharp_features() == NO_FEATURES
     assert sharp_features([[0, 1]], [Fraction(1, 3)]).edge(0, 1) == Fraction(1, 3)
 
 
@@ -208,7 +208,7 @@ def test_obj_round_trip_is_exact_for_every_shape(tmp_path):
         cage = load_cage(SHAPES / f"{shape}.obj")
         write_cage(tmp_path / "again.obj", cage)
         again = load_cage(tmp_path / "again.obj")
-        assert features_equal(again.features, cage.features), shape
+        assert again.features == cage.features, shape
         assert again.faces == cage.faces and np.array_equal(again.vertices, cage.vertices)
     odd = Cage.from_arrays(cage.vertices, cage.faces).with_features(SharpFeatures(vertices={0: Fraction(1, 3)}))
     with pytest.raises(ValueError, match="1/3 has no finite decimal form"):
@@ -238,7 +238,7 @@ def test_check_refuses_tagged_cages_and_without_features_drops_them():
     with pytest.raises(ValueError, match="0 creases, 1 corner"):
         load_cage(SHAPES / "catmark_cube_corner0.obj").check("catmull-clark")
     smooth = cage.without_features()
-    assert features_equal(smooth.features, NO_FEATURES) and smooth.vertices is cage.vertices
+    assert smooth.features == NO_FEATURES and smooth.vertices is cage.vertices
     smooth.check("catmull-clark")
     triangles = load_cage(SHAPES / "catmark_smoothtris1.obj")  # closed, triangles, smoothtriangles smooth
     with pytest.raises(ValueError, match="smooth triangles"):
@@ -269,7 +269,7 @@ def test_usd_round_trip_of_a_tagged_cage(tmp_path):
     for suffix in (".usda", ".usdc", ".usd"):
         write_cage(tmp_path / f"cage{suffix}", cage)
         again = load_cage(tmp_path / f"cage{suffix}")
-        assert features_equal(again.features, features), suffix
+        assert again.features == features, suffix
         assert again.features.edge(0, 1) == Fraction(13, 5)  # float32 2.6 read as its shortest repr
         assert again.faces == cage.faces and again.scheme_hint == "catmull-clark"
         assert np.array_equal(again.vertices, cage.vertices.astype(np.float32))
@@ -281,7 +281,7 @@ def test_obj_shapes_equal_their_usd_copies(tmp_path):
         cage = load_cage(SHAPES / f"{shape}.obj")
         write_cage(tmp_path / "shape.usda", cage)
         again = load_cage(tmp_path / "shape.usda")
-        assert features_equal(again.features, cage.features), shape
+        assert again.features == cage.features, shape
         assert again.faces == cage.faces
         assert np.array_equal(again.vertices, cage.vertices.astype(np.float32).astype(np.float64))
 
@@ -309,9 +309,9 @@ def test_usd_reading_follows_the_schema(tmp_path):
     path, cube = _usd_mesh(tmp_path, CreaseIndices=[0, 1, 3, 2], CreaseLengths=[4], CreaseSharpnesses=[2.5],
                            CornerIndices=[7], CornerSharpnesses=[1.4], HoleIndices=[2])
     cage = load_cage(path)
-    assert features_equal(cage.features, SharpFeatures(  # one chain of 4 vertices: 3 edges; USD's default boundary
+    assert cage.features == SharpFeatures(  # one chain of 4 vertices: 3 edges; USD's default boundary
         edges={(0, 1): Fraction(5, 2), (1, 3): Fraction(5, 2), (2, 3): Fraction(5, 2)}, vertices={7: Fraction(7, 5)},
-        holes={2}, options=SubdivisionOptions(boundary=BoundaryInterpolation.EDGE_AND_CORNER)))
+        holes={2}, options=SubdivisionOptions(boundary=BoundaryInterpolation.EDGE_AND_CORNER))
     assert cage.scheme_hint is None  # subdivisionScheme not authored
     path, _ = _usd_mesh(tmp_path, CreaseIndices=[0, 1, 3, 2, 0], CreaseLengths=[3, 2], CreaseSharpnesses=[1, 2, 3],
                         InterpolateBoundary="edgeOnly", SubdivisionScheme="loop", Orientation="leftHanded")

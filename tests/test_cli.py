@@ -148,7 +148,7 @@ def test_fit_keeps_the_cages_tags_and_refuses_to_drop_them_silently(tmp_path):
     from subdiv_jax.evaluation.surface import Surface
     from subdiv_jax.fitting import write_cage
     from subdiv_jax.topology.cage import load_cage
-    from subdiv_jax.topology.features import features_equal, sharp_features
+    from subdiv_jax.topology.features import sharp_features
 
     torus = load_cage(SHARED / "data" / "cages" / "torus_quad_cgal.off")
     target = tmp_path / "target.ply"
@@ -160,7 +160,7 @@ def test_fit_keeps_the_cages_tags_and_refuses_to_drop_them_silently(tmp_path):
     _run("fit", str(start), str(target), "--scheme", "catmull-clark", "--n", "1", "--iterations", "1", "--quiet",
          "-o", str(fitted))
     assert "t creasemethod 0/0/1 chaikin" in fitted.read_text()
-    assert features_equal(load_cage(fitted).features, options)
+    assert load_cage(fitted).features == options
 
     def fails(*args):
         result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", *args], capture_output=True, text=True)

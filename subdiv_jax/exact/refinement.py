@@ -8,6 +8,12 @@ Butterfly's K >= 5 stencils). Fine vertices: the vertex points first (same
 indices), then one edge point per coarse edge (in ``mesh.edges`` order),
 then, for quad schemes, one face point per coarse face.
 
+Catmull-Clark and Loop follow OpenSubdiv's Sdc semantics for boundaries,
+creases, corners and holes (see :func:`refine`): the scheme-independent logic
+is in :mod:`subdiv_jax.rules.sharpness`, each scheme's masks per rule in its
+rules module (``vertex_mask``, ``edge_mask``); this module only gathers each
+vertex's and edge's neighbourhood and sharpness and applies them.
+
 Child faces keep a fixed order that the evaluation relies on: triangle
 ``(a, b, c)`` -> ``(a, ab, ca), (ab, b, bc), (ca, bc, c), (bc, ca, ab)``;
 a k-gon ``(v_0 .. v_{k-1})`` -> ``(v_c, e_c, F, e_{c-1})`` for c = 0 .. k-1
@@ -26,8 +32,10 @@ from subdiv_jax.exact._rationals import fraction
 from subdiv_jax.exact.fields import FieldElement, _as_fmpq, field
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules import bilinear, butterfly, catmull_clark, kobbelt, loop, loop_warren
+from subdiv_jax.rules import sharpness as sdc
 from subdiv_jax.rules._cosines import CosineSum
 from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.sharpness import NO_FEATURES, BoundaryInterpolation, SharpFeatures, VertexMask
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
 __all__ = ["Refinement", "refine", "exact_weight"]
@@ -57,12 +65,17 @@ class Refinement:
         rows: ``rows[i]`` = ``{coarse vertex: weight}`` of fine vertex i, or None where a
             rule needed a full ring that a boundary cuts (local patches only).
         children: for each coarse face, its child faces (indices into ``mesh.faces``) in the fixed order.
+        features: the fine mesh's sharp features, so that ``refine(r.mesh, scheme, features=r.features)``
+            gives the next level as OpenSubdiv does: decayed sharpness on the child edges and vertices
+            (boundary edges and sharpened corners included, as infinitely sharp), the children of hole
+            faces as holes, the same options.
     """
 
     coarse: PolygonMesh
     mesh: PolygonMesh
     rows: tuple[Row | None, ...]
     children: tuple[tuple[int, ...], ...]
+    features: SharpFeatures = NO_FEATURES
 
     def edge_point(self, a: int, b: int) -> int:
         return edge_point_index(self.coarse, a, b)
@@ -91,11 +104,13 @@ def _clean(row: Row) -> Row:
 
 
 class _Refiner:
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: Collection[int] | None = None):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: Collection[int] | None = None,
+                 sharpness: "_Sharpness | None" = None):
         self.mesh = mesh
         self.scheme = scheme
         self.local = local
         self.wanted = wanted
+        self.sharpness = sharpness
 
     def wants(self, fine_vertex: int) -> bool:
         """Whether the caller asked for this fine vertex's row (all rows unless ``wanted`` was given)."""
@@ -123,6 +138,195 @@ class _Refiner:
         return self.mesh.next_in_face(entry[0], b)
 
 
+class _Sharpness:
+    """A mesh's sharpness as OpenSubdiv's level 0 sees it (``prepareComponentTagsAndSharpness``,
+    ``far/topologyRefinerFactory.cpp``), and its decay to the child level.
+
+    Boundary edges are infinitely sharp, and so are non-manifold edges (more than two faces, or two
+    faces of the same winding; degenerate edges and an edge twice in one face are refused). With ``EDGE_AND_CORNER`` a vertex with one
+    face and two edges is an infinitely sharp corner. A non-manifold vertex (on a non-manifold edge,
+    or whose faces do not form one fan: a bow-tie) is infinitely sharp, except on an interior
+    non-manifold crease (two non-manifold edges, no boundary edge, more faces than edges). With
+    ``BoundaryInterpolation.NONE`` (schemes with a neighbourhood, not bilinear), every face at a
+    boundary vertex with a boundary edge not tagged infinitely sharp by the caller is a hole. Like
+    OpenSubdiv this happens on the base level only: ``features.sharpened`` (set on every
+    ``Refinement.features``) says it is done. On a local patch (``local=True``) the mesh's boundary
+    is a cut, not a boundary: only the given features count.
+
+    Topology comes from the faces alone (no half-edges), so that non-manifold meshes work.
+    """
+
+    def __init__(self, mesh: PolygonMesh, features: SharpFeatures, local: bool, sharpen: bool):
+        self.mesh, self.options = mesh, features.options
+        _validate(mesh, features)
+        # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
+        # that run from the lower vertex to the higher come first (the order rows have always used).
+        sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
+        for f, face in enumerate(mesh.faces):
+            for c, a in enumerate(face):
+                b = face[(c + 1) % len(face)]
+                sides[mesh.edge_id(a, b)].append((f, c, a > b))
+        for e, x in enumerate(sides):
+            a, b = mesh.edges[e]
+            repeated = [f for f, _, _ in x if [g for g, _, _ in x].count(f) > 1]
+            if a == b or repeated:
+                raise ValueError(
+                    f"edge ({a}, {b}) is degenerate or repeated in face {(repeated or [x[0][0]])[0]}: OpenSubdiv "
+                    "gives each such occurrence its own edge, which edges keyed by their two vertices cannot represent")
+        self.edge_faces = [tuple((f, c) for f, c, _ in sorted(x, key=lambda side: side[2])) for x in sides]
+        self.boundary_edges = {e for e, x in enumerate(sides) if len(x) == 1}
+        self.non_manifold_edges = {
+            e for e, x in enumerate(sides)
+            if len(x) > 2 or (len(x) == 2 and x[0][2] == x[1][2])
+        }
+        self.boundary_vertices = {v for e in self.boundary_edges for v in mesh.edges[e]}
+        self.rings = [self._fan(v) for v in range(mesh.num_vertices)]
+        given = [features.edge(a, b) for a, b in mesh.edges]
+        self.edges = list(given)
+        self.vertices = [features.vertex(v) for v in range(mesh.num_vertices)]
+        holes = set(features.holes)
+        if not local and sharpen and not features.sharpened:
+            self._sharpen(given, holes)
+        self.holes = frozenset(holes)
+
+    def _sharpen(self, given: list[Fraction], holes: set[int]) -> None:
+        mesh, boundary = self.mesh, self.options.boundary
+        for e in self.boundary_edges | self.non_manifold_edges:
+            self.edges[e] = sdc.INFINITELY_SHARP
+        for v in range(mesh.num_vertices):
+            edges, faces = mesh.vertex_edges[v], mesh.vertex_faces[v]
+            bounding = [e for e in edges if e in self.boundary_edges]
+            non_manifold = self.rings[v] is None and not self._boundary_fan(v)
+            if boundary is BoundaryInterpolation.NONE and any(not sdc.is_infinite(given[e]) for e in bounding):
+                holes.update(faces)
+            if boundary is BoundaryInterpolation.EDGE_AND_CORNER and len(faces) == 1 and len(edges) == 2:
+                self.vertices[v] = sdc.INFINITELY_SHARP
+            elif non_manifold:
+                crease = sum(e in self.non_manifold_edges for e in edges) == 2 and not bounding and len(faces) > len(edges)
+                if not crease:
+                    self.vertices[v] = sdc.INFINITELY_SHARP
+
+    def _corners(self, v: int) -> dict | None:
+        """v's face corners as {previous vertex: face} and {next vertex: face}, or None if v is not manifold there."""
+        mesh = self.mesh
+        into, out = {}, {}
+        for f in mesh.vertex_faces[v]:
+            face = mesh.faces[f]
+            if face.count(v) != 1:
+                return None
+            c = face.index(v)
+            u, w = face[c - 1], face[(c + 1) % len(face)]
+            if u in into or w in out:
+                return None
+            into[u], out[w] = f, f
+        if any(e in self.non_manifold_edges for e in mesh.vertex_edges[v]):
+            return None
+        return into, out
+
+    def _fan(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+        """The ring of an interior manifold vertex, as ``PolygonMesh.ring`` orders it; else None."""
+        mesh = self.mesh
+        corners = self._corners(v) if mesh.vertex_faces[v] and v not in self.boundary_vertices else None
+        if corners is None:
+            return None
+        into, _ = corners
+        start = f = mesh.vertex_faces[v][0]
+        neighbours, faces = [], []
+        while True:
+            w = mesh.next_in_face(f, v)
+            neighbours.append(w)
+            faces.append(f)
+            f = into.get(w)
+            if f is None or f == start or len(faces) > len(mesh.vertex_faces[v]):
+                break
+        return (tuple(neighbours), tuple(faces)) if f == start and len(faces) == len(mesh.vertex_faces[v]) else None
+
+    def _boundary_fan(self, v: int) -> bool:
+        """Whether a boundary vertex's faces form one fan (a half disk)."""
+        mesh = self.mesh
+        corners = self._corners(v) if v in self.boundary_vertices else None
+        if corners is None:
+            return False
+        into, out = corners
+        starts = [f for u, f in into.items() if u not in out]  # the face after the boundary edge u -> v
+        if len(starts) != 1:
+            return False
+        count, f = 0, starts[0]
+        while f is not None and count <= len(mesh.vertex_faces[v]):
+            count += 1
+            f = into.get(mesh.next_in_face(f, v))
+        return count == len(mesh.vertex_faces[v])
+
+    def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        """The far ends of v's edges, those edges, and v's faces: in ring order for an interior manifold vertex."""
+        mesh = self.mesh
+        if self.rings[v] is not None:
+            neighbours, faces = self.rings[v]
+            return neighbours, tuple(mesh.edge_id(v, w) for w in neighbours), faces
+        edges = mesh.vertex_edges[v]
+        return tuple(sum(mesh.edges[e]) - v for e in edges), edges, mesh.vertex_faces[v]
+
+    def child_edge(self, e: int, at: int) -> Fraction:
+        """Sharpness of the child of edge e that ends at its end ``at``."""
+        s = self.edges[e]
+        if s <= 0:
+            return Fraction(0)
+        around = [self.edges[d] for d in self.mesh.vertex_edges[at]]
+        return sdc.child_edge_sharpness(s, around, self.options.crease_method)
+
+    def child_features(self, coarse_to_fine_edge: Callable[[int, int], int], children) -> SharpFeatures:
+        """The child level's features: decayed sharpness on the two children of each edge and on vertex
+        children (edge and face children start smooth), holes' children as holes, the same options."""
+        edges = {}
+        for e, (a, b) in enumerate(self.mesh.edges):
+            if self.edges[e] > 0:
+                m = coarse_to_fine_edge(a, b)
+                for end in (a, b):
+                    s = self.child_edge(e, end)
+                    if s > 0:
+                        edges[(min(end, m), max(end, m))] = s
+        vertices = {v: sdc.decay(s) for v, s in enumerate(self.vertices) if sdc.decay(s) > 0}
+        holes = frozenset(c for f in self.holes for c in children[f])
+        return SharpFeatures(edges, vertices, holes, self.options, sharpened=True)
+
+
+def _refuse_parallel_edges(coarse: PolygonMesh, sharpness: _Sharpness, fine_faces) -> None:
+    """Refuse a step whose child faces meet along an edge that is no child of a non-manifold edge.
+
+    Two triangles sharing two edges at a vertex give, split in four, two child edges with the same two
+    vertices, which OpenSubdiv keeps apart as parallel edges; edges keyed by their vertices cannot.
+    (On a manifold mesh ``PolygonMesh.from_faces`` refuses the child already.)
+    """
+    allowed = set()
+    for e in sharpness.non_manifold_edges:
+        a, b = coarse.edges[e]
+        m = edge_point_index(coarse, a, b)
+        allowed |= {(min(a, m), max(a, m)), (min(b, m), max(b, m))}
+    count: dict[tuple[int, int], int] = {}
+    for face in fine_faces:
+        for c, a in enumerate(face):
+            b = face[(c + 1) % len(face)]
+            key = (min(a, b), max(a, b))
+            count[key] = count.get(key, 0) + 1
+    bad = [key for key, n in count.items() if n > 2 and key not in allowed]
+    if bad:
+        raise ValueError(f"refining gives parallel edges between the fine vertices {bad[0]}, which this mesh "
+                         "representation (edges keyed by their two vertices) does not support")
+
+
+def _validate(mesh: PolygonMesh, features: SharpFeatures) -> None:
+    """Refuse features that do not belong to the mesh."""
+    for (a, b) in features.edges:
+        if (a, b) not in mesh.edge_index:
+            raise ValueError(f"sharpness is given for the edge ({a}, {b}), which is not an edge of the mesh")
+    for v in features.vertices:
+        if not 0 <= v < mesh.num_vertices:
+            raise ValueError(f"sharpness is given for vertex {v}, but the mesh has {mesh.num_vertices} vertices")
+    for f in features.holes:
+        if not 0 <= f < len(mesh.faces):
+            raise ValueError(f"face {f} is tagged as a hole, but the mesh has {len(mesh.faces)} faces")
+
+
 class _NeedsRing(ValueError):
     """A rule needs the full ring of a boundary vertex."""
 
@@ -143,24 +347,6 @@ def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int
         faces += lattice.child_faces(face, int, edge_point, centre)
         children.append(tuple(range(start, len(faces))))
     return faces, children
-
-
-def _loop_rows(r: _Refiner, rules) -> list[Row | None]:
-    mesh = r.mesh
-
-    def vertex(v: int) -> Row:
-        ring = r.ring(v)
-        centre, neighbour = (exact_weight(w) for w in rules.vertex_weights(ring.valence))
-        row: Row = {v: centre}
-        for w in ring.neighbours:
-            row[w] = row.get(w, Fraction(0)) + neighbour
-        return row
-
-    def edge(a: int, b: int) -> Row:
-        c, d = r.opposite(a, b), r.opposite(b, a)
-        return {a: rules.EDGE_END, b: rules.EDGE_END, c: rules.EDGE_OPPOSITE, d: rules.EDGE_OPPOSITE}
-
-    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, a, b) for a, b in mesh.edges]
 
 
 def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
@@ -199,30 +385,73 @@ def _face_points(mesh: PolygonMesh) -> list[Row]:
     return [{v: Fraction(1, len(face)) for v in face} for face in mesh.faces]
 
 
-def _catmull_clark_rows(r: _Refiner, rules) -> list[Row | None]:
-    mesh = r.mesh
-    faces = _face_points(mesh)
+@lru_cache(maxsize=None)
+def _vertex_mask(rules, rule: sdc.VertexRule, edges: int, faces: int, ends: tuple[int, int] | None) -> VertexMask:
+    """The scheme's mask of one rule, its weights exact (:func:`exact_weight`); the same few recur everywhere."""
+    mask = rules.vertex_mask(rule, edges, faces, ends)
+    return VertexMask(exact_weight(mask.vertex), tuple(map(exact_weight, mask.edges)), tuple(map(exact_weight, mask.faces)))
+
+
+@lru_cache(maxsize=None)
+def _edge_mask(rules, rule: sdc.VertexRule, face_sizes: tuple[int, ...], triangles) -> sdc.EdgeMask:
+    return rules.edge_mask(rule, face_sizes, triangles)
+
+
+def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
+    """Catmull-Clark and Loop (either beta) with OpenSubdiv's rules for boundaries, creases and corners.
+
+    Each vertex and edge gets ``sdc.vertex_vertex_mask`` / ``sdc.edge_vertex_mask`` of the scheme's
+    ``vertex_mask`` / ``edge_mask``; the face weights of a mask go to face points (Catmull-Clark) or to
+    the vertices opposite the edge (Loop).
+    """
+    mesh, sharp = r.mesh, r.sharpness
+    quads = not rules.LATTICE.triangular
+    faces = _face_points(mesh) if quads else []
+    method = sharp.options.crease_method
 
     def vertex(v: int) -> Row:
-        ring = r.ring(v)
-        own, neighbour, face = rules.vertex_weights(ring.valence)
-        row: Row = {v: own}
-        for w in ring.neighbours:
-            row[w] = row.get(w, Fraction(0)) + neighbour
-        for f in ring.faces:
-            _add(row, faces[f], face)
+        if r.local and (v in sharp.boundary_vertices or not mesh.vertex_faces[v]):
+            raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
+        neighbours, edges, around = sharp.neighbourhood(v)
+        mask = sdc.vertex_vertex_mask(
+            lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
+            sharp.vertices[v], [sharp.edges[e] for e in edges], method,
+        )
+        row: Row = {v: mask.vertex}
+        for w, weight in zip(neighbours, mask.edges):
+            if weight:
+                row[w] = row.get(w, Fraction(0)) + weight
+        if quads:
+            for f, weight in zip(around, mask.faces):
+                if weight:
+                    _add(row, faces[f], weight)
         return row
 
-    def edge(a: int, b: int) -> Row:
-        f, g = mesh.face_across(b, a), mesh.face_across(a, b)
-        if f is None or g is None:
-            raise _NeedsRing(a)
-        row: Row = {a: rules.EDGE_END, b: rules.EDGE_END}
-        _add(row, faces[f], rules.EDGE_FACE)
-        _add(row, faces[g], rules.EDGE_FACE)
+    def edge(e: int) -> Row:
+        a, b = mesh.edges[e]
+        s = sharp.edges[e]
+        incident = sharp.edge_faces[e]
+        if r.local and (len(incident) < 2 or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
+                                              ({a, b} & sharp.boundary_vertices))):
+            raise _NeedsRing(a)  # a cut edge, or a Chaikin decay that depends on edges beyond the cut
+        # The new vertex's rule, from its two child edges (only needed when the edge is sharp).
+        child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(e, a)) + sdc.is_sharp(sharp.child_edge(e, b))) \
+            if s > 0 else sdc.VertexRule.SMOOTH
+        sizes = tuple(len(mesh.faces[f]) for f, _ in incident)
+        mask = sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule)
+        row: Row = {a: mask.ends, b: mask.ends}
+        for (f, corner), weight in zip(incident, mask.faces):
+            if not weight:
+                continue
+            if quads:
+                _add(row, faces[f], weight)
+            else:
+                far = mesh.faces[f][(corner + 2) % 3]  # the vertex opposite the edge
+                row[far] = row.get(far, Fraction(0)) + weight
         return row
 
-    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, a, b) for a, b in mesh.edges] + faces
+    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, e) for e in range(len(mesh.edges))] + faces
+
 
 
 def _bilinear_rows(r: _Refiner, rules) -> list[Row | None]:
@@ -319,26 +548,50 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
 
 
 _ROWS = {
-    loop.NAME: _loop_rows,
-    loop_warren.NAME: _loop_rows,
+    loop.NAME: _sharp_rows,
+    loop_warren.NAME: _sharp_rows,
     butterfly.NAME: _butterfly_rows,
-    catmull_clark.NAME: _catmull_clark_rows,
+    catmull_clark.NAME: _sharp_rows,
     bilinear.NAME: _bilinear_rows,
     kobbelt.NAME: _kobbelt_rows,
 }
+# Schemes with OpenSubdiv's sharp features; bilinear needs none (its rules interpolate already) but
+# carries them to the children, holes included.
+SHARP_SCHEMES = (catmull_clark.NAME, loop.NAME, loop_warren.NAME, bilinear.NAME)
 
 
-def refine(mesh: PolygonMesh, scheme: SchemeLike, *, local: bool = False) -> Refinement:
+def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = NO_FEATURES, local: bool = False) -> Refinement:
     """One exact refinement step of ``mesh`` with the named scheme's rules.
 
-    ``local=True`` is for patches cut out of a larger mesh: rows whose rule
-    needs a ring that the patch's boundary cuts are returned as None instead
-    of raising. Closed meshes need no flag.
+    For Catmull-Clark and Loop (and Loop with Warren's beta) the step follows
+    OpenSubdiv's Sdc semantics (``sdc/crease.cpp``, ``sdc/scheme.h``,
+    ``vtr/refinement.cpp``, ``far/topologyRefinerFactory.cpp``): boundary edges
+    are infinitely sharp; ``features`` adds edge and vertex sharpness (integer,
+    fractional or infinite), holes and the options (boundary interpolation,
+    uniform or Chaikin crease decay, Catmull-Clark's smooth triangles). Each
+    vertex gets the mask of its rule (smooth, dart, crease, corner; see
+    :func:`subdiv_jax.rules.sharpness.vertex_rule`), blended with the child's
+    rule where a semi-sharp value decays to 0; each edge the smooth or crease
+    mask, or their blend for ``0 < s < 1``. Holes change no mask: their faces
+    are refined and their children are holes (``Refinement.features``), so
+    repeated calls give OpenSubdiv's levels 2, 3, ... Non-manifold meshes
+    (``PolygonMesh.from_faces(..., manifold=False)``) are refined as
+    OpenSubdiv does (non-manifold edges infinitely sharp, non-manifold
+    vertices corners), except degenerate or repeated edges and steps that
+    would make parallel edges (ValueError).
+
+    ``local=True`` is for patches cut out of a larger mesh: the patch's
+    boundary is a cut, not a boundary (only ``features`` are sharp), and rows
+    whose rule needs what the cut removes are returned as None instead of
+    raising. Closed meshes need no flag.
+
+    Raises ValueError for features that name edges, vertices or faces not in
+    the mesh, and for sharp features with a scheme that has no rules for them.
     """
-    return _refine(mesh, surface_scheme(scheme), local, None)
+    return _refine(mesh, surface_scheme(scheme), local, None, features)
 
 
-def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int]) -> Refinement:
+def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int], *, features: SharpFeatures = NO_FEATURES) -> Refinement:
     """:func:`refine` of a local patch (``local=True``) with the rows of the fine vertices in ``wanted`` only.
 
     Every other row is None. For a disk cropped after refinement most rows are
@@ -347,24 +600,36 @@ def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int]) 
     :func:`edge_point_index` and :func:`face_point_index`).
     """
     wanted = frozenset(wanted)
-    refinement = _refine(mesh, surface_scheme(scheme), True, wanted)
+    refinement = _refine(mesh, surface_scheme(scheme), True, wanted, features)
     rows = tuple(row if v in wanted else None for v, row in enumerate(refinement.rows))
-    return Refinement(refinement.coarse, refinement.mesh, rows, refinement.children)
+    return Refinement(refinement.coarse, refinement.mesh, rows, refinement.children, refinement.features)
 
 
-def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: frozenset[int] | None) -> Refinement:
+def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: frozenset[int] | None,
+            features: SharpFeatures = NO_FEATURES) -> Refinement:
     rules = scheme.rules
     if scheme.lattice.triangular:
         bad = [f for f, face in enumerate(mesh.faces) if len(face) != 3]
         if bad:
             raise ValueError(f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(mesh.faces[bad[0]])} vertices")
     faces, children = _child_topology(mesh, scheme.lattice)
-    refiner = _Refiner(mesh, scheme, local, wanted)
+    sharpness = None
+    if scheme.name in SHARP_SCHEMES:
+        # Bilinear has no neighbourhood: OpenSubdiv makes no holes and sharpens nothing for it.
+        sharpness = _Sharpness(mesh, features, local, sharpen=scheme.name != bilinear.NAME)
+    elif features.tagged:
+        raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features; they exist for {', '.join(SHARP_SCHEMES)}")
+    refiner = _Refiner(mesh, scheme, local, wanted, sharpness)
     step_rules = _ROWS[scheme.name]
     if scheme.quad_net_first and mesh.has_non_quads:
         # Kobbelt's rules need a quad net: a net with other faces is first made one by a
         # midpoint split. It keeps every vertex, so the limit still interpolates the cage.
         step_rules = _bilinear_rows
     rows = tuple(None if row is None else _clean(row) for row in step_rules(refiner, rules))
-    fine = PolygonMesh.from_faces(faces, len(rows))
-    return Refinement(mesh, fine, rows, tuple(children))
+    if sharpness is not None and sharpness.non_manifold_edges:
+        _refuse_parallel_edges(mesh, sharpness, faces)
+    # Non-manifold edges have non-manifold children.
+    fine = PolygonMesh.from_faces(faces, len(rows), manifold=not (sharpness and sharpness.non_manifold_edges))
+    child_features = NO_FEATURES if sharpness is None else sharpness.child_features(
+        lambda a, b: edge_point_index(mesh, a, b), children)
+    return Refinement(mesh, fine, rows, tuple(children), child_features)

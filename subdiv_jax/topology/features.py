@@ -52,7 +52,6 @@ __all__ = [
     "sharp_features",
     "exact_sharpness",
     "check_features",
-    "features_equal",
     "has_features",
     "describe_features",
     "parse_obj_tags",
@@ -204,12 +203,6 @@ def check_features(features: SharpFeatures, mesh: PolygonMesh) -> None:
     for f in features.holes:
         if not 0 <= f < len(mesh.faces):
             raise ValueError(f"hole face {f} is outside 0..{len(mesh.faces) - 1}")
-
-
-def features_equal(a: SharpFeatures, b: SharpFeatures) -> bool:
-    """Whether two feature sets are equal: the same sharpness (exactly), holes and options."""
-    return (dict(a.edges) == dict(b.edges) and dict(a.vertices) == dict(b.vertices) and a.holes == b.holes
-            and a.options == b.options)
 
 
 def has_features(features: SharpFeatures) -> bool:
