@@ -146,6 +146,20 @@ class PolygonMesh:
     def has_non_quads(self) -> bool:
         return any(len(face) != 4 for face in self.faces)
 
+    def check_features(self, features) -> None:
+        """Raise ValueError unless every crease of ``features`` (SharpFeatures) is an edge and every index is in range."""
+        for (a, b) in features.edges:
+            if (a, b) not in self.edge_index:
+                if not (0 <= a < self.num_vertices and 0 <= b < self.num_vertices):
+                    raise ValueError(f"crease ({a}, {b}) refers to a vertex outside 0..{self.num_vertices - 1}")
+                raise ValueError(f"crease ({a}, {b}) is not an edge of the mesh")
+        for v in features.vertices:
+            if not 0 <= v < self.num_vertices:
+                raise ValueError(f"corner vertex {v} is outside 0..{self.num_vertices - 1}")
+        for f in features.holes:
+            if not 0 <= f < len(self.faces):
+                raise ValueError(f"hole face {f} is outside 0..{len(self.faces) - 1}")
+
     def next_in_face(self, f: int, v: int, step: int = 1) -> int:
         face = self.faces[f]
         return face[(face.index(v) + step) % len(face)]

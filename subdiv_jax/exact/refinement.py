@@ -158,7 +158,7 @@ class _Sharpness:
 
     def __init__(self, mesh: PolygonMesh, features: SharpFeatures, local: bool, sharpen: bool):
         self.mesh, self.options = mesh, features.options
-        _validate(mesh, features)
+        mesh.check_features(features)
         # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
         # that run from the lower vertex to the higher come first (the order rows have always used).
         sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
@@ -312,19 +312,6 @@ def _refuse_parallel_edges(coarse: PolygonMesh, sharpness: _Sharpness, fine_face
     if bad:
         raise ValueError(f"refining gives parallel edges between the fine vertices {bad[0]}, which this mesh "
                          "representation (edges keyed by their two vertices) does not support")
-
-
-def _validate(mesh: PolygonMesh, features: SharpFeatures) -> None:
-    """Refuse features that do not belong to the mesh."""
-    for (a, b) in features.edges:
-        if (a, b) not in mesh.edge_index:
-            raise ValueError(f"sharpness is given for the edge ({a}, {b}), which is not an edge of the mesh")
-    for v in features.vertices:
-        if not 0 <= v < mesh.num_vertices:
-            raise ValueError(f"sharpness is given for vertex {v}, but the mesh has {mesh.num_vertices} vertices")
-    for f in features.holes:
-        if not 0 <= f < len(mesh.faces):
-            raise ValueError(f"face {f} is tagged as a hole, but the mesh has {len(mesh.faces)} faces")
 
 
 class _NeedsRing(ValueError):

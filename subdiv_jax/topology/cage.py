@@ -24,7 +24,7 @@ import numpy as np
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, TriangleSubdivision
 from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
-from subdiv_jax.topology.features import check_features, describe_features, parse_obj_tags
+from subdiv_jax.topology.features import describe_features, parse_obj_tags
 
 __all__ = ["Cage", "load_cage"]
 
@@ -80,7 +80,7 @@ class Cage:
 
     def with_features(self, features: SharpFeatures) -> "Cage":
         """The same cage with other sharp features (checked against the mesh)."""
-        check_features(features, self.mesh)
+        self.mesh.check_features(features)
         return replace(self, features=features)
 
     def without_features(self) -> "Cage":

@@ -1,8 +1,9 @@
 """Sharp features of a cage in and out: OBJ tag lines, arrays, and their checks against the mesh.
 
 The data types are those of :mod:`subdiv_jax.rules.sharpness` (``SharpFeatures``,
-``SubdivisionOptions``); this module reads and writes them and checks them
-against a mesh, so a bad value is a ValueError that names it, never dropped.
+``SubdivisionOptions``); this module reads and writes them, and
+:meth:`~subdiv_jax.exact.meshes.PolygonMesh.check_features` checks them against
+a mesh, so a bad value is a ValueError that names it, never dropped.
 
 OBJ tags (OpenSubdiv's regression shapes, ``regression/common/shape_utils.cpp``
 and ``far_utils.h``) are lines ``t NAME ni/nf/ns ints... floats... strings...``
@@ -51,7 +52,6 @@ from subdiv_jax.rules.sharpness import (
 __all__ = [
     "sharp_features",
     "exact_sharpness",
-    "check_features",
     "has_features",
     "describe_features",
     "parse_obj_tags",
@@ -187,22 +187,6 @@ def sharp_features(creases: ArrayLike | None = None, crease_sharpness: ArrayLike
         if array.size and array.min() < 0:
             raise ValueError(f"{what} has a negative index {array.min()}")
     return SharpFeatures(edges=edges, vertices=sharp, holes=frozenset(faces.tolist()), options=options)
-
-
-def check_features(features: SharpFeatures, mesh: PolygonMesh) -> None:
-    """Raise ValueError unless every crease is an edge of the mesh and every index is in range."""
-    edges = mesh.edge_index
-    for (a, b) in features.edges:
-        if (a, b) not in edges:
-            if not (0 <= a < mesh.num_vertices and 0 <= b < mesh.num_vertices):
-                raise ValueError(f"crease ({a}, {b}) refers to a vertex outside 0..{mesh.num_vertices - 1}")
-            raise ValueError(f"crease ({a}, {b}) is not an edge of the mesh")
-    for v in features.vertices:
-        if not 0 <= v < mesh.num_vertices:
-            raise ValueError(f"corner vertex {v} is outside 0..{mesh.num_vertices - 1}")
-    for f in features.holes:
-        if not 0 <= f < len(mesh.faces):
-            raise ValueError(f"hole face {f} is outside 0..{len(mesh.faces) - 1}")
 
 
 def has_features(features: SharpFeatures) -> bool:
