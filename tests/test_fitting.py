@@ -354,3 +354,64 @@ def test_lazy_public_name():
     import subdiv_jax
 
     assert subdiv_jax.fit is __import__("subdiv_jax.fitting", fromlist=["fit"]).fit
+
+
+def test_boundary_points_are_the_vertices_of_edges_of_one_triangle():
+    from subdiv_jax.fitting import boundary_points
+
+    # Two triangles sharing the edge (1, 2), plus an unused point 4: every used point is on the boundary,
+    # and a closed tetrahedron has none.
+    assert boundary_points(np.array([[0, 1, 2], [2, 1, 3]]), 5).tolist() == [True, True, True, True, False]
+    tetrahedron = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
+    assert not boundary_points(tetrahedron, 4).any()
+    # A 3x3 grid of points in a square of 8 triangles: only the centre point 4 is interior.
+    grid = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7]])
+    assert np.flatnonzero(~boundary_points(grid, 9)).tolist() == [4]
+
+
+def test_pairs_that_end_on_the_other_side_s_boundary_are_left_out():
+    """Surface: the unit square; target: a larger square. Target points past the surface's rim pair with
+    rim samples (left out); surface samples pair with target points inside (kept), and the reverse."""
+    from subdiv_jax.fitting import nearest_correspondences
+
+    def square(low, high, count):
+        axis = np.linspace(low, high, count)
+        x, y = np.meshgrid(axis, axis)
+        points = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
+        rim = (np.isclose(x, low) | np.isclose(x, high) | np.isclose(y, low) | np.isclose(y, high)).ravel()
+        return points, rim
+
+    surface, surface_rim = square(0.0, 1.0, 11)
+    target, target_rim = square(-0.5, 1.5, 21)
+    corr = nearest_correspondences(surface, target, surface_boundary=surface_rim, target_boundary=target_rim)
+    inside = (np.abs(target[:, :2] - 0.5) < 0.5 - 1e-9).all(axis=1)  # nearest sample is off the rim
+    assert np.array_equal(corr.target_kept, inside)
+    assert corr.surface_kept.all()  # the target's rim is far from every sample
+    # Swapped roles: the larger square's samples past the small target pair with its rim.
+    swapped = nearest_correspondences(target, surface, surface_boundary=target_rim, target_boundary=surface_rim)
+    assert np.array_equal(swapped.surface_kept, inside) and swapped.target_kept.all()
+    # No masks (closed surfaces): nothing is left out, and the fields stay None.
+    plain = nearest_correspondences(surface, target)
+    assert plain.target_kept is None and plain.surface_kept is None
+
+
+def test_pairs_left_out_are_zero_residuals(x64, torus):
+    import equinox as eqx
+    import jax.numpy as jnp
+
+    from subdiv_jax.fitting import EnergyWeights, FitEnergy
+
+    cage, surface = torus
+    control = jnp.asarray(cage.vertices)
+    target = np.asarray(surface.points(control)) * 1.01
+    args = _args(surface, control, target)
+    energy = FitEnergy(surface, EnergyWeights(), False, cage.faces)
+    full = energy.residuals(control, args)
+    kept = np.ones(len(target))
+    kept[::3] = 0
+    trimmed = energy.residuals(control, eqx.tree_at(lambda a: a.target_kept, args, jnp.asarray(kept),
+                                                    is_leaf=lambda x: x is None))
+    for name in ("target_to_surface_point", "target_to_surface_plane"):
+        assert np.all(np.asarray(trimmed[name])[::3] == 0) and np.any(np.asarray(full[name])[::3] != 0)
+        np.testing.assert_array_equal(np.asarray(trimmed[name])[1::3], np.asarray(full[name])[1::3])
+    np.testing.assert_array_equal(trimmed["surface_to_target_point"], full["surface_to_target_point"])

@@ -6,7 +6,7 @@
 :mod:`~subdiv_jax.fitting.targets` reading targets and writing polygon cages.
 """
 
-from subdiv_jax.fitting.correspondences import Correspondences, nearest_correspondences, point_mesh_distance
+from subdiv_jax.fitting.correspondences import Correspondences, boundary_points, nearest_correspondences, point_mesh_distance
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
 from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit, stiffness_schedule
 from subdiv_jax.fitting.targets import Target, check_cage_path, load_target, write_cage
@@ -21,6 +21,7 @@ __all__ = [
     "IterationRecord",
     "SOLVERS",
     "Target",
+    "boundary_points",
     "check_cage_path",
     "check_target",
     "fit",

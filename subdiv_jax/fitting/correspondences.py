@@ -13,6 +13,13 @@ sample finds *some* target point, parts of the target may stay uncovered) or
 fold (target -> surface: samples no target point chooses are free), so the
 fit uses both by default.
 
+Open surfaces and targets (boundary rejection, as in Turk and Levoy's
+zippering): a target point whose nearest sample lies on the surface's
+boundary is left out, and so is a sample whose nearest target point lies on
+the target's boundary. Such pairs join points past one boundary to the
+other's rim; kept, they drag the surface's boundary across the target's
+(outwards over a larger scan, inwards over a smaller one).
+
 ``point_mesh_distance`` gives the exact distance from points to a triangle
 mesh (closest point on triangles, candidates from a KD-tree of triangle
 centroids); it is the measure behind the reported RMS and Hausdorff figures.
@@ -23,10 +30,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from jaxtyping import Float, Int
+from jaxtyping import Bool, Float, Int
 from scipy.spatial import cKDTree
 
-__all__ = ["Correspondences", "nearest_correspondences", "point_mesh_distance"]
+__all__ = ["Correspondences", "boundary_points", "nearest_correspondences", "point_mesh_distance"]
 
 DIRECTIONS = ("target-to-surface", "surface-to-target")
 
@@ -40,12 +47,26 @@ class Correspondences:
         target_of_surface: (N_s,) for each surface point, its nearest target point.
         target_distance: (N_t,) the distances |t_j - x_s(j)|.
         surface_distance: (N_s,) the distances |x_i - t_t(i)|.
+        target_kept: (N_t,) False where the pair is left out (its sample is on the surface's boundary).
+        surface_kept: (N_s,) False where the pair is left out (its target point is on the target's boundary).
     """
 
     surface_of_target: Int[np.ndarray, " targets"] | None
     target_of_surface: Int[np.ndarray, " points"] | None
     target_distance: Float[np.ndarray, " targets"] | None
     surface_distance: Float[np.ndarray, " points"] | None
+    target_kept: Bool[np.ndarray, " targets"] | None = None
+    surface_kept: Bool[np.ndarray, " points"] | None = None
+
+
+def boundary_points(triangles: Int[np.ndarray, "T 3"], count: int) -> Bool[np.ndarray, " count"]:
+    """Which of ``count`` points lie on a boundary edge of the triangles (an edge of exactly one triangle)."""
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
+    unique, uses = np.unique(edges, axis=0, return_counts=True)
+    out = np.zeros(count, dtype=bool)
+    out[unique[uses == 1].ravel()] = True
+    return out
 
 
 def nearest_correspondences(
@@ -54,6 +75,8 @@ def nearest_correspondences(
     directions: tuple[str, ...] = DIRECTIONS,
     target_tree: cKDTree | None = None,
     workers: int = 1,
+    surface_boundary: Bool[np.ndarray, " points"] | None = None,
+    target_boundary: Bool[np.ndarray, " targets"] | None = None,
 ) -> Correspondences:
     """Nearest exact samples for target points and nearest target points for samples.
 
@@ -63,19 +86,25 @@ def nearest_correspondences(
         directions: any of ``"target-to-surface"``, ``"surface-to-target"``.
         target_tree: a ``cKDTree(target)`` to reuse (the target does not move).
         workers: threads for the queries (``-1``: all cores).
+        surface_boundary, target_boundary: optional masks of the points on each side's boundary
+            (:func:`boundary_points`); pairs that end on the other side's boundary are left out.
     """
     unknown = set(directions) - set(DIRECTIONS)
     if unknown or not directions:
         raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {directions}")
     surface_points = np.asarray(surface_points, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
-    s_of_t = t_of_s = d_t = d_s = None
+    s_of_t = t_of_s = d_t = d_s = kept_t = kept_s = None
     if "target-to-surface" in directions:
         d_t, s_of_t = cKDTree(surface_points).query(target, workers=workers)
+        if surface_boundary is not None and surface_boundary.any():
+            kept_t = ~np.asarray(surface_boundary, dtype=bool)[s_of_t]
     if "surface-to-target" in directions:
         tree = target_tree if target_tree is not None else cKDTree(target)
         d_s, t_of_s = tree.query(surface_points, workers=workers)
-    return Correspondences(s_of_t, t_of_s, d_t, d_s)
+        if target_boundary is not None and target_boundary.any():
+            kept_s = ~np.asarray(target_boundary, dtype=bool)[t_of_s]
+    return Correspondences(s_of_t, t_of_s, d_t, d_s, kept_t, kept_s)
 
 
 def _closest_on_triangles(p, a, b, c):

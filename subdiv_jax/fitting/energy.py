@@ -146,6 +146,8 @@ class FitArgs(eqx.Module):
         reference: (V, 3) the cage R of the smoothness term.
         scale: scalar, the target's bounding-box diagonal.
         stiffness: scalar mu >= 0, the membrane weight (used when ``EnergyWeights.stiffness``).
+        target_kept, surface_kept: (N_t,) and (N_s,) 1 for pairs in the energy, 0 for pairs left out at a
+            boundary (:func:`~subdiv_jax.fitting.correspondences.nearest_correspondences`); None keeps all.
     """
 
     target: Float[Array, "targets 3"]
@@ -157,6 +159,8 @@ class FitArgs(eqx.Module):
     reference: Float[Array, "V 3"]
     scale: Float[Array, ""]
     stiffness: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
+    target_kept: Float[Array, " targets"] | None = None
+    surface_kept: Float[Array, " points"] | None = None
 
 
 class FitEnergy(eqx.Module):
@@ -204,10 +208,12 @@ class FitEnergy(eqx.Module):
         scale = args.scale.astype(dtype)
         out = {}
 
-        def data(name, difference, plane_normals, weight, count):
+        def data(name, difference, plane_normals, weight, count, kept):
             if weight == 0:
                 return
             difference = difference / scale
+            if kept is not None:  # a pair left out is a zero residual (the energy's shape stays)
+                difference = difference * kept.astype(dtype)[:, None]
             if w.point_weight > 0:
                 out[f"{name}_point"] = jnp.sqrt(w.point_weight * weight / count) * huber(difference, w.huber)
             if w.plane_weight > 0:
@@ -216,10 +222,12 @@ class FitEnergy(eqx.Module):
 
         target = args.target.astype(dtype)
         s_of_t = args.surface_of_target
-        data("target_to_surface", points[s_of_t] - target, normals[s_of_t], w.target_to_surface, target.shape[0])
+        data("target_to_surface", points[s_of_t] - target, normals[s_of_t], w.target_to_surface, target.shape[0],
+             args.target_kept)
         t_of_s = args.target_of_surface
         plane = jnp.where(args.has_target_normals, args.target_normals.astype(dtype)[t_of_s], normals)
-        data("surface_to_target", points - target[t_of_s], plane, w.surface_to_target, points.shape[0])
+        data("surface_to_target", points - target[t_of_s], plane, w.surface_to_target, points.shape[0],
+             args.surface_kept)
         if w.smoothness > 0:
             displacement = (control - args.reference.astype(dtype)) / scale
             out["smoothness"] = jnp.sqrt(w.smoothness / control.shape[0]) * self._laplacian(displacement)

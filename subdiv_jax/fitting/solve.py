@@ -39,7 +39,7 @@ from jaxtyping import ArrayLike, Float
 from scipy.spatial import cKDTree
 
 from subdiv_jax.evaluation.surface import Surface
-from subdiv_jax.fitting.correspondences import DIRECTIONS, nearest_correspondences, point_mesh_distance
+from subdiv_jax.fitting.correspondences import DIRECTIONS, boundary_points, nearest_correspondences, point_mesh_distance
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy
 from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
 from subdiv_jax.topology.cage import Cage
@@ -197,6 +197,15 @@ def check_target(target: ArrayLike, normals: ArrayLike | None = None) -> tuple[n
     if bad.size:
         raise ValueError(f"target normal {bad[0]} is zero or not finite ({bad.size} such normals)")
     return target, normals / length[:, None]
+
+
+def _target_boundary(target: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray | None:
+    """Target points that are vertices on the target mesh's boundary (None for a closed mesh)."""
+    on_boundary = boundary_points(triangles, len(vertices))
+    if not on_boundary.any():
+        return None
+    distance, vertex = cKDTree(vertices).query(target)
+    return (distance == 0) & on_boundary[vertex]
 
 
 def _check_scales(cage: Cage, target: np.ndarray, ratio: float = 5.0) -> None:
@@ -417,7 +426,9 @@ def fit(
         linear_solver: ``"cg"`` (matrix-free normal equations), ``"qr"`` (dense) or a lineax solver;
             least-squares solvers only.
         target_mesh: optional ``(vertices, triangles)`` of the target, for the reported
-            surface -> target distances (point to triangle instead of point to nearest point).
+            surface -> target distances (point to triangle instead of point to nearest point);
+            on an open target, its boundary vertices among the target points are where
+            surface -> target pairs are left out (see :mod:`subdiv_jax.fitting.correspondences`).
         surfaces: prebuilt surfaces by n (their construction is then not timed).
         precondition: solve in variables ``z = R P / s`` with ``R^T R`` the Gauss-Newton matrix,
             assembled sparsely per inner solve (dense (3V)^2 Cholesky: fine up to a few thousand
@@ -482,17 +493,20 @@ def fit(
         mesh = (np.asarray(target_mesh[0], np.float64), np.asarray(target_mesh[1], np.int64))
         if mesh[0].ndim != 2 or mesh[0].shape[1] != 3 or mesh[1].ndim != 2 or mesh[1].shape[1] != 3 or not len(mesh[1]):
             raise ValueError("target_mesh must be (vertices (V, 3), triangles (T, 3)) with T >= 1")
+    target_boundary = None if mesh is None else _target_boundary(target, *mesh)
     initial = jnp.asarray(cage.vertices, dtype)
     control = initial
     target_j = jnp.asarray(target, dtype)
     normals_j = jnp.asarray(target_normals if target_normals is not None else np.zeros_like(target), dtype)
     has_normals = jnp.asarray(target_normals is not None)
     scale = jnp.asarray(diagonal, dtype)
-    surface = None
+    surface = surface_boundary = None
 
     def measure(energy, control, mu=0.0):
         points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
-        corr = nearest_correspondences(points, target, directions, target_tree=tree)
+        corr = nearest_correspondences(points, target, directions, target_tree=tree,
+                                       surface_boundary=surface_boundary,
+                                       target_boundary=target_boundary)
         n_s = len(points)
         args = FitArgs(
             target=target_j, target_normals=normals_j, has_target_normals=has_normals,
@@ -503,6 +517,8 @@ def fit(
             normals=jnp.asarray(np.nan_to_num(normals), dtype),
             reference=control if smoothness_reference == "previous" else initial,
             scale=scale, stiffness=jnp.asarray(mu, dtype),
+            target_kept=None if corr.target_kept is None else jnp.asarray(corr.target_kept, dtype),
+            surface_kept=None if corr.surface_kept is None else jnp.asarray(corr.surface_kept, dtype),
         )
         sample = np.concatenate([d for d in (corr.target_distance, corr.surface_distance) if d is not None])
         to_surface = point_mesh_distance(target, points, energy.surface.triangles)
@@ -536,6 +552,7 @@ def fit(
         level_schedule = schedule if level_index == 0 else []
         level_weights = weights if level_schedule else replace(weights, stiffness=False)
         energy = FitEnergy(surface, level_weights, differentiate_normals, cage.faces)
+        surface_boundary = boundary_points(surface.triangles, len(surface.layout.point_source))
         matrix = _points_matrix(surface) if precondition else None
         best, best_control, stalled = np.inf, control, 0
         for iteration in range(iterations):
