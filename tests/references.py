@@ -213,6 +213,56 @@ def read_shape_features(path):
     return SharpFeatures(edges, vertices, frozenset(holes), SubdivisionOptions(**options))
 
 
+def build_driver(source, build_dir, header: str, libraries: list[str]):
+    """Compile a C++ test driver against an installed library once per ``build_dir``.
+
+    Returns the program's path, or None where g++, the library's ``header`` or the
+    link fails (the caller skips its test).
+    """
+    import shutil
+    import subprocess
+    from pathlib import Path
+
+    source = Path(source)
+    program = Path(build_dir) / source.stem
+    if not program.exists():
+        if shutil.which("g++") is None or not Path(header).exists():
+            return None
+        built = subprocess.run(["g++", "-O1", "-std=c++17", "-o", str(program), str(source), *libraries],
+                               capture_output=True, text=True)
+        if built.returncode != 0:
+            return None
+    return program
+
+
+def openmesh_butterfly(vertices, faces, levels: int, build_dir):
+    """Refine a triangle mesh with OpenMesh's ``ModifiedButterflyT`` (Debian's libopenmesh-dev), via
+    ``tests/openmesh/butterfly_refine.cpp``.
+
+    Returns the points of levels 1..levels in OpenMesh's vertex order (float64), or None where g++
+    or OpenMesh is missing. ``build_dir`` caches the compiled program.
+    """
+    import subprocess
+    from pathlib import Path
+
+    import numpy as np
+
+    program = build_driver(Path(__file__).parent / "openmesh" / "butterfly_refine.cpp", build_dir,
+                           "/usr/include/OpenMesh/Tools/Subdivider/Uniform/ModifiedButterFlyT.hh",
+                           ["-lOpenMeshTools", "-lOpenMeshCore"])
+    if program is None:
+        return None
+    lines = [str(levels), str(len(vertices))] + [" ".join(repr(float(x)) for x in p) for p in vertices]
+    lines += [str(len(faces))] + [" ".join(map(str, (len(f), *f))) for f in faces]
+    run = subprocess.run([str(program)], input="\n".join(lines) + "\n", capture_output=True, text=True, check=True)
+    tokens = iter(run.stdout.split("\n"))
+    result = []
+    for _ in range(levels):
+        _, _, count = next(tokens).split()
+        result.append(np.array([[float(x) for x in next(tokens).split()] for _ in range(int(count))]))
+    return result
+
+
 def far_refinement(vertices, faces, features, scheme: str, levels: int, build_dir):
     """Refine with OpenSubdiv's Far itself (Debian's libosd-dev), via ``tests/opensubdiv_far/far_refine.cpp``.
 
@@ -220,7 +270,6 @@ def far_refinement(vertices, faces, features, scheme: str, levels: int, build_di
     order (float64 arithmetic, Far's own masks), or None where g++ or the
     library is missing. ``build_dir`` caches the compiled program.
     """
-    import shutil
     import subprocess
     from pathlib import Path
 
@@ -228,15 +277,10 @@ def far_refinement(vertices, faces, features, scheme: str, levels: int, build_di
 
     from subdiv_jax.rules.sharpness import BoundaryInterpolation, CreaseMethod, TriangleSubdivision
 
-    source = Path(__file__).parent / "opensubdiv_far" / "far_refine.cpp"
-    program = Path(build_dir) / "far_refine"
-    if not program.exists():
-        if shutil.which("g++") is None or not Path("/usr/include/opensubdiv/far/primvarRefiner.h").exists():
-            return None
-        built = subprocess.run(["g++", "-O1", "-std=c++14", "-o", str(program), str(source), "-losdCPU"],
-                               capture_output=True, text=True)
-        if built.returncode != 0:
-            return None
+    program = build_driver(Path(__file__).parent / "opensubdiv_far" / "far_refine.cpp", build_dir,
+                           "/usr/include/opensubdiv/far/primvarRefiner.h", ["-losdCPU"])
+    if program is None:
+        return None
     options = features.options
     header = [
         {"bilinear": 0, "catmull-clark": 1, "loop": 2}[scheme],

@@ -115,8 +115,8 @@ def test_bad_meshes_are_refused():
         PolygonMesh.from_faces([(0, 1, 1)])
     with pytest.raises(ValueError, match="non-manifold or inconsistently oriented"):
         PolygonMesh.from_faces([(0, 1, 2), (0, 1, 3)])
-    with pytest.raises(ValueError, match="boundary"):  # Loop has boundary rules now; the Butterfly not yet
-        refine(PolygonMesh.from_faces([(0, 1, 2)]), "butterfly")
+    with pytest.raises(ValueError, match="vertex 0 has 4 boundary edges"):  # a bow-tie: the boundary touches itself
+        refine(PolygonMesh.from_faces([(0, 1, 2), (0, 3, 4)]), "butterfly")
     with pytest.raises(ValueError, match="unknown surface scheme"):
         refine(PolygonMesh.from_faces([(0, 1, 2)]), "sqrt5")
 

@@ -327,6 +327,29 @@ def _validate(mesh: PolygonMesh, features: SharpFeatures) -> None:
             raise ValueError(f"face {f} is tagged as a hole, but the mesh has {len(mesh.faces)} faces")
 
 
+def _refuse_features(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, local: bool) -> None:
+    """The Butterfly and Kobbelt's scheme have boundary rules but none for sharp features: name the first one.
+
+    Options alone are no feature, except ``BoundaryInterpolation.NONE`` on a mesh with a boundary
+    (it would make holes of the faces at the boundary); ``EDGE_ONLY`` and ``EDGE_AND_CORNER`` both
+    give these schemes' own boundary rules, which interpolate every boundary vertex.
+    """
+    if features.edges:
+        (a, b), s = next(iter(features.edges.items()))
+        feature = f"edge ({a}, {b}) has sharpness {s}"
+    elif features.vertices:
+        v, s = next(iter(features.vertices.items()))
+        feature = f"vertex {v} has sharpness {s}"
+    elif features.holes:
+        feature = f"face {min(features.holes)} is a hole"
+    elif features.options.boundary is BoundaryInterpolation.NONE and not local and mesh.boundary_vertices:
+        feature = "boundary interpolation NONE (holes at the boundary) is asked for"
+    else:
+        return
+    raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({feature}); they exist for "
+                     f"{', '.join(SHARP_SCHEMES)}; its boundaries follow its own boundary rules")
+
+
 class _NeedsRing(ValueError):
     """A rule needs the full ring of a boundary vertex."""
 
@@ -349,8 +372,36 @@ def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int
     return faces, children
 
 
+def _boundary_neighbours(mesh: PolygonMesh, scheme: str) -> dict[int, tuple[int, int]]:
+    """Each boundary vertex's two neighbours along the boundary polygon (the ends of its boundary edges).
+
+    The interpolatory schemes' boundary rules run along the boundary polygon, so a vertex where
+    the boundary touches itself (more than two boundary edges) is refused.
+    """
+    found: dict[int, list[int]] = {}
+    for (a, b) in mesh.halfedges:
+        if (b, a) not in mesh.halfedges:
+            found.setdefault(a, []).append(b)
+            found.setdefault(b, []).append(a)
+    for v, ends in found.items():
+        if len(ends) != 2:
+            raise ValueError(f"vertex {v} has {len(ends)} boundary edges; the {scheme} scheme's boundary rules "
+                             "need a boundary polygon that passes each vertex once")
+    return {v: (ends[0], ends[1]) for v, ends in found.items()}
+
+
+def _along_boundary(boundary: dict[int, tuple[int, int]], v: int, other: int) -> int:
+    """v's neighbour along the boundary polygon that is not ``other`` (for a two-edge loop, ``other`` itself)."""
+    first, second = boundary[v]
+    return second if first == other else first
+
+
 def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
+    """The modified Butterfly: Zorin, Schroeder and Sweldens' interior rules, OpenMesh's boundary rules
+    (:mod:`subdiv_jax.rules.butterfly`). On a local patch the cut is no boundary: rows whose stencil
+    reaches past it are None."""
     mesh = r.mesh
+    boundary = {} if r.local else _boundary_neighbours(mesh, rules.NAME)
 
     def extraordinary(v: int, other: int) -> Row:
         ring = r.ring(v).starting_at(other)
@@ -359,20 +410,37 @@ def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
             row[w] = row.get(w, Fraction(0)) + exact_weight(s)
         return row
 
+    def end(v: int) -> tuple[bool, int]:
+        """(on the boundary, valence) of an edge's end; on a local patch a cut end's rule is unknown."""
+        if v in boundary:
+            return True, 0
+        return False, r.ring(v).valence
+
     def edge(a: int, b: int) -> Row:
-        ka, kb = r.ring(a).valence, r.ring(b).valence
-        if ka == 6 and kb == 6:
+        if boundary and ((a, b) not in mesh.halfedges or (b, a) not in mesh.halfedges):  # a boundary edge
+            row: Row = {}
+            ends = (_along_boundary(boundary, a, b), a, b, _along_boundary(boundary, b, a))
+            for v, w in zip(ends, rules.BOUNDARY_FOUR_POINT):
+                row[v] = row.get(v, Fraction(0)) + w
+            return _clean(row)
+        irregular = rules.interior_edge_stencils((end(a), end(b)))
+        if not irregular:
             c, d = r.opposite(a, b), r.opposite(b, a)
-            row: Row = {a: rules.REGULAR_END, b: rules.REGULAR_END, c: rules.REGULAR_OPPOSITE, d: rules.REGULAR_OPPOSITE}
-            # Wings: across the other two edges of each of the two triangles.
-            for p, q in ((a, c), (c, b), (b, d), (d, a)):
+            row = {a: rules.REGULAR_END, b: rules.REGULAR_END, c: rules.REGULAR_OPPOSITE, d: rules.REGULAR_OPPOSITE}
+            # Wings: across the other two edges of each of the two triangles; one outside the mesh
+            # (across a boundary edge (p, q) from the edge's third vertex) is reflected.
+            for (p, q), third in (((a, c), b), ((c, b), a), ((b, d), a), ((d, a), b)):
+                if boundary and (p, q) not in mesh.halfedges:
+                    for v, w in zip((p, q, third), rules.REFLECTED_WING):
+                        row[v] = row.get(v, Fraction(0)) + w * rules.REGULAR_WING
+                    continue
                 wing = r.opposite(p, q)
                 row[wing] = row.get(wing, Fraction(0)) + rules.REGULAR_WING
             return _clean(row)
-        if kb == 6:
-            return _clean(extraordinary(a, b))
-        if ka == 6:
-            return _clean(extraordinary(b, a))
+        ends = (a, b)
+        if len(irregular) == 1:
+            i = irregular[0]
+            return _clean(extraordinary(ends[i], ends[1 - i]))
         row = {}
         _add(row, extraordinary(a, b), Fraction(1, 2))
         _add(row, extraordinary(b, a), Fraction(1, 2))
@@ -580,6 +648,11 @@ def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = N
     vertices corners), except degenerate or repeated edges and steps that
     would make parallel edges (ValueError).
 
+    The modified Butterfly and Kobbelt's scheme have boundary rules of their
+    own (the four-point rule along the boundary polygon; see
+    :mod:`subdiv_jax.rules.butterfly` and :mod:`subdiv_jax.rules.kobbelt`) and
+    no rules for sharp features: a tagged ``features`` is refused by name.
+
     ``local=True`` is for patches cut out of a larger mesh: the patch's
     boundary is a cut, not a boundary (only ``features`` are sharp), and rows
     whose rule needs what the cut removes are returned as None instead of
@@ -617,8 +690,8 @@ def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: froze
     if scheme.name in SHARP_SCHEMES:
         # Bilinear has no neighbourhood: OpenSubdiv makes no holes and sharpens nothing for it.
         sharpness = _Sharpness(mesh, features, local, sharpen=scheme.name != bilinear.NAME)
-    elif features.tagged:
-        raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features; they exist for {', '.join(SHARP_SCHEMES)}")
+    else:
+        _refuse_features(mesh, scheme, features, local)
     refiner = _Refiner(mesh, scheme, local, wanted, sharpness)
     step_rules = _ROWS[scheme.name]
     if scheme.quad_net_first and mesh.has_non_quads:

@@ -13,6 +13,27 @@ Regular part: the Butterfly scheme of Dyn, Levin and Gregory (1990) with
 w = 1/16: the new point on an edge takes 1/2 from each end, 1/8 from the two
 opposite vertices and -1/16 from the four wing vertices. Interpolatory;
 reproduces cubic polynomials; C^1 on the regular lattice.
+
+Open meshes (our choice, following OpenMesh's
+``ModifiedButterflyT::compute_midpoint``,
+``OpenMesh/Tools/Subdivider/Uniform/ModifiedButterFlyT.hh``; Zorin's own
+boundary stencils, in his thesis and the SIGGRAPH 2000 course notes, were not
+available to us). Vertices stay. A boundary edge (a0, a1) takes the
+four-point rule along the boundary polygon, ``9/16 (a0 + a1) - 1/16 (b0 +
+b1)`` with b0, b1 the other boundary neighbours of a0 and a1
+(:data:`BOUNDARY_FOUR_POINT`): the boundary limit curve is the four-point
+curve of the boundary polygon. An interior edge uses the one-sided stencils
+above of those of its ends that are interior and of valence K != 6 (the
+average of two); where there is none (both ends regular, or an end on the
+boundary and the other of valence 6 or on the boundary; the valence of a
+boundary vertex never matters) the regular 8-point stencil, a wing that lies
+outside the mesh (across a boundary edge (p, q) from r) replaced by its
+reflection p + q - r (:func:`interior_edge_stencils`). OpenMesh computes in
+floats what these rules give exactly; the tests compare against it.
+Consequence (checked exactly in the tests): on the half-plane lattice the
+rows next to the boundary reproduce linear polynomials only (a reflected
+wing is a linear extrapolation), the boundary rows cubics along the
+boundary.
 """
 
 from fractions import Fraction
@@ -52,6 +73,21 @@ REGULAR_END = Fraction(1, 2)
 REGULAR_OPPOSITE = Fraction(1, 8)
 REGULAR_WING = Fraction(-1, 16)
 EXTRAORDINARY_CENTRE = Fraction(3, 4)
+# Boundary edge (a0, a1): weights of (b0, a0, a1, b1) along the boundary polygon.
+BOUNDARY_FOUR_POINT = (Fraction(-1, 16), Fraction(9, 16), Fraction(9, 16), Fraction(-1, 16))
+# A wing outside the mesh, across the boundary edge (p, q) from r: p + q - r, as weights of (p, q, r).
+REFLECTED_WING = (Fraction(1), Fraction(1), Fraction(-1))
+
+
+def interior_edge_stencils(ends: tuple[tuple[bool, int], tuple[bool, int]]) -> tuple[int, ...]:
+    """Which ends' one-sided stencils an interior edge takes (OpenMesh's ``compute_midpoint``).
+
+    ``ends``: ``(on_boundary, valence)`` of the edge's two ends (the valence is only read for
+    interior vertices). Returns the indices (0, 1) of the ends that are interior and of valence
+    K != 6, whose stencils :func:`extraordinary_weights` are averaged; an empty tuple means the
+    regular 8-point stencil, with :data:`REFLECTED_WING` for wings outside the mesh.
+    """
+    return tuple(i for i, (boundary, valence) in enumerate(ends) if not boundary and valence != 6)
 
 
 def extraordinary_weights(valence: int) -> list[Weight]:
