@@ -25,7 +25,7 @@ from subdiv_jax.rules.sharpness import BoundaryInterpolation, SharpFeatures, Sub
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
 OPENMESH_SHAPES = ["loop_triangle_edgeonly", "loop_saddle_edgeonly", "loop_xord_boundary", "loop_pole8",
                    "loop_xord_interior"]
-INTERPOLATORY = ["butterfly"]  # Kobbelt joins with its boundary rules
+INTERPOLATORY = ["butterfly", "kobbelt"]
 FOUR_POINT = (Fraction(-1, 16), Fraction(9, 16), Fraction(9, 16), Fraction(-1, 16))
 
 
@@ -260,3 +260,130 @@ def test_sharp_features_are_refused_by_name(scheme):
         refine(mesh, scheme, features=SharpFeatures(options=SubdivisionOptions(BoundaryInterpolation.NONE)))
     corner = SharpFeatures(options=SubdivisionOptions(BoundaryInterpolation.EDGE_AND_CORNER))
     assert refine(mesh, scheme, features=corner).rows == refine(mesh, scheme).rows
+
+
+# ---------------------------------------------------------------------------
+# Kobbelt's scheme
+# ---------------------------------------------------------------------------
+
+KOBBELT_SHAPES = ["catmark_edgeonly", "catmark_xord_boundary", "catmark_dart_edgeonly", "catmark_quadstrips",
+                  "catmark_helmet", "catmark_flap", "catmark_tent", "catmark_gregory_test1"]
+
+
+def _open_four_point(n: int) -> list[dict[int, Fraction]]:
+    """The four-point rule on the open polygon 0..n with the virtual end points 2 p_0 - p_1, 2 p_n - p_(n-1):
+    rows of the fine points 0..2n (the one-dimensional rule of the boundary and of the half-plane)."""
+    def point(i: int) -> dict[int, Fraction]:
+        if i < 0:
+            return {0: Fraction(2), 1: Fraction(-1)}
+        if i > n:
+            return {n: Fraction(2), n - 1: Fraction(-1)}
+        return {i: Fraction(1)}
+
+    rows = []
+    for m in range(2 * n + 1):
+        if m % 2 == 0:
+            rows.append({m // 2: Fraction(1)})
+            continue
+        i = m // 2
+        row: dict[int, Fraction] = {}
+        for p, w in zip((i - 1, i, i + 1, i + 2), FOUR_POINT):
+            for v, x in point(p).items():
+                row[v] = row.get(v, 0) + w * x
+        rows.append({v: w for v, w in row.items() if w})
+    return rows
+
+
+@pytest.mark.parametrize("width, height", [(6, 5), (3, 3), (4, 2), (5, 1), (1, 1)])
+def test_kobbelt_on_a_lattice_rectangle_is_the_tensor_product_of_the_open_four_point_rule(width, height):
+    """Every row (boundary, corner, one-quad strips and the lone quad included) is S_x (x) S_y, S the four-point
+    rule with linearly extrapolated ends: the half-plane and quadrant structure of the regular rules."""
+    mesh, position = _lattice(width, height, False)
+    step = refine(mesh, "kobbelt")
+    fine = _fine_positions(step, position)
+    sx, sy = _open_four_point(width), _open_four_point(height)
+    vid = {p: v for v, p in position.items()}
+    for f, row in enumerate(step.rows):
+        mx, my = (int(2 * c) for c in fine[f])
+        want = {vid[(i, j)]: wx * wy for i, wx in sx[mx].items() for j, wy in sy[my].items()}
+        assert row == {v: w for v, w in want.items() if w}, fine[f]
+
+
+@pytest.mark.parametrize("shape", KOBBELT_SHAPES)
+def test_kobbelt_boundary_edges_take_the_four_point_rule_along_the_boundary(shape):
+    _, faces = read_obj(SHAPES / f"{shape}.obj")
+    mesh = PolygonMesh.from_faces(faces)
+    step = refine(mesh, "kobbelt")
+    along = _boundary_loop_neighbours(mesh)
+    assert all(step.rows[v] == {v: 1} for v in range(mesh.num_vertices))
+    assert all(sum(row.values()) == 1 for row in step.rows)  # affine combinations: affine invariance
+    checked = 0
+    for a, b in mesh.edges:
+        if (a, b) in mesh.halfedges and (b, a) in mesh.halfedges:
+            continue
+        want: dict = {a: FOUR_POINT[1], b: FOUR_POINT[2]}
+        for v, u, w in ((a, b, FOUR_POINT[0]), (b, a, FOUR_POINT[3])):
+            behind = {v: 2, u: -1} if len(mesh.vertex_faces[v]) == 1 else {next(iter(along[v] - {u})): 1}
+            for x, y in behind.items():
+                want[x] = want.get(x, 0) + w * y
+        assert step.rows[step.edge_point(a, b)] == {v: w for v, w in want.items() if w}
+        checked += 1
+    assert checked == len([v for v in along])  # one boundary edge per boundary vertex on closed loops
+
+
+def _rows_by_name(step):
+    """Rows keyed by what they refine: ('v', v), ('e', a, b) with a < b, ('f', frozenset of the face)."""
+    coarse = step.coarse
+    out = {("v", v): step.rows[v] for v in range(coarse.num_vertices)}
+    out.update({("e", a, b): step.rows[step.edge_point(a, b)] for a, b in coarse.edges})
+    out.update({("f", frozenset(face)): step.rows[step.face_point(f)] for f, face in enumerate(coarse.faces)})
+    return out
+
+
+@pytest.mark.parametrize("shape", KOBBELT_SHAPES)
+def test_kobbelt_boundary_rules_do_not_depend_on_orientation_or_face_start(shape):
+    """Mirroring the net (every face reversed) and starting each face at another corner change no row."""
+    _, faces = read_obj(SHAPES / f"{shape}.obj")
+    reference = _rows_by_name(refine(PolygonMesh.from_faces(faces), "kobbelt"))
+    mirrored = [tuple(reversed(face)) for face in faces]
+    rotated = [tuple(face[(k + f) % len(face):] + face[:(k + f) % len(face)]) for f, face in enumerate(faces) for k in [1]]
+    for variant in (mirrored, rotated):
+        assert _rows_by_name(refine(PolygonMesh.from_faces(variant), "kobbelt")) == reference
+
+
+def test_kobbelt_boundary_rules_are_affine_invariant_on_points():
+    """Refining an affine image of the points gives the affine image of the refined points (exactly)."""
+    _, faces = read_obj(SHAPES / "catmark_xord_boundary.obj")
+    mesh = PolygonMesh.from_faces(faces)
+    rng = random.Random(3)
+    points = [tuple(Fraction(rng.randint(-50, 50), 7) for _ in range(3)) for _ in range(mesh.num_vertices)]
+    matrix = [[Fraction(rng.randint(-5, 5), 3) for _ in range(3)] for _ in range(3)]
+    shift = [Fraction(rng.randint(-9, 9), 2) for _ in range(3)]
+
+    def affine(p):
+        return tuple(sum(matrix[r][c] * p[c] for c in range(3)) + shift[r] for r in range(3))
+
+    step = refine(mesh, "kobbelt")
+
+    def refined(pts):
+        return [tuple(sum(w * pts[v][k] for v, w in row.items()) for k in range(3)) for row in step.rows]
+
+    assert refined([affine(p) for p in points]) == [affine(p) for p in refined(points)]
+
+
+def test_kobbelt_boundary_virtual_points_by_hand():
+    """A boundary vertex with three faces (two interior edges): behind it 2 b - mean of their far ends."""
+    # A 2 x 2 block of quads with the top-right one removed: vertex (1, 1) is on the boundary with 3 faces.
+    mesh, position = _lattice(2, 2, False)
+    vid = {p: v for v, p in position.items()}
+    keep = [f for f, face in enumerate(mesh.faces) if vid[(2, 2)] not in face]
+    net = PolygonMesh.from_faces([mesh.faces[f] for f in keep], mesh.num_vertices)
+    step = refine(net, "kobbelt")
+    b, inner = vid[(1, 1)], [vid[(1, 0)], vid[(0, 1)]]
+    row = step.rows[step.edge_point(vid[(1, 0)], b)]
+    # Edge (1,0)-(1,1): behind (1,0) (two faces) 2 (1,0) - (1,1); behind (1,1): 2 (1,1) - ((1,0) + (0,1))/2.
+    want = {vid[(1, 0)]: Fraction(9, 16) - Fraction(2, 16), b: Fraction(9, 16) + Fraction(1, 16) - Fraction(2, 16)}
+    want[vid[(1, 0)]] += Fraction(1, 32)
+    want[vid[(0, 1)]] = Fraction(1, 32)
+    assert row == want
+    assert inner

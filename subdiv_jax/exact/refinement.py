@@ -556,8 +556,18 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     end_weights = (_as_fmpq(w1), _as_fmpq(w2))
     half_weights = tuple(_as_fmpq(w) / 2 for w in rules.FOUR_POINT)
 
+    boundary = {} if r.local else _boundary_neighbours(mesh, rules.NAME)
+
     def add_virtual(row: dict, v: int, towards: int, scale: Fraction) -> None:
         """Add ``scale`` times the virtual point behind v, opposite its neighbour ``towards``."""
+        if v in boundary:  # behind a boundary vertex on an interior edge (rules.boundary_virtual_point)
+            inner = [u for u in (sum(mesh.edges[e]) - v for e in mesh.vertex_edges[v])
+                     if (u, v) in mesh.halfedges and (v, u) in mesh.halfedges]
+            centre, each = rules.boundary_virtual_point(len(inner))
+            _accumulate(row, v, _as_fmpq(centre * scale))
+            for u in inner:
+                _accumulate(row, u, _as_fmpq(each * scale))
+            return
         ring = r.ring(v).starting_at(towards)
         k = ring.valence
         # faces[j] holds (q_{j-1}, v, q_j); the diagonal between q_j and q_{j+1} lies in faces[j+1].
@@ -568,10 +578,22 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
         for j, weight in diagonal_weights:
             _accumulate(row, diagonals[j], weight)
 
+    def behind_on_boundary(row: dict, v: int, towards: int, scale: Fraction) -> None:
+        """Add ``scale`` times the point behind v on the boundary polygon, opposite its neighbour ``towards``."""
+        if len(mesh.vertex_faces[v]) == 1:  # a corner of the polygon: the virtual end point
+            for u, weight in zip((v, towards), rules.CORNER_VIRTUAL_POINT):
+                _accumulate(row, u, _as_fmpq(weight * scale))
+        else:
+            _accumulate(row, _along_boundary(boundary, v, towards), _as_fmpq(scale))
+
     def edge(a: int, b: int) -> dict:
         row = {a: end_weights[0], b: end_weights[1]}
-        add_virtual(row, a, b, w0)
-        add_virtual(row, b, a, w3)
+        if boundary and ((a, b) not in mesh.halfedges or (b, a) not in mesh.halfedges):  # a boundary edge
+            behind_on_boundary(row, a, b, w0)
+            behind_on_boundary(row, b, a, w3)
+        else:
+            add_virtual(row, a, b, w0)
+            add_virtual(row, b, a, w3)
         return {v: w for v, w in row.items() if w}
 
     edge_rows: dict[int, dict | None] = {}
@@ -600,8 +622,37 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     def face(f: int) -> dict:
         v0, v1, v2, v3 = mesh.faces[f]
         row: dict = {}
-        for (a, b), (c, d) in (((v0, v1), (v2, v3)), ((v1, v2), (v3, v0))):
+        directions = (((v0, v1), (v2, v3)), ((v1, v2), (v3, v0)))
+        if boundary and any(mesh.face_across(a, b) is None for a, b in zip(mesh.faces[f], mesh.faces[f][1:] + mesh.faces[f][:1])):
+            return boundary_face(directions)
+        for (a, b), (c, d) in directions:
             for part, weight in zip((beyond(a, b), edge_row(a, b), edge_row(c, d), beyond(c, d)), half_weights):
+                for v, w in part.items():
+                    _accumulate(row, v, w * weight)
+        return {v: w for v, w in row.items() if w}
+
+    def boundary_face(directions) -> dict:
+        """A face with a boundary edge (rules.boundary_face_directions): the four-point rule along the
+        directions that cross the fewest boundary edges, averaged; past a boundary edge the virtual
+        edge point 2 E - E' (E on that edge, E' on the opposite one)."""
+        crossings = [sum(mesh.face_across(a, b) is None for a, b in sides) for sides in directions]
+        chosen = rules.boundary_face_directions(crossings)
+        weights = tuple(_as_fmpq(w) / len(chosen) for w in rules.FOUR_POINT)
+        row: dict = {}
+        for i in chosen:
+            (a, b), (c, d) = directions[i]
+            near, far = edge_row(a, b), edge_row(c, d)
+            parts = []
+            for (p, q), here, there in (((a, b), near, far), ((c, d), far, near)):
+                if mesh.face_across(p, q) is None:
+                    virtual: dict = {}
+                    for part, scale in zip((here, there), rules.CORNER_VIRTUAL_POINT):
+                        for v, w in part.items():
+                            _accumulate(virtual, v, w * _as_fmpq(scale))
+                    parts.append(virtual)
+                else:
+                    parts.append(beyond(p, q))
+            for part, weight in zip((parts[0], near, far, parts[1]), weights):
                 for v, w in part.items():
                     _accumulate(row, v, w * weight)
         return {v: w for v, w in row.items() if w}

@@ -36,6 +36,43 @@ bilinear step, which makes every face a quad and keeps every vertex); the
 scheme's surface of the net is the Kobbelt surface of that quad net, and it
 still interpolates the original vertices.
 
+Open nets (our choice; the paper, by its abstract, makes the boundary
+curves depend on boundary vertices only, C^0 joins of patches, but its
+boundary rules were not readable to us). We follow the boundary handling of
+the same implementation (github.com/Instyx/kobbelt_subdivision,
+src/kobbelt_subdivision.cpp: ``compute_extrapolatedcorner``,
+``compute_extrapolatedpoint``, ``special_rule5`` and the face-point cases),
+stated where it is ambiguous or breaks:
+
+* boundary edge (p1, p2): the four-point rule along the boundary polygon,
+  (p0, p1, p2, p3) with p0, p3 the other boundary neighbours of p1, p2; at a
+  corner of the polygon (a vertex with one face) the virtual end point
+  2 p1 - p2 (:data:`CORNER_VIRTUAL_POINT`), at each end on its own (the
+  implementation lets one end's case override the other's when both ends
+  are corners, and finds p0 among boundary *vertices* rather than along
+  boundary *edges*);
+* interior edge with an end b on the boundary: the virtual point behind b is
+  2 b - mean of the far ends of b's interior edges
+  (:func:`boundary_virtual_point`; the implementation takes b's neighbours
+  that are interior vertices, which is the same next to a regular boundary
+  but undefined where all of them are on the boundary, as in a strip one
+  quad wide);
+* face with boundary edges: of the two directions (lines through the edge
+  points of opposite edges) those that cross the fewest boundary edges,
+  averaged (:func:`boundary_face_directions`); past a boundary edge the
+  virtual edge point 2 E - E' (E the edge point on it, E' the opposite one),
+  i.e. ((8 - w')/16, (8 + 2 w')/16, -w'/16) on (E, E', beyond E'). One
+  boundary edge: the direction along it; two at a corner: both, averaged;
+  two opposite (a strip one quad wide): the direction across the strip
+  avoided, the one along it; three: the one direction with one boundary
+  edge; four (a lone quad): both, each the mean of E and E'.
+  (These are the implementation's cases for one and two adjacent boundary
+  edges; its cases for two opposite and three boundary edges do not work.)
+
+On the regular half-plane (and the quadrant) the rules are the tensor
+product of the four-point rule with its linearly extrapolated end
+(2 p0 - p1 behind p0) and the four-point rule: the tests check it exactly.
+
 Regular part: the tensor product of the four-point scheme (w = 1/16): edge
 points by the four-point rule along the edge, face points by the four-point
 rule applied to edge points (the paper's rule is the tensor product on
@@ -79,3 +116,27 @@ def virtual_point_weights(valence: int) -> tuple[dict[int, Fraction], dict[int, 
     for j in (-2, -1, 0, 1):
         diagonals[j % k] += _W / (4 + _W)
     return neighbours, diagonals
+
+
+# Behind the end v of a boundary edge (v, u) at a corner of the boundary polygon: 2 v - u, as weights of (v, u).
+CORNER_VIRTUAL_POINT = (Fraction(2), Fraction(-1))
+
+
+def boundary_virtual_point(interior_edges: int) -> tuple[Fraction, Fraction]:
+    """Behind a boundary vertex b on an interior edge: 2 b - mean(far ends of b's interior edges).
+
+    Returns (weight of b, weight of each far end).
+    """
+    if interior_edges < 1:
+        raise ValueError("a boundary vertex on an interior edge has at least that interior edge")
+    return Fraction(2), Fraction(-1, interior_edges)
+
+
+def boundary_face_directions(crossings: tuple[int, int] | list[int]) -> tuple[int, ...]:
+    """The face-point directions of a face with boundary edges: those that cross the fewest of them.
+
+    ``crossings[i]``: how many of direction i's two edges (0: the edges (v0, v1) and (v2, v3),
+    1: (v1, v2) and (v3, v0)) are boundary edges. The face point averages the chosen directions.
+    """
+    fewest = min(crossings)
+    return tuple(i for i, count in enumerate(crossings) if count == fewest)
