@@ -167,8 +167,8 @@ def test_butterfly_polynomial_reproduction_on_the_half_plane():
     """Triangle lattice cut along j = 0. Rows whose stencil stays inside reproduce cubics (the regular
     scheme); boundary rows reproduce cubics (the four-point rule; every polynomial vanishing at j = 0 is
     reproduced by it trivially); the interior edges at the boundary, whose wings are reflected, reproduce
-    linear polynomials and the polynomials of the boundary direction alone, but not j^2 or i j: their degree
-    of polynomial reproduction is exactly 1."""
+    linear polynomials (and i^2, i^3, j^3) but not j^2, i j, i j^2, i^2 j: their degree of polynomial
+    reproduction is exactly 1 (lattice coordinates (i, j), j = 0 the boundary)."""
     width, height = 12, 8
     mesh, position = _lattice(width, height, True)
     step = refine(mesh, "butterfly")
@@ -387,3 +387,24 @@ def test_kobbelt_boundary_virtual_points_by_hand():
     want[vid[(0, 1)]] = Fraction(1, 32)
     assert row == want
     assert inner
+
+
+def test_kobbelt_polynomial_reproduction_on_the_half_plane():
+    """Quad lattice cut along j = 0. The regular rows reproduce every x^p y^q with p, q <= 3 (the tensor
+    four-point rule); the rows at j = 1/2, whose virtual points 2 p_0 - p_1 mirror p_1 in the boundary,
+    all but those with q = 2 (the mirror keeps functions odd about j = 0: y and y^3, not y^2), so their
+    degree of reproduction is exactly 1; every other row (boundary rows included) all of them."""
+    width, height = 12, 8
+    mesh, position = _lattice(width, height, False)
+    step = refine(mesh, "kobbelt")
+    fine = _fine_positions(step, position)
+    monomials = [(p, q) for p in range(4) for q in range(4)]
+    seen = set()
+    for f, row in enumerate(step.rows):
+        x, y = fine[f]
+        if not (4 <= x <= width - 4 and y <= height - 4):
+            continue  # far from the other sides and their corners
+        failing = {m for m in monomials if not _reproduces(row, position, fine[f], m)}
+        assert failing == ({m for m in monomials if m[1] == 2} if y == Fraction(1, 2) else set()), fine[f]
+        seen.add(y)
+    assert {Fraction(0), Fraction(1, 2), Fraction(1), Fraction(3, 2)} <= seen

@@ -31,9 +31,9 @@ outside the mesh (across a boundary edge (p, q) from r) replaced by its
 reflection p + q - r (:func:`interior_edge_stencils`). OpenMesh computes in
 floats what these rules give exactly; the tests compare against it.
 Consequence (checked exactly in the tests): on the half-plane lattice the
-rows next to the boundary reproduce linear polynomials only (a reflected
-wing is a linear extrapolation), the boundary rows cubics along the
-boundary.
+boundary rows reproduce cubics, the interior edges at the boundary only
+polynomials of degree 1 (y^2 and xy fail, y the lattice coordinate off the
+boundary: a reflected wing is a linear extrapolation); the rest cubics.
 """
 
 from fractions import Fraction
