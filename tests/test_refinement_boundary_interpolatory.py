@@ -379,14 +379,13 @@ def test_kobbelt_boundary_virtual_points_by_hand():
     keep = [f for f, face in enumerate(mesh.faces) if vid[(2, 2)] not in face]
     net = PolygonMesh.from_faces([mesh.faces[f] for f in keep], mesh.num_vertices)
     step = refine(net, "kobbelt")
-    b, inner = vid[(1, 1)], [vid[(1, 0)], vid[(0, 1)]]
+    b = vid[(1, 1)]
     row = step.rows[step.edge_point(vid[(1, 0)], b)]
     # Edge (1,0)-(1,1): behind (1,0) (two faces) 2 (1,0) - (1,1); behind (1,1): 2 (1,1) - ((1,0) + (0,1))/2.
     want = {vid[(1, 0)]: Fraction(9, 16) - Fraction(2, 16), b: Fraction(9, 16) + Fraction(1, 16) - Fraction(2, 16)}
     want[vid[(1, 0)]] += Fraction(1, 32)
     want[vid[(0, 1)]] = Fraction(1, 32)
     assert row == want
-    assert inner
 
 
 def test_kobbelt_polynomial_reproduction_on_the_half_plane():

@@ -561,8 +561,8 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     def add_virtual(row: dict, v: int, towards: int, scale: Fraction) -> None:
         """Add ``scale`` times the virtual point behind v, opposite its neighbour ``towards``."""
         if v in boundary:  # behind a boundary vertex on an interior edge (rules.boundary_virtual_point)
-            inner = [u for u in (sum(mesh.edges[e]) - v for e in mesh.vertex_edges[v])
-                     if (u, v) in mesh.halfedges and (v, u) in mesh.halfedges]
+            ends = (sum(mesh.edges[e]) - v for e in mesh.vertex_edges[v])
+            inner = [u for u in ends if (u, v) in mesh.halfedges and (v, u) in mesh.halfedges]
             centre, each = rules.boundary_virtual_point(len(inner))
             _accumulate(row, v, _as_fmpq(centre * scale))
             for u in inner:
@@ -623,7 +623,7 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
         v0, v1, v2, v3 = mesh.faces[f]
         row: dict = {}
         directions = (((v0, v1), (v2, v3)), ((v1, v2), (v3, v0)))
-        if boundary and any(mesh.face_across(a, b) is None for a, b in zip(mesh.faces[f], mesh.faces[f][1:] + mesh.faces[f][:1])):
+        if boundary and any(mesh.face_across(a, b) is None for a, b in ((v0, v1), (v1, v2), (v2, v3), (v3, v0))):
             return boundary_face(directions)
         for (a, b), (c, d) in directions:
             for part, weight in zip((beyond(a, b), edge_row(a, b), edge_row(c, d), beyond(c, d)), half_weights):

@@ -47,10 +47,14 @@ stated where it is ambiguous or breaks:
 * boundary edge (p1, p2): the four-point rule along the boundary polygon,
   (p0, p1, p2, p3) with p0, p3 the other boundary neighbours of p1, p2; at a
   corner of the polygon (a vertex with one face) the virtual end point
-  2 p1 - p2 (:data:`CORNER_VIRTUAL_POINT`), at each end on its own (the
-  implementation lets one end's case override the other's when both ends
-  are corners, and finds p0 among boundary *vertices* rather than along
-  boundary *edges*);
+  2 p1 - p2 (:data:`CORNER_VIRTUAL_POINT`), at each end on its own. The
+  implementation's comment says corners are the boundary vertices not
+  joined to an interior vertex; its test as written (an exterior halfedge
+  and the next one in the same face) holds at every boundary vertex, since
+  consecutive exterior halfedges share their boundary loop, and it lets one
+  end's case override the other's and finds p0 among boundary *vertices*
+  rather than along boundary *edges*; we take the polygon corners of a
+  quad net, the vertices with one face;
 * interior edge with an end b on the boundary: the virtual point behind b is
   2 b - mean of the far ends of b's interior edges
   (:func:`boundary_virtual_point`; the implementation takes b's neighbours
