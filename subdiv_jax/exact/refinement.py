@@ -351,10 +351,10 @@ def _refuse_features(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFe
 
 
 class _NeedsRing(ValueError):
-    """A rule needs the full ring of a boundary vertex."""
+    """A rule needs what the cut of a local patch removes (the row is then None)."""
 
     def __init__(self, vertex: int):
-        super().__init__(f"vertex {vertex} is on a boundary; boundary rules are not implemented yet")
+        super().__init__(f"the rule at vertex {vertex} needs the full ring, which the cut of this local patch removes")
 
 
 def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
