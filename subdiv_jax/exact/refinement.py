@@ -314,11 +314,34 @@ def _refuse_parallel_edges(coarse: PolygonMesh, sharpness: _Sharpness, fine_face
                          "representation (edges keyed by their two vertices) does not support")
 
 
+def _refuse_features(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, local: bool) -> None:
+    """The Butterfly and Kobbelt's scheme have boundary rules but none for sharp features: name the first one.
+
+    Options alone are no feature, except ``BoundaryInterpolation.NONE`` on a mesh with a boundary
+    (it would make holes of the faces at the boundary); ``EDGE_ONLY`` and ``EDGE_AND_CORNER`` both
+    give these schemes' own boundary rules, which interpolate every boundary vertex.
+    """
+    if features.edges:
+        (a, b), s = next(iter(features.edges.items()))
+        feature = f"edge ({a}, {b}) has sharpness {s}"
+    elif features.vertices:
+        v, s = next(iter(features.vertices.items()))
+        feature = f"vertex {v} has sharpness {s}"
+    elif features.holes:
+        feature = f"face {min(features.holes)} is a hole"
+    elif features.options.boundary is BoundaryInterpolation.NONE and not local and mesh.boundary_vertices:
+        feature = "boundary interpolation NONE (holes at the boundary) is asked for"
+    else:
+        return
+    raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({feature}); they exist for "
+                     f"{', '.join(SHARP_SCHEMES)}; its boundaries follow its own boundary rules")
+
+
 class _NeedsRing(ValueError):
-    """A rule needs the full ring of a boundary vertex."""
+    """A rule needs what the cut of a local patch removes (the row is then None)."""
 
     def __init__(self, vertex: int):
-        super().__init__(f"vertex {vertex} is on a boundary; boundary rules are not implemented yet")
+        super().__init__(f"the rule at vertex {vertex} needs the full ring, which the cut of this local patch removes")
 
 
 def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
@@ -336,8 +359,36 @@ def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int
     return faces, children
 
 
+def _boundary_neighbours(mesh: PolygonMesh, scheme: str) -> dict[int, tuple[int, int]]:
+    """Each boundary vertex's two neighbours along the boundary polygon (the ends of its boundary edges).
+
+    The interpolatory schemes' boundary rules run along the boundary polygon, so a vertex where
+    the boundary touches itself (more than two boundary edges) is refused.
+    """
+    found: dict[int, list[int]] = {}
+    for (a, b) in mesh.halfedges:
+        if (b, a) not in mesh.halfedges:
+            found.setdefault(a, []).append(b)
+            found.setdefault(b, []).append(a)
+    for v, ends in found.items():
+        if len(ends) != 2:
+            raise ValueError(f"vertex {v} has {len(ends)} boundary edges; the {scheme} scheme's boundary rules "
+                             "need a boundary polygon that passes each vertex once")
+    return {v: (ends[0], ends[1]) for v, ends in found.items()}
+
+
+def _along_boundary(boundary: dict[int, tuple[int, int]], v: int, other: int) -> int:
+    """v's neighbour along the boundary polygon that is not ``other`` (for a two-edge loop, ``other`` itself)."""
+    first, second = boundary[v]
+    return second if first == other else first
+
+
 def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
+    """The modified Butterfly: Zorin, Schroeder and Sweldens' interior rules, OpenMesh's boundary rules
+    (:mod:`subdiv_jax.rules.butterfly`). On a local patch the cut is no boundary: rows whose stencil
+    reaches past it are None."""
     mesh = r.mesh
+    boundary = {} if r.local else _boundary_neighbours(mesh, rules.NAME)
 
     def extraordinary(v: int, other: int) -> Row:
         ring = r.ring(v).starting_at(other)
@@ -346,20 +397,37 @@ def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
             row[w] = row.get(w, Fraction(0)) + exact_weight(s)
         return row
 
+    def end(v: int) -> tuple[bool, int]:
+        """(on the boundary, valence) of an edge's end; on a local patch a cut end's rule is unknown."""
+        if v in boundary:
+            return True, 0
+        return False, r.ring(v).valence
+
     def edge(a: int, b: int) -> Row:
-        ka, kb = r.ring(a).valence, r.ring(b).valence
-        if ka == 6 and kb == 6:
+        if boundary and ((a, b) not in mesh.halfedges or (b, a) not in mesh.halfedges):  # a boundary edge
+            row: Row = {}
+            ends = (_along_boundary(boundary, a, b), a, b, _along_boundary(boundary, b, a))
+            for v, w in zip(ends, rules.BOUNDARY_FOUR_POINT):
+                row[v] = row.get(v, Fraction(0)) + w
+            return _clean(row)
+        irregular = rules.interior_edge_stencils((end(a), end(b)))
+        if not irregular:
             c, d = r.opposite(a, b), r.opposite(b, a)
-            row: Row = {a: rules.REGULAR_END, b: rules.REGULAR_END, c: rules.REGULAR_OPPOSITE, d: rules.REGULAR_OPPOSITE}
-            # Wings: across the other two edges of each of the two triangles.
-            for p, q in ((a, c), (c, b), (b, d), (d, a)):
+            row = {a: rules.REGULAR_END, b: rules.REGULAR_END, c: rules.REGULAR_OPPOSITE, d: rules.REGULAR_OPPOSITE}
+            # Wings: across the other two edges of each of the two triangles; one outside the mesh
+            # (across a boundary edge (p, q) from the edge's third vertex) is reflected.
+            for (p, q), third in (((a, c), b), ((c, b), a), ((b, d), a), ((d, a), b)):
+                if boundary and (p, q) not in mesh.halfedges:
+                    for v, w in zip((p, q, third), rules.REFLECTED_WING):
+                        row[v] = row.get(v, Fraction(0)) + w * rules.REGULAR_WING
+                    continue
                 wing = r.opposite(p, q)
                 row[wing] = row.get(wing, Fraction(0)) + rules.REGULAR_WING
             return _clean(row)
-        if kb == 6:
-            return _clean(extraordinary(a, b))
-        if ka == 6:
-            return _clean(extraordinary(b, a))
+        ends = (a, b)
+        if len(irregular) == 1:
+            i = irregular[0]
+            return _clean(extraordinary(ends[i], ends[1 - i]))
         row = {}
         _add(row, extraordinary(a, b), Fraction(1, 2))
         _add(row, extraordinary(b, a), Fraction(1, 2))
@@ -475,8 +543,18 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     end_weights = (_as_fmpq(w1), _as_fmpq(w2))
     half_weights = tuple(_as_fmpq(w) / 2 for w in rules.FOUR_POINT)
 
+    boundary = {} if r.local else _boundary_neighbours(mesh, rules.NAME)
+
     def add_virtual(row: dict, v: int, towards: int, scale: Fraction) -> None:
         """Add ``scale`` times the virtual point behind v, opposite its neighbour ``towards``."""
+        if v in boundary:  # behind a boundary vertex on an interior edge (rules.boundary_virtual_point)
+            ends = (sum(mesh.edges[e]) - v for e in mesh.vertex_edges[v])
+            inner = [u for u in ends if (u, v) in mesh.halfedges and (v, u) in mesh.halfedges]
+            centre, each = rules.boundary_virtual_point(len(inner))
+            _accumulate(row, v, _as_fmpq(centre * scale))
+            for u in inner:
+                _accumulate(row, u, _as_fmpq(each * scale))
+            return
         ring = r.ring(v).starting_at(towards)
         k = ring.valence
         # faces[j] holds (q_{j-1}, v, q_j); the diagonal between q_j and q_{j+1} lies in faces[j+1].
@@ -487,10 +565,22 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
         for j, weight in diagonal_weights:
             _accumulate(row, diagonals[j], weight)
 
+    def behind_on_boundary(row: dict, v: int, towards: int, scale: Fraction) -> None:
+        """Add ``scale`` times the point behind v on the boundary polygon, opposite its neighbour ``towards``."""
+        if len(mesh.vertex_faces[v]) == 1:  # a corner of the polygon: the virtual end point
+            for u, weight in zip((v, towards), rules.CORNER_VIRTUAL_POINT):
+                _accumulate(row, u, _as_fmpq(weight * scale))
+        else:
+            _accumulate(row, _along_boundary(boundary, v, towards), _as_fmpq(scale))
+
     def edge(a: int, b: int) -> dict:
         row = {a: end_weights[0], b: end_weights[1]}
-        add_virtual(row, a, b, w0)
-        add_virtual(row, b, a, w3)
+        if boundary and ((a, b) not in mesh.halfedges or (b, a) not in mesh.halfedges):  # a boundary edge
+            behind_on_boundary(row, a, b, w0)
+            behind_on_boundary(row, b, a, w3)
+        else:
+            add_virtual(row, a, b, w0)
+            add_virtual(row, b, a, w3)
         return {v: w for v, w in row.items() if w}
 
     edge_rows: dict[int, dict | None] = {}
@@ -519,8 +609,37 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     def face(f: int) -> dict:
         v0, v1, v2, v3 = mesh.faces[f]
         row: dict = {}
-        for (a, b), (c, d) in (((v0, v1), (v2, v3)), ((v1, v2), (v3, v0))):
+        directions = (((v0, v1), (v2, v3)), ((v1, v2), (v3, v0)))
+        if boundary and any(mesh.face_across(a, b) is None for a, b in ((v0, v1), (v1, v2), (v2, v3), (v3, v0))):
+            return boundary_face(directions)
+        for (a, b), (c, d) in directions:
             for part, weight in zip((beyond(a, b), edge_row(a, b), edge_row(c, d), beyond(c, d)), half_weights):
+                for v, w in part.items():
+                    _accumulate(row, v, w * weight)
+        return {v: w for v, w in row.items() if w}
+
+    def boundary_face(directions) -> dict:
+        """A face with a boundary edge (rules.boundary_face_directions): the four-point rule along the
+        directions that cross the fewest boundary edges, averaged; past a boundary edge the virtual
+        edge point 2 E - E' (E on that edge, E' on the opposite one)."""
+        crossings = [sum(mesh.face_across(a, b) is None for a, b in sides) for sides in directions]
+        chosen = rules.boundary_face_directions(crossings)
+        weights = tuple(_as_fmpq(w) / len(chosen) for w in rules.FOUR_POINT)
+        row: dict = {}
+        for i in chosen:
+            (a, b), (c, d) = directions[i]
+            near, far = edge_row(a, b), edge_row(c, d)
+            parts = []
+            for (p, q), here, there in (((a, b), near, far), ((c, d), far, near)):
+                if mesh.face_across(p, q) is None:
+                    virtual: dict = {}
+                    for part, scale in zip((here, there), rules.CORNER_VIRTUAL_POINT):
+                        for v, w in part.items():
+                            _accumulate(virtual, v, w * _as_fmpq(scale))
+                    parts.append(virtual)
+                else:
+                    parts.append(beyond(p, q))
+            for part, weight in zip((parts[0], near, far, parts[1]), weights):
                 for v, w in part.items():
                     _accumulate(row, v, w * weight)
         return {v: w for v, w in row.items() if w}
@@ -567,6 +686,11 @@ def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = N
     vertices corners), except degenerate or repeated edges and steps that
     would make parallel edges (ValueError).
 
+    The modified Butterfly and Kobbelt's scheme have boundary rules of their
+    own (the four-point rule along the boundary polygon; see
+    :mod:`subdiv_jax.rules.butterfly` and :mod:`subdiv_jax.rules.kobbelt`) and
+    no rules for sharp features: a tagged ``features`` is refused by name.
+
     ``local=True`` is for patches cut out of a larger mesh: the patch's
     boundary is a cut, not a boundary (only ``features`` are sharp), and rows
     whose rule needs what the cut removes are returned as None instead of
@@ -604,8 +728,8 @@ def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: froze
     if scheme.name in SHARP_SCHEMES:
         # Bilinear has no neighbourhood: OpenSubdiv makes no holes and sharpens nothing for it.
         sharpness = _Sharpness(mesh, features, local, sharpen=scheme.name != bilinear.NAME)
-    elif features.tagged:
-        raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features; they exist for {', '.join(SHARP_SCHEMES)}")
+    else:
+        _refuse_features(mesh, scheme, features, local)
     refiner = _Refiner(mesh, scheme, local, wanted, sharpness)
     step_rules = _ROWS[scheme.name]
     if scheme.quad_net_first and mesh.has_non_quads:

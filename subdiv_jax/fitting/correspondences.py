@@ -86,8 +86,10 @@ def nearest_correspondences(
         directions: any of ``"target-to-surface"``, ``"surface-to-target"``.
         target_tree: a ``cKDTree(target)`` to reuse (the target does not move).
         workers: threads for the queries (``-1``: all cores).
-        surface_boundary, target_boundary: optional masks of the points on each side's boundary
-            (:func:`boundary_points`); pairs that end on the other side's boundary are left out.
+        surface_boundary: optional mask of the samples on the surface's boundary
+            (:func:`boundary_points`): target points paired with them are left out.
+        target_boundary: optional mask of the target points on the target's boundary: samples
+            paired with them are left out.
     """
     unknown = set(directions) - set(DIRECTIONS)
     if unknown or not directions:
