@@ -4,6 +4,7 @@ Run from the repository root:
 
     python experiments/fit_spot.py                      # all schemes, figures into docs/src/images/
     python experiments/fit_spot.py --schemes catmull-clark
+    python experiments/fit_spot.py --open               # the open cage and target: catmull-clark, loop
 
 * Target: ``../shared/data/targets/spot_triangulated.obj`` (2930 welded
   vertices with vertex normals; a dense triangulation of Spot's
@@ -34,8 +35,14 @@ Run from the repository root:
   Measured at the finest fitting resolution and at n = 8, which sees the
   limit surface between the fitted samples.
 
-Writes ``fit_spot.json`` (in the temp folder: ``subdiv-jax-experiments/``) and, unless ``--no-figures``,
-``docs/src/images/fit_spot_convergence.png`` and ``fit_spot_renders.png``.
+``--open``: the same on ``spot_open_control_mesh.obj`` (Spot with its legs cut
+off: 155 vertices, 140 faces, four boundary loops) and the open target
+``spot_open_triangulated.obj`` (2236 vertices; an approximate pair): the
+fit leaves out pairs that end on the other side's boundary
+(:mod:`subdiv_jax.fitting.correspondences`), the Adam baseline does not.
+
+Writes ``fit_spot.json`` (``fit_spot_open.json``; in the temp folder: ``subdiv-jax-experiments/``) and,
+unless ``--no-figures``, ``docs/src/images/fit_spot[_open]_convergence.png`` and ``fit_spot[_open]_renders.png``.
 """
 
 from __future__ import annotations
@@ -213,7 +220,7 @@ def run_case(name, scheme, cage, start, target, levels, solvers, metric_levels):
     return case
 
 
-def figures(cases, target, renders):
+def figures(cases, target, renders, stem="fit_spot"):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -242,7 +249,7 @@ def figures(cases, target, renders):
     axes[1].set_title("Gauss-Newton ICP energy")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(IMAGES / "fit_spot_convergence.png", dpi=110)
+    fig.savefig(IMAGES / f"{stem}_convergence.png", dpi=110)
     plt.close(fig)
 
     rows = list(cases)
@@ -274,7 +281,7 @@ def figures(cases, target, renders):
             ax.set_title(f"{name}: {title}\nmax {dist.max():.2f}% of diagonal", fontsize=8)
     fig.suptitle("distance to the target, colour 0 (dark) .. 1% (yellow) of the bounding-box diagonal", fontsize=9)
     fig.tight_layout()
-    fig.savefig(IMAGES / "fit_spot_renders.png", dpi=90)
+    fig.savefig(IMAGES / f"{stem}_renders.png", dpi=90)
     plt.close(fig)
 
 
@@ -312,21 +319,26 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--schemes", default="catmull-clark,kobbelt,kobbelt-net,loop,butterfly",
                         help="kobbelt-net: kobbelt on the Spot cage's quad net, every vertex free")
+    parser.add_argument("--open", action="store_true", help="the open Spot cage and target (catmull-clark, loop)")
     parser.add_argument("--no-figures", action="store_true")
-    parser.add_argument("--output", default=str(RESULTS / "fit_spot.json"))
+    parser.add_argument("--output", default=None, help="results JSON (default: fit_spot[_open].json in the temp folder)")
     parser.add_argument("--figures-only", action="store_true", help="redraw the figures from the saved results")
     args = parser.parse_args()
+    stem = "fit_spot_open" if args.open else "fit_spot"
+    args.output = args.output or str(RESULTS / f"{stem}.json")
+    if args.open and args.schemes == parser.get_default("schemes"):
+        args.schemes = "catmull-clark,loop"
 
-    target = load_target(DATA / "targets" / "spot_triangulated.obj")
+    target = load_target(DATA / "targets" / ("spot_open_triangulated.obj" if args.open else "spot_triangulated.obj"))
     diagonal = float(np.linalg.norm(np.ptp(target.points, axis=0)))
     target = SimpleNamespace(points=target.points, normals=target.normals, vertices=target.vertices,
                              triangles=target.triangles, diagonal=diagonal)
     if args.figures_only:
         saved = json.loads(Path(args.output).read_text())["cases"]
-        figures(saved, target, dict(np.load(Path(args.output).with_suffix(".npz"))))
+        figures(saved, target, dict(np.load(Path(args.output).with_suffix(".npz"))), stem)
         print(table(saved))
         return
-    quad = load_cage(DATA / "cages" / "spot_control_mesh.obj")
+    quad = load_cage(DATA / "cages" / ("spot_open_control_mesh.obj" if args.open else "spot_control_mesh.obj"))
     tri = triangle_cage(quad)
     cases, starts = {}, {}
     for case in args.schemes.split(","):
@@ -342,7 +354,7 @@ def main() -> None:
         start = perturb(cage, diagonal)
         starts[name] = start.vertices
         cases[name] = run_case(name, scheme, cage, start, target, levels, solvers, metric)
-        if scheme == "catmull-clark":
+        if scheme == "catmull-clark" and not args.open:
             cases[name]["true_cage"] = [distances(cases[name]["surfaces"][n], quad.vertices, target) for n in metric]
             print(f"[{name}] the published cage itself: {cases[name]['true_cage']}", flush=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -360,7 +372,7 @@ def main() -> None:
     print(f"wrote {args.output}")
     print(table(clean))
     if not args.no_figures:
-        figures(clean, target, renders)
+        figures(clean, target, renders, stem)
         print(f"wrote figures into {IMAGES}")
 
 
