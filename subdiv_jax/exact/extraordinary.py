@@ -16,11 +16,27 @@ y = 0, the row is the limit mask: the left eigenvector of S for eigenvalue 1.
 Otherwise we recurse; samples leave the EV after about log2 n steps and
 faces that see the EV but not at a corner get regular within a few steps.
 Derivatives follow by the chain rule through the child maps.
+
+Sectors (:class:`SectorKind`): the same machinery around a vertex with
+infinitely sharp features. The two sides of an infinitely sharp crease are
+independent (the crease rule uses only crease neighbours; smooth edge and
+face points lie on one side), so a sharp vertex's neighbourhood splits into
+sectors: a dart (a full disk of K faces, one sharp ray), a crease sector (k
+faces glued linearly between two sharp rays, the crease rule at the centre)
+and a corner sector (the same with the corner rule). Their disks are refined
+with the sharp rays as features (boundary edges of the sector disk, which
+are infinitely sharp anyway) and the centre's corner sharpness; the outer cut
+is a boundary there too, but the crop keeps only vertices whose rules lie
+inside. Faces of the recursion along a sharp ray, away from the centre, are
+regular boundary faces: their support beyond the ray is made of phantom
+points (the scheme's ``PHANTOM_STENCILS``), substituted exactly into the
+regular rows.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import enum
+from dataclasses import dataclass, field as dataclass_field
 from fractions import Fraction
 from functools import lru_cache
 from typing import Union
@@ -30,24 +46,49 @@ import flint
 from subdiv_jax.exact._rationals import coprime_fraction, fraction
 from subdiv_jax.exact.fields import FieldElement, field_nullspace
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine_part
+from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part
 from subdiv_jax.rules.parameterisation import Jacobian, Lattice
+from subdiv_jax.rules.sharpness import INFINITELY_SHARP, SharpFeatures
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["EVDisk", "canonical_coordinate", "ev_disk", "ev_face_rows"]
+__all__ = ["EVDisk", "SectorKind", "canonical_coordinate", "ev_disk", "ev_face_rows"]
 
 Exact = Union[Fraction, FieldElement]
 Row = dict[int, Exact]
 Coordinate = tuple[int, int, int]  # (sector, i, j)
 
 
-def canonical_coordinate(k: int, s: int, i: int, j: int) -> Coordinate:
-    """One name per disk vertex: the centre is (0, 0, 0); the ray between sectors s-1 and s is (s, i, 0)."""
+class SectorKind(enum.Enum):
+    """The configuration around a centre vertex (boundaries.md, section 4).
+
+    SMOOTH: a full disk of K faces (K >= 3), the smooth rule (an EV, or a regular vertex).
+    DART: a full disk of K faces with one infinitely sharp ray (ray 0); the smooth rule at the centre.
+    CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule.
+    CORNER: k >= 1 faces between two sharp rays with the corner rule (the centre is interpolated).
+    """
+
+    SMOOTH = "smooth"
+    DART = "dart"
+    CREASE = "crease"
+    CORNER = "corner"
+
+    @property
+    def closed(self) -> bool:
+        """Whether the sectors go all the way round (smooth, dart) or lie between two rays."""
+        return self in (SectorKind.SMOOTH, SectorKind.DART)
+
+
+def canonical_coordinate(k: int, s: int, i: int, j: int, closed: bool = True) -> Coordinate:
+    """One name per disk vertex: the centre is (0, 0, 0); the ray between sectors s-1 and s is (s, i, 0).
+
+    ``closed=False`` (crease and corner sectors): sectors 0 .. k-1 lie between ray 0 and ray k, which
+    are not glued (sector indices are not taken mod k).
+    """
     if i == 0 and j == 0:
         return (0, 0, 0)
     if i == 0:
-        return ((s + 1) % k, j, 0)
-    return (s % k, i, j)
+        return ((s + 1) % k if closed else s + 1, j, 0)
+    return (s % k if closed else s, i, j)
 
 
 def _sector_faces(lattice: Lattice, rings: int) -> list[tuple[tuple[int, int], ...]]:
@@ -79,6 +120,8 @@ class EVDisk:
         corner_face: the face (EV, a_0, ...) whose corner 0 is the EV, as a vertex tuple.
         limit: the limit mask at the EV (row over disk vertices).
         index: ``index[coordinate]`` = the disk vertex there (read only).
+        kind: the sector kind (``valence`` is then its number of faces).
+        sharp_edges: the disk's infinitely sharp edges ``(min, max)``: its sharp rays.
     """
 
     scheme: SurfaceScheme
@@ -93,9 +136,15 @@ class EVDisk:
     corner_face: tuple[int, ...]
     limit: Row
     index: dict[Coordinate, int]
+    kind: SectorKind = SectorKind.SMOOTH
+    sharp_edges: frozenset = dataclass_field(default_factory=frozenset)
+
+    def coordinate(self, s: int, i: int, j: int) -> Coordinate:
+        """:func:`canonical_coordinate` of this disk."""
+        return canonical_coordinate(self.valence, s, i, j, self.kind.closed)
 
 
-def _disk_connectivity(lattice: Lattice, k: int, rings: int) -> tuple[list[Coordinate], list[tuple[int, ...]], list[tuple[tuple[int, int, int], ...]]]:
+def _disk_connectivity(lattice: Lattice, k: int, rings: int, closed: bool = True) -> tuple[list[Coordinate], list[tuple[int, ...]], list[tuple[tuple[int, int, int], ...]]]:
     index: dict[Coordinate, int] = {(0, 0, 0): 0}
     coordinates: list[Coordinate] = [(0, 0, 0)]
     faces, face_coordinates = [], []
@@ -103,7 +152,7 @@ def _disk_connectivity(lattice: Lattice, k: int, rings: int) -> tuple[list[Coord
         for face in _sector_faces(lattice, rings):
             ids = []
             for i, j in face:
-                c = canonical_coordinate(k, s, i, j)
+                c = canonical_coordinate(k, s, i, j, closed)
                 if c not in index:
                     index[c] = len(coordinates)
                     coordinates.append(c)
@@ -113,24 +162,54 @@ def _disk_connectivity(lattice: Lattice, k: int, rings: int) -> tuple[list[Coord
     return coordinates, faces, face_coordinates
 
 
-def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None) -> EVDisk:
-    """The EV disk of a scheme for valence K (>= 3), built and refined once."""
-    return _ev_disk(surface_scheme(scheme), valence, rings)
+def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
+    """The EV disk of a scheme for valence K (>= 3), or a sector of ``kind``, built and refined once.
+
+    Darts need K >= 2 faces, crease and corner sectors k >= 1; sectors exist for the schemes with
+    OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear).
+    """
+    return _ev_disk(surface_scheme(scheme), valence, rings, SectorKind(kind))
+
+
+SECTOR_SCHEMES = ("catmull-clark", "loop", "loop-warren", "bilinear")
+
+
+def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int], rings: int, closed: bool):
+    """The sharp rays' edges of a sector disk and its features for refinement."""
+    rays = {SectorKind.SMOOTH: (), SectorKind.DART: (0,), SectorKind.CREASE: (0, valence),
+            SectorKind.CORNER: (0, valence)}[kind]
+    sharp = set()
+    for r in rays:
+        along = [0] + [index[(r, i, 0)] for i in range(1, rings + 1)]
+        sharp |= {(min(a, b), max(a, b)) for a, b in zip(along, along[1:])}
+    vertices = {0: INFINITELY_SHARP} if kind is SectorKind.CORNER else {}
+    return frozenset(sharp), SharpFeatures({e: INFINITELY_SHARP for e in sharp}, vertices)
 
 
 @lru_cache(maxsize=64)
-def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None) -> EVDisk:
-    if not isinstance(valence, int) or valence < 3:
-        raise ValueError(f"valence must be an integer >= 3, got {valence!r}")
+def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
+    smallest = {SectorKind.SMOOTH: 3, SectorKind.DART: 2}.get(kind, 1)
+    if not isinstance(valence, int) or valence < smallest:
+        raise ValueError(f"valence must be an integer >= {smallest} for a {kind.value} configuration, got {valence!r}")
+    if kind is not SectorKind.SMOOTH and scheme.name not in SECTOR_SCHEMES:
+        raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({kind.value} sectors exist for "
+                         f"{', '.join(SECTOR_SCHEMES)})")
     lattice = scheme.lattice
+    closed = kind.closed
     rings = rings or scheme.disk_rings
-    coordinates, faces, face_coordinates = _disk_connectivity(lattice, valence, rings)
+    coordinates, faces, face_coordinates = _disk_connectivity(lattice, valence, rings, closed)
     index = {c: v for v, c in enumerate(coordinates)}
     mesh = PolygonMesh.from_faces(faces, len(coordinates))
-    fine_name = _fine_names(mesh, lattice, valence, coordinates, face_coordinates)
+    fine_name = _fine_names(mesh, lattice, valence, coordinates, face_coordinates, closed)
     as_disk = {fine_vertex: index[name] for fine_vertex, name in fine_name.items() if name in index}
-    # Only the fine vertices that the crop keeps need rows (about a quarter of them).
-    fine = refine_part(mesh, scheme, as_disk)
+    sharp_edges, features = _sector_features(kind, valence, index, rings, closed)
+    if kind is SectorKind.SMOOTH:
+        # Only the fine vertices that the crop keeps need rows (about a quarter of them).
+        fine = refine_part(mesh, scheme, as_disk)
+    else:
+        # A sector's rays are boundary edges of its disk: refined as a mesh (the crop drops the
+        # vertices whose rules see the outer cut as a boundary), with the rays and the corner as features.
+        fine = refine(mesh, scheme, features=features)
     step: list[Row] = [dict() for _ in coordinates]
     for fine_vertex, v in as_disk.items():
         row = fine.rows[fine_vertex]
@@ -151,14 +230,15 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None) -> EVDisk:
     corner = next(face for face in faces if face[0] == 0 and coordinates[face[1]] == (0, 1, 0))
     limit = _limit_mask(step, mesh, lattice)
     return EVDisk(scheme, valence, rings, mesh, tuple(coordinates), tuple(step), vertex_point, edge_point, face_point, corner, limit,
-                  index)
+                  index, kind, sharp_edges)
 
 
-def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, face_coordinates) -> dict[int, Coordinate]:
+def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, face_coordinates,
+                closed: bool = True) -> dict[int, Coordinate]:
     """Every fine vertex of the refined disk, named by its disk coordinate at the finer level (doubling)."""
     fine_name: dict[int, Coordinate] = {}
     for v, (s, i, j) in enumerate(coordinates):
-        fine_name[v] = canonical_coordinate(valence, s, 2 * i, 2 * j)
+        fine_name[v] = canonical_coordinate(valence, s, 2 * i, 2 * j, closed)
     for f, corners in enumerate(face_coordinates):
         s = corners[0][0]
         points = [(i, j) for _, i, j in corners]
@@ -166,10 +246,10 @@ def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, 
         for c in range(len(points)):
             (i1, j1), (i2, j2) = points[c], points[(c + 1) % len(points)]
             edge_point = edge_point_index(mesh, ids[c], ids[(c + 1) % len(ids)])
-            fine_name[edge_point] = canonical_coordinate(valence, s, i1 + i2, j1 + j2)
+            fine_name[edge_point] = canonical_coordinate(valence, s, i1 + i2, j1 + j2, closed)
         if not lattice.triangular:
             i, j = points[0]
-            fine_name[face_point_index(mesh, f)] = canonical_coordinate(valence, s, 2 * i + 1, 2 * j + 1)
+            fine_name[face_point_index(mesh, f)] = canonical_coordinate(valence, s, 2 * i + 1, 2 * j + 1, closed)
     return fine_name
 
 
@@ -218,8 +298,24 @@ def _simplify(x: Exact) -> Exact:
 # ---------------------------------------------------------------- regularity
 
 
-def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int], ...], lattice: Lattice) -> dict[tuple[int, int], int] | None:
-    """Map the regular table's support points to disk vertices, or None if the face is not regular."""
+@dataclass(frozen=True)
+class _Unfolded:
+    """A regular face's support on the disk: ``columns[k]`` is the disk vertex of support point k, or, with
+    phantom points (``combination`` not None), the support's rows are ``combination`` (support x columns)
+    over the disk vertices ``columns``."""
+
+    columns: tuple[int, ...]
+    combination: object = None
+
+
+def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int], ...], lattice: Lattice) -> _Unfolded | None:
+    """The regular table's support points on the disk, or None if the face is not regular.
+
+    The walk unfolds the lattice from the face across its smooth edges; it stops at sharp edges (the
+    sides of an infinitely sharp crease are independent), and support points beyond them are the
+    scheme's phantom points. In a sector disk the centre is never part of a regular support (its rule
+    is a dart's, a crease's or a corner's), so faces that see it recurse towards it.
+    """
     mesh = disk.mesh
     base = lattice.unit_face
     wanted = set(support)
@@ -232,6 +328,8 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
         size = len(current)
         for c in range(size):
             a, b = current[c], current[(c + 1) % size]
+            if (min(a, b), max(a, b)) in disk.sharp_edges:
+                continue
             other = mesh.face_across(a, b)
             if other is None:
                 return None
@@ -258,6 +356,12 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
             if key not in seen:
                 seen.add(key)
                 queue.append(cycle)
+    if disk.kind is not SectorKind.SMOOTH:
+        if 0 in position:
+            return None
+        # Every vertex but the centre is regular by construction (interior, or on a ray with the
+        # regular boundary's faces on its side).
+        return _with_phantoms(disk, vertex_at, support)
     if not wanted <= set(vertex_at):
         return None
     regular = lattice.regular_valence
@@ -265,7 +369,43 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
         v = vertex_at[p]
         if v in mesh.boundary_vertices or len(mesh.vertex_faces[v]) != regular:
             return None
-    return {p: vertex_at[p] for p in wanted}
+    return _Unfolded(tuple(vertex_at[p] for p in support))
+
+
+def _with_phantoms(disk: EVDisk, vertex_at: dict[tuple[int, int], int], support) -> _Unfolded | None:
+    """The support with the points the walk did not reach as phantoms (``PHANTOM_STENCILS``), exactly."""
+    known: dict[tuple[int, int], Row] = {p: {v: Fraction(1)} for p, v in vertex_at.items()}
+    missing = [p for p in support if p not in known]
+    stencils = disk.scheme.rules.PHANTOM_STENCILS
+    # Generation by generation: a phantom comes from real points where it can (the boundary edge it lies
+    # across), from the previous generation's phantoms only where not (Catmull-Clark's corner point).
+    # The reflections are not one linear map: a phantom made from phantoms of the same row would differ.
+    while missing:
+        found: dict[tuple[int, int], Row] = {}
+        for p in missing:
+            for stencil in stencils:
+                parts = [((p[0] + dx, p[1] + dy), w) for (dx, dy), w in stencil.items()]
+                if all(q in known for q, _ in parts):
+                    row: Row = {}
+                    for q, w in parts:
+                        for v, x in known[q].items():
+                            row[v] = row.get(v, Fraction(0)) + w * x
+                    row = {v: x for v, x in row.items() if x != 0}
+                    if found.setdefault(p, row) != row:
+                        return None  # two boundary edges disagree: not a regular boundary
+        if not found:
+            return None
+        known.update(found)
+        missing = [p for p in missing if p not in found]
+    if all(p in vertex_at for p in support):
+        return _Unfolded(tuple(vertex_at[p] for p in support))
+    columns = sorted({v for p in support for v in known[p]})
+    position = {v: k for k, v in enumerate(columns)}
+    matrix = flint.fmpq_mat(len(support), len(columns))
+    for r, p in enumerate(support):
+        for v, x in known[p].items():
+            matrix[r, position[v]] = flint.fmpq(x.numerator, x.denominator)
+    return _Unfolded(tuple(columns), matrix)
 
 
 # ---------------------------------------------------------------- samples
@@ -276,15 +416,17 @@ def _compose(outer: Jacobian, inner: Jacobian) -> Jacobian:
     return tuple(tuple(sum(outer[i][k] * inner[k][j] for k in range(2)) for j in range(2)) for i in range(2))
 
 
-def ev_face_rows(scheme: SurfaceScheme, valence: int, n: int, samples: list[tuple[int, int]], regular_rows, regular_support, face: tuple[int, ...] | None = None):
+def ev_face_rows(scheme: SurfaceScheme, valence: int, n: int, samples: list[tuple[int, int]], regular_rows, regular_support,
+                 face: tuple[int, ...] | None = None, kind: SectorKind = SectorKind.SMOOTH):
     """Exact rows (values, d/du, d/dv) over the disk's level-0 vertices for samples (i, j) of a disk face.
 
     ``regular_rows(i, j)`` gives the regular table's (values, du, dv) rows for a
     regular face's sample (Fractions or flint fmpq); ``regular_support`` its column lattice points.
-    ``face`` defaults to the EV-corner face. Returns three lists of rows.
+    ``face`` defaults to the EV-corner face; ``kind`` picks a sector disk (``valence`` its faces).
+    Returns three lists of rows.
     """
     lattice = scheme.lattice
-    disk = _ev_disk(scheme, valence, None)
+    disk = _ev_disk(scheme, valence, None, kind)
     face = face or disk.corner_face
     values: list[Row | None] = [None] * len(samples)
     du: list[Row | None] = [None] * len(samples)
@@ -324,12 +466,12 @@ def ev_face_rows(scheme: SurfaceScheme, valence: int, n: int, samples: list[tupl
             if sub is None:
                 raise ValueError(f"internal: the EV disk is too small for {scheme.name!r} at n = {n}")
             pending.append((sub, level + 1, child_items))
-    powers = _PowerRows(disk, {level: {mapping[p] for mapping, _ in entries for p in regular_support}
+    powers = _PowerRows(disk, {level: {v for mapping, _ in entries for v in mapping.columns}
                                for level, entries in tiles.items()})
     for level, entries in tiles.items():
         for mapping, items in entries:
             blocks = [regular_rows(a, b) for _, a, b, _ in items]
-            tile = powers.tile(level, [mapping[p] for p in regular_support])
+            tile = powers.tile(level, list(mapping.columns), mapping.combination)
             for (k, _, _, _), row in zip(items, tile.rows(tile.product([block[0] for block in blocks]))):
                 values[k] = row
             if blocks[0][1] is None:
@@ -358,7 +500,7 @@ def _face_mirror(disk: EVDisk, face: tuple[int, ...]) -> list[int] | None:
     refinement S commutes with sigma, which is checked (every scheme here has
     symmetric rules, so a failure means a scheme that does not: no mirror).
     """
-    if face != disk.corner_face:
+    if face != disk.corner_face or disk.kind is not SectorKind.SMOOTH:
         return None
     index = disk.index
     k = disk.valence
@@ -468,8 +610,9 @@ class _PowerRows:
                         result[k] = _plus(result[k], products[power] * coefficient)
         return result
 
-    def tile(self, level: int, vertices: list[int]) -> "_Tile":
-        """The tile whose basis rows are the level-l rows of ``vertices``."""
+    def tile(self, level: int, vertices: list[int], combination=None) -> "_Tile":
+        """The tile whose basis rows are the level-l rows of ``vertices`` (combined by ``combination``, an
+        fmpq matrix of the weights' columns x vertices, where the weights' columns are phantom points)."""
         width = len(self.targets)
         position = self.position[level]
         matrices = []
@@ -482,7 +625,7 @@ class _PowerRows:
         # A tile without powers of c keeps to rational arithmetic, as the rows it makes are rational.
         while len(matrices) > 1 and not any(matrices[-1].entries()):
             matrices.pop()
-        return _Tile(self.targets, matrices, self.field if len(matrices) > 1 else None)
+        return _Tile(self.targets, matrices, self.field if len(matrices) > 1 else None, combination)
 
 
 def _entries(matrices: list) -> list:
@@ -509,17 +652,20 @@ class _Tile:
     matrix products, not a Python loop over samples.
     """
 
-    def __init__(self, targets: list[int], matrices: list[flint.fmpq_mat], field):
+    def __init__(self, targets: list[int], matrices: list[flint.fmpq_mat], field, combination=None):
         self.targets = targets
         self.matrices = matrices
         self.field = field
         self.degree = len(matrices)
-        self.size = matrices[0].nrows()
+        self.combination = combination
+        self.size = matrices[0].nrows() if combination is None else combination.nrows()
 
     def product(self, weights: list) -> list[flint.fmpq_mat]:
-        """``W @ B`` per power of c, for rows W of Fractions or of fmpq."""
+        """``W @ B`` (``W @ C @ B`` with phantom points) per power of c, for rows W of Fractions or of fmpq."""
         entries = [w if type(w) is flint.fmpq else flint.fmpq(w.numerator, w.denominator) for row in weights for w in row]
         left = flint.fmpq_mat(len(weights), self.size, entries)
+        if self.combination is not None:
+            left = left * self.combination
         return [left * matrix for matrix in self.matrices]
 
     def rows(self, products: list[flint.fmpq_mat]) -> list[Row]:

@@ -16,6 +16,9 @@ REGULAR_SMOOTHNESS = 0
 # No stencil depends on valence: a face's limit is the bilinear patch of its corners.
 VALENCE_ONLY_IN_VERTEX_RULE = True
 
+PHANTOM_STENCILS: tuple = ()
+"""None needed: a face's limit depends on its own corners only."""
+
 _HAT = {-1: Fraction(1, 2), 0: Fraction(1), 1: Fraction(1, 2)}
 
 

@@ -52,6 +52,14 @@ def regular_mask() -> dict[tuple[int, int], Fraction]:
 EDGE_END = Fraction(1, 4)
 EDGE_FACE = Fraction(1, 4)
 
+PHANTOM_STENCILS: tuple[dict[tuple[int, int], Fraction], ...] = tuple(
+    {(dx, dy): Fraction(2), (2 * dx, 2 * dy): Fraction(-1)} for dx, dy in ((1, 0), (0, 1), (-1, 0), (0, -1))
+)
+"""A lattice point p beyond a boundary (or an infinitely sharp crease) as offsets from p: the phantom row
+``P_0j = 2 P_1j - P_2j`` of OpenSubdiv's regular boundary patches (``far/patchBasis.cpp``); applied twice at a
+corner it gives ``P_00 = 4 P_11 - 2 P_12 - 2 P_21 + P_22``. With them the bicubic B-spline reproduces the
+crease and corner rules, so regular boundary faces have closed forms."""
+
 
 SMOOTH_TRIANGLE_FACE = Fraction(47, 100)
 """TRI_SUB_SMOOTH's face weight of a triangle next to a smooth edge (``CATMARK_SMOOTH_TRI_EDGE_WEIGHT``)."""

@@ -53,6 +53,16 @@ def regular_mask() -> dict[tuple[int, int], Fraction]:
 EDGE_END = Fraction(3, 8)
 EDGE_OPPOSITE = Fraction(1, 8)
 
+_DIRECTIONS = ((1, 0), (1, 1), (0, 1), (-1, 0), (-1, -1), (0, -1))  # counter-clockwise on the lattice
+PHANTOM_STENCILS: tuple[dict[tuple[int, int], Fraction], ...] = tuple(
+    {a: Fraction(1), b: Fraction(1), (a[0] + b[0], a[1] + b[1]): Fraction(-1)}
+    for a, b in zip(_DIRECTIONS, _DIRECTIONS[1:] + _DIRECTIONS[:1])
+)
+"""A lattice point p beyond a boundary (or an infinitely sharp crease) as offsets from p: the phantom
+``P = B_i + B_j - I`` across the boundary edge (B_i, B_j) of the triangle (B_i, B_j, I) (OpenSubdiv's
+regular boundary patches, ``far/patchBasis.cpp``). With them the quartic box spline reproduces the crease
+rule, so regular boundary faces have closed forms."""
+
 
 def beta(valence: int, minimum: int = 3) -> Weight:
     """Loop's neighbour weight beta(K) for a vertex of valence K (exact, possibly irrational).

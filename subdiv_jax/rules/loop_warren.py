@@ -12,6 +12,7 @@ from fractions import Fraction
 from subdiv_jax.rules.loop import (
     EDGE_END,
     EDGE_OPPOSITE,
+    PHANTOM_STENCILS,
     REGULAR_SMOOTHNESS,
     VALENCE_ONLY_IN_VERTEX_RULE,
     edge_mask,
@@ -25,7 +26,7 @@ NAME = "loop-warren"
 LATTICE = TRIANGLE
 ARITY = 2
 
-__all__ = ["NAME", "LATTICE", "ARITY", "REGULAR_SMOOTHNESS", "VALENCE_ONLY_IN_VERTEX_RULE", "EDGE_END", "EDGE_OPPOSITE", "beta", "vertex_weights", "regular_mask", "vertex_mask", "edge_mask"]
+__all__ = ["NAME", "LATTICE", "ARITY", "REGULAR_SMOOTHNESS", "VALENCE_ONLY_IN_VERTEX_RULE", "EDGE_END", "EDGE_OPPOSITE", "PHANTOM_STENCILS", "beta", "vertex_weights", "regular_mask", "vertex_mask", "edge_mask"]
 
 
 def beta(valence: int, minimum: int = 3) -> Fraction:

@@ -22,7 +22,7 @@ import flint
 import numpy as np
 
 from subdiv_jax.exact._rationals import cyclic_gc_paused, fraction
-from subdiv_jax.exact.extraordinary import _ev_disk, _face_mirror, _flint_step, canonical_coordinate, ev_disk, ev_face_rows
+from subdiv_jax.exact.extraordinary import SectorKind, _ev_disk, _face_mirror, _flint_step, ev_disk, ev_face_rows
 from subdiv_jax.exact.fields import FieldElement, field
 from subdiv_jax.exact.lattice import LatticeMask, check_resolution, lattice_values, lattice_values_fmpq
 from subdiv_jax.exact.refinement import _scaled_virtual_weights
@@ -299,7 +299,8 @@ def tensor_factors(table) -> TensorFactors | None:
     if table in _FACTORS:
         return _FACTORS[table]
     result = None
-    regular = None if getattr(table, "valence", 4) != 4 else _regular_factors(table.scheme, table.n)
+    smooth = getattr(table, "kind", SectorKind.SMOOTH) is SectorKind.SMOOTH
+    regular = None if getattr(table, "valence", 4) != 4 or not smooth else _regular_factors(table.scheme, table.n)
     if regular is not None:
         base, reference = regular
         columns = None if table is reference else _column_order(table, reference)
@@ -348,12 +349,14 @@ _FACTORS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 @dataclass(frozen=True, eq=False)
 class EVFaceTable:
-    """Exact table of the face with an extraordinary vertex of valence K at its corner 0.
+    """Exact table of the face with an extraordinary vertex of valence K at its corner 0 (or a sector's centre).
 
     Columns are control points of the configuration, named by their position
     ``(sector, i, j)`` around the EV: the EV is ``(0, 0, 0)``, ``(s, i, j)`` is
     ``i a_s + j a_(s+1)`` in sector s (the edge rays a_0 .. a_(K-1) counter-
-    clockwise, a_0 along the face's edge v0 -> v1). Rows are the samples
+    clockwise, a_0 along the face's edge v0 -> v1). For a crease or corner
+    sector (``kind``) of k faces the rays a_0 .. a_k are not glued: a_k is
+    ``(k, i, 0)``. Rows are the samples
     ``(i/n, j/n)`` as in :meth:`~subdiv_jax.rules.parameterisation.Lattice.samples`. ``du``/``dv`` rows are None at
     the EV itself, where the face's parameterisation has no derivative unless
     the subdominant eigenvalue is 1/2.
@@ -370,6 +373,7 @@ class EVFaceTable:
     support: tuple[tuple[int, int, int], ...]
     exact_rows: object
     cache_key: str = ""
+    kind: SectorKind = SectorKind.SMOOTH
 
     def _rows(self) -> tuple:
         rows = self.__dict__.get("_loaded")
@@ -480,47 +484,57 @@ def _encode_table(table: "EVFaceTable") -> dict:
             "values": rows("values"), "du": rows("du"), "dv": rows("dv")}
 
 
-def _decode_table(scheme: SurfaceScheme, valence: int, n: int, payload: dict, key: str = "") -> "EVFaceTable":
+def _decode_table(scheme: SurfaceScheme, valence: int, n: int, payload: dict, key: str = "",
+                  kind: SectorKind = SectorKind.SMOOTH) -> "EVFaceTable":
     def rows(kind):
         return tuple(None if row is None else tuple(_decode(x) for x in row) for row in payload[kind])
 
     return EVFaceTable(scheme, valence, n, tuple(tuple(s) for s in payload["samples"]),
-                       tuple(tuple(c) for c in payload["support"]), (rows("values"), rows("du"), rows("dv")), key)
+                       tuple(tuple(c) for c in payload["support"]), (rows("values"), rows("du"), rows("dv")), key, kind)
 
 
 def ev_face_table(
-    scheme: SchemeLike, valence: int, n: int, use_cache: bool = True, corners: tuple[tuple[int, int, int], ...] | None = None
+    scheme: SchemeLike, valence: int, n: int, use_cache: bool = True, corners: tuple[tuple[int, int, int], ...] | None = None,
+    kind: SectorKind | str = SectorKind.SMOOTH,
 ) -> EVFaceTable:
     """The exact table of a face near an EV of valence K, at resolution n.
 
     By default the face with the EV at its corner 0. ``corners`` names any
     other face of the configuration by the positions ``(sector, i, j)`` of
     its corners in parameter order (counter-clockwise), e.g. a face that sees
-    the EV in its support but not at a corner. Read from the disk cache
+    the EV in its support but not at a corner. ``kind`` (a
+    :class:`~subdiv_jax.exact.extraordinary.SectorKind` or its name: ``"dart"``,
+    ``"crease"``, ``"corner"``) asks for a sector around a sharp vertex instead,
+    ``valence`` being its number of faces. Read from the disk cache
     (:mod:`subdiv_jax.tables.cache`) when present, else computed and stored
     there; ``use_cache=False`` always computes.
     """
     scheme = surface_scheme(scheme)
     check_resolution(n, 0)
-    if not isinstance(valence, int) or isinstance(valence, bool) or valence < 3:
-        raise ValueError(f"valence must be an integer >= 3, got {valence!r}")
+    kind = SectorKind(kind)
+    smallest = {SectorKind.SMOOTH: 3, SectorKind.DART: 2}.get(kind, 1)
+    if not isinstance(valence, int) or isinstance(valence, bool) or valence < smallest:
+        raise ValueError(f"valence must be an integer >= {smallest} for a {kind.value} configuration, got {valence!r}")
     corners = None if corners is None else tuple(tuple(int(x) for x in c) for c in corners)
-    return _ev_face_table(scheme, valence, n, use_cache, corners)
+    return _ev_face_table(scheme, valence, n, use_cache, corners, kind)
 
 
 @lru_cache(maxsize=256)
-def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool, corners) -> EVFaceTable:
+def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool, corners,
+                   kind: SectorKind = SectorKind.SMOOTH) -> EVFaceTable:
     if not use_cache:
-        return _compute_ev_face_table(scheme, valence, n, corners)
+        return _compute_ev_face_table(scheme, valence, n, corners, kind)
     configuration = "ev-corner" if corners is None else [list(c) for c in corners]
     key = {"scheme": scheme.name, "configuration": configuration, "valence": valence, "n": n, "version": TABLE_VERSION}
+    if kind is not SectorKind.SMOOTH:  # smooth keys as before, so that existing cache files stay valid
+        key["kind"] = kind.value
     cache, name = TableCache(), json.dumps(key, sort_keys=True)
 
     def load() -> EVFaceTable:
         payload = cache.get_or_compute(
-            "face-table", key, lambda: _encode_table(_compute_ev_face_table(scheme, valence, n, corners))
+            "face-table", key, lambda: _encode_table(_compute_ev_face_table(scheme, valence, n, corners, kind))
         )
-        return _decode_table(scheme, valence, n, payload, name)
+        return _decode_table(scheme, valence, n, payload, name, kind)
 
     header = cache.load("face-header", key)
     try:
@@ -543,14 +557,14 @@ def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool,
             raise RuntimeError(f"cached table {name} does not match its cached header")
         return table.exact_rows
 
-    return EVFaceTable(scheme, valence, n, samples, support, rows, name)
+    return EVFaceTable(scheme, valence, n, samples, support, rows, name, kind)
 
 
 def _disk_face(disk, corners) -> tuple[int, ...]:
     """The disk face with these corner positions, as a vertex tuple in the given order."""
     index = disk.index
     try:
-        face = tuple(index[canonical_coordinate(disk.valence, *c)] for c in corners)
+        face = tuple(index[disk.coordinate(*c)] for c in corners)
     except KeyError:
         raise ValueError(f"corners {corners} are not vertices of the valence-{disk.valence} configuration") from None
     n = len(face)
@@ -559,12 +573,13 @@ def _disk_face(disk, corners) -> tuple[int, ...]:
     return face
 
 
-def _compute_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners=None) -> EVFaceTable:
+def _compute_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners=None,
+                           kind: SectorKind = SectorKind.SMOOTH) -> EVFaceTable:
     with cyclic_gc_paused():
-        return _build_ev_face_table(scheme, valence, n, corners)
+        return _build_ev_face_table(scheme, valence, n, corners, kind)
 
 
-def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners) -> EVFaceTable:
+def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners, kind: SectorKind) -> EVFaceTable:
     regular = _regular_weights(scheme, n)
     index = {s: r for r, s in enumerate(regular.samples)}
 
@@ -575,9 +590,9 @@ def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners) -
         return regular.values[r], regular.du[r], regular.dv[r]
 
     samples = scheme.lattice.samples(n)
-    disk = ev_disk(scheme, valence)
+    disk = ev_disk(scheme, valence, kind=kind)
     face = None if corners is None else _disk_face(disk, corners)
-    values, du, dv = ev_face_rows(scheme, valence, n, samples, regular_rows, regular.support, face)
+    values, du, dv = ev_face_rows(scheme, valence, n, samples, regular_rows, regular.support, face, kind)
     used = sorted({v for rows in (values, du, dv) for row in rows if row for v in row}, key=lambda v: disk.coordinates[v])
 
     # One shared Fraction(0) for the ~10^5 missing entries, and map() keeps the loop over them in C.
@@ -590,7 +605,7 @@ def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners) -
         du = dv = [None] * len(samples)
     return EVFaceTable(
         scheme, valence, n, tuple(samples), tuple(disk.coordinates[v] for v in used),
-        (tuple(dense(r) for r in values), tuple(dense(r) for r in du), tuple(dense(r) for r in dv)),
+        (tuple(dense(r) for r in values), tuple(dense(r) for r in du), tuple(dense(r) for r in dv)), "", kind,
     )
 
 
