@@ -30,6 +30,7 @@ nav:
   - Curves: curves.md
   - Surface tables: surfaces.md
   - Surfaces in JAX: evaluation.md
+  - Boundaries and sharp features: sharp.md
   - Adaptive tessellation: tessellation.md
   - Fitting cages to scans: fitting.md
   - Conventions: conventions.md

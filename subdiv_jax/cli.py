@@ -269,8 +269,8 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
-DROP_HELP = ("drop the cage's sharp features (creases, corners, holes, options), which are read but not "
-             "evaluated yet, and use the smooth surface")
+DROP_HELP = ("drop the cage's sharp features (creases, corners, holes, options), which only catmull-clark, "
+             "loop, loop-warren and bilinear evaluate, and use the smooth surface")
 
 
 def build_parser() -> argparse.ArgumentParser:

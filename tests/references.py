@@ -142,6 +142,22 @@ def limit_stencil(scheme: str, mesh, vertex: int) -> dict:
     return {vertex: 1 - k * chi, **{w: chi for w in ring.neighbours}}
 
 
+def sharp_limit_stencil(scheme: str, mesh, features, vertex: int) -> dict | None:
+    """The limit mask at a vertex of a mesh with infinitely sharp features (``features`` sharpened, as
+    ``Refinement.features``): corner 1, crease (1/6, 2/3, 1/6) on its two sharp edges, smooth
+    :func:`limit_stencil`; None at a dart (no closed form)."""
+    if scheme == "bilinear":
+        return {vertex: Fraction(1)}
+    sharp = [sum(e) - vertex for e in features.edges if vertex in e]
+    if features.vertex(vertex) > 0 or len(sharp) > 2:
+        return {vertex: Fraction(1)}
+    if len(sharp) == 2:
+        return {vertex: Fraction(2, 3), sharp[0]: Fraction(1, 6), sharp[1]: Fraction(1, 6)}
+    if sharp:
+        return None
+    return limit_stencil(scheme, mesh, vertex)
+
+
 def child_sample(lattice, n, a, b):
     """Child index (refinement.py order) and numerators of the sample (a/n, b/n)."""
     if lattice == "triangle":

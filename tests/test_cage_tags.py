@@ -229,24 +229,28 @@ def test_off_and_ply_refuse_features_unless_dropped(tmp_path):
     assert "t " not in (tmp_path / "dropped.obj").read_text()
 
 
-def test_check_refuses_tagged_cages_and_without_features_drops_them():
+def test_check_takes_sharp_features_where_evaluated_and_without_features_drops_them():
     cage = load_cage(SHAPES / "catmark_cube_creases1.obj")
-    with pytest.raises(ValueError, match="carries 12 creases, 0 corners, 0 holes.*read but not evaluated yet"):
-        cage.check("catmull-clark")
+    for scheme in ("catmull-clark", "bilinear"):
+        cage.check(scheme)
+    with pytest.raises(ValueError, match="carries 12 creases, 0 corners, 0 holes.*'kobbelt' has no rules for sharp"):
+        cage.check("kobbelt")
     with pytest.raises(ValueError, match="1 hole"):
-        load_cage(SHAPES / "catmark_hole_test1.obj").check("catmull-clark")
+        load_cage(SHAPES / "catmark_hole_test1.obj").check("kobbelt")
     with pytest.raises(ValueError, match="0 creases, 1 corner"):
-        load_cage(SHAPES / "catmark_cube_corner0.obj").check("catmull-clark")
+        load_cage(SHAPES / "catmark_cube_corner0.obj").check("kobbelt")
+    load_cage(SHAPES / "catmark_cube_corner0.obj").check("catmull-clark")
     smooth = cage.without_features()
     assert smooth.features == NO_FEATURES and smooth.vertices is cage.vertices
-    smooth.check("catmull-clark")
+    smooth.check("kobbelt")
     triangles = load_cage(SHAPES / "catmark_smoothtris1.obj")  # closed, triangles, smoothtriangles smooth
     with pytest.raises(ValueError, match="smooth triangles"):
         triangles.check("catmull-clark")
     triangles.check("loop")  # the option concerns Catmull-Clark only
     triangles.without_features().check("catmull-clark")
     load_cage(SHAPES / "loop_icosahedron.obj").check("loop")  # interpolateboundary 2 (the default) only
-    load_cage(SHAPES / "catmark_chaikin1.obj").without_features().check("catmull-clark")
+    load_cage(SHAPES / "loop_icosahedron.obj").check("butterfly")  # options alone are no features
+    load_cage(SHAPES / "catmark_chaikin1.obj").without_features().check("kobbelt")
 
 
 # --- USD -------------------------------------------------------------------------------------------

@@ -172,9 +172,9 @@ def test_fit_keeps_the_cages_tags_and_refuses_to_drop_them_silently(tmp_path):
     creased = tmp_path / "creased.obj"
     pairs = np.array([(f[0], f[1]) for f in torus.faces[:3]])
     write_cage(creased, torus.with_features(sharp_features(pairs, 2.6)))
-    assert "carries 3 creases" in fails("fit", str(creased), str(target), "--scheme", "catmull-clark",
+    assert "carries 3 creases" in fails("fit", str(creased), str(target), "--scheme", "kobbelt",
                                         "-o", str(tmp_path / "out.obj"))
-    assert "carries 3 creases" in fails("evaluate", str(creased), "--scheme", "catmull-clark", "--n", "1",
+    assert "carries 3 creases" in fails("evaluate", str(creased), "--scheme", "kobbelt", "--n", "1",
                                         "-o", str(tmp_path / "out.npz"))
     _run("fit", str(creased), str(target), "--scheme", "catmull-clark", "--n", "1", "--iterations", "1", "--quiet",
          "--drop-features", "-o", str(tmp_path / "smooth.off"))

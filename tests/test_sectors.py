@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from fractions import Fraction
 
+import numpy as np
 import pytest
-from references import child_sample, limit_stencil
+from references import child_sample, sharp_limit_stencil
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.exact.refinement import refine
@@ -152,17 +153,6 @@ def test_the_limit_along_a_sharp_ray_is_the_crease_curve(scheme, kind, k):
 
 # ------------------------------------------------------------ dyadic samples by direct refinement
 
-def _sharp_limit_stencil(scheme, mesh, features, vertex) -> dict:
-    """The limit mask at a vertex of a refined sector disk: corner 1, crease (1/6, 2/3, 1/6), else smooth."""
-    if features.vertex(vertex) > 0:
-        return {vertex: Fraction(1)}
-    sharp = [sum(e) - vertex for e in features.edges if vertex in e]
-    if len(sharp) == 2:
-        return {vertex: Fraction(2, 3), sharp[0]: Fraction(1, 6), sharp[1]: Fraction(1, 6)}
-    assert not sharp, "a dart is only at the centre, whose limit is the table's own"
-    return limit_stencil(scheme, mesh, vertex)
-
-
 @pytest.mark.parametrize("scheme, kind, k, levels", [
     ("catmull-clark", "crease", 1, 3), ("catmull-clark", "crease", 3, 2), ("catmull-clark", "corner", 2, 2),
     ("catmull-clark", "dart", 3, 2), ("catmull-clark", "corner", 1, 2), ("loop", "crease", 2, 2),
@@ -192,9 +182,10 @@ def test_dyadic_samples_equal_refinement_then_limit_masks(scheme, kind, k, level
         face = meshes[-1].faces[f]
         corner = {(0, 0): 0, (size, 0): 1, (size, size): 2, (0, size): 3 if lattice == "quad" else 2}[(a, b)]
         vertex = face[corner]
-        if vertex == 0 and kind == "dart":
+        row = sharp_limit_stencil(scheme, meshes[-1], features, vertex)
+        if row is None:
+            assert vertex == 0 and kind == "dart"
             continue
-        row = _sharp_limit_stencil(scheme, meshes[-1], features, vertex)
         for step in reversed(steps):
             expanded: dict = {}
             for v, w in row.items():
@@ -234,8 +225,12 @@ def test_sector_tables_have_their_own_cache_keys(tmp_path, monkeypatch):
     clear_memory_caches()
     crease = ev_face_table("catmull-clark", 3, 2, kind="crease")
     corner = ev_face_table("catmull-clark", 3, 2, kind="corner")
-    assert '"kind": "crease"' in crease.cache_key and '"kind": "corner"' in corner.cache_key
+    assert '"sector": "crease"' in crease.cache_key and '"sector": "corner"' in corner.cache_key
+    smooth = ev_face_table("catmull-clark", 3, 2)
+    # The float arrays have keys of their own: a sector's must not be a smooth table's.
+    assert not np.array_equal(crease.array(), smooth.array()[:, : crease.array().shape[1]])
     clear_memory_caches()
     again = ev_face_table("catmull-clark", 3, 2, kind="crease")
     assert again.values == crease.values and again.kind is SectorKind.CREASE
+    assert np.array_equal(again.array(), crease.array())
 

@@ -65,17 +65,36 @@ class SectorKind(enum.Enum):
     DART: a full disk of K faces with one infinitely sharp ray (ray 0); the smooth rule at the centre.
     CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule.
     CORNER: k >= 1 faces between two sharp rays with the corner rule (the centre is interpolated).
+    CORNER_DISK: a full disk of K faces without sharp edges whose centre is an infinitely sharp vertex.
+    CORNER_DART: a full disk of K faces with one sharp ray whose centre is an infinitely sharp vertex.
     """
 
     SMOOTH = "smooth"
     DART = "dart"
     CREASE = "crease"
     CORNER = "corner"
+    CORNER_DISK = "corner-disk"
+    CORNER_DART = "corner-dart"
 
     @property
     def closed(self) -> bool:
         """Whether the sectors go all the way round (smooth, dart) or lie between two rays."""
-        return self in (SectorKind.SMOOTH, SectorKind.DART)
+        return self not in (SectorKind.CREASE, SectorKind.CORNER)
+
+    @property
+    def rays(self) -> int:
+        """How many sharp rays the configuration has (0, 1 or 2)."""
+        return {SectorKind.DART: 1, SectorKind.CORNER_DART: 1, SectorKind.CREASE: 2, SectorKind.CORNER: 2}.get(self, 0)
+
+    @property
+    def corner(self) -> bool:
+        """Whether the centre has the corner rule."""
+        return self in (SectorKind.CORNER, SectorKind.CORNER_DISK, SectorKind.CORNER_DART)
+
+    @property
+    def smallest(self) -> int:
+        """The fewest faces the configuration takes."""
+        return {SectorKind.SMOOTH: 3, SectorKind.CORNER_DISK: 3}.get(self, 2 if self.closed else 1)
 
 
 def canonical_coordinate(k: int, s: int, i: int, j: int, closed: bool = True) -> Coordinate:
@@ -176,21 +195,19 @@ SECTOR_SCHEMES = ("catmull-clark", "loop", "loop-warren", "bilinear")
 
 def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int], rings: int, closed: bool):
     """The sharp rays' edges of a sector disk and its features for refinement."""
-    rays = {SectorKind.SMOOTH: (), SectorKind.DART: (0,), SectorKind.CREASE: (0, valence),
-            SectorKind.CORNER: (0, valence)}[kind]
+    rays = ((), (0,), (0, valence))[kind.rays]
     sharp = set()
     for r in rays:
         along = [0] + [index[(r, i, 0)] for i in range(1, rings + 1)]
         sharp |= {(min(a, b), max(a, b)) for a, b in zip(along, along[1:])}
-    vertices = {0: INFINITELY_SHARP} if kind is SectorKind.CORNER else {}
+    vertices = {0: INFINITELY_SHARP} if kind.corner else {}
     return frozenset(sharp), SharpFeatures({e: INFINITELY_SHARP for e in sharp}, vertices)
 
 
 @lru_cache(maxsize=64)
 def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
-    smallest = {SectorKind.SMOOTH: 3, SectorKind.DART: 2}.get(kind, 1)
-    if not isinstance(valence, int) or valence < smallest:
-        raise ValueError(f"valence must be an integer >= {smallest} for a {kind.value} configuration, got {valence!r}")
+    if not isinstance(valence, int) or valence < kind.smallest:
+        raise ValueError(f"valence must be an integer >= {kind.smallest} for a {kind.value} configuration, got {valence!r}")
     if kind is not SectorKind.SMOOTH and scheme.name not in SECTOR_SCHEMES:
         raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({kind.value} sectors exist for "
                          f"{', '.join(SECTOR_SCHEMES)})")

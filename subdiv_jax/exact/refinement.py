@@ -38,7 +38,7 @@ from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, BoundaryInterpolation, SharpFeatures, VertexMask
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["Refinement", "refine", "exact_weight"]
+__all__ = ["Refinement", "refine", "exact_weight", "sharpened_features"]
 
 Exact = Union[Fraction, FieldElement]
 Row = dict[int, Exact]
@@ -589,6 +589,23 @@ def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = N
     the mesh, and for sharp features with a scheme that has no rules for them.
     """
     return _refine(mesh, surface_scheme(scheme), local, None, features)
+
+
+def sharpened_features(mesh: PolygonMesh, scheme: SchemeLike, features: SharpFeatures = NO_FEATURES) -> SharpFeatures:
+    """The base level's features as OpenSubdiv's refinement sees them (``features.sharpened`` set).
+
+    Boundary and non-manifold edges infinitely sharp, the corners and holes that the options imply
+    (see :func:`refine`), the given sharpness and holes; what ``Refinement.features`` is for the
+    next levels. Schemes without sharp rules (and bilinear, which sharpens nothing) get ``features``
+    back unchanged.
+    """
+    scheme = surface_scheme(scheme)
+    if scheme.name not in SHARP_SCHEMES or scheme.name == bilinear.NAME or features.sharpened:
+        return features
+    sharpness = _Sharpness(mesh, features, local=False, sharpen=True)
+    edges = {edge: s for edge, s in zip(mesh.edges, sharpness.edges) if s > 0}
+    vertices = {v: s for v, s in enumerate(sharpness.vertices) if s > 0}
+    return SharpFeatures(edges, vertices, sharpness.holes, features.options, sharpened=True)
 
 
 def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int], *, features: SharpFeatures = NO_FEATURES) -> Refinement:

@@ -504,7 +504,7 @@ def ev_face_table(
     its corners in parameter order (counter-clockwise), e.g. a face that sees
     the EV in its support but not at a corner. ``kind`` (a
     :class:`~subdiv_jax.exact.extraordinary.SectorKind` or its name: ``"dart"``,
-    ``"crease"``, ``"corner"``) asks for a sector around a sharp vertex instead,
+    ``"crease"``, ``"corner"``, ``"corner-disk"``, ``"corner-dart"``) asks for a sector around a sharp vertex instead,
     ``valence`` being its number of faces. Read from the disk cache
     (:mod:`subdiv_jax.tables.cache`) when present, else computed and stored
     there; ``use_cache=False`` always computes.
@@ -512,9 +512,8 @@ def ev_face_table(
     scheme = surface_scheme(scheme)
     check_resolution(n, 0)
     kind = SectorKind(kind)
-    smallest = {SectorKind.SMOOTH: 3, SectorKind.DART: 2}.get(kind, 1)
-    if not isinstance(valence, int) or isinstance(valence, bool) or valence < smallest:
-        raise ValueError(f"valence must be an integer >= {smallest} for a {kind.value} configuration, got {valence!r}")
+    if not isinstance(valence, int) or isinstance(valence, bool) or valence < kind.smallest:
+        raise ValueError(f"valence must be an integer >= {kind.smallest} for a {kind.value} configuration, got {valence!r}")
     corners = None if corners is None else tuple(tuple(int(x) for x in c) for c in corners)
     return _ev_face_table(scheme, valence, n, use_cache, corners, kind)
 
@@ -527,7 +526,7 @@ def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool,
     configuration = "ev-corner" if corners is None else [list(c) for c in corners]
     key = {"scheme": scheme.name, "configuration": configuration, "valence": valence, "n": n, "version": TABLE_VERSION}
     if kind is not SectorKind.SMOOTH:  # smooth keys as before, so that existing cache files stay valid
-        key["kind"] = kind.value
+        key["sector"] = kind.value  # ("kind" names values / du / dv in the float arrays' keys)
     cache, name = TableCache(), json.dumps(key, sort_keys=True)
 
     def load() -> EVFaceTable:

@@ -21,6 +21,7 @@ from typing import Sequence
 
 import numpy as np
 
+from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, TriangleSubdivision
 from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
@@ -101,16 +102,19 @@ class Cage:
     def check(self, scheme: SchemeLike) -> None:
         """Raise ValueError unless the scheme can evaluate this cage.
 
-        Sharp features (creases, corners, holes, and smooth triangles for Catmull-Clark) are read but
-        not evaluated yet: a cage that carries them is refused rather than evaluated as if smooth;
-        :meth:`without_features` drops them explicitly.
+        Catmull-Clark, Loop, Loop-Warren and bilinear evaluate boundaries and sharp features (creases,
+        corners and holes, infinitely sharp or semi-sharp, uniform or Chaikin) as OpenSubdiv defines
+        them. Still refused: smooth triangles (``t smoothtriangles smooth``) for Catmull-Clark,
+        boundaries and features for the other schemes (their boundary rules are not evaluated), and
+        non-manifold cages; :meth:`without_features` drops features explicitly.
         """
         scheme = surface_scheme(scheme)
-        if self.features.tagged:
+        sharp = scheme.name in SECTOR_SCHEMES
+        if self.features.tagged and not sharp:
             raise ValueError(
-                f"the cage carries {describe_features(self.features)}; sharp features are read but not "
-                "evaluated yet, so the surface would ignore them: drop them explicitly with "
-                "cage.without_features() (the CLI's --drop-features) to evaluate the smooth surface"
+                f"the cage carries {describe_features(self.features)}; scheme {scheme.name!r} has no rules for "
+                f"sharp features (they are evaluated for {', '.join(SECTOR_SCHEMES)}): drop them explicitly "
+                "with cage.without_features() (the CLI's --drop-features) to evaluate the smooth surface"
             )
         triangles = [f for f, face in enumerate(self.faces) if len(face) == 3]
         if self.features.options.triangles is TriangleSubdivision.SMOOTH and not scheme.lattice.triangular and triangles:
@@ -126,18 +130,31 @@ class Cage:
                     f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(self.faces[bad[0]])} "
                     f"vertices ({len(bad)} such faces)"
                 )
-        if self.mesh.boundary_vertices:
+        if self.mesh.boundary_vertices and not sharp:
             v = min(self.mesh.boundary_vertices)
             raise ValueError(
                 f"the cage has a boundary (vertex {v} and {len(self.mesh.boundary_vertices) - 1} others); "
-                "boundary rules are not implemented yet, so only closed cages are supported"
+                f"scheme {scheme.name!r} has no boundary rules evaluated (boundaries are evaluated for "
+                f"{', '.join(SECTOR_SCHEMES)}), so only closed cages are supported"
             )
         used = {v for face in self.faces for v in face}
         if len(used) != len(self.vertices):
             unused = min(set(range(len(self.vertices))) - used)
             raise ValueError(f"vertex {unused} belongs to no face")
         for v in range(len(self.vertices)):
-            self.mesh.ring(v)  # raises on non-manifold vertices
+            if v in self.mesh.boundary_vertices:
+                self._check_boundary_fan(v)
+            else:
+                self.mesh.ring(v)  # raises on non-manifold vertices
+
+    def _check_boundary_fan(self, v: int) -> None:
+        """Refuse a boundary vertex whose faces are not one fan (a bow-tie: two boundaries meet there)."""
+        mesh = self.mesh
+        edges = [(a, b) for a, b in (mesh.edges[e] for e in mesh.vertex_edges[v])
+                 if ((a, b) in mesh.halfedges) != ((b, a) in mesh.halfedges)]
+        if len(edges) != 2:
+            raise ValueError(f"vertex {v} is non-manifold: {len(edges)} boundary edges meet there (a bow-tie); "
+                             "non-manifold cages are not evaluated")
 
 
 def _read_obj(path: Path) -> tuple[list, list, list]:

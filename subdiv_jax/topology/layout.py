@@ -430,15 +430,20 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     cage.check(scheme)
     size = lattice.face_size
     mixed = not lattice.triangular and cage.mesh.has_non_quads
+    hierarchy = _hierarchy(cage.mesh, scheme, cage.features)
+    holes = hierarchy.features[0].holes  # the given holes and those the boundary options make
     patches = []
     for f, face in enumerate(cage.faces):
+        if f in holes:
+            continue  # no surface: no samples (its vertices still support the faces around it)
         r = nominal if levels is None else int(levels[f])
         if len(face) == size:
             patches.append((f, None, 2 * r if mixed and levels is None else r))
         else:
             patches += [(f, c, r) for c in range(len(face))]
+    if not patches:
+        raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
     sides = _patch_sides(cage, patches, lattice)
-    hierarchy = _hierarchy(cage.mesh, scheme)
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _Samples()
@@ -457,7 +462,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
     for s, p in tqdm(sorted(pieces), desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
         f, c, _ = patches[p]
-        tiles, count = face_tiles(cage.mesh, scheme, f, s, c)
+        tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features)
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
         for owned, work in ((True, owned_work), (False, repeated_work)):
             if not owned and not derivative:
@@ -493,7 +498,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     undefined = np.flatnonzero(sample_undefined[row_sample])
     fallback, owners = _fallback_triangles(triangles, undefined)
     vertex_points = {int(renumber[point]): key[1] for key, point in samples.keys.items() if key[0] == "v"}
-    tangents = _ev_tangents(cage, scheme, vertex_points, undefined)
+    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0])
     return SurfaceLayout(
         scheme, nominal, np.array([f for f, _, _ in patches]), np.array([-1 if c is None else c for _, c, _ in patches]),
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
@@ -805,15 +810,18 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray) -> tuple[n
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray):
+def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features):
     """Limit tangent masks of the undefined points that are EVs matched at level 0 (others keep None).
 
-    ``vertex_of`` maps the global points at cage vertices to those vertices.
+    ``vertex_of`` maps the global points at cage vertices to those vertices. Sharp vertices (with a
+    sharp edge or vertex sharpness, ``features`` being the cage's sharpened ones) keep None: their
+    normals are the area-weighted normals of the triangles around them.
     """
     found = []
     for row, point in enumerate(undefined):
         v = vertex_of.get(int(point))
-        if v is None:
+        if v is None or features.vertex(v) > 0 or any(features.edge(*cage.mesh.edges[e]) > 0
+                                                       for e in cage.mesh.vertex_edges[v]):
             continue
         valence = len(cage.mesh.vertex_faces[v])
         masks = ev_tangent_masks(scheme, valence) if valence >= 3 else None

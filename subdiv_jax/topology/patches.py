@@ -29,12 +29,15 @@ from functools import lru_cache
 from fractions import Fraction
 
 
-from subdiv_jax.exact.extraordinary import EVDisk, _compose, ev_disk
+import math
+
+from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES, EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import Refinement, refine
+from subdiv_jax.exact.refinement import Refinement, refine, sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
-from subdiv_jax.tables.surfaces import ev_face_table
+from subdiv_jax.tables.surfaces import ev_face_table, face_support
 
 __all__ = ["FaceRows", "Tile", "face_tiles", "mesh_face_rows"]
 
@@ -77,19 +80,28 @@ class Tile:
 
 
 class _Hierarchy:
-    """A mesh and its exact refinements, built on demand, with rows back to level 0."""
+    """A mesh and its exact refinements (with its sharp features), built on demand, with rows back to level 0.
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme):
+    ``features[l]`` are level l's features as refinement sees them: level 0's sharpened
+    (:func:`~subdiv_jax.exact.refinement.sharpened_features`), the others ``Refinement.features``.
+    """
+
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES):
         self.scheme = scheme
         self.meshes = [mesh]
+        self.features = [sharpened_features(mesh, scheme, features)]
         self.steps: list[Refinement] = []
         self._to_base: list[dict[int, Row]] = [{}]
         self._weight_floats: dict = {}
+        semi = [s for s in (*features.edges.values(), *features.vertices.values()) if is_semi_sharp(s)]
+        # Each level decays finite sharpness by at least 1 (Chaikin may average up to the largest value).
+        self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
 
     def mesh(self, level: int) -> PolygonMesh:
         while len(self.meshes) <= level:
-            self.steps.append(refine(self.meshes[-1], self.scheme))
+            self.steps.append(refine(self.meshes[-1], self.scheme, features=self.features[-1]))
             self.meshes.append(self.steps[-1].mesh)
+            self.features.append(self.steps[-1].features)
             self._to_base.append({})
         return self.meshes[level]
 
@@ -212,7 +224,148 @@ def _irregular_vertices(mesh: PolygonMesh, lattice: Lattice) -> frozenset[int]:
     return mesh._cache[key]
 
 
-def _match(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
+def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
+    """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None (refine it)."""
+    if scheme.name not in SECTOR_SCHEMES:
+        return _match_smooth(mesh, scheme, face, n)
+    lattice = scheme.lattice
+    if len(face) != lattice.face_size:
+        return None
+    if _corners_only(scheme):
+        # The face's limit is the patch of its own corners (bilinear): any face is the regular one.
+        return _match_sector(mesh, features, scheme, face, n, 0, _Corner(SectorKind.SMOOTH, lattice.regular_valence, 0,
+                                                                          True), None)
+    corners = [_corner(mesh, features, scheme, face, v) for v in face]
+    if any(c is None for c in corners):
+        return None
+    irregular = [c for c, corner in enumerate(corners) if not corner.regular]
+    if len(irregular) > 1:
+        return None
+    if irregular:
+        centre = irregular[0]
+    else:  # a regular crease corner is the centre of a regular crease sector; else the plain regular disk
+        centre = next((c for c, corner in enumerate(corners) if corner.kind is SectorKind.CREASE), 0)
+    return _match_sector(mesh, features, scheme, face, n, centre, corners[centre], corners)
+
+
+@lru_cache(maxsize=32)
+def _corners_only(scheme: SurfaceScheme) -> bool:
+    """Whether a face's limit depends on its own corners only (bilinear)."""
+    return len(face_support(scheme)) == scheme.face_size
+
+
+@dataclass(frozen=True)
+class _Corner:
+    """A face's corner as a configuration: the sector kind, its faces, the face's sector there
+    (counted counter-clockwise from ray 0, or from any face of a smooth disk) and whether it is regular."""
+
+    kind: SectorKind
+    faces: int
+    index: int
+    regular: bool
+
+
+def _corner(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], v: int) -> _Corner | None:
+    """The configuration at corner v of the face, or None where it needs refinement (semi-sharp features,
+    faces of another size in its sector). Raises for what refinement cannot turn into a configuration."""
+    around = [features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v]]
+    vertex_sharpness = features.vertex(v)
+    if is_semi_sharp(vertex_sharpness) or any(is_semi_sharp(x) for x in around):
+        return None
+    sharp = sum(map(is_infinite, around))
+    fan, index = _sector_fan(mesh, features, v, face)
+    if any(len(mesh.faces[f]) != scheme.face_size for f in fan):
+        return None
+    k = len(fan)
+    corner = vertex_sharpness > 0
+    if sharp == 0:
+        kind = SectorKind.CORNER_DISK if corner else SectorKind.SMOOTH
+    elif sharp == 1:
+        kind = SectorKind.CORNER_DART if corner else SectorKind.DART
+    else:
+        kind = SectorKind.CORNER if corner or sharp > 2 else SectorKind.CREASE
+    if k < kind.smallest:
+        raise ValueError(f"vertex {v} is a {kind.value} vertex of {k} faces; exact evaluation needs at least "
+                         f"{kind.smallest} there (valence-2 interior vertices are not evaluated)")
+    regular_faces = scheme.regular_valence if kind is SectorKind.SMOOTH else scheme.regular_valence // 2
+    regular = kind in (SectorKind.SMOOTH, SectorKind.CREASE) and k == regular_faces
+    return _Corner(kind, k, index, regular)
+
+
+def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[int, ...]) -> tuple[list[int], int]:
+    """The faces of the face's sector at v, counter-clockwise from the sector's first face, and the face's place.
+
+    A sector runs between two sharp edges (boundary edges are sharp); a dart's or a smooth disk's is the
+    whole disk, from the face after the sharp edge (dart) or from the face itself (smooth).
+    """
+    limit = len(mesh.vertex_faces[v])
+    this = _face_id(mesh, face)
+    first, steps = this, 0
+    while steps <= limit:  # clockwise to the sector's first face: its edge (v, next) is sharp
+        w = mesh.next_in_face(first, v)
+        previous = None if features.edge(v, w) > 0 else mesh.face_across(v, w)
+        if previous is None:
+            break
+        first, steps = previous, steps + 1
+        if first == this:
+            break  # a smooth disk: start at the face itself
+    fan = [first]
+    while len(fan) <= limit:
+        p = mesh.next_in_face(fan[-1], v, -1)
+        following = None if features.edge(p, v) > 0 else mesh.face_across(p, v)
+        if following is None or following == first:
+            break
+        fan.append(following)
+    return fan, fan.index(this)
+
+
+def _face_id(mesh: PolygonMesh, face: tuple[int, ...]) -> int:
+    f = mesh.halfedges[(face[0], face[1])][0]
+    return f
+
+
+def _match_sector(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], n: int,
+                  centre: int, configuration: _Corner, corners: list[_Corner] | None):
+    """Match the face onto the configuration around its corner ``centre`` (an index into the face)."""
+    lattice = scheme.lattice
+    disk = ev_disk(scheme, configuration.faces, kind=configuration.kind)
+    s = configuration.index
+    points = ((0, 0), (1, 0), (0, 1)) if lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
+    centred = [disk.index[disk.coordinate(s, i, j)] for i, j in points]
+    size = len(face)
+    disk_face = tuple(centred[(c - centre) % size] for c in range(size))
+    corners_at = None if disk_face == disk.corner_face else tuple(disk.coordinates[d] for d in disk_face)
+    table = ev_face_table(scheme, configuration.faces, n, corners=corners_at, kind=configuration.kind)
+    support = {disk.index[c] for c in table.support}
+    if corners is not None:
+        on_rays = {v for edge in disk.sharp_edges for v in edge}
+        for c, d in enumerate(disk_face):
+            if c != centre:  # the disk's other corners are regular, crease on a ray, else smooth
+                expected = SectorKind.CREASE if d in on_rays else SectorKind.SMOOTH
+                if not corners[c].regular or corners[c].kind is not expected:
+                    return None
+    # The corners' rings too: the other corners' edges are checked below (the centre's sector is known
+    # already), and the support need not be connected without them (a crease centre's limit mask).
+    others = [d for c, d in enumerate(disk_face) if c != centre] if corners is not None else []
+    rings = {u for d in disk_face for f in disk.mesh.vertex_faces[d] for u in disk.mesh.faces[f]} if others else set()
+    pairs = _walk(disk, disk_face, mesh, face, support | set(disk_face) | rings)
+    if pairs is None or not (support | rings) <= set(pairs):
+        return None
+    for d in others:  # every edge at a corner as sharp as the configuration's (smooth or infinite)
+        if len(disk.mesh.vertex_edges[d]) != len(mesh.vertex_edges[pairs[d]]) and corners[disk_face.index(d)].kind is SectorKind.SMOOTH:
+            return None
+        for e in disk.mesh.vertex_edges[d]:
+            a, b = disk.mesh.edges[e]
+            u = pairs[a + b - d]
+            if (min(pairs[d], u), max(pairs[d], u)) not in mesh.edge_index:
+                return None
+            sharpness = features.edge(pairs[d], u)
+            if ((a, b) in disk.sharp_edges) != is_infinite(sharpness) or is_semi_sharp(sharpness):
+                return None
+    return table, {c: pairs[disk.index[c]] for c in table.support}
+
+
+def _match_smooth(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None.
 
     The centre is the face's one irregular corner, or none (a regular patch)
@@ -224,7 +377,7 @@ def _match(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: i
     lattice = scheme.lattice
     if len(face) != lattice.face_size:
         return None
-    # Layouts refuse boundaries up front (Cage.check): the walk over the face's rings runs only when there is one.
+    # Schemes without sharp rules: layouts refuse boundaries up front (Cage.check).
     if mesh.boundary_vertices and any(v in mesh.boundary_vertices for v in _near(mesh, face, scheme.support_rings)):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
     # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
@@ -319,17 +472,21 @@ def _child_face(step: Refinement, face: tuple[int, ...], lattice: Lattice, child
     return lattice.child_faces(face, int, step.edge_point, centre)[child]
 
 
-def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None) -> tuple[list[Tile], int]:
+def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
+               features: SharpFeatures = NO_FEATURES) -> tuple[list[Tile], int]:
     """The tiles covering face f's samples at resolution n, and the number of samples.
 
     For a non-quad face of a quad scheme, ``subface`` c selects the corner
     sub-face of conventions.md (required there, refused elsewhere).
+    ``features`` are the mesh's sharp features (a hole has no samples: refused).
     """
     scheme = surface_scheme(scheme)
     lattice = scheme.lattice
     face = mesh.faces[f]
     size = lattice.face_size
-    hierarchy = _hierarchy(mesh, scheme)
+    hierarchy = _hierarchy(mesh, scheme, features)
+    if f in hierarchy.features[0].holes:
+        raise ValueError(f"face {f} is a hole: it has no surface")
     samples = lattice.samples(n)
     start_level = 0
     start_face = face
@@ -353,9 +510,9 @@ def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: i
     tiles: list[Tile] = []
     while work:
         current, level, jacobian, items = work.pop()
-        if level > 8:
-            raise RuntimeError(f"face {f}: no configuration matched after 8 refinement steps")
-        matched = _match(hierarchy.mesh(level), scheme, current, n)
+        if level > 8 + hierarchy.semi_sharp_levels:
+            raise RuntimeError(f"face {f}: no configuration matched after {level - 1} refinement steps")
+        matched = _match(hierarchy.mesh(level), hierarchy.features[level], scheme, current, n)
         if matched is not None:
             table, mapping = matched
             index = {s: r for r, s in enumerate(table.samples)}
@@ -383,16 +540,18 @@ def _by_child(lattice: Lattice, n: int, jacobian, items) -> dict[int, tuple[tupl
 
 
 def mesh_face_rows(
-    mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None
+    mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None,
+    features: SharpFeatures = NO_FEATURES,
 ) -> FaceRows:
     """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`).
 
     ``only`` (a set of sample numerators (i, j)) restricts the work to those
     samples; the others get ``{}`` rows (values) and None (derivatives).
+    ``features``: the mesh's sharp features (e.g. ``cage.features``).
     """
     scheme = surface_scheme(scheme)
-    tiles, count = face_tiles(mesh, scheme, f, n, subface)
-    hierarchy = _hierarchy(mesh, scheme)
+    tiles, count = face_tiles(mesh, scheme, f, n, subface, features)
+    hierarchy = _hierarchy(mesh, scheme, features)
     samples = scheme.lattice.samples(n)
     values: list = [{}] * count
     du: list = [None] * count
@@ -430,9 +589,9 @@ def _mix(a: int, first: Row, b: int, second: Row) -> Row:
     return {t: x for t, x in row.items() if x != 0}
 
 
-def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme) -> _Hierarchy:
-    """The mesh's refinement hierarchy for a scheme, kept with the mesh (freed with it)."""
-    key = ("hierarchy", scheme)
+def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES) -> _Hierarchy:
+    """The mesh's refinement hierarchy for a scheme and features, kept with the mesh (freed with it)."""
+    key = ("hierarchy", scheme, features)
     if key not in mesh._cache:
-        mesh._cache[key] = _Hierarchy(mesh, scheme)
+        mesh._cache[key] = _Hierarchy(mesh, scheme, features)
     return mesh._cache[key]

@@ -1,0 +1,183 @@
+"""Open cages and infinitely sharp features on whole cages: topology, exactness, JAX transformations."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import SHARED
+from jax.test_util import check_grads
+from references import child_sample, sharp_limit_stencil
+
+from subdiv_jax.evaluation.surface import Surface
+from subdiv_jax.exact.refinement import refine, sharpened_features
+from subdiv_jax.rules.surfaces import surface_scheme
+from subdiv_jax.topology.cage import Cage, load_cage
+from subdiv_jax.topology.layout import surface_layout
+from subdiv_jax.topology.patches import mesh_face_rows
+
+SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
+SCHEMES = {"catmark": "catmull-clark", "loop": "loop", "bilinear": "bilinear"}
+# The regression shapes whose features are all infinitely sharp (or none) and that are manifold.
+INFINITELY_SHARP = [
+    "bilinear_cube", "bilinear_nonplanar", "bilinear_nonquads0", "bilinear_nonquads1", "catmark_cube",
+    "catmark_cube_corner4", "catmark_edgecorner", "catmark_edgenone", "catmark_flap", "catmark_flap2",
+    "catmark_gregory_test1", "catmark_hole_test1", "catmark_inf_crease0", "catmark_inf_crease1", "catmark_nonquads",
+    "catmark_pole8", "catmark_pyramid", "catmark_quadstrips", "catmark_smoothtris0", "catmark_tent",
+    "catmark_toroidal_tet", "catmark_torus", "catmark_xord_boundary", "catmark_xord_interior", "loop_cube",
+    "loop_cube_asymmetric", "loop_cubes_infsharp", "loop_icos_infsharp", "loop_icosahedron", "loop_pole8",
+    "loop_saddle_edgecorner", "loop_saddle_edgeonly", "loop_tetrahedron", "loop_toroidal_tet",
+    "loop_triangle_edgecorner", "loop_triangle_edgenone", "loop_xord_boundary", "loop_xord_interior",
+]
+
+
+def _scheme(name: str) -> str:
+    return SCHEMES[name.split("_")[0]]
+
+
+def _surface_topology(faces, num_vertices) -> tuple[int, int, set]:
+    """(Euler characteristic, boundary loops, directed edges) of a polygon soup (checks orientation)."""
+    directed = set()
+    for face in faces:
+        for a, b in zip(face, face[1:] + face[:1]):
+            assert (a, b) not in directed, f"edge {a}->{b} twice: not an oriented manifold"
+            directed.add((a, b))
+    edges = {frozenset(e) for e in directed}
+    boundary = {(a, b) for a, b in directed if (b, a) not in directed}
+    following = {}
+    for a, b in boundary:
+        following.setdefault(a, []).append(b)
+    loops, seen = 0, set()
+    for start in boundary:
+        if start in seen:
+            continue
+        loops += 1
+        edge = start
+        while edge not in seen:
+            seen.add(edge)
+            edge = (edge[1], following[edge[1]][0])
+    used = {v for face in faces for v in face}
+    return len(used) - len(edges) + len(faces), loops, boundary
+
+
+@pytest.mark.parametrize("name", INFINITELY_SHARP)
+def test_shapes_tessellate_as_manifolds_with_the_cages_topology(name):
+    cage = load_cage(SHAPES / f"{name}.obj")
+    scheme = _scheme(name)
+    layout = surface_layout(cage, scheme, 2, progress=False)
+    holes = sharpened_features(cage.mesh, scheme, cage.features).holes
+    surface_faces = [tuple(face) for f, face in enumerate(cage.faces) if f not in holes]
+    want_euler, want_loops, _ = _surface_topology(surface_faces, len(cage.vertices))
+    triangles = [tuple(int(v) for v in t) for t in layout.triangles]
+    euler, loops, boundary = _surface_topology(triangles, layout.num_points)
+    assert (euler, loops) == (want_euler, want_loops)
+    assert set(layout.patch_face.tolist()) == set(range(len(cage.faces))) - holes
+
+
+# Small shapes with boundaries, creases, corners, darts and holes for the exact check.
+EXACT = ["catmark_flap", "catmark_tent", "catmark_edgecorner", "catmark_inf_crease0", "catmark_hole_test1",
+         "catmark_cube_corner4", "loop_saddle_edgecorner", "loop_triangle_edgeonly", "loop_icos_infsharp",
+         "bilinear_nonplanar"]
+
+
+@pytest.mark.parametrize("name", EXACT)
+def test_dyadic_samples_equal_refinement_then_limit_masks(name):
+    """At n = 4 every sample is 2 exact refinement steps (with the features) and the limit mask at the fine
+    vertex (corner, crease, smooth; darts skipped): the tables, the matching and the hierarchy agree."""
+    cage = load_cage(SHAPES / f"{name}.obj")
+    scheme = _scheme(name)
+    lattice = surface_scheme(scheme).lattice
+    features = sharpened_features(cage.mesh, scheme, cage.features)
+    meshes, steps = [cage.mesh], []
+    for _ in range(2):
+        steps.append(refine(meshes[-1], scheme, features=features))
+        features = steps[-1].features
+        meshes.append(steps[-1].mesh)
+    checked = 0
+    for f, face in enumerate(cage.faces):
+        if len(face) != lattice.face_size or f in sharpened_features(cage.mesh, scheme, cage.features).holes:
+            continue
+        rows = mesh_face_rows(cage.mesh, scheme, f, 4, features=cage.features)
+        for (i, j), got in zip(rows.samples, rows.values):
+            a, b, g, size = i, j, f, 4
+            for step in steps:
+                child, a, b = child_sample(lattice.name, size, a, b)
+                g = step.children[g][child]
+            corner = {(0, 0): 0, (4, 0): 1, (4, 4): 2, (0, 4): 3 if not lattice.triangular else 2}[(a, b)]
+            vertex = meshes[-1].faces[g][corner]
+            row = sharp_limit_stencil(scheme, meshes[-1], features, vertex)
+            if row is None:
+                continue  # a dart at a cage vertex
+            for step in reversed(steps):
+                expanded: dict = {}
+                for v, w in row.items():
+                    for u, x in step.rows[v].items():
+                        expanded[u] = expanded.get(u, Fraction(0)) + w * x
+                row = expanded
+            assert {v: w for v, w in row.items() if w} == got, (f, i, j)
+            checked += 1
+    assert checked > 0
+
+
+def test_open_cage_gradients_and_transformations(x64):
+    import jax
+
+    vertices = [(i, j, 0.1 * ((i * 7 + j * 3) % 5)) for j in range(4) for i in range(4)]
+    faces = [(j * 4 + i, j * 4 + i + 1, (j + 1) * 4 + i + 1, (j + 1) * 4 + i) for j in range(3) for i in range(3)]
+    from subdiv_jax.topology.features import sharp_features
+
+    cage = Cage.from_arrays(vertices, faces, features=sharp_features(creases=[(5, 6), (6, 7)], crease_sharpness=10,
+                                                                     corners=[0], corner_sharpness=10))
+    surface = Surface(cage, "catmull-clark", 3, progress=False)
+    control = jnp.asarray(cage.vertices)
+    check_grads(surface.points, (control,), order=1, modes=("fwd", "rev"))
+    batch = jnp.stack([control, 2 * control])
+    out = jax.jit(jax.vmap(surface.points))(batch)
+    np.testing.assert_allclose(np.asarray(out[1]), 2 * np.asarray(out[0]), rtol=1e-12)
+    points = np.asarray(surface.points(control))
+    assert np.isfinite(np.asarray(surface.normals(control))).all()
+    # The corner is interpolated; the crease's end points are smooth boundary / crease points.
+    assert any(np.array_equal(p, np.asarray(vertices[0], dtype=float)) for p in points)
+
+
+@pytest.mark.parametrize("scheme", ["butterfly", "kobbelt"])
+def test_schemes_without_sharp_rules_refuse_open_and_tagged_cages(scheme):
+    cage = load_cage(SHAPES / ("catmark_flap.obj" if scheme == "kobbelt" else "loop_saddle_edgeonly.obj"))
+    with pytest.raises(ValueError, match="boundary"):
+        cage.check(scheme)
+    tagged = load_cage(SHAPES / ("catmark_cube_corner4.obj" if scheme == "kobbelt" else "loop_cubes_infsharp.obj"))
+    with pytest.raises(ValueError, match="sharp features"):
+        tagged.check(scheme)
+
+
+@pytest.mark.parametrize("name", ["catmark_flap", "catmark_cube_corner4", "catmark_hole_test1", "loop_saddle_edgeonly",
+                                  "loop_icos_infsharp", "catmark_xord_boundary"])
+def test_surface_samples_equal_the_exact_rows(x64, name):
+    """The float tables the layout gathers (from the disk cache too) are the exact rows, rounded."""
+    cage = load_cage(SHAPES / f"{name}.obj")
+    scheme = _scheme(name)
+    surface = Surface(cage, scheme, 3, progress=False)
+    layout = surface.layout
+    control = np.random.default_rng(1).normal(size=(len(cage.vertices), 3))
+    got = np.asarray(surface.sample_values(jnp.asarray(control)))
+    cache = {}
+    for s, (p, (i, j)) in enumerate(zip(layout.sample_patch, layout.sample_ij)):
+        f, c, r = int(layout.patch_face[p]), int(layout.patch_subface[p]), int(layout.sample_n[s])
+        if (f, c, r) not in cache:
+            rows = mesh_face_rows(cage.mesh, scheme, f, r, None if c < 0 else c, features=cage.features)
+            cache[(f, c, r)] = dict(zip(rows.samples, rows.values))
+        want = sum(float(w) * control[v] for v, w in cache[(f, c, r)][(int(i), int(j))].items())
+        np.testing.assert_allclose(got[s], want, rtol=0, atol=1e-12)
+
+
+def test_the_documented_example_runs(x64):
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "src" / "sharp.md").read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, flags=re.S)
+    assert blocks
+    for block in blocks:
+        exec(compile(block, "sharp.md", "exec"), {})
