@@ -158,6 +158,17 @@ def sharp_limit_stencil(scheme: str, mesh, features, vertex: int) -> dict | None
     return limit_stencil(scheme, mesh, vertex)
 
 
+def coarse_row(steps, row: dict) -> dict:
+    """A row over the finest level's vertices as a row over the coarsest's, through the steps' exact rows."""
+    for step in reversed(steps):
+        expanded: dict = {}
+        for v, w in row.items():
+            for u, x in step.rows[v].items():
+                expanded[u] = expanded.get(u, Fraction(0)) + w * x
+        row = expanded
+    return row
+
+
 def child_sample(lattice, n, a, b):
     """Child index (refinement.py order) and numerators of the sample (a/n, b/n)."""
     if lattice == "triangle":

@@ -6,7 +6,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from references import child_sample, sharp_limit_stencil
+from references import child_sample, coarse_row, sharp_limit_stencil
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.exact.refinement import refine
@@ -186,12 +186,7 @@ def test_dyadic_samples_equal_refinement_then_limit_masks(scheme, kind, k, level
         if row is None:
             assert vertex == 0 and kind == "dart"
             continue
-        for step in reversed(steps):
-            expanded: dict = {}
-            for v, w in row.items():
-                for u, x in step.rows[v].items():
-                    expanded[u] = expanded.get(u, Fraction(0)) + w * x
-            row = expanded
+        row = coarse_row(steps, row)
         got = {disk.coordinates[v]: w for v, w in row.items() if w != 0}
         want = {c: w for c, w in zip(table.support, expected_row) if w != 0}
         assert got == want, (sample, scheme, kind, k)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import SHARED
 from jax.test_util import check_grads
-from references import child_sample, sharp_limit_stencil
+from references import child_sample, coarse_row, sharp_limit_stencil
 
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.exact.refinement import refine, sharpened_features
@@ -110,12 +110,7 @@ def test_dyadic_samples_equal_refinement_then_limit_masks(name):
             row = sharp_limit_stencil(scheme, meshes[-1], features, vertex)
             if row is None:
                 continue  # a dart at a cage vertex
-            for step in reversed(steps):
-                expanded: dict = {}
-                for v, w in row.items():
-                    for u, x in step.rows[v].items():
-                        expanded[u] = expanded.get(u, Fraction(0)) + w * x
-                row = expanded
+            row = coarse_row(steps, row)
             assert {v: w for v, w in row.items() if w} == got, (f, i, j)
             checked += 1
     assert checked > 0
