@@ -76,10 +76,28 @@ def test_shapes_tessellate_as_manifolds_with_the_cages_topology(name):
     assert set(layout.patch_face.tolist()) == set(range(len(cage.faces))) - holes
 
 
-# Small shapes with boundaries, creases, corners, darts and holes for the exact check.
+# Semi-sharp shapes, uniform and Chaikin, integer and fractional sharpness (small enough for the suite).
+SEMI_SHARP = [
+    "catmark_chaikin0", "catmark_chaikin1", "catmark_chaikin2", "catmark_cube_corner0", "catmark_cube_corner1",
+    "catmark_cube_corner2", "catmark_cube_corner3", "catmark_cube_creases0", "catmark_cube_creases1",
+    "catmark_cube_creases2", "catmark_cubes_infsharp", "catmark_dart_edgecorner", "catmark_dart_edgeonly",
+    "catmark_edgeonly", "catmark_hole_test2", "catmark_pyramid_creases0", "catmark_pyramid_creases1",
+    "catmark_tent_creases0", "catmark_tent_creases1", "catmark_torus_creases0", "loop_chaikin0", "loop_chaikin1",
+    "loop_cube_creases0", "loop_cube_creases1", "loop_triangle_edgeonly",
+]
+
+
+@pytest.mark.parametrize("name", SEMI_SHARP)
+def test_semi_sharp_shapes_tessellate_as_manifolds_with_the_cages_topology(name):
+    test_shapes_tessellate_as_manifolds_with_the_cages_topology(name)
+
+
+# Small shapes with boundaries, creases, corners, darts and holes for the exact check; the semi-sharp ones
+# have sharpness <= 2 (decayed after the 2 steps), 0.7 and 1.4 fractional.
 EXACT = ["catmark_flap", "catmark_tent", "catmark_edgecorner", "catmark_inf_crease0", "catmark_hole_test1",
          "catmark_cube_corner4", "loop_saddle_edgecorner", "loop_triangle_edgeonly", "loop_icos_infsharp",
-         "bilinear_nonplanar"]
+         "bilinear_nonplanar", "catmark_cube_creases0", "catmark_tent_creases0", "catmark_cube_corner0",
+         "catmark_cube_corner1", "catmark_dart_edgeonly"]
 
 
 @pytest.mark.parametrize("name", EXACT)
@@ -176,3 +194,44 @@ def test_the_documented_example_runs(x64):
     assert blocks
     for block in blocks:
         exec(compile(block, "sharp.md", "exec"), {})
+
+
+@pytest.mark.parametrize("scheme, path", [("catmull-clark", "catmark_cube.obj"), ("loop", "loop_cube.obj")])
+def test_a_sharpness_2_crease_is_two_exact_steps_then_the_smooth_tables(scheme, path):
+    """Row by row (values and derivatives, exactly): the cage's rows equal the rows of its level-2 mesh, whose
+    features have decayed (the smooth surface's tables), taken back through the two exact crease steps."""
+    from subdiv_jax.rules.sharpness import NO_FEATURES
+    from subdiv_jax.topology.features import sharp_features
+
+    base = load_cage(SHAPES / path)
+    edges = [e for e in base.mesh.edges if 0 in e]  # every edge at vertex 0: a crease vertex of 3+ edges (corner)
+    cage = base.with_features(sharp_features(edges[:2], 2))
+    lattice = surface_scheme(scheme).lattice
+    features = sharpened_features(cage.mesh, scheme, cage.features)
+    steps = []
+    mesh = cage.mesh
+    for _ in range(2):
+        steps.append(refine(mesh, scheme, features=features))
+        mesh, features = steps[-1].mesh, steps[-1].features
+    assert features.edges == {} and features.vertices == {}  # decayed: the level-2 surface is smooth
+    n = 3
+    for f in range(len(cage.faces)):
+        rows = mesh_face_rows(cage.mesh, scheme, f, n, features=cage.features)
+        for k, (i, j) in enumerate(rows.samples):
+            g, a, b, jacobian = f, i, j, ((1, 0), (0, 1))
+            for step in steps:
+                child, a, b, local = lattice.child_sample(n, a, b)
+                g = step.children[g][child]
+                jacobian = tuple(tuple(sum(local[r][m] * jacobian[m][c] for m in range(2)) for c in range(2))
+                                 for r in range(2))
+            fine = mesh_face_rows(mesh, scheme, g, n, features=NO_FEATURES, only={(a, b)})
+            r = fine.samples.index((a, b))
+            assert {v: w for v, w in coarse_row(steps, fine.values[r]).items() if w} == rows.values[k], (f, i, j)
+            if fine.du[r] is None:
+                assert rows.du[k] is None
+                continue
+            du, dv = coarse_row(steps, fine.du[r]), coarse_row(steps, fine.dv[r])
+            want_du = {v: jacobian[0][0] * du.get(v, 0) + jacobian[1][0] * dv.get(v, 0) for v in set(du) | set(dv)}
+            want_dv = {v: jacobian[0][1] * du.get(v, 0) + jacobian[1][1] * dv.get(v, 0) for v in set(du) | set(dv)}
+            assert {v: w for v, w in want_du.items() if w} == rows.du[k], (f, i, j)
+            assert {v: w for v, w in want_dv.items() if w} == rows.dv[k], (f, i, j)

@@ -105,10 +105,11 @@ def _clean(row: Row) -> Row:
 
 class _Refiner:
     def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: Collection[int] | None = None,
-                 sharpness: "_Sharpness | None" = None):
+                 sharpness: "_Sharpness | None" = None, intact: frozenset[int] = frozenset()):
         self.mesh = mesh
         self.scheme = scheme
         self.local = local
+        self.intact = intact
         self.wanted = wanted
         self.sharpness = sharpness
 
@@ -410,7 +411,7 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
     method = sharp.options.crease_method
 
     def vertex(v: int) -> Row:
-        if r.local and (v in sharp.boundary_vertices or not mesh.vertex_faces[v]):
+        if r.local and ((v in sharp.boundary_vertices and v not in r.intact) or not mesh.vertex_faces[v]):
             raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
         neighbours, edges, around = sharp.neighbourhood(v)
         mask = sdc.vertex_vertex_mask(
@@ -431,8 +432,9 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         a, b = mesh.edges[e]
         s = sharp.edges[e]
         incident = sharp.edge_faces[e]
-        if r.local and (len(incident) < 2 or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
-                                              ({a, b} & sharp.boundary_vertices))):
+        cut = sharp.boundary_vertices - r.intact
+        if r.local and ((len(incident) < 2 and not {a, b} <= r.intact) or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
+                                                                          ({a, b} & cut))):
             raise _NeedsRing(a)  # a cut edge, or a Chaikin decay that depends on edges beyond the cut
         # The new vertex's rule, from its two child edges (only needed when the edge is sharp).
         child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(e, a)) + sdc.is_sharp(sharp.child_edge(e, b))) \
@@ -560,7 +562,8 @@ _ROWS = {
 SHARP_SCHEMES = (catmull_clark.NAME, loop.NAME, loop_warren.NAME, bilinear.NAME)
 
 
-def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = NO_FEATURES, local: bool = False) -> Refinement:
+def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = NO_FEATURES, local: bool = False,
+           intact: Collection[int] = ()) -> Refinement:
     """One exact refinement step of ``mesh`` with the named scheme's rules.
 
     For Catmull-Clark and Loop (and Loop with Warren's beta) the step follows
@@ -583,12 +586,16 @@ def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = N
     ``local=True`` is for patches cut out of a larger mesh: the patch's
     boundary is a cut, not a boundary (only ``features`` are sharp), and rows
     whose rule needs what the cut removes are returned as None instead of
-    raising. Closed meshes need no flag.
+    raising. ``intact`` (local patches only) names the patch's boundary
+    vertices whose every face is in the patch (they lie on the whole mesh's
+    boundary): their rows, and those of edges between two of them, are
+    computed (with ``features`` sharpened, as
+    :func:`sharpened_features` gives them). Closed meshes need no flag.
 
     Raises ValueError for features that name edges, vertices or faces not in
     the mesh, and for sharp features with a scheme that has no rules for them.
     """
-    return _refine(mesh, surface_scheme(scheme), local, None, features)
+    return _refine(mesh, surface_scheme(scheme), local, None, features, frozenset(intact))
 
 
 def sharpened_features(mesh: PolygonMesh, scheme: SchemeLike, features: SharpFeatures = NO_FEATURES) -> SharpFeatures:
@@ -623,7 +630,7 @@ def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int], 
 
 
 def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: frozenset[int] | None,
-            features: SharpFeatures = NO_FEATURES) -> Refinement:
+            features: SharpFeatures = NO_FEATURES, intact: frozenset[int] = frozenset()) -> Refinement:
     rules = scheme.rules
     if scheme.lattice.triangular:
         bad = [f for f, face in enumerate(mesh.faces) if len(face) != 3]
@@ -636,7 +643,7 @@ def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: froze
         sharpness = _Sharpness(mesh, features, local, sharpen=scheme.name != bilinear.NAME)
     elif features.tagged:
         raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features; they exist for {', '.join(SHARP_SCHEMES)}")
-    refiner = _Refiner(mesh, scheme, local, wanted, sharpness)
+    refiner = _Refiner(mesh, scheme, local, wanted, sharpness, intact)
     step_rules = _ROWS[scheme.name]
     if scheme.quad_net_first and mesh.has_non_quads:
         # Kobbelt's rules need a quad net: a net with other faces is first made one by a

@@ -33,7 +33,7 @@ import math
 
 from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES, EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import Refinement, refine, sharpened_features
+from subdiv_jax.exact.refinement import refine, sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
@@ -79,30 +79,98 @@ class Tile:
     items: tuple[tuple[int, int], ...]
 
 
+class _PartStep:
+    """One refinement step of part of a level's mesh, with :class:`~subdiv_jax.exact.refinement.Refinement`'s
+    interface over the whole level: ``rows[fine vertex]`` over the level's vertices, ``children[face]``
+    (faces of the part only), ``edge_point``, ``face_point`` and ``vertex_point``.
+
+    The part is refined as a local patch (its cut is no boundary: the level's features are already
+    sharpened); vertices whose stencils the cut hides have None rows and are never used (the part
+    reaches a few rings beyond the faces that need refining).
+    """
+
+    def __init__(self, coarse: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, faces: list[int] | None):
+        self.coarse = coarse
+        if faces is None:  # the whole level, refined as a mesh
+            self.refinement = refine(coarse, scheme, features=features)
+            self.vertices = None
+            self.local = None
+            self.face_index = None
+            self.rows = self.refinement.rows
+            self.children = dict(enumerate(self.refinement.children))
+        else:
+            vertices = sorted({v for f in faces for v in coarse.faces[f]})
+            local = {v: k for k, v in enumerate(vertices)}
+            part = PolygonMesh.from_faces([tuple(local[v] for v in coarse.faces[f]) for f in faces], len(vertices))
+            face_index = {f: k for k, f in enumerate(faces)}
+            part_features = SharpFeatures(
+                {(local[a], local[b]): x for (a, b), x in features.edges.items()
+                 if a in local and b in local and (min(local[a], local[b]), max(local[a], local[b])) in part.edge_index},
+                {local[v]: x for v, x in features.vertices.items() if v in local},
+                frozenset(face_index[f] for f in features.holes if f in face_index), features.options, sharpened=True)
+            chosen = set(faces)
+            intact = [local[v] for v in vertices if all(f in chosen for f in coarse.vertex_faces[v])]
+            self.refinement = refine(part, scheme, features=part_features, local=True, intact=intact)
+            self.vertices, self.local, self.face_index = vertices, local, face_index
+            self.rows = tuple(None if row is None else {vertices[u]: w for u, w in row.items()}
+                              for row in self.refinement.rows)
+            self.children = {f: self.refinement.children[k] for f, k in face_index.items()}
+        self.mesh = self.refinement.mesh
+        self.features = self.refinement.features
+
+    def vertex_point(self, v: int) -> int:
+        return v if self.local is None else self.local[v]
+
+    def edge_point(self, a: int, b: int) -> int:
+        if self.local is None:
+            return self.refinement.edge_point(a, b)
+        return self.refinement.edge_point(self.local[a], self.local[b])
+
+    def face_point(self, f: int) -> int:
+        return self.refinement.face_point(f if self.face_index is None else self.face_index[f])
+
+
 class _Hierarchy:
     """A mesh and its exact refinements (with its sharp features), built on demand, with rows back to level 0.
 
     ``features[l]`` are level l's features as refinement sees them: level 0's sharpened
     (:func:`~subdiv_jax.exact.refinement.sharpened_features`), the others ``Refinement.features``.
+    For the schemes with sharp rules a level refines only the faces that match no configuration
+    (``pending``: at level 0 the cage's faces, then the children of pending faces) and a few rings
+    around them, so that a semi-sharp feature costs its neighbourhood's refinement, not the cage's.
     """
+
+    RINGS = 3  # rings of faces refined around the pending ones: their children's supports and stencils
 
     def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES):
         self.scheme = scheme
         self.meshes = [mesh]
         self.features = [sharpened_features(mesh, scheme, features)]
-        self.steps: list[Refinement] = []
+        self.steps: list[_PartStep] = []
         self._to_base: list[dict[int, Row]] = [{}]
         self._weight_floats: dict = {}
         semi = [s for s in (*features.edges.values(), *features.vertices.values()) if is_semi_sharp(s)]
         # Each level decays finite sharpness by at least 1 (Chaikin may average up to the largest value).
         self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
+        self.sparse = scheme.name in SECTOR_SCHEMES and not scheme.quad_net_first
+        self._pending = [frozenset(f for f in range(len(mesh.faces)) if f not in self.features[0].holes)]
 
     def mesh(self, level: int) -> PolygonMesh:
         while len(self.meshes) <= level:
-            self.steps.append(refine(self.meshes[-1], self.scheme, features=self.features[-1]))
-            self.meshes.append(self.steps[-1].mesh)
-            self.features.append(self.steps[-1].features)
+            coarse, features = self.meshes[-1], self.features[-1]
+            part = None
+            if self.sparse:
+                pending = {f for f in self._pending[-1] if _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                part = sorted(_grow(coarse, pending, self.RINGS))
+                if len(part) == len(coarse.faces):
+                    part = None
+            step = _PartStep(coarse, self.scheme, features, part)
+            self.steps.append(step)
+            self.meshes.append(step.mesh)
+            self.features.append(step.features)
             self._to_base.append({})
+            if self.sparse:
+                self._pending.append(frozenset(c for f in pending for c in step.children[f]))
         return self.meshes[level]
 
     def to_base(self, level: int, vertex: int) -> Row:
@@ -113,7 +181,10 @@ class _Hierarchy:
                 cache[vertex] = {vertex: Fraction(1)}
             else:
                 row: Row = {}
-                for u, w in self.steps[level - 1].rows[vertex].items():
+                step_row = self.steps[level - 1].rows[vertex]
+                if step_row is None:
+                    raise RuntimeError(f"internal: level-{level} vertex {vertex} lies outside the refined part")
+                for u, w in step_row.items():
                     for t, x in self.to_base(level - 1, u).items():
                         row[t] = row.get(t, Fraction(0)) + w * x
                 cache[vertex] = {t: x for t, x in row.items() if x != 0}
@@ -228,13 +299,26 @@ def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, fa
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None (refine it)."""
     if scheme.name not in SECTOR_SCHEMES:
         return _match_smooth(mesh, scheme, face, n)
+    found = _structure(mesh, features, scheme, face)
+    if found is None:
+        return None
+    configuration, disk, disk_face, pairs = found
+    corners_at = None if disk_face == disk.corner_face else tuple(disk.coordinates[d] for d in disk_face)
+    table = ev_face_table(scheme, configuration.faces, n, corners=corners_at, kind=configuration.kind)
+    if not all(disk.index[c] in pairs for c in table.support):
+        raise RuntimeError(f"internal: the support of a {configuration.kind.value} table leaves its corners' rings")
+    return table, {c: pairs[disk.index[c]] for c in table.support}
+
+
+def _structure(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...]):
+    """The configuration a face fits, whatever the resolution: (configuration, its disk, the face in the disk,
+    disk vertex -> mesh vertex over the faces around the face's corners), or None (refine it)."""
     lattice = scheme.lattice
     if len(face) != lattice.face_size:
         return None
     if _corners_only(scheme):
         # The face's limit is the patch of its own corners (bilinear): any face is the regular one.
-        return _match_sector(mesh, features, scheme, face, n, 0, _Corner(SectorKind.SMOOTH, lattice.regular_valence, 0,
-                                                                          True), None)
+        return _locate(mesh, features, scheme, face, 0, _Corner(SectorKind.SMOOTH, lattice.regular_valence, 0, True), None)
     corners = [_corner(mesh, features, scheme, face, v) for v in face]
     if any(c is None for c in corners):
         return None
@@ -245,7 +329,7 @@ def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, fa
         centre = irregular[0]
     else:  # a regular crease corner is the centre of a regular crease sector; else the plain regular disk
         centre = next((c for c, corner in enumerate(corners) if corner.kind is SectorKind.CREASE), 0)
-    return _match_sector(mesh, features, scheme, face, n, centre, corners[centre], corners)
+    return _locate(mesh, features, scheme, face, centre, corners[centre], corners)
 
 
 @lru_cache(maxsize=32)
@@ -324,9 +408,11 @@ def _face_id(mesh: PolygonMesh, face: tuple[int, ...]) -> int:
     return f
 
 
-def _match_sector(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], n: int,
-                  centre: int, configuration: _Corner, corners: list[_Corner] | None):
-    """Match the face onto the configuration around its corner ``centre`` (an index into the face)."""
+def _locate(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], centre: int,
+            configuration: _Corner, corners: list[_Corner] | None):
+    """The face in the configuration around its corner ``centre`` (an index into the face), and the walk
+    that maps the faces around its corners (which hold every table's support) onto the mesh; None if the
+    mesh there is not the configuration (a corner's rule, an edge's sharpness, the faces themselves)."""
     lattice = scheme.lattice
     disk = ev_disk(scheme, configuration.faces, kind=configuration.kind)
     s = configuration.index
@@ -334,25 +420,25 @@ def _match_sector(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceSch
     centred = [disk.index[disk.coordinate(s, i, j)] for i, j in points]
     size = len(face)
     disk_face = tuple(centred[(c - centre) % size] for c in range(size))
-    corners_at = None if disk_face == disk.corner_face else tuple(disk.coordinates[d] for d in disk_face)
-    table = ev_face_table(scheme, configuration.faces, n, corners=corners_at, kind=configuration.kind)
-    support = {disk.index[c] for c in table.support}
-    if corners is not None:
-        on_rays = {v for edge in disk.sharp_edges for v in edge}
-        for c, d in enumerate(disk_face):
-            if c != centre:  # the disk's other corners are regular, crease on a ray, else smooth
-                expected = SectorKind.CREASE if d in on_rays else SectorKind.SMOOTH
-                if not corners[c].regular or corners[c].kind is not expected:
-                    return None
-    # The corners' rings too: the other corners' edges are checked below (the centre's sector is known
-    # already), and the support need not be connected without them (a crease centre's limit mask).
-    others = [d for c, d in enumerate(disk_face) if c != centre] if corners is not None else []
-    rings = {u for d in disk_face for f in disk.mesh.vertex_faces[d] for u in disk.mesh.faces[f]} if others else set()
-    pairs = _walk(disk, disk_face, mesh, face, support | set(disk_face) | rings)
-    if pairs is None or not (support | rings) <= set(pairs):
+    if corners is None:  # the face's own corners are its support
+        pairs = _walk(disk, disk_face, mesh, face, set(disk_face))
+        return None if pairs is None else (configuration, disk, disk_face, pairs)
+    on_rays = {v for edge in disk.sharp_edges for v in edge}
+    for c, d in enumerate(disk_face):
+        if c != centre:  # the disk's other corners are regular, crease on a ray, else smooth
+            expected = SectorKind.CREASE if d in on_rays else SectorKind.SMOOTH
+            if not corners[c].regular or corners[c].kind is not expected:
+                return None
+    # The faces around the corners: they hold the support, and the other corners' edges are checked
+    # below (the centre's sector is known already).
+    rings = {u for d in disk_face for f in disk.mesh.vertex_faces[d] for u in disk.mesh.faces[f]}
+    pairs = _walk(disk, disk_face, mesh, face, rings)
+    if pairs is None or not rings <= set(pairs):
         return None
-    for d in others:  # every edge at a corner as sharp as the configuration's (smooth or infinite)
-        if len(disk.mesh.vertex_edges[d]) != len(mesh.vertex_edges[pairs[d]]) and corners[disk_face.index(d)].kind is SectorKind.SMOOTH:
+    for c, d in enumerate(disk_face):  # every edge at a corner as sharp as the configuration's (smooth or infinite)
+        if c == centre:
+            continue
+        if corners[c].kind is SectorKind.SMOOTH and len(disk.mesh.vertex_edges[d]) != len(mesh.vertex_edges[pairs[d]]):
             return None
         for e in disk.mesh.vertex_edges[d]:
             a, b = disk.mesh.edges[e]
@@ -362,7 +448,7 @@ def _match_sector(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceSch
             sharpness = features.edge(pairs[d], u)
             if ((a, b) in disk.sharp_edges) != is_infinite(sharpness) or is_semi_sharp(sharpness):
                 return None
-    return table, {c: pairs[disk.index[c]] for c in table.support}
+    return configuration, disk, disk_face, pairs
 
 
 def _match_smooth(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
@@ -461,7 +547,18 @@ def _disk_within(scheme: SurfaceScheme, valence: int, radius: int) -> frozenset[
     return frozenset(v for v, (_, i, j) in enumerate(ev_disk(scheme, valence).coordinates) if ring(i, j) <= radius)
 
 
-def _child_face(step: Refinement, face: tuple[int, ...], lattice: Lattice, child: int) -> tuple[int, ...]:
+def _grow(mesh: PolygonMesh, faces: set[int], rings: int) -> set[int]:
+    """The faces and every face within ``rings`` rings of them (sharing a vertex, ring by ring)."""
+    grown = set(faces)
+    frontier = set(faces)
+    for _ in range(rings):
+        vertices = {v for f in frontier for v in mesh.faces[f]}
+        frontier = {g for v in vertices for g in mesh.vertex_faces[v]} - grown
+        grown |= frontier
+    return grown
+
+
+def _child_face(step: "_PartStep", face: tuple[int, ...], lattice: Lattice, child: int) -> tuple[int, ...]:
     """Child ``child`` of a face given in any rotation (in the mesh's orientation), in split order."""
     centre = None
     if not lattice.triangular:
@@ -469,7 +566,7 @@ def _child_face(step: Refinement, face: tuple[int, ...], lattice: Lattice, child
         if _cycle_from(step.coarse.faces[f], face[0]) != tuple(face):
             raise ValueError(f"{face} is not a face of the mesh in its orientation")
         centre = step.face_point(f)
-    return lattice.child_faces(face, int, step.edge_point, centre)[child]
+    return lattice.child_faces(face, step.vertex_point, step.edge_point, centre)[child]
 
 
 def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
