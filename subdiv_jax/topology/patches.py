@@ -29,12 +29,15 @@ from functools import lru_cache
 from fractions import Fraction
 
 
-from subdiv_jax.exact.extraordinary import EVDisk, _compose, ev_disk
+import math
+
+from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES, EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import Refinement, refine
+from subdiv_jax.exact.refinement import refine, sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
-from subdiv_jax.tables.surfaces import ev_face_table
+from subdiv_jax.tables.surfaces import ev_face_table, face_support
 
 __all__ = ["FaceRows", "Tile", "face_tiles", "mesh_face_rows"]
 
@@ -76,21 +79,98 @@ class Tile:
     items: tuple[tuple[int, int], ...]
 
 
-class _Hierarchy:
-    """A mesh and its exact refinements, built on demand, with rows back to level 0."""
+class _PartStep:
+    """One refinement step of part of a level's mesh, with :class:`~subdiv_jax.exact.refinement.Refinement`'s
+    interface over the whole level: ``rows[fine vertex]`` over the level's vertices, ``children[face]``
+    (faces of the part only), ``edge_point``, ``face_point`` and ``vertex_point``.
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme):
+    The part is refined as a local patch (its cut is no boundary: the level's features are already
+    sharpened); vertices whose stencils the cut hides have None rows and are never used (the part
+    reaches a few rings beyond the faces that need refining).
+    """
+
+    def __init__(self, coarse: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, faces: list[int] | None):
+        self.coarse = coarse
+        if faces is None:  # the whole level, refined as a mesh
+            self.refinement = refine(coarse, scheme, features=features)
+            self.vertices = None
+            self.local = None
+            self.face_index = None
+            self.rows = self.refinement.rows
+            self.children = dict(enumerate(self.refinement.children))
+        else:
+            vertices = sorted({v for f in faces for v in coarse.faces[f]})
+            local = {v: k for k, v in enumerate(vertices)}
+            part = PolygonMesh.from_faces([tuple(local[v] for v in coarse.faces[f]) for f in faces], len(vertices))
+            face_index = {f: k for k, f in enumerate(faces)}
+            part_features = SharpFeatures(
+                {(local[a], local[b]): x for (a, b), x in features.edges.items()
+                 if a in local and b in local and (min(local[a], local[b]), max(local[a], local[b])) in part.edge_index},
+                {local[v]: x for v, x in features.vertices.items() if v in local},
+                frozenset(face_index[f] for f in features.holes if f in face_index), features.options, sharpened=True)
+            chosen = set(faces)
+            intact = [local[v] for v in vertices if all(f in chosen for f in coarse.vertex_faces[v])]
+            self.refinement = refine(part, scheme, features=part_features, local=True, intact=intact)
+            self.vertices, self.local, self.face_index = vertices, local, face_index
+            self.rows = tuple(None if row is None else {vertices[u]: w for u, w in row.items()}
+                              for row in self.refinement.rows)
+            self.children = {f: self.refinement.children[k] for f, k in face_index.items()}
+        self.mesh = self.refinement.mesh
+        self.features = self.refinement.features
+
+    def vertex_point(self, v: int) -> int:
+        return v if self.local is None else self.local[v]
+
+    def edge_point(self, a: int, b: int) -> int:
+        if self.local is None:
+            return self.refinement.edge_point(a, b)
+        return self.refinement.edge_point(self.local[a], self.local[b])
+
+    def face_point(self, f: int) -> int:
+        return self.refinement.face_point(f if self.face_index is None else self.face_index[f])
+
+
+class _Hierarchy:
+    """A mesh and its exact refinements (with its sharp features), built on demand, with rows back to level 0.
+
+    ``features[l]`` are level l's features as refinement sees them: level 0's sharpened
+    (:func:`~subdiv_jax.exact.refinement.sharpened_features`), the others ``Refinement.features``.
+    For the schemes with sharp rules a level refines only the faces that match no configuration
+    (``pending``: at level 0 the cage's faces, then the children of pending faces) and a few rings
+    around them, so that a semi-sharp feature costs its neighbourhood's refinement, not the cage's.
+    """
+
+    RINGS = 3  # rings of faces refined around the pending ones: their children's supports and stencils
+
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES):
         self.scheme = scheme
         self.meshes = [mesh]
-        self.steps: list[Refinement] = []
+        self.features = [sharpened_features(mesh, scheme, features)]
+        self.steps: list[_PartStep] = []
         self._to_base: list[dict[int, Row]] = [{}]
         self._weight_floats: dict = {}
+        semi = [s for s in (*features.edges.values(), *features.vertices.values()) if is_semi_sharp(s)]
+        # Each level decays finite sharpness by at least 1 (Chaikin may average up to the largest value).
+        self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
+        self.sparse = scheme.name in SECTOR_SCHEMES and not scheme.quad_net_first
+        self._pending = [frozenset(f for f in range(len(mesh.faces)) if f not in self.features[0].holes)]
 
     def mesh(self, level: int) -> PolygonMesh:
         while len(self.meshes) <= level:
-            self.steps.append(refine(self.meshes[-1], self.scheme))
-            self.meshes.append(self.steps[-1].mesh)
+            coarse, features = self.meshes[-1], self.features[-1]
+            part = None
+            if self.sparse:
+                pending = {f for f in self._pending[-1] if _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                part = sorted(_grow(coarse, pending, self.RINGS))
+                if len(part) == len(coarse.faces):
+                    part = None
+            step = _PartStep(coarse, self.scheme, features, part)
+            self.steps.append(step)
+            self.meshes.append(step.mesh)
+            self.features.append(step.features)
             self._to_base.append({})
+            if self.sparse:
+                self._pending.append(frozenset(c for f in pending for c in step.children[f]))
         return self.meshes[level]
 
     def to_base(self, level: int, vertex: int) -> Row:
@@ -101,7 +181,10 @@ class _Hierarchy:
                 cache[vertex] = {vertex: Fraction(1)}
             else:
                 row: Row = {}
-                for u, w in self.steps[level - 1].rows[vertex].items():
+                step_row = self.steps[level - 1].rows[vertex]
+                if step_row is None:
+                    raise RuntimeError(f"internal: level-{level} vertex {vertex} lies outside the refined part")
+                for u, w in step_row.items():
                     for t, x in self.to_base(level - 1, u).items():
                         row[t] = row.get(t, Fraction(0)) + w * x
                 cache[vertex] = {t: x for t, x in row.items() if x != 0}
@@ -212,7 +295,163 @@ def _irregular_vertices(mesh: PolygonMesh, lattice: Lattice) -> frozenset[int]:
     return mesh._cache[key]
 
 
-def _match(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
+def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
+    """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None (refine it)."""
+    if scheme.name not in SECTOR_SCHEMES:
+        return _match_smooth(mesh, scheme, face, n)
+    found = _structure(mesh, features, scheme, face)
+    if found is None:
+        return None
+    configuration, disk, disk_face, pairs = found
+    corners_at = None if disk_face == disk.corner_face else tuple(disk.coordinates[d] for d in disk_face)
+    table = ev_face_table(scheme, configuration.faces, n, corners=corners_at, kind=configuration.kind)
+    if not all(disk.index[c] in pairs for c in table.support):
+        raise RuntimeError(f"internal: the support of a {configuration.kind.value} table leaves its corners' rings")
+    return table, {c: pairs[disk.index[c]] for c in table.support}
+
+
+def _structure(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...]):
+    """The configuration a face fits, whatever the resolution: (configuration, its disk, the face in the disk,
+    disk vertex -> mesh vertex over the faces around the face's corners), or None (refine it)."""
+    lattice = scheme.lattice
+    if len(face) != lattice.face_size:
+        return None
+    if _corners_only(scheme):
+        # The face's limit is the patch of its own corners (bilinear): any face is the regular one.
+        return _locate(mesh, features, scheme, face, 0, _Corner(SectorKind.SMOOTH, lattice.regular_valence, 0, True), None)
+    corners = [_corner(mesh, features, scheme, face, v) for v in face]
+    if any(c is None for c in corners):
+        return None
+    irregular = [c for c, corner in enumerate(corners) if not corner.regular]
+    if len(irregular) > 1:
+        return None
+    if irregular:
+        centre = irregular[0]
+    else:  # a regular crease corner is the centre of a regular crease sector; else the plain regular disk
+        centre = next((c for c, corner in enumerate(corners) if corner.kind is SectorKind.CREASE), 0)
+    return _locate(mesh, features, scheme, face, centre, corners[centre], corners)
+
+
+@lru_cache(maxsize=32)
+def _corners_only(scheme: SurfaceScheme) -> bool:
+    """Whether a face's limit depends on its own corners only (bilinear)."""
+    return len(face_support(scheme)) == scheme.face_size
+
+
+@dataclass(frozen=True)
+class _Corner:
+    """A face's corner as a configuration: the sector kind, its faces, the face's sector there
+    (counted counter-clockwise from ray 0, or from any face of a smooth disk) and whether it is regular."""
+
+    kind: SectorKind
+    faces: int
+    index: int
+    regular: bool
+
+
+def _corner(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], v: int) -> _Corner | None:
+    """The configuration at corner v of the face, or None where it needs refinement (semi-sharp features,
+    faces of another size in its sector). Raises for what refinement cannot turn into a configuration."""
+    around = [features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v]]
+    vertex_sharpness = features.vertex(v)
+    if is_semi_sharp(vertex_sharpness) or any(is_semi_sharp(x) for x in around):
+        return None
+    sharp = sum(map(is_infinite, around))
+    fan, index = _sector_fan(mesh, features, v, face)
+    if any(len(mesh.faces[f]) != scheme.face_size for f in fan):
+        return None
+    k = len(fan)
+    corner = vertex_sharpness > 0
+    if sharp == 0:
+        kind = SectorKind.CORNER_DISK if corner else SectorKind.SMOOTH
+    elif sharp == 1:
+        kind = SectorKind.CORNER_DART if corner else SectorKind.DART
+    else:
+        kind = SectorKind.CORNER if corner or sharp > 2 else SectorKind.CREASE
+    if k < kind.smallest:
+        raise ValueError(f"vertex {v} is a {kind.value} vertex of {k} faces; exact evaluation needs at least "
+                         f"{kind.smallest} there (valence-2 interior vertices are not evaluated)")
+    regular_faces = scheme.regular_valence if kind is SectorKind.SMOOTH else scheme.regular_valence // 2
+    regular = kind in (SectorKind.SMOOTH, SectorKind.CREASE) and k == regular_faces
+    return _Corner(kind, k, index, regular)
+
+
+def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[int, ...]) -> tuple[list[int], int]:
+    """The faces of the face's sector at v, counter-clockwise from the sector's first face, and the face's place.
+
+    A sector runs between two sharp edges (boundary edges are sharp); a dart's or a smooth disk's is the
+    whole disk, from the face after the sharp edge (dart) or from the face itself (smooth).
+    """
+    limit = len(mesh.vertex_faces[v])
+    this = _face_id(mesh, face)
+    first, steps = this, 0
+    while steps <= limit:  # clockwise to the sector's first face: its edge (v, next) is sharp
+        w = mesh.next_in_face(first, v)
+        previous = None if features.edge(v, w) > 0 else mesh.face_across(v, w)
+        if previous is None:
+            break
+        first, steps = previous, steps + 1
+        if first == this:
+            break  # a smooth disk: start at the face itself
+    fan = [first]
+    while len(fan) <= limit:
+        p = mesh.next_in_face(fan[-1], v, -1)
+        following = None if features.edge(p, v) > 0 else mesh.face_across(p, v)
+        if following is None or following == first:
+            break
+        fan.append(following)
+    return fan, fan.index(this)
+
+
+def _face_id(mesh: PolygonMesh, face: tuple[int, ...]) -> int:
+    f = mesh.halfedges[(face[0], face[1])][0]
+    return f
+
+
+def _locate(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], centre: int,
+            configuration: _Corner, corners: list[_Corner] | None):
+    """The face in the configuration around its corner ``centre`` (an index into the face), and the walk
+    that maps the faces around its corners (which hold every table's support) onto the mesh; None if the
+    mesh there is not the configuration (a corner's rule, an edge's sharpness, the faces themselves)."""
+    lattice = scheme.lattice
+    disk = ev_disk(scheme, configuration.faces, kind=configuration.kind)
+    s = configuration.index
+    points = ((0, 0), (1, 0), (0, 1)) if lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
+    centred = [disk.index[disk.coordinate(s, i, j)] for i, j in points]
+    size = len(face)
+    disk_face = tuple(centred[(c - centre) % size] for c in range(size))
+    if corners is None:  # the face's own corners are its support
+        pairs = _walk(disk, disk_face, mesh, face, set(disk_face))
+        return None if pairs is None else (configuration, disk, disk_face, pairs)
+    on_rays = {v for edge in disk.sharp_edges for v in edge}
+    for c, d in enumerate(disk_face):
+        if c != centre:  # the disk's other corners are regular, crease on a ray, else smooth
+            expected = SectorKind.CREASE if d in on_rays else SectorKind.SMOOTH
+            if not corners[c].regular or corners[c].kind is not expected:
+                return None
+    # The faces around the corners: they hold the support, and the other corners' edges are checked
+    # below (the centre's sector is known already).
+    rings = {u for d in disk_face for f in disk.mesh.vertex_faces[d] for u in disk.mesh.faces[f]}
+    pairs = _walk(disk, disk_face, mesh, face, rings)
+    if pairs is None or not rings <= set(pairs):
+        return None
+    for c, d in enumerate(disk_face):  # every edge at a corner as sharp as the configuration's (smooth or infinite)
+        if c == centre:
+            continue
+        if corners[c].kind is SectorKind.SMOOTH and len(disk.mesh.vertex_edges[d]) != len(mesh.vertex_edges[pairs[d]]):
+            return None
+        for e in disk.mesh.vertex_edges[d]:
+            a, b = disk.mesh.edges[e]
+            u = pairs[a + b - d]
+            if (min(pairs[d], u), max(pairs[d], u)) not in mesh.edge_index:
+                return None
+            sharpness = features.edge(pairs[d], u)
+            if ((a, b) in disk.sharp_edges) != is_infinite(sharpness) or is_semi_sharp(sharpness):
+                return None
+    return configuration, disk, disk_face, pairs
+
+
+def _match_smooth(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None.
 
     The centre is the face's one irregular corner, or none (a regular patch)
@@ -224,7 +463,7 @@ def _match(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: i
     lattice = scheme.lattice
     if len(face) != lattice.face_size:
         return None
-    # Layouts refuse boundaries up front (Cage.check): the walk over the face's rings runs only when there is one.
+    # Schemes without sharp rules: layouts refuse boundaries up front (Cage.check).
     if mesh.boundary_vertices and any(v in mesh.boundary_vertices for v in _near(mesh, face, scheme.support_rings)):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
     # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
@@ -308,7 +547,18 @@ def _disk_within(scheme: SurfaceScheme, valence: int, radius: int) -> frozenset[
     return frozenset(v for v, (_, i, j) in enumerate(ev_disk(scheme, valence).coordinates) if ring(i, j) <= radius)
 
 
-def _child_face(step: Refinement, face: tuple[int, ...], lattice: Lattice, child: int) -> tuple[int, ...]:
+def _grow(mesh: PolygonMesh, faces: set[int], rings: int) -> set[int]:
+    """The faces and every face within ``rings`` rings of them (sharing a vertex, ring by ring)."""
+    grown = set(faces)
+    frontier = set(faces)
+    for _ in range(rings):
+        vertices = {v for f in frontier for v in mesh.faces[f]}
+        frontier = {g for v in vertices for g in mesh.vertex_faces[v]} - grown
+        grown |= frontier
+    return grown
+
+
+def _child_face(step: "_PartStep", face: tuple[int, ...], lattice: Lattice, child: int) -> tuple[int, ...]:
     """Child ``child`` of a face given in any rotation (in the mesh's orientation), in split order."""
     centre = None
     if not lattice.triangular:
@@ -316,20 +566,24 @@ def _child_face(step: Refinement, face: tuple[int, ...], lattice: Lattice, child
         if _cycle_from(step.coarse.faces[f], face[0]) != tuple(face):
             raise ValueError(f"{face} is not a face of the mesh in its orientation")
         centre = step.face_point(f)
-    return lattice.child_faces(face, int, step.edge_point, centre)[child]
+    return lattice.child_faces(face, step.vertex_point, step.edge_point, centre)[child]
 
 
-def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None) -> tuple[list[Tile], int]:
+def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
+               features: SharpFeatures = NO_FEATURES) -> tuple[list[Tile], int]:
     """The tiles covering face f's samples at resolution n, and the number of samples.
 
     For a non-quad face of a quad scheme, ``subface`` c selects the corner
     sub-face of conventions.md (required there, refused elsewhere).
+    ``features`` are the mesh's sharp features (a hole has no samples: refused).
     """
     scheme = surface_scheme(scheme)
     lattice = scheme.lattice
     face = mesh.faces[f]
     size = lattice.face_size
-    hierarchy = _hierarchy(mesh, scheme)
+    hierarchy = _hierarchy(mesh, scheme, features)
+    if f in hierarchy.features[0].holes:
+        raise ValueError(f"face {f} is a hole: it has no surface")
     samples = lattice.samples(n)
     start_level = 0
     start_face = face
@@ -353,9 +607,9 @@ def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: i
     tiles: list[Tile] = []
     while work:
         current, level, jacobian, items = work.pop()
-        if level > 8:
-            raise RuntimeError(f"face {f}: no configuration matched after 8 refinement steps")
-        matched = _match(hierarchy.mesh(level), scheme, current, n)
+        if level > 8 + hierarchy.semi_sharp_levels:
+            raise RuntimeError(f"face {f}: no configuration matched after {level - 1} refinement steps")
+        matched = _match(hierarchy.mesh(level), hierarchy.features[level], scheme, current, n)
         if matched is not None:
             table, mapping = matched
             index = {s: r for r, s in enumerate(table.samples)}
@@ -383,16 +637,18 @@ def _by_child(lattice: Lattice, n: int, jacobian, items) -> dict[int, tuple[tupl
 
 
 def mesh_face_rows(
-    mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None
+    mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None,
+    features: SharpFeatures = NO_FEATURES,
 ) -> FaceRows:
     """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`).
 
     ``only`` (a set of sample numerators (i, j)) restricts the work to those
     samples; the others get ``{}`` rows (values) and None (derivatives).
+    ``features``: the mesh's sharp features (e.g. ``cage.features``).
     """
     scheme = surface_scheme(scheme)
-    tiles, count = face_tiles(mesh, scheme, f, n, subface)
-    hierarchy = _hierarchy(mesh, scheme)
+    tiles, count = face_tiles(mesh, scheme, f, n, subface, features)
+    hierarchy = _hierarchy(mesh, scheme, features)
     samples = scheme.lattice.samples(n)
     values: list = [{}] * count
     du: list = [None] * count
@@ -430,9 +686,9 @@ def _mix(a: int, first: Row, b: int, second: Row) -> Row:
     return {t: x for t, x in row.items() if x != 0}
 
 
-def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme) -> _Hierarchy:
-    """The mesh's refinement hierarchy for a scheme, kept with the mesh (freed with it)."""
-    key = ("hierarchy", scheme)
+def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES) -> _Hierarchy:
+    """The mesh's refinement hierarchy for a scheme and features, kept with the mesh (freed with it)."""
+    key = ("hierarchy", scheme, features)
     if key not in mesh._cache:
-        mesh._cache[key] = _Hierarchy(mesh, scheme)
+        mesh._cache[key] = _Hierarchy(mesh, scheme, features)
     return mesh._cache[key]
