@@ -305,8 +305,8 @@ def test_bad_inputs_are_clear_errors(x64, torus):
     with pytest.raises(ValueError, match="both 0"):
         fit(cage, "catmull-clark", target, point_weight=0, plane_weight=0, progress=False)
     open_cage = Cage.from_arrays([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2, 3]])
-    with pytest.raises(ValueError, match="boundary"):
-        fit(open_cage, "catmull-clark", target, progress=False)
+    with pytest.raises(ValueError, match="boundary"):  # Catmull-Clark and Loop evaluate boundaries; Kobbelt not yet
+        fit(open_cage, "kobbelt", target, progress=False)
     with pytest.raises(ValueError, match="iterations"):
         fit(cage, "catmull-clark", target, iterations=0, progress=False)
 
