@@ -56,7 +56,8 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "fac
          (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "face dots", "undefined", "refined"}, False),
-         (SHAPES / "catmark_cube.obj", "bilinear", 3, {"face dots", "undefined", "refined"}, False),
+         # Bilinear matches every quad at level 0 (a face sees its corners only): non-quads refine.
+         (SHAPES / "bilinear_nonquads0.obj", "bilinear", 3, {"face dots", "undefined", "refined"}, False),
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
 
 
