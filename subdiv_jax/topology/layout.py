@@ -430,8 +430,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     cage.check(scheme)
     size = lattice.face_size
     mixed = not lattice.triangular and cage.mesh.has_non_quads
-    hierarchy = _hierarchy(cage.mesh, scheme, cage.features)
-    holes = hierarchy.features[0].holes  # the given holes and those the boundary options make
+    holes = _hierarchy(cage.mesh, scheme, cage.features).features[0].holes  # given, and made by the boundary options
     patches = []
     for f, face in enumerate(cage.faces):
         if f in holes:
@@ -456,13 +455,16 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         triangle_patch.append(np.full(len(local_triangles), p, dtype=np.int64))
         for resolution, owned, chosen, rows in samples.last_pieces():
             pieces.setdefault((resolution, p), []).append((owned, chosen, rows))
+    # One hierarchy for every piece, refining only the faces that hold the pieces' samples.
+    resolutions = frozenset(s for s, _ in pieces)
+    hierarchy = _hierarchy(cage.mesh, scheme, cage.features, resolutions)
     owned_work, repeated_work = _ShareGroups(), _ShareGroups()
     refined = _RefinedVertices(hierarchy, len(cage.vertices))
     rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
     # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
     for s, p in tqdm(sorted(pieces), desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
         f, c, _ = patches[p]
-        tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features)
+        tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features, resolutions)
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
         for owned, work in ((True, owned_work), (False, repeated_work)):
             if not owned and not derivative:

@@ -142,7 +142,8 @@ class _Hierarchy:
 
     RINGS = 3  # rings of faces refined around the pending ones: their children's supports and stencils
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES,
+                 resolutions: frozenset[int] | None = None):
         self.scheme = scheme
         self.meshes = [mesh]
         self.features = [sharpened_features(mesh, scheme, features)]
@@ -154,6 +155,10 @@ class _Hierarchy:
         self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
         self.sparse = scheme.name in SECTOR_SCHEMES and not scheme.quad_net_first
         self._pending = [frozenset(f for f in range(len(mesh.faces)) if f not in self.features[0].holes)]
+        # With ``resolutions`` (a layout's), only faces that hold samples of them are refined further:
+        # per pending face, its samples {n: {(i, j)}} (None: every sample of every resolution).
+        self.resolutions = resolutions
+        self._samples: list[dict | None] = [None]
 
     def mesh(self, level: int) -> PolygonMesh:
         while len(self.meshes) <= level:
@@ -170,8 +175,32 @@ class _Hierarchy:
             self.features.append(step.features)
             self._to_base.append({})
             if self.sparse:
-                self._pending.append(frozenset(c for f in pending for c in step.children[f]))
+                self._pending.append(self._pending_children(len(self.meshes) - 2, pending, step))
         return self.meshes[level]
+
+    def _pending_children(self, level: int, pending: set[int], step: "_PartStep") -> frozenset[int]:
+        """The children of the pending faces that hold samples (all of them without ``resolutions``)."""
+        if self.resolutions is None:
+            return frozenset(c for f in pending for c in step.children[f])
+        lattice, size = self.scheme.lattice, self.scheme.face_size
+        held, below = self._samples[level], {}
+        coarse = self.meshes[level]
+        for f in pending:
+            if held is None or held.get(f) is None:
+                # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
+                samples = {n: lattice.samples(n) for n in self.resolutions}
+            else:
+                samples = held[f]
+            if level == 0 and len(coarse.faces[f]) != size:
+                for c in step.children[f]:
+                    below[c] = None
+                continue
+            for n, points in samples.items():
+                for a, b in points:
+                    child, a2, b2, _ = lattice.child_sample(n, a, b)
+                    below.setdefault(step.children[f][child], {}).setdefault(n, set()).add((a2, b2))
+        self._samples.append(below)
+        return frozenset(below)
 
     def to_base(self, level: int, vertex: int) -> Row:
         """The level-``level`` vertex as exact weights of level-0 vertices."""
@@ -570,18 +599,23 @@ def _child_face(step: "_PartStep", face: tuple[int, ...], lattice: Lattice, chil
 
 
 def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
-               features: SharpFeatures = NO_FEATURES) -> tuple[list[Tile], int]:
+               features: SharpFeatures = NO_FEATURES, resolutions: frozenset[int] | None = None) -> tuple[list[Tile], int]:
     """The tiles covering face f's samples at resolution n, and the number of samples.
 
     For a non-quad face of a quad scheme, ``subface`` c selects the corner
     sub-face of conventions.md (required there, refused elsewhere).
     ``features`` are the mesh's sharp features (a hole has no samples: refused).
+    ``resolutions`` (optional, containing n): every resolution the caller will ask for, so that
+    refinement covers only the faces that hold their samples (a layout's; the hierarchy is shared
+    by the calls with the same set).
     """
     scheme = surface_scheme(scheme)
     lattice = scheme.lattice
     face = mesh.faces[f]
     size = lattice.face_size
-    hierarchy = _hierarchy(mesh, scheme, features)
+    if resolutions is not None and n not in resolutions:
+        raise ValueError(f"resolution {n} is not among the resolutions {sorted(resolutions)} given")
+    hierarchy = _hierarchy(mesh, scheme, features, resolutions)
     if f in hierarchy.features[0].holes:
         raise ValueError(f"face {f} is a hole: it has no surface")
     samples = lattice.samples(n)
@@ -617,6 +651,8 @@ def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: i
                               tuple((k, index[(a, b)]) for k, a, b in items)))
             continue
         hierarchy.mesh(level + 1)
+        if level + 1 < len(hierarchy.meshes) and _face_id(hierarchy.meshes[level], current) not in hierarchy.steps[level].children:
+            raise RuntimeError(f"internal: face {f}: a level-{level} face to refine lies outside the refined part")
         for child, (composed, child_items) in _by_child(lattice, n, jacobian, items).items():
             work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, composed, child_items))
     return tiles, len(samples)
@@ -686,9 +722,10 @@ def _mix(a: int, first: Row, b: int, second: Row) -> Row:
     return {t: x for t, x in row.items() if x != 0}
 
 
-def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES) -> _Hierarchy:
-    """The mesh's refinement hierarchy for a scheme and features, kept with the mesh (freed with it)."""
-    key = ("hierarchy", scheme, features)
+def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures = NO_FEATURES,
+               resolutions: frozenset[int] | None = None) -> _Hierarchy:
+    """The mesh's refinement hierarchy for a scheme, features and resolutions, kept with the mesh (freed with it)."""
+    key = ("hierarchy", scheme, features, resolutions)
     if key not in mesh._cache:
-        mesh._cache[key] = _Hierarchy(mesh, scheme, features)
+        mesh._cache[key] = _Hierarchy(mesh, scheme, features, resolutions)
     return mesh._cache[key]
