@@ -452,7 +452,9 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
                 row[far] = row.get(far, Fraction(0)) + weight
         return row
 
-    return [r.guarded(vertex, v) for v in range(mesh.num_vertices)] + [r.guarded(edge, e) for e in range(len(mesh.edges))] + faces
+    vertices = [r.guarded(vertex, v) if r.wants(v) else None for v in range(mesh.num_vertices)]
+    edges = [r.guarded(edge, e) if r.wants(mesh.num_vertices + e) else None for e in range(len(mesh.edges))]
+    return vertices + edges + faces
 
 
 
@@ -615,16 +617,18 @@ def sharpened_features(mesh: PolygonMesh, scheme: SchemeLike, features: SharpFea
     return SharpFeatures(edges, vertices, sharpness.holes, features.options, sharpened=True)
 
 
-def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int], *, features: SharpFeatures = NO_FEATURES) -> Refinement:
+def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int], *, features: SharpFeatures = NO_FEATURES,
+                intact: Collection[int] = ()) -> Refinement:
     """:func:`refine` of a local patch (``local=True``) with the rows of the fine vertices in ``wanted`` only.
 
     Every other row is None. For a disk cropped after refinement most rows are
     not needed, and Kobbelt's are costly enough to skip; the wanted rows are
     exactly those of :func:`refine` (fine vertices are numbered as there, see
-    :func:`edge_point_index` and :func:`face_point_index`).
+    :func:`edge_point_index` and :func:`face_point_index`). ``intact`` as for
+    :func:`refine`.
     """
     wanted = frozenset(wanted)
-    refinement = _refine(mesh, surface_scheme(scheme), True, wanted, features)
+    refinement = _refine(mesh, surface_scheme(scheme), True, wanted, features, frozenset(intact))
     rows = tuple(row if v in wanted else None for v, row in enumerate(refinement.rows))
     return Refinement(refinement.coarse, refinement.mesh, rows, refinement.children, refinement.features)
 

@@ -33,7 +33,7 @@ import math
 
 from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES, EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import refine, sharpened_features
+from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part, sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
@@ -89,7 +89,8 @@ class _PartStep:
     reaches a few rings beyond the faces that need refining).
     """
 
-    def __init__(self, coarse: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, faces: list[int] | None):
+    def __init__(self, coarse: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, faces: list[int] | None,
+                 needed: set[int] | None = None):
         self.coarse = coarse
         if faces is None:  # the whole level, refined as a mesh
             self.refinement = refine(coarse, scheme, features=features)
@@ -110,7 +111,12 @@ class _PartStep:
                 frozenset(face_index[f] for f in features.holes if f in face_index), features.options, sharpened=True)
             chosen = set(faces)
             intact = [local[v] for v in vertices if all(f in chosen for f in coarse.vertex_faces[v])]
-            self.refinement = refine(part, scheme, features=part_features, local=True, intact=intact)
+            # Rows only where the next level can use them: the children of the faces around ``needed``.
+            wanted = set()
+            for f in needed if needed is not None else faces:
+                k = face_index[f]
+                wanted |= {u for c in _child_vertices(part, scheme.lattice, k) for u in c}
+            self.refinement = refine_part(part, scheme, wanted, features=part_features, intact=intact)
             self.vertices, self.local, self.face_index = vertices, local, face_index
             self.rows = tuple(None if row is None else {vertices[u]: w for u, w in row.items()}
                               for row in self.refinement.rows)
@@ -167,9 +173,10 @@ class _Hierarchy:
             if self.sparse:
                 pending = {f for f in self._pending[-1] if _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
                 part = sorted(_grow(coarse, pending, self.RINGS))
-                if len(part) == len(coarse.faces):
+                needed = _grow(coarse, pending, 1)
+                if len(part) == len(coarse.faces) and len(needed) == len(coarse.faces):
                     part = None
-            step = _PartStep(coarse, self.scheme, features, part)
+            step = _PartStep(coarse, self.scheme, features, part, needed if part is not None else None)
             self.steps.append(step)
             self.meshes.append(step.mesh)
             self.features.append(step.features)
@@ -574,6 +581,12 @@ def _disk_within(scheme: SurfaceScheme, valence: int, radius: int) -> frozenset[
     """The disk vertices within ``radius`` rings of the centre."""
     ring = scheme.lattice.ring
     return frozenset(v for v, (_, i, j) in enumerate(ev_disk(scheme, valence).coordinates) if ring(i, j) <= radius)
+
+
+def _child_vertices(mesh: PolygonMesh, lattice: Lattice, f: int) -> list[tuple[int, ...]]:
+    """The fine vertices of face f's children after one step of ``mesh`` (refinement's numbering)."""
+    centre = None if lattice.triangular else face_point_index(mesh, f)
+    return lattice.child_faces(mesh.faces[f], int, lambda a, b: edge_point_index(mesh, a, b), centre)
 
 
 def _grow(mesh: PolygonMesh, faces: set[int], rings: int) -> set[int]:
