@@ -369,9 +369,9 @@ def test_boundary_points_are_the_vertices_of_edges_of_one_triangle():
     assert np.flatnonzero(~boundary_points(grid, 9)).tolist() == [4]
 
 
-def test_pairs_that_end_on_the_other_side_s_boundary_are_left_out():
-    """Surface: the unit square; target: a larger square. Target points past the surface's rim pair with
-    rim samples (left out); surface samples pair with target points inside (kept), and the reverse."""
+def test_samples_that_pair_with_the_target_s_boundary_are_left_out():
+    """Target: the unit square; surface: a larger square. Samples past the target's rim pair with rim
+    points (left out), the others with inner points (kept); target points are never left out."""
     from subdiv_jax.fitting import nearest_correspondences
 
     def square(low, high, count):
@@ -381,18 +381,15 @@ def test_pairs_that_end_on_the_other_side_s_boundary_are_left_out():
         rim = (np.isclose(x, low) | np.isclose(x, high) | np.isclose(y, low) | np.isclose(y, high)).ravel()
         return points, rim
 
-    surface, surface_rim = square(0.0, 1.0, 11)
-    target, target_rim = square(-0.5, 1.5, 21)
-    corr = nearest_correspondences(surface, target, surface_boundary=surface_rim, target_boundary=target_rim)
-    inside = (np.abs(target[:, :2] - 0.5) < 0.5 - 1e-9).all(axis=1)  # nearest sample is off the rim
-    assert np.array_equal(corr.target_kept, inside)
-    assert corr.surface_kept.all()  # the target's rim is far from every sample
-    # Swapped roles: the larger square's samples past the small target pair with its rim.
-    swapped = nearest_correspondences(target, surface, surface_boundary=target_rim, target_boundary=surface_rim)
-    assert np.array_equal(swapped.surface_kept, inside) and swapped.target_kept.all()
-    # No masks (closed surfaces): nothing is left out, and the fields stay None.
-    plain = nearest_correspondences(surface, target)
-    assert plain.target_kept is None and plain.surface_kept is None
+    target, target_rim = square(0.0, 1.0, 11)
+    surface, _ = square(-0.5, 1.5, 21)
+    corr = nearest_correspondences(surface, target, target_boundary=target_rim)
+    inside = (np.abs(surface[:, :2] - 0.5) < 0.5 - 1e-9).all(axis=1)  # nearest target point is off the rim
+    assert np.array_equal(corr.surface_kept, inside) and 0 < inside.sum() < len(surface)
+    assert len(corr.surface_of_target) == len(target)  # every target point keeps its pair
+    # A target rim far from every sample's nearest point leaves nothing out; no mask leaves the field None.
+    assert nearest_correspondences(target, surface, target_boundary=square(-0.5, 1.5, 21)[1]).surface_kept.all()
+    assert nearest_correspondences(surface, target).surface_kept is None
 
 
 def test_pairs_left_out_are_zero_residuals(x64, torus):
@@ -407,11 +404,11 @@ def test_pairs_left_out_are_zero_residuals(x64, torus):
     args = _args(surface, control, target)
     energy = FitEnergy(surface, EnergyWeights(), False, cage.faces)
     full = energy.residuals(control, args)
-    kept = np.ones(len(target))
+    kept = np.ones(len(args.target_of_surface))
     kept[::3] = 0
-    trimmed = energy.residuals(control, eqx.tree_at(lambda a: a.target_kept, args, jnp.asarray(kept),
+    trimmed = energy.residuals(control, eqx.tree_at(lambda a: a.surface_kept, args, jnp.asarray(kept),
                                                     is_leaf=lambda x: x is None))
-    for name in ("target_to_surface_point", "target_to_surface_plane"):
+    for name in ("surface_to_target_point", "surface_to_target_plane"):
         assert np.all(np.asarray(trimmed[name])[::3] == 0) and np.any(np.asarray(full[name])[::3] != 0)
         np.testing.assert_array_equal(np.asarray(trimmed[name])[1::3], np.asarray(full[name])[1::3])
-    np.testing.assert_array_equal(trimmed["surface_to_target_point"], full["surface_to_target_point"])
+    np.testing.assert_array_equal(trimmed["target_to_surface_point"], full["target_to_surface_point"])

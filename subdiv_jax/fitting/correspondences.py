@@ -13,12 +13,15 @@ sample finds *some* target point, parts of the target may stay uncovered) or
 fold (target -> surface: samples no target point chooses are free), so the
 fit uses both by default.
 
-Open surfaces and targets (boundary rejection, as in Turk and Levoy's
-zippering): a target point whose nearest sample lies on the surface's
-boundary is left out, and so is a sample whose nearest target point lies on
-the target's boundary. Such pairs join points past one boundary to the
-other's rim; kept, they drag the surface's boundary across the target's
-(outwards over a larger scan, inwards over a smaller one).
+Open targets (boundary rejection, as in Turk and Levoy's zippering): a
+sample whose nearest target point lies on the target's boundary is left
+out. Such a sample lies past the target's rim; kept, it would drag the
+surface's boundary onto the rim and bunch it there. Target points are never
+left out: each lies on the target, so its pull cannot drag the surface
+past the target's boundary. (Leaving out target points whose nearest sample
+is on the surface's boundary, the mirror rule, let the open Spot fit retract
+its boundary step by step: once the rim recedes, the target points it
+uncovers pair with the rim and are dropped, so nothing pulls it back.)
 
 ``point_mesh_distance`` gives the exact distance from points to a triangle
 mesh (closest point on triangles, candidates from a KD-tree of triangle
@@ -47,7 +50,6 @@ class Correspondences:
         target_of_surface: (N_s,) for each surface point, its nearest target point.
         target_distance: (N_t,) the distances |t_j - x_s(j)|.
         surface_distance: (N_s,) the distances |x_i - t_t(i)|.
-        target_kept: (N_t,) False where the pair is left out (its sample is on the surface's boundary).
         surface_kept: (N_s,) False where the pair is left out (its target point is on the target's boundary).
     """
 
@@ -55,7 +57,6 @@ class Correspondences:
     target_of_surface: Int[np.ndarray, " points"] | None
     target_distance: Float[np.ndarray, " targets"] | None
     surface_distance: Float[np.ndarray, " points"] | None
-    target_kept: Bool[np.ndarray, " targets"] | None = None
     surface_kept: Bool[np.ndarray, " points"] | None = None
 
 
@@ -75,7 +76,6 @@ def nearest_correspondences(
     directions: tuple[str, ...] = DIRECTIONS,
     target_tree: cKDTree | None = None,
     workers: int = 1,
-    surface_boundary: Bool[np.ndarray, " points"] | None = None,
     target_boundary: Bool[np.ndarray, " targets"] | None = None,
 ) -> Correspondences:
     """Nearest exact samples for target points and nearest target points for samples.
@@ -86,27 +86,23 @@ def nearest_correspondences(
         directions: any of ``"target-to-surface"``, ``"surface-to-target"``.
         target_tree: a ``cKDTree(target)`` to reuse (the target does not move).
         workers: threads for the queries (``-1``: all cores).
-        surface_boundary: optional mask of the samples on the surface's boundary
-            (:func:`boundary_points`): target points paired with them are left out.
-        target_boundary: optional mask of the target points on the target's boundary: samples
-            paired with them are left out.
+        target_boundary: optional mask of the target points on the target's boundary
+            (:func:`boundary_points` of its triangles): samples paired with them are left out.
     """
     unknown = set(directions) - set(DIRECTIONS)
     if unknown or not directions:
         raise ValueError(f"directions must be a non-empty subset of {DIRECTIONS}, got {directions}")
     surface_points = np.asarray(surface_points, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
-    s_of_t = t_of_s = d_t = d_s = kept_t = kept_s = None
+    s_of_t = t_of_s = d_t = d_s = kept_s = None
     if "target-to-surface" in directions:
         d_t, s_of_t = cKDTree(surface_points).query(target, workers=workers)
-        if surface_boundary is not None and surface_boundary.any():
-            kept_t = ~np.asarray(surface_boundary, dtype=bool)[s_of_t]
     if "surface-to-target" in directions:
         tree = target_tree if target_tree is not None else cKDTree(target)
         d_s, t_of_s = tree.query(surface_points, workers=workers)
         if target_boundary is not None and target_boundary.any():
             kept_s = ~np.asarray(target_boundary, dtype=bool)[t_of_s]
-    return Correspondences(s_of_t, t_of_s, d_t, d_s, kept_t, kept_s)
+    return Correspondences(s_of_t, t_of_s, d_t, d_s, kept_s)
 
 
 def _closest_on_triangles(p, a, b, c):

@@ -146,8 +146,8 @@ class FitArgs(eqx.Module):
         reference: (V, 3) the cage R of the smoothness term.
         scale: scalar, the target's bounding-box diagonal.
         stiffness: scalar mu >= 0, the membrane weight (used when ``EnergyWeights.stiffness``).
-        target_kept, surface_kept: (N_t,) and (N_s,) 1 for pairs in the energy, 0 for pairs left out at a
-            boundary (:func:`~subdiv_jax.fitting.correspondences.nearest_correspondences`); None keeps all.
+        surface_kept: (N_s,) 1 for surface -> target pairs in the energy, 0 for those left out at the
+            target's boundary (:func:`~subdiv_jax.fitting.correspondences.nearest_correspondences`); None keeps all.
     """
 
     target: Float[Array, "targets 3"]
@@ -159,7 +159,6 @@ class FitArgs(eqx.Module):
     reference: Float[Array, "V 3"]
     scale: Float[Array, ""]
     stiffness: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
-    target_kept: Float[Array, " targets"] | None = None
     surface_kept: Float[Array, " points"] | None = None
 
 
@@ -222,8 +221,7 @@ class FitEnergy(eqx.Module):
 
         target = args.target.astype(dtype)
         s_of_t = args.surface_of_target
-        data("target_to_surface", points[s_of_t] - target, normals[s_of_t], w.target_to_surface, target.shape[0],
-             args.target_kept)
+        data("target_to_surface", points[s_of_t] - target, normals[s_of_t], w.target_to_surface, target.shape[0], None)
         t_of_s = args.target_of_surface
         plane = jnp.where(args.has_target_normals, args.target_normals.astype(dtype)[t_of_s], normals)
         data("surface_to_target", points - target[t_of_s], plane, w.surface_to_target, points.shape[0],

@@ -500,13 +500,11 @@ def fit(
     normals_j = jnp.asarray(target_normals if target_normals is not None else np.zeros_like(target), dtype)
     has_normals = jnp.asarray(target_normals is not None)
     scale = jnp.asarray(diagonal, dtype)
-    surface = surface_boundary = None
+    surface = None
 
     def measure(energy, control, mu=0.0):
         points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
-        corr = nearest_correspondences(points, target, directions, target_tree=tree,
-                                       surface_boundary=surface_boundary,
-                                       target_boundary=target_boundary)
+        corr = nearest_correspondences(points, target, directions, target_tree=tree, target_boundary=target_boundary)
         n_s = len(points)
         args = FitArgs(
             target=target_j, target_normals=normals_j, has_target_normals=has_normals,
@@ -517,7 +515,6 @@ def fit(
             normals=jnp.asarray(np.nan_to_num(normals), dtype),
             reference=control if smoothness_reference == "previous" else initial,
             scale=scale, stiffness=jnp.asarray(mu, dtype),
-            target_kept=None if corr.target_kept is None else jnp.asarray(corr.target_kept, dtype),
             surface_kept=None if corr.surface_kept is None else jnp.asarray(corr.surface_kept, dtype),
         )
         sample = np.concatenate([d for d in (corr.target_distance, corr.surface_distance) if d is not None])
@@ -552,7 +549,6 @@ def fit(
         level_schedule = schedule if level_index == 0 else []
         level_weights = weights if level_schedule else replace(weights, stiffness=False)
         energy = FitEnergy(surface, level_weights, differentiate_normals, cage.faces)
-        surface_boundary = boundary_points(surface.triangles, len(surface.layout.point_source))
         matrix = _points_matrix(surface) if precondition else None
         best, best_control, stalled = np.inf, control, 0
         for iteration in range(iterations):
