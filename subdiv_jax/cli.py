@@ -192,9 +192,13 @@ def _tessellate(args: argparse.Namespace) -> int:
     if (args.pixels is None) != (args.camera is None):
         raise ValueError("--pixels and --camera go together")
     cage, surface = _surface(args, resolution=_adaptive_counts(args) if adaptive else None)
+    import trimesh
+
     mesh = surface.to_trimesh(cage.vertices)
     mesh.export(args.output)
-    print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, watertight: {mesh.is_watertight}")
+    rim = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
+    shape = "closed (watertight)" if mesh.is_watertight else f"open, {rim} boundary edges"
+    print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, {shape}")
     return 0
 
 

@@ -76,9 +76,15 @@ def test_tessellate_and_bench(tmp_path):
 
     cage = str(SHARED / "data" / "cages" / "torus_quad_cgal.off")
     out = tmp_path / "torus.ply"
-    _run("tessellate", cage, "--scheme", "kobbelt", "--n", "3", "-o", str(out))
+    said = _run("tessellate", cage, "--scheme", "kobbelt", "--n", "3", "-o", str(out)).stdout
     mesh = trimesh.load(out, process=False)
     assert mesh.is_watertight and mesh.euler_number == 0 and len(mesh.faces) == 25 * 9 * 2
+    assert "closed (watertight)" in said
+    # An open 3 x 3 grid of quads: its 12 boundary edges, 3 segments each, are the tessellation's rim.
+    tent = str(SHARED / "data" / "opensubdiv" / "shapes" / "catmark_tent.obj")
+    said = _run("tessellate", tent, "--scheme", "catmull-clark", "--n", "3", "-o", str(out)).stdout
+    mesh = trimesh.load(out, process=False)
+    assert "open, 36 boundary edges" in said and mesh.euler_number == 1 and len(mesh.faces) == 9 * 9 * 2
     line = _run("bench", cage, "--scheme", "catmull-clark", "--n", "4", "--repeats", "5").stdout.strip().splitlines()[-1]
     result = _json.loads(line)
     assert {"triangles_per_second", "points_per_second", "faces", "n", "threads"} <= set(result)
