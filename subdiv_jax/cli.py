@@ -8,6 +8,7 @@ import sys
 
 from subdiv_jax.exact import certified_smoothness, curve_basis
 from subdiv_jax.rules import curve_scheme, scheme_names
+from subdiv_jax.exact.extraordinary import SectorKind
 from subdiv_jax.rules.surfaces import SURFACE_SCHEMES, SurfaceScheme, surface_scheme
 
 
@@ -84,13 +85,13 @@ def _tables(args: argparse.Namespace) -> int:
     from subdiv_jax.tables.surfaces import ev_face_table
 
     jobs = [(k, n) for k in args.valence for n in args.n]
-    print(f"precomputing {len(jobs)} exact {args.scheme} EV tables into {TableCache().directory}")
+    print(f"precomputing {len(jobs)} exact {args.scheme} {args.kind.value} tables into {TableCache().directory}")
     total = time.perf_counter()
     for k, n in tqdm(jobs, unit="table", file=sys.stderr):
         start = time.perf_counter()
-        table = ev_face_table(args.scheme, k, n)
+        table = ev_face_table(args.scheme, k, n, kind=args.kind)
         tqdm.write(
-            f"  valence {k:>3}  n {n:>3}: {len(table.samples)} samples x {len(table.support)} control points "
+            f"  {'valence' if args.kind.value in ('smooth', 'dart', 'corner-disk', 'corner-dart') else 'faces'} {k:>3}  n {n:>3}: {len(table.samples)} samples x {len(table.support)} control points "
             f"in {time.perf_counter() - start:.2f} s"
         )
     print(f"done in {time.perf_counter() - total:.1f} s")
@@ -298,7 +299,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     tables = commands.add_parser("tables", help="precompute exact surface tables into the disk cache")
     tables.add_argument("--scheme", required=True, type=_scheme_argument, help=", ".join(SURFACE_SCHEMES))
-    tables.add_argument("--valence", type=_integer_range, default=_integer_range("3-12"), help="EV valences, e.g. 3-12")
+    tables.add_argument("--valence", type=_integer_range, default=_integer_range("3-12"),
+                        help="EV valences, or a sector's face count for crease and corner sectors, e.g. 3-12")
+    tables.add_argument("--kind", type=SectorKind, default=SectorKind.SMOOTH, metavar="|".join(k.value for k in SectorKind),
+                        help="the configuration around the centre vertex (default smooth: an EV; see docs/src/sharp.md)")
     tables.add_argument("--n", type=_integer_range, default=_integer_range("1-16"), help="resolutions, e.g. 1-16")
     tables.set_defaults(handler=_tables)
 

@@ -185,3 +185,14 @@ def test_fit_keeps_the_cages_tags_and_refuses_to_drop_them_silently(tmp_path):
     _run("fit", str(creased), str(target), "--scheme", "catmull-clark", "--n", "1", "--iterations", "1", "--quiet",
          "--drop-features", "-o", str(tmp_path / "smooth.off"))
     assert load_cage(tmp_path / "smooth.off").faces == torus.faces
+
+
+def test_tables_precomputes_sector_kinds():
+    from subdiv_jax.tables.surfaces import ev_face_table
+
+    result = _run("tables", "--scheme", "catmull-clark", "--kind", "crease", "--valence", "1-2", "--n", "2")
+    assert "catmull-clark crease tables" in result.stdout
+    assert [line.split()[:2] for line in result.stdout.splitlines() if "samples" in line] == [["faces", "1"], ["faces", "2"]]
+    # The crease sector of 2 faces at its centre sample: the crease limit mask, centre 2/3.
+    table = ev_face_table("catmull-clark", 2, 2, kind="crease")
+    assert max(table.values[0]) == Fraction(2, 3)
