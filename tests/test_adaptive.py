@@ -230,7 +230,7 @@ def test_tessellate_cli_with_each_criterion(x64, tmp_path, capsys):  # x64: the 
     cage = str(SHAPES / "catmark_pyramid.obj")
     out = tmp_path / "adaptive.ply"
     assert main(["tessellate", cage, "--scheme", "catmull-clark", "--tolerance", "1%", "-o", str(out)]) == 0
-    assert "watertight: True" in capsys.readouterr().out
+    assert "closed (watertight)" in capsys.readouterr().out
     levels = tmp_path / "levels.npy"
     np.save(levels, np.array([1, 2, 3, 4, 5]))
     assert main(["tessellate", cage, "--scheme", "catmull-clark", "--levels", str(levels), "-o", str(out)]) == 0
@@ -241,7 +241,7 @@ def test_tessellate_cli_with_each_criterion(x64, tmp_path, capsys):  # x64: the 
     camera.write_text(json.dumps({"view": view.tolist(), "focal": 500, "width": 320, "height": 240}))
     assert main(["tessellate", cage, "--scheme", "catmull-clark", "--pixels", "8", "--camera", str(camera),
                  "-o", str(out)]) == 0
-    assert "watertight: True" in capsys.readouterr().out
+    assert "closed (watertight)" in capsys.readouterr().out
     assert main(["tessellate", cage, "--scheme", "catmull-clark", "--n", "2", "--levels", str(levels),
                  "-o", str(out)]) == 2
     assert "either --n" in capsys.readouterr().err
