@@ -348,7 +348,19 @@ def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, fa
 
 def _structure(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...]):
     """The configuration a face fits, whatever the resolution: (configuration, its disk, the face in the disk,
-    disk vertex -> mesh vertex over the faces around the face's corners), or None (refine it)."""
+    disk vertex -> mesh vertex over the faces around the face's corners), or None (refine it).
+
+    Kept with the mesh per face (the hierarchy asks it when it refines, each resolution's match again),
+    for the features it was found with (compared by identity: hashing a feature set costs its size).
+    """
+    memo = mesh._cache.setdefault(("structure", scheme), {})
+    entry = memo.get(face)
+    if entry is None or entry[0] is not features:
+        entry = memo[face] = (features, _find_structure(mesh, features, scheme, face))
+    return entry[1]
+
+
+def _find_structure(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...]):
     lattice = scheme.lattice
     if len(face) != lattice.face_size:
         return None
