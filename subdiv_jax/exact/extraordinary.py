@@ -49,7 +49,7 @@ from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part
 from subdiv_jax.rules.parameterisation import Jacobian, Lattice
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP, SharpFeatures
-from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
+from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 
 __all__ = ["EVDisk", "SectorKind", "canonical_coordinate", "ev_disk", "ev_face_rows"]
 
@@ -190,7 +190,6 @@ def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: Se
     return _ev_disk(surface_scheme(scheme), valence, rings, SectorKind(kind))
 
 
-SECTOR_SCHEMES = ("catmull-clark", "loop", "loop-warren", "bilinear")
 
 
 def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int], rings: int, closed: bool):
@@ -208,9 +207,9 @@ def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int
 def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
     if not isinstance(valence, int) or valence < kind.smallest:
         raise ValueError(f"valence must be an integer >= {kind.smallest} for a {kind.value} configuration, got {valence!r}")
-    if kind is not SectorKind.SMOOTH and scheme.name not in SECTOR_SCHEMES:
+    if kind is not SectorKind.SMOOTH and not scheme.sharp_features:
         raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({kind.value} sectors exist for "
-                         f"{', '.join(SECTOR_SCHEMES)})")
+                         f"{', '.join(SHARP_SCHEMES)})")
     lattice = scheme.lattice
     closed = kind.closed
     rings = rings or scheme.disk_rings

@@ -36,7 +36,7 @@ from subdiv_jax.rules import sharpness as sdc
 from subdiv_jax.rules._cosines import CosineSum
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, BoundaryInterpolation, SharpFeatures, VertexMask
-from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
+from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 
 __all__ = ["Refinement", "refine", "exact_weight", "sharpened_features"]
 
@@ -667,7 +667,6 @@ _ROWS = {
 }
 # Schemes with OpenSubdiv's sharp features; bilinear needs none (its rules interpolate already) but
 # carries them to the children, holes included.
-SHARP_SCHEMES = (catmull_clark.NAME, loop.NAME, loop_warren.NAME, bilinear.NAME)
 
 
 def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = NO_FEATURES, local: bool = False,
@@ -720,7 +719,7 @@ def sharpened_features(mesh: PolygonMesh, scheme: SchemeLike, features: SharpFea
     back unchanged.
     """
     scheme = surface_scheme(scheme)
-    if scheme.name not in SHARP_SCHEMES or scheme.name == bilinear.NAME or features.sharpened:
+    if not scheme.sharp_features or scheme.name == bilinear.NAME or features.sharpened:
         return features
     sharpness = _Sharpness(mesh, features, local=False, sharpen=True)
     edges = {edge: s for edge, s in zip(mesh.edges, sharpness.edges) if s > 0}
@@ -753,7 +752,7 @@ def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: froze
             raise ValueError(f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(mesh.faces[bad[0]])} vertices")
     faces, children = _child_topology(mesh, scheme.lattice)
     sharpness = None
-    if scheme.name in SHARP_SCHEMES:
+    if scheme.sharp_features:
         # Bilinear has no neighbourhood: OpenSubdiv makes no holes and sharpens nothing for it.
         sharpness = _Sharpness(mesh, features, local, sharpen=scheme.name != bilinear.NAME)
     else:

@@ -16,7 +16,7 @@ from typing import Union
 from subdiv_jax.rules import bilinear, butterfly, catmull_clark, kobbelt, loop, loop_warren
 from subdiv_jax.rules.parameterisation import Lattice
 
-__all__ = ["SurfaceScheme", "SURFACE_SCHEMES", "surface_scheme", "SchemeLike"]
+__all__ = ["SurfaceScheme", "SURFACE_SCHEMES", "SHARP_SCHEMES", "surface_scheme", "SchemeLike"]
 
 
 @dataclass(frozen=True, eq=False, repr=False)
@@ -35,6 +35,8 @@ class SurfaceScheme:
         disk_rings: rings of the EV disk the tables refine (enough for every stencil to close).
         quad_net_first: a cage with non-quads is first split into a quad net (bilinear step) before
             the scheme's own rules apply (Kobbelt's rules need a quad net).
+        sharp_features: OpenSubdiv's rules for creases, corners and holes apply (``refine``), and its
+            boundary, crease and corner sectors are tabulated (``Surface`` of open and sharp cages).
     """
 
     name: str
@@ -46,6 +48,7 @@ class SurfaceScheme:
     support_rings: int
     disk_rings: int
     quad_net_first: bool = False
+    sharp_features: bool = False
 
     def __repr__(self) -> str:
         return f"SurfaceScheme({self.name!r})"
@@ -66,22 +69,24 @@ class SurfaceScheme:
         return self.lattice.regular_valence
 
 
-def _scheme(rules: ModuleType, support_rings: int, disk_rings: int, quad_net_first: bool = False) -> SurfaceScheme:
+def _scheme(rules: ModuleType, support_rings: int, disk_rings: int, quad_net_first: bool = False,
+            sharp_features: bool = False) -> SurfaceScheme:
     return SurfaceScheme(rules.NAME, rules, rules.LATTICE, rules.ARITY, rules.REGULAR_SMOOTHNESS, rules.VALENCE_ONLY_IN_VERTEX_RULE,
-                         support_rings, disk_rings, quad_net_first)
+                         support_rings, disk_rings, quad_net_first, sharp_features)
 
 
 SURFACE_SCHEMES: dict[str, SurfaceScheme] = {
     s.name: s
     for s in (
-        _scheme(loop, support_rings=2, disk_rings=7),
-        _scheme(loop_warren, support_rings=2, disk_rings=7),
-        _scheme(catmull_clark, support_rings=2, disk_rings=6),
+        _scheme(loop, support_rings=2, disk_rings=7, sharp_features=True),
+        _scheme(loop_warren, support_rings=2, disk_rings=7, sharp_features=True),
+        _scheme(catmull_clark, support_rings=2, disk_rings=6, sharp_features=True),
         _scheme(butterfly, support_rings=4, disk_rings=10),
         _scheme(kobbelt, support_rings=4, disk_rings=10, quad_net_first=True),
-        _scheme(bilinear, support_rings=1, disk_rings=4),
+        _scheme(bilinear, support_rings=1, disk_rings=4, sharp_features=True),
     )
 }
+SHARP_SCHEMES: tuple[str, ...] = tuple(name for name, s in SURFACE_SCHEMES.items() if s.sharp_features)
 
 SchemeLike = Union[str, SurfaceScheme]
 

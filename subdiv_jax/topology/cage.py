@@ -21,10 +21,9 @@ from typing import Sequence
 
 import numpy as np
 
-from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, TriangleSubdivision
-from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
+from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, surface_scheme
 from subdiv_jax.topology.features import describe_features, parse_obj_tags
 
 __all__ = ["Cage", "load_cage"]
@@ -109,11 +108,11 @@ class Cage:
         non-manifold cages; :meth:`without_features` drops features explicitly.
         """
         scheme = surface_scheme(scheme)
-        sharp = scheme.name in SECTOR_SCHEMES
+        sharp = scheme.sharp_features
         if self.features.tagged and not sharp:
             raise ValueError(
                 f"the cage carries {describe_features(self.features)}; scheme {scheme.name!r} has no rules for "
-                f"sharp features (they are evaluated for {', '.join(SECTOR_SCHEMES)}): drop them explicitly "
+                f"sharp features (they are evaluated for {', '.join(SHARP_SCHEMES)}): drop them explicitly "
                 "with cage.without_features() (the CLI's --drop-features) to evaluate the smooth surface"
             )
         triangles = [f for f, face in enumerate(self.faces) if len(face) == 3]
@@ -135,7 +134,7 @@ class Cage:
             raise ValueError(
                 f"the cage has a boundary (vertex {v} and {len(self.mesh.boundary_vertices) - 1} others); "
                 f"scheme {scheme.name!r} has no boundary rules evaluated (boundaries are evaluated for "
-                f"{', '.join(SECTOR_SCHEMES)}), so only closed cages are supported"
+                f"{', '.join(SHARP_SCHEMES)}), so only closed cages are supported"
             )
         used = {v for face in self.faces for v in face}
         if len(used) != len(self.vertices):

@@ -31,7 +31,7 @@ from fractions import Fraction
 
 import math
 
-from subdiv_jax.exact.extraordinary import SECTOR_SCHEMES, EVDisk, SectorKind, _compose, ev_disk
+from subdiv_jax.exact.extraordinary import EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part, sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
@@ -159,7 +159,7 @@ class _Hierarchy:
         semi = [s for s in (*features.edges.values(), *features.vertices.values()) if is_semi_sharp(s)]
         # Each level decays finite sharpness by at least 1 (Chaikin may average up to the largest value).
         self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
-        self.sparse = scheme.name in SECTOR_SCHEMES and not scheme.quad_net_first
+        self.sparse = scheme.sharp_features and not scheme.quad_net_first
         self._pending = [frozenset(f for f in range(len(mesh.faces)) if f not in self.features[0].holes)]
         # With ``resolutions`` (a layout's), only faces that hold samples of them are refined further:
         # per pending face, its samples {n: {(i, j)}} (None: every sample of every resolution).
@@ -333,7 +333,7 @@ def _irregular_vertices(mesh: PolygonMesh, lattice: Lattice) -> frozenset[int]:
 
 def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None (refine it)."""
-    if scheme.name not in SECTOR_SCHEMES:
+    if not scheme.sharp_features:
         return _match_smooth(mesh, scheme, face, n)
     found = _structure(mesh, features, scheme, face)
     if found is None:
