@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from _render import fit_axes
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.tessellation import interpolation_error, tolerance_levels
 from subdiv_jax.topology.cage import load_cage
@@ -71,12 +72,8 @@ def _picture(path: Path, cage, scheme: str, surfaces: dict, levels: dict):
         polygons = Poly3DCollection(points[surface.triangles], facecolors=colours(count / highest),
                                     edgecolors=(0, 0, 0, 0.25), linewidths=0.1)
         axes.add_collection3d(polygons)
-        low, high = points.min(axis=0), points.max(axis=0)
-        centre, radius = (low + high) / 2, (high - low).max() / 2
-        for setter, c in zip((axes.set_xlim, axes.set_ylim, axes.set_zlim), centre):
-            setter(c - radius, c + radius)
+        fit_axes(axes, points)
         axes.view_init(elev=15, azim=-120)
-        axes.set_axis_off()
         axes.set_title(f"{name}: {len(surface.triangles)} triangles")
     mappable = plt.cm.ScalarMappable(cmap=colours, norm=plt.Normalize(1, highest))
     figure.colorbar(mappable, ax=figure.axes, shrink=0.6, label="per-face count n")

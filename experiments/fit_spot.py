@@ -61,6 +61,7 @@ jax.config.update("jax_enable_x64", True)  # an experiment script, not library c
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from _render import fit_axes  # noqa: E402
 from subdiv_jax.evaluation.surface import Surface  # noqa: E402
 from subdiv_jax.exact.refinement import refine  # noqa: E402
 from subdiv_jax.fitting import fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
@@ -270,14 +271,9 @@ def figures(cases, target, renders, stem="fit_spot"):
             colours[:, :3] *= shade[:, None]
             view = points[:, [2, 0, 1]]
             ax.add_collection3d(Poly3DCollection(view[tri], facecolors=colours, linewidths=0))
-            low, high = view.min(axis=0), view.max(axis=0)
-            centre, half = (low + high) / 2, (high - low).max() / 2
-            ax.set_xlim(centre[0] - half, centre[0] + half)
-            ax.set_ylim(centre[1] - half, centre[1] + half)
-            ax.set_zlim(centre[2] - half, centre[2] + half)
+            fit_axes(ax, view)
             ax.view_init(elev=15, azim=-60)
             ax.set_box_aspect((1, 1, 1), zoom=1.5)
-            ax.set_axis_off()
             ax.set_title(f"{name}: {title}\nmax {dist.max():.2f}% of diagonal", fontsize=8)
     fig.suptitle("distance to the target, colour 0 (dark) .. 1% (yellow) of the bounding-box diagonal", fontsize=9)
     fig.tight_layout()

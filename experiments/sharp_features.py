@@ -29,6 +29,7 @@ jax.config.update("jax_enable_x64", True)  # an experiment script, not library c
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from _render import fit_axes  # noqa: E402
 from subdiv_jax import Surface, load_cage  # noqa: E402
 from subdiv_jax.rules.sharpness import BoundaryInterpolation, SharpFeatures, SubdivisionOptions  # noqa: E402
 
@@ -66,14 +67,9 @@ def _draw(ax, cage, surface: Surface, title: str) -> None:
     sharp = [(cage.vertices[a], cage.vertices[b]) for a, b in cage.features.edges]
     if sharp:
         ax.add_collection3d(Line3DCollection(sharp, colors="#111111", linewidths=1.6))
-    low, high = cage.vertices.min(axis=0), cage.vertices.max(axis=0)
-    centre, half = (low + high) / 2, (high - low).max() / 2
-    ax.set_xlim(centre[0] - half, centre[0] + half)
-    ax.set_ylim(centre[1] - half, centre[1] + half)
-    ax.set_zlim(centre[2] - half, centre[2] + half)
+    fit_axes(ax, cage.vertices)
     ax.view_init(*_view_of_holes(cage))
     ax.set_box_aspect((1, 1, 1), zoom=1.25)
-    ax.set_axis_off()
     ax.set_title(title, fontsize=8)
 
 
