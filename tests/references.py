@@ -188,6 +188,20 @@ def child_sample(lattice, n, a, b):
     return 3, 2 * n - 2 * b, 2 * a
 
 
+
+def dyadic_sample_vertex(steps, lattice, face: int, n: int, a: int, b: int) -> int:
+    """The fine vertex that sample (a/n, b/n) of ``face`` becomes after the refinement ``steps`` (n = 2^len(steps)).
+
+    After L halvings the sample is a corner (0, 0), (1, 0), (1, 1) or (0, 1) of its final face.
+    """
+    size = n
+    for step in steps:
+        child, a, b = child_sample(lattice, size, a, b)
+        face = step.children[face][child]
+    corner = {(0, 0): 0, (size, 0): 1, (size, size): 2, (0, size): 3 if lattice == "quad" else 2}[(a, b)]
+    return steps[-1].mesh.faces[face][corner]
+
+
 def read_shape_features(path):
     """The sharp features of an OpenSubdiv regression shape from its ``t`` tag lines.
 

@@ -6,7 +6,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from references import child_sample, coarse_row, sharp_limit_stencil
+from references import coarse_row, dyadic_sample_vertex, sharp_limit_stencil
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.exact.refinement import refine
@@ -174,14 +174,7 @@ def test_dyadic_samples_equal_refinement_then_limit_masks(scheme, kind, k, level
         meshes.append(steps[-1].mesh)
     table = ev_face_table(scheme, k, n, kind=kind)
     for sample, expected_row in zip(table.samples, table.values):
-        a, b = sample
-        f, size = face_index, n
-        for step in steps:
-            child, a, b = child_sample(lattice, size, a, b)
-            f = step.children[f][child]
-        face = meshes[-1].faces[f]
-        corner = {(0, 0): 0, (size, 0): 1, (size, size): 2, (0, size): 3 if lattice == "quad" else 2}[(a, b)]
-        vertex = face[corner]
+        vertex = dyadic_sample_vertex(steps, lattice, face_index, n, *sample)
         row = sharp_limit_stencil(scheme, meshes[-1], features, vertex)
         if row is None:
             assert vertex == 0 and kind == "dart"

@@ -6,7 +6,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from references import child_sample, limit_stencil
+from references import dyadic_sample_vertex, limit_stencil
 
 from subdiv_jax.exact.extraordinary import ev_disk
 from subdiv_jax.exact.fields import FieldElement
@@ -113,17 +113,7 @@ def test_dyadic_samples_equal_direct_mesh_refinement(scheme, valence, levels, wh
         meshes.append(steps[-1].mesh)
     table = ev_face_table(scheme, valence, n, corners=corners)
     for sample, expected_row in zip(table.samples, table.values):
-        a, b = sample
-        face_index, size = corner_face, n
-        for step in steps:
-            child, a, b = child_sample(lattice, size, a, b)
-            face_index = step.children[face_index][child]
-        # After L halvings the sample is the corner (0, 0), (1, 0), (1, 1) or (0, 1) of the final face.
-        face = meshes[-1].faces[face_index]
-        corner = {(0, 0): 0, (size, 0): 1, (size, size): 2, (0, size): 3 if lattice == "quad" else 2}[(a, b)]
-        if lattice == "triangle" and (a, b) == (0, size):
-            corner = 2
-        vertex = face[corner]
+        vertex = dyadic_sample_vertex(steps, lattice, corner_face, n, *sample)
         # Limit mask at the fine vertex (approximating schemes), else the vertex itself.
         if scheme in ("loop", "loop-warren", "catmull-clark"):
             stencil = limit_stencil(scheme, meshes[-1], vertex)
