@@ -43,7 +43,8 @@ import subprocess
 import sys
 import tempfile
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from fractions import Fraction
 from pathlib import Path
 
 import jax
@@ -55,6 +56,7 @@ from _opensubdiv import opensubdiv_binary, opensubdiv_version
 jax.config.update("jax_enable_x64", True)
 
 import subdiv_jax  # noqa: E402  (after x64 is on)
+from subdiv_jax.rules.sharpness import SharpFeatures  # noqa: E402
 
 SHAPES = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opensubdiv" / "shapes"
 SCHEMES = {"catmark": "catmull-clark", "loop": "loop", "bilinear": "bilinear"}
@@ -194,11 +196,23 @@ def _norms(a: np.ndarray) -> np.ndarray:
     return np.linalg.norm(a.reshape(len(a), -1, 3), axis=2).max(axis=1)
 
 
-def ours(path: Path, scheme: str, n: int) -> dict:
-    """Our samples (keys, points, du, dv) and times, or the refusal."""
+def float32_sharpness(features: SharpFeatures) -> SharpFeatures:
+    """The features with every sharpness replaced by the exact value of its nearest float32,
+    which is what OpenSubdiv stores (``float`` in Sdc/Vtr): 2.6 becomes 5452595/2097152."""
+    def nearest(s: Fraction) -> Fraction:
+        return Fraction(float(np.float32(float(s))))
+
+    return replace(features, edges={e: nearest(s) for e, s in features.edges.items()},
+                   vertices={v: nearest(s) for v, s in features.vertices.items()})
+
+
+def ours(path: Path, scheme: str, n: int, as_float32: bool = False) -> dict:
+    """Our samples (keys, points, du, dv) and times, or the refusal; ``as_float32``: sharpness as OpenSubdiv stores it."""
     try:
         start = time.perf_counter()
         cage = subdiv_jax.load_cage(path)
+        if as_float32:
+            cage = cage.with_features(float32_sharpness(cage.features))
         surface = subdiv_jax.Surface(cage, SCHEMES[scheme], n, progress=False)
         build = time.perf_counter() - start
     except Exception as error:  # noqa: BLE001  (any refusal is a result)
@@ -324,6 +338,8 @@ def main() -> int:
     parser.add_argument("--oracle-level", type=int, default=0,
                         help="also check Ptex-corner samples against exact limit points after this many uniform steps")
     parser.add_argument("--skip-ours", action="store_true", help="only OpenSubdiv's two evaluators")
+    parser.add_argument("--float32-sharpness", action="store_true",
+                        help="evaluate ours with each sharpness rounded to float32 first, as OpenSubdiv stores it")
     args = parser.parse_args()
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-osd-shapes-"))
     output = args.output or folder / "opensubdiv_shapes.json"
@@ -340,7 +356,7 @@ def main() -> int:
     for path in tqdm(paths, desc="shapes", file=sys.stderr):
         shape = parse_shape(path)
         osd = run_opensubdiv(binary, shape, args.n, folder, patch_options, args.oracle_level)
-        mine = {"refused": "skipped (--skip-ours)"} if args.skip_ours else ours(path, shape.scheme, args.n)
+        mine = {"refused": "skipped (--skip-ours)"} if args.skip_ours else ours(path, shape.scheme, args.n, args.float32_sharpness)
         rows.append(compare(shape, osd, mine, args.n))
     total = time.perf_counter() - start
     print(markdown(rows))

@@ -23,9 +23,9 @@ from subdiv_jax.topology.features import sharp_features
 
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
 TAGGED = sorted(p.stem for p in SHAPES.glob("*.obj") if any(line.startswith("t ") for line in p.open()))
-# OpenSubdiv accepts these non-manifold shapes; PolygonMesh refuses them (repeated vertex in a face,
-# a directed edge in two faces) before any tag is read.
-NON_MANIFOLD = {"catmark_fan", "catmark_nonman_edges", "loop_nonman_edges", "loop_val2_interior"}
+# OpenSubdiv accepts these shapes with a vertex repeated in a face; load_cage refuses them before any
+# tag is read (non-manifold edges and vertices load: Cage.check decides, see test_nonmanifold.py).
+NON_MANIFOLD = {"catmark_nonman_edges", "loop_nonman_edges"}
 CUBE = SHAPES / "catmark_cube.obj"
 
 
@@ -64,7 +64,7 @@ def test_there_are_66_tagged_shapes():
 def test_every_tagged_shape_loads_with_the_features_of_its_tags(shape):
     path = SHAPES / f"{shape}.obj"
     if shape in NON_MANIFOLD:
-        with pytest.raises(ValueError, match="non-manifold|repeats a vertex"):
+        with pytest.raises(ValueError, match="repeats a vertex"):
             load_cage(path)
         return
     cage = load_cage(path)

@@ -318,7 +318,7 @@ def test_normals_point_outwards_on_a_convex_cage():
         (lambda: Cage.from_arrays(np.eye(3), [(0, 1, 5)]), "outside 0..2"),
         (lambda: Cage.from_arrays(np.eye(3), [(0, 1, 1)]), "repeats a vertex"),
         (lambda: Cage.from_arrays([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [(0, 1, 2)]), "degenerate"),
-        (lambda: Cage.from_arrays(np.eye(4)[:, :3] + 0.1, [(0, 1, 2), (0, 1, 3)]), "non-manifold"),
+        (lambda: Surface(Cage.from_arrays(np.eye(4)[:, :3] + 0.1, [(0, 1, 2), (0, 1, 3)]), "butterfly", 2), "non-manifold"),
         (lambda: Surface(Cage.from_arrays(np.eye(3), [(0, 1, 2)]), "butterfly", 2), "boundary"),
         (lambda: Surface(load_cage(SHAPES / "catmark_cube.obj"), "loop", 2), "needs a triangle mesh"),
         (lambda: Surface(load_cage(SHAPES / "catmark_cube.obj"), "catmull-clark", 0), "n must be an integer >= 1"),

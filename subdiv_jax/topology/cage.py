@@ -22,11 +22,12 @@ from typing import Sequence
 import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, TriangleSubdivision
-from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, surface_scheme
+from subdiv_jax.exact.refinement import sharpened_features
+from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, CreaseMethod, SharpFeatures, TriangleSubdivision
+from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.features import describe_features, parse_obj_tags
 
-__all__ = ["Cage", "load_cage"]
+__all__ = ["Cage", "ManifoldCover", "load_cage"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -73,7 +74,11 @@ class Cage:
             out = [v for v in face if not 0 <= v < len(vertices)]
             if out:
                 raise ValueError(f"face {index} refers to vertex {out[0]}, outside 0..{len(vertices) - 1}")
-        mesh = PolygonMesh.from_faces(faces, len(vertices))
+        for index, face in enumerate(faces):
+            if len(set(face)) != len(face):
+                raise ValueError(f"face {index} repeats a vertex: {face} (OpenSubdiv gives each repeated corner an edge "
+                                 "of its own, which edges named by their two vertices cannot represent)")
+        mesh = PolygonMesh.from_faces(faces, len(vertices), manifold=False)  # Cage.check decides what a scheme takes
         cage = cls(vertices, mesh, scheme_hint=scheme_hint)
         cage._check_geometry()
         return cage if features is None else cage.with_features(features)
@@ -103,11 +108,101 @@ class Cage:
 
         Catmull-Clark, Loop, Loop-Warren and bilinear evaluate boundaries and sharp features (creases,
         corners and holes, infinitely sharp or semi-sharp, uniform or Chaikin) as OpenSubdiv defines
-        them. Still refused: smooth triangles (``t smoothtriangles smooth``) for Catmull-Clark,
-        boundaries and features for the other schemes (their boundary rules are not evaluated), and
-        non-manifold cages; :meth:`without_features` drops features explicitly.
+        them, and non-manifold cages through their :meth:`manifold_cover`. Still refused: smooth
+        triangles (``t smoothtriangles smooth``) for Catmull-Clark, boundaries, features and
+        non-manifold cages for the other schemes (their boundary rules are not evaluated), faces that
+        repeat a vertex; :meth:`without_features` drops features explicitly.
         """
         scheme = surface_scheme(scheme)
+        cover = self.manifold_cover(scheme)
+        (self if cover is None else cover.cage)._check_manifold(scheme)
+
+    def manifold_cover(self, scheme: SchemeLike) -> "ManifoldCover | None":
+        """The cage cut apart where it is not a manifold surface; None where there is nothing to cut.
+
+        Around each vertex the faces fall into fans, faces joined through edges of exactly two faces
+        of opposite winding; a vertex with several fans (on an edge of three or more faces, or a
+        bow-tie) gets one copy per fan, and a vertex in no face is dropped. OpenSubdiv makes every
+        edge it cuts infinitely sharp and such vertices corners, except on a non-manifold crease (two
+        edges of three or more faces), whose crease rule reads only those two edges' far ends, which
+        every fan keeps: so no rule reads across a cut, and the cover's limit surface is the cage's.
+        The cover carries the cage's sharpened features
+        (:func:`~subdiv_jax.exact.refinement.sharpened_features`), so that its cuts are not sharpened
+        again. ValueError where a cut could change a rule: semi-sharp edges at a split vertex that is
+        no corner, Chaikin decay (which averages over edges the cut separates) at a split vertex.
+        """
+        scheme = surface_scheme(scheme)
+        mesh, faces = self.mesh, self.mesh.faces
+        sides: dict[tuple[int, int], list[tuple[int, bool]]] = {}  # undirected edge -> (face, runs low to high)
+        for f, face in enumerate(faces):
+            for c, a in enumerate(face):
+                b = face[(c + 1) % len(face)]
+                sides.setdefault((min(a, b), max(a, b)), []).append((f, a < b))
+        joined = {e for e, x in sides.items() if len(x) == 2 and x[0][1] != x[1][1]}
+        fans: dict[tuple[int, int], int] = {}  # (vertex, face) -> fan number at that vertex
+        count = np.zeros(len(self.vertices), dtype=np.int64)
+        for v, around in enumerate(mesh.vertex_faces):
+            parent = {f: f for f in around}
+
+            def root(f):
+                while parent[f] != f:
+                    parent[f] = parent[parent[f]]
+                    f = parent[f]
+                return f
+
+            for f in around:
+                face = faces[f]
+                c = face.index(v)
+                for w in (face[c - 1], face[(c + 1) % len(face)]):
+                    edge = (min(v, w), max(v, w))
+                    if edge in joined:
+                        g = next(g for g, _ in sides[edge] if g != f)
+                        parent[root(f)] = root(g)
+            roots = {}
+            for f in around:
+                fans[(v, f)] = roots.setdefault(root(f), len(roots))
+            count[v] = len(roots)
+        if (count == 1).all():
+            return None
+        copies = np.concatenate([[0], np.cumsum(count)])
+        origin = np.repeat(np.arange(len(self.vertices)), count)
+        cut_faces = [tuple(int(copies[v]) + fans[(v, f)] for v in face) for f, face in enumerate(faces)]
+        features = sharpened_features(mesh, scheme, self.features)
+        for v in np.flatnonzero(count > 1):
+            self._check_cut(int(v), int(count[v]), features, scheme)
+        edges = {}
+        for f, (face, cut) in enumerate(zip(faces, cut_faces)):
+            for c in range(len(face)):
+                s = features.edge(face[c], face[(c + 1) % len(face)])
+                if s > 0:
+                    edges[(cut[c], cut[(c + 1) % len(face)])] = s
+        vertices = {int(copy): features.vertex(int(origin[copy])) for copy in range(len(origin))
+                    if features.vertex(int(origin[copy])) > 0}
+        cut_features = SharpFeatures(edges, vertices, features.holes, features.options, sharpened=True)
+        # A fan is consistently wound, so two faces on one edge in one fan at both ends wind oppositely:
+        # the cut faces form a manifold.
+        cut_mesh = PolygonMesh.from_faces(cut_faces, len(origin))
+        return ManifoldCover(Cage(self.vertices[origin], cut_mesh, cut_features, self.scheme_hint), origin)
+
+    def _check_cut(self, v: int, fans: int, features: SharpFeatures, scheme: SurfaceScheme) -> None:
+        """Refuse a split of vertex v (into ``fans`` copies) under which a copy's rule could differ from v's."""
+        where = f"vertex {v} (where {fans} fans of faces meet)"
+        if not scheme.sharp_features:
+            raise ValueError(f"{where}: the cage is non-manifold; scheme {scheme.name!r} has no rules for non-manifold "
+                             f"cages (they are evaluated for {', '.join(SHARP_SCHEMES)})")
+        around = [features.edge(*self.mesh.edges[e]) for e in self.mesh.vertex_edges[v]]
+        if features.options.crease_method is CreaseMethod.CHAIKIN and any(0 < s < INFINITELY_SHARP for s in around):
+            raise ValueError(f"{where}: Chaikin decay of its semi-sharp edges averages over edges the cut separates; "
+                             "such a cage is not evaluated")
+        if features.vertex(v) >= INFINITELY_SHARP:
+            return  # a corner: its rule reads no neighbour
+        ends = {sum(self.mesh.edges[e]) - v for e, s in zip(self.mesh.vertex_edges[v], around) if s > 0}
+        if any(0 < s < INFINITELY_SHARP for s in around) or len(ends) != 2:
+            raise ValueError(f"{where}: the cut would change its rule (it is neither a corner nor on one infinitely "
+                             "sharp crease); such a non-manifold cage is not evaluated")
+
+    def _check_manifold(self, scheme: SurfaceScheme) -> None:
+        """:meth:`check` of a cage whose faces form fans around every vertex (its own cover)."""
         sharp = scheme.sharp_features
         if self.features.tagged and not sharp:
             raise ValueError(
@@ -136,10 +231,6 @@ class Cage:
                 f"scheme {scheme.name!r} has no boundary rules evaluated (boundaries are evaluated for "
                 f"{', '.join(SHARP_SCHEMES)}), so only closed cages are supported"
             )
-        used = {v for face in self.faces for v in face}
-        if len(used) != len(self.vertices):
-            unused = min(set(range(len(self.vertices))) - used)
-            raise ValueError(f"vertex {unused} belongs to no face")
         for v in range(len(self.vertices)):
             if v in self.mesh.boundary_vertices:
                 self._check_boundary_fan(v)
@@ -154,6 +245,20 @@ class Cage:
         if len(edges) != 2:
             raise ValueError(f"vertex {v} is non-manifold: {len(edges)} boundary edges meet there (a bow-tie); "
                              "non-manifold cages are not evaluated")
+
+
+@dataclass(frozen=True, eq=False)
+class ManifoldCover:
+    """A non-manifold cage cut into a manifold one (:meth:`Cage.manifold_cover`).
+
+    Attributes:
+        cage: the cut cage (its vertices copies of the original's), with the sharpened features.
+        origin: (V',) for each of its vertices, the original vertex it copies; control points map
+            as ``P[origin]``.
+    """
+
+    cage: Cage
+    origin: np.ndarray
 
 
 def _read_obj(path: Path) -> tuple[list, list, list]:

@@ -369,7 +369,7 @@ def _patch_samples(lattice: Lattice, r: int, sides: tuple[int, ...]):
     return interior + [sample for side in outer for sample in side[:-1]], triangles
 
 
-def _patch_sides(cage: Cage, patches, lattice: Lattice) -> list[tuple[int, ...]]:
+def _patch_sides(faces: list[tuple[int, ...]], patches) -> list[tuple[int, ...]]:
     """Segments on every patch side; a cage edge takes the largest demand of its two faces.
 
     A whole face at r asks for r segments on each of its edges; a split non-quad
@@ -380,7 +380,7 @@ def _patch_sides(cage: Cage, patches, lattice: Lattice) -> list[tuple[int, ...]]
     demand: dict = {}
     split: set = set()
     for f, c, r in patches:
-        face = cage.faces[f]
+        face = faces[f]
         k = len(face)
         for e in range(k) if c is None else (c, (c - 1) % k):
             edge = frozenset((face[e], face[(e + 1) % k]))
@@ -390,7 +390,7 @@ def _patch_sides(cage: Cage, patches, lattice: Lattice) -> list[tuple[int, ...]]
     count = {edge: d + d % 2 if edge in split else d for edge, d in demand.items()}
     sides = []
     for f, c, r in patches:
-        face = cage.faces[f]
+        face = faces[f]
         k = len(face)
         if c is None:
             sides.append(tuple(count[frozenset((face[e], face[(e + 1) % k]))] for e in range(k)))
@@ -428,6 +428,12 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     lattice = scheme.lattice
     nominal, levels = _face_levels(cage, n)
     cage.check(scheme)
+    cover = cage.manifold_cover(scheme)
+    num_vertices = len(cage.vertices)
+    if cover is not None:  # evaluated on the cut cage; keys and gathers name the original vertices
+        cage = cover.cage
+    origin = np.arange(len(cage.vertices)) if cover is None else cover.origin
+    key_faces = [tuple(int(origin[v]) for v in face) for face in cage.faces]
     size = lattice.face_size
     mixed = not lattice.triangular and cage.mesh.has_non_quads
     holes = _hierarchy(cage.mesh, scheme, cage.features).features[0].holes  # given, and made by the boundary options
@@ -442,7 +448,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
             patches += [(f, c, r) for c in range(len(face))]
     if not patches:
         raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
-    sides = _patch_sides(cage, patches, lattice)
+    sides = _patch_sides(key_faces, patches)
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _Samples()
@@ -450,7 +456,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     triangles, triangle_patch = [], []
     for p, (f, c, r) in enumerate(patches):
         start = samples.count
-        local_triangles = samples.add_patch(p, cage.faces[f], c, lattice, r, sides[p])
+        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p])
         triangles.append(local_triangles + start)
         triangle_patch.append(np.full(len(local_triangles), p, dtype=np.int64))
         for resolution, owned, chosen, rows in samples.last_pieces():
@@ -459,7 +465,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     resolutions = frozenset(s for s, _ in pieces)
     hierarchy = _hierarchy(cage.mesh, scheme, cage.features, resolutions)
     owned_work, repeated_work = _ShareGroups(), _ShareGroups()
-    refined = _RefinedVertices(hierarchy, len(cage.vertices))
+    refined = _RefinedVertices(hierarchy, origin, num_vertices)
     rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
     # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
     for s, p in tqdm(sorted(pieces), desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
@@ -500,12 +506,12 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     undefined = np.flatnonzero(sample_undefined[row_sample])
     fallback, owners = _fallback_triangles(triangles, undefined)
     vertex_points = {int(renumber[point]): key[1] for key, point in samples.keys.items() if key[0] == "v"}
-    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0])
+    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], origin)
     return SurfaceLayout(
         scheme, nominal, np.array([f for f, _, _ in patches]), np.array([-1 if c is None else c for _, c, _ in patches]),
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
         arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
-        tuple(groups), tuple(repeat_groups), sample_row, len(cage.vertices), sample_undefined, undefined,
+        tuple(groups), tuple(repeat_groups), sample_row, num_vertices, sample_undefined, undefined,
         fallback, owners, levels is not None, *tangents, *extension,
     )
 
@@ -719,14 +725,15 @@ class _RefinedVertices:
     orders them all level by level and gives the renumbering.
     """
 
-    def __init__(self, hierarchy, num_vertices: int):
-        self.hierarchy, self.num_vertices = hierarchy, num_vertices
+    def __init__(self, hierarchy, origin: np.ndarray, num_vertices: int):
+        self.hierarchy, self.origin, self.num_vertices = hierarchy, origin, num_vertices
         self.slots: dict[tuple[int, int], int] = {}
 
     def columns(self, level: int, vertices) -> tuple[int, ...]:
-        """Provisional extended control-point indices of a level's mesh vertices (level 0: the cage's own)."""
+        """Provisional extended control-point indices of a level's mesh vertices (level 0: the cage's own,
+        through ``origin`` when the hierarchy's cage is a cut copy)."""
         if level == 0:
-            return tuple(vertices)
+            return tuple(int(self.origin[v]) for v in vertices)
         return tuple(self.num_vertices + self.slots.setdefault((level, v), len(self.slots)) for v in vertices)
 
     def arrays(self) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
@@ -757,7 +764,7 @@ class _RefinedVertices:
         gather = np.zeros((len(rows), max(len(vertices) for vertices, _ in rows)), dtype=np.int64)
         weights = np.zeros(gather.shape)
         for k, ((level, _), (vertices, row)) in enumerate(zip(order, rows)):
-            gather[k, : len(vertices)] = vertices if level == 1 else [index[(level - 1, u)] for u in vertices]
+            gather[k, : len(vertices)] = self.origin[list(vertices)] if level == 1 else [index[(level - 1, u)] for u in vertices]
             weights[k, : len(vertices)] = row
         levels = np.array([level for level, _ in order])
         blocks = np.append(np.flatnonzero(np.diff(levels, prepend=0)), len(order))
@@ -812,16 +819,20 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray) -> tuple[n
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features):
+def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features,
+                 origin: np.ndarray):
     """Limit tangent masks of the undefined points that are EVs matched at level 0 (others keep None).
 
-    ``vertex_of`` maps the global points at cage vertices to those vertices. Sharp vertices (with a
+    ``vertex_of`` maps the global points at cage vertices to those vertices (of the original cage; a
+    cut cage's vertices map to them by ``origin``, and a vertex that was cut is sharp). Sharp vertices (with a
     sharp edge or vertex sharpness, ``features`` being the cage's sharpened ones) keep None: their
     normals are the area-weighted normals of the triangles around them.
     """
     found = []
+    copies = np.bincount(origin, minlength=int(origin.max()) + 1)
+    copy_of = {int(o): c for c, o in enumerate(origin) if copies[o] == 1}
     for row, point in enumerate(undefined):
-        v = vertex_of.get(int(point))
+        v = copy_of.get(vertex_of.get(int(point), -1))
         if v is None or features.vertex(v) > 0 or any(features.edge(*cage.mesh.edges[e]) > 0
                                                        for e in cage.mesh.vertex_edges[v]):
             continue
@@ -833,7 +844,7 @@ def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], u
         coordinates, weights = masks
         if mapping is None or not all(c in mapping for c in coordinates):
             continue
-        found.append((row, [mapping[c] for c in coordinates], weights))
+        found.append((row, [int(origin[mapping[c]]) for c in coordinates], weights))
     if not found:
         return None, None, None
     width = max(len(g) for _, g, _ in found)
