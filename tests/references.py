@@ -134,8 +134,9 @@ def limit_stencil(scheme: str, mesh, vertex: int) -> dict:
     k = ring.valence
     if scheme == "catmull-clark":
         stencil = {vertex: Fraction(k, k + 5), **{w: Fraction(4, k * (k + 5)) for w in ring.neighbours}}
-        for f in ring.faces:
-            stencil[mesh.next_in_face(f, vertex, 2)] = Fraction(1, k * (k + 5))
+        for f in ring.faces:  # accumulated: next to a valence-2 vertex one vertex is opposite in two faces
+            opposite = mesh.next_in_face(f, vertex, 2)
+            stencil[opposite] = stencil.get(opposite, Fraction(0)) + Fraction(1, k * (k + 5))
         return stencil
     beta = exact_weight((loop if scheme == "loop" else loop_warren).beta(k))
     chi = 1 / (Fraction(3, 8) / beta + k)

@@ -244,8 +244,7 @@ def test_check_takes_sharp_features_where_evaluated_and_without_features_drops_t
     assert smooth.features == NO_FEATURES and smooth.vertices is cage.vertices
     smooth.check("kobbelt")
     triangles = load_cage(SHAPES / "catmark_smoothtris1.obj")  # closed, triangles, smoothtriangles smooth
-    with pytest.raises(ValueError, match="smooth triangles"):
-        triangles.check("catmull-clark")
+    triangles.check("catmull-clark")  # evaluated (TRI_SUB_SMOOTH's weights)
     triangles.check("loop")  # the option concerns Catmull-Clark only
     triangles.without_features().check("catmull-clark")
     load_cage(SHAPES / "loop_icosahedron.obj").check("loop")  # interpolateboundary 2 (the default) only

@@ -160,7 +160,8 @@ def test_derivatives_match_finite_differences_of_exact_samples():
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda: ev_face_table("loop", 2, 4), "valence must be an integer >= 3"),
+        (lambda: ev_face_table("loop", 2, 4), "valence must be an integer >= 3"),  # two triangles share 3 edges
+        (lambda: ev_face_table("catmull-clark", 1, 4), "valence must be an integer >= 2"),
         (lambda: ev_face_table("loop", 5, 0), "n must be an integer >= 1"),
         (lambda: ev_face_table("doo-sabin", 5, 2), "unknown surface scheme"),
     ],
@@ -210,3 +211,31 @@ def test_face_table_checks_the_face_type():
         face_table("catmull-clark", 2, sides=5)
     assert face_table("catmull-clark", 2, sides=4).support == regular_face_table("catmull-clark", 2).support
     assert face_table("loop", 2, valence=5).valence == 5
+
+
+def test_the_valence_2_disk_has_a_limit_but_three_subdominant_eigenvalues():
+    """Catmull-Clark's smooth disk of 2 quads: on the centre's ring (closed under S) the characteristic
+    polynomial is (x - 1)(x - 1/4)^2 (x + 1/4)(x - 1/8), with two eigenvectors for 1/4; the simple
+    eigenvalue 1 gives the limit mask 2/7, 2/7, 1/14 (vertex, edge neighbours, opposite corners), which
+    is the table's row at the centre, where the derivatives are undefined."""
+    import flint
+
+    disk = ev_disk("catmull-clark", 2)
+    ring = {0}
+    while not {u for v in ring for u in disk.step[v]} <= ring:
+        ring |= {u for v in ring for u in disk.step[v]}
+    ring = sorted(ring)
+    assert len(ring) == 5
+    matrix = flint.fmpq_mat(5, 5, [flint.fmpq(w.numerator, w.denominator) for v in ring
+                                   for w in (Fraction(disk.step[v].get(u, 0)) for u in ring)])
+    x = flint.fmpq_poly([0, 1])
+    quarter, eighth = flint.fmpq(1, 4), flint.fmpq(1, 8)
+    assert matrix.charpoly() == (x - 1) * (x - quarter) ** 2 * (x + quarter) * (x - eighth)
+    assert (matrix - quarter * flint.fmpq_mat(5, 5, [int(r == c) for r in range(5) for c in range(5)])).rank() == 3
+    mask = {(0, 0, 0): Fraction(2, 7), (0, 1, 0): Fraction(2, 7), (1, 1, 0): Fraction(2, 7),
+             (0, 1, 1): Fraction(1, 14), (1, 1, 1): Fraction(1, 14)}
+    assert {disk.coordinates[v]: w for v, w in disk.limit.items()} == mask
+    table = ev_face_table("catmull-clark", 2, 3)
+    centre = table.samples.index((0, 0))
+    assert {c: w for c, w in zip(table.support, table.values[centre]) if w} == mask
+    assert table.du[centre] is None and table.dv[centre] is None

@@ -13,6 +13,7 @@ from references import child_sample, coarse_row, sharp_limit_stencil
 
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.exact.refinement import refine, sharpened_features
+from subdiv_jax.rules.sharpness import SharpFeatures
 from subdiv_jax.rules.surfaces import surface_scheme
 from subdiv_jax.topology.cage import Cage, load_cage
 from subdiv_jax.topology.layout import surface_layout
@@ -25,8 +26,9 @@ INFINITELY_SHARP = [
     "bilinear_cube", "bilinear_nonplanar", "bilinear_nonquads0", "bilinear_nonquads1", "catmark_cube",
     "catmark_cube_corner4", "catmark_edgecorner", "catmark_edgenone", "catmark_flap", "catmark_flap2",
     "catmark_gregory_test1", "catmark_hole_test1", "catmark_inf_crease0", "catmark_inf_crease1", "catmark_nonquads",
-    "catmark_pole8", "catmark_pyramid", "catmark_quadstrips", "catmark_smoothtris0", "catmark_tent",
-    "catmark_toroidal_tet", "catmark_torus", "catmark_xord_boundary", "catmark_xord_interior", "loop_cube",
+    "catmark_pole8", "catmark_pyramid", "catmark_quadstrips", "catmark_smoothtris0", "catmark_smoothtris1",
+    "catmark_tent", "catmark_toroidal_tet", "catmark_torus", "catmark_val2_interior", "catmark_xord_boundary",
+    "catmark_xord_interior", "loop_cube",
     "loop_cube_asymmetric", "loop_cubes_infsharp", "loop_icos_infsharp", "loop_icosahedron", "loop_pole8",
     "loop_saddle_edgecorner", "loop_saddle_edgeonly", "loop_tetrahedron", "loop_toroidal_tet",
     "loop_triangle_edgecorner", "loop_triangle_edgenone", "loop_xord_boundary", "loop_xord_interior",
@@ -97,7 +99,7 @@ def test_semi_sharp_shapes_tessellate_as_manifolds_with_the_cages_topology(name)
 EXACT = ["catmark_flap", "catmark_tent", "catmark_edgecorner", "catmark_inf_crease0", "catmark_hole_test1",
          "catmark_cube_corner4", "loop_saddle_edgecorner", "loop_triangle_edgeonly", "loop_icos_infsharp",
          "bilinear_nonplanar", "catmark_cube_creases0", "catmark_tent_creases0", "catmark_cube_corner0",
-         "catmark_cube_corner1", "catmark_dart_edgeonly"]
+         "catmark_cube_corner1", "catmark_dart_edgeonly", "catmark_val2_interior"]
 
 
 @pytest.mark.parametrize("name", EXACT)
@@ -166,7 +168,7 @@ def test_schemes_without_sharp_rules_refuse_open_and_tagged_cages(scheme):
 
 
 @pytest.mark.parametrize("name", ["catmark_flap", "catmark_cube_corner4", "catmark_hole_test1", "loop_saddle_edgeonly",
-                                  "loop_icos_infsharp", "catmark_xord_boundary"])
+                                  "loop_icos_infsharp", "catmark_xord_boundary", "catmark_val2_interior"])
 def test_surface_samples_equal_the_exact_rows(x64, name):
     """The float tables the layout gathers (from the disk cache too) are the exact rows, rounded."""
     cage = load_cage(SHAPES / f"{name}.obj")
@@ -200,31 +202,42 @@ def test_the_documented_example_runs(x64):
 def test_a_sharpness_2_crease_is_two_exact_steps_then_the_smooth_tables(scheme, path):
     """Row by row (values and derivatives, exactly): the cage's rows equal the rows of its level-2 mesh, whose
     features have decayed (the smooth surface's tables), taken back through the two exact crease steps."""
-    from subdiv_jax.rules.sharpness import NO_FEATURES
     from subdiv_jax.topology.features import sharp_features
 
     base = load_cage(SHAPES / path)
     edges = [e for e in base.mesh.edges if 0 in e]  # every edge at vertex 0: a crease vertex of 3+ edges (corner)
     cage = base.with_features(sharp_features(edges[:2], 2))
+    features = sharpened_features(cage.mesh, scheme, cage.features)
+    mesh = cage.mesh
+    for _ in range(2):
+        step = refine(mesh, scheme, features=features)
+        mesh, features = step.mesh, step.features
+    assert features.edges == {} and features.vertices == {}  # decayed: the level-2 surface is smooth
+    _assert_rows_are_steps_then_rows(cage, scheme, 2, 3, [(f, None) for f in range(len(cage.faces))])
+
+
+def _assert_rows_are_steps_then_rows(cage, scheme: str, levels: int, n: int, patches) -> None:
+    """Row by row (values and derivatives, exactly): each patch's rows (``(face, sub-face or None)``) equal the
+    rows of the faces holding its samples after ``levels`` exact steps with the features, on the fine mesh
+    with its features, taken back through the steps (derivatives by the halvings' Jacobians). A sub-face c
+    of a non-quad is its level-1 child c, in the same parameters."""
     lattice = surface_scheme(scheme).lattice
     features = sharpened_features(cage.mesh, scheme, cage.features)
     steps = []
     mesh = cage.mesh
-    for _ in range(2):
+    for _ in range(levels):
         steps.append(refine(mesh, scheme, features=features))
         mesh, features = steps[-1].mesh, steps[-1].features
-    assert features.edges == {} and features.vertices == {}  # decayed: the level-2 surface is smooth
-    n = 3
-    for f in range(len(cage.faces)):
-        rows = mesh_face_rows(cage.mesh, scheme, f, n, features=cage.features)
+    for f, c in patches:
+        rows = mesh_face_rows(cage.mesh, scheme, f, n, c, features=cage.features)
         for k, (i, j) in enumerate(rows.samples):
-            g, a, b, jacobian = f, i, j, ((1, 0), (0, 1))
-            for step in steps:
+            g, a, b, jacobian = f if c is None else steps[0].children[f][c], i, j, ((1, 0), (0, 1))
+            for step in steps if c is None else steps[1:]:
                 child, a, b, local = lattice.child_sample(n, a, b)
                 g = step.children[g][child]
-                jacobian = tuple(tuple(sum(local[r][m] * jacobian[m][c] for m in range(2)) for c in range(2))
+                jacobian = tuple(tuple(sum(local[r][m] * jacobian[m][col] for m in range(2)) for col in range(2))
                                  for r in range(2))
-            fine = mesh_face_rows(mesh, scheme, g, n, features=NO_FEATURES, only={(a, b)})
+            fine = mesh_face_rows(mesh, scheme, g, n, features=features, only={(a, b)})
             r = fine.samples.index((a, b))
             assert {v: w for v, w in coarse_row(steps, fine.values[r]).items() if w} == rows.values[k], (f, i, j)
             if fine.du[r] is None:
@@ -235,3 +248,76 @@ def test_a_sharpness_2_crease_is_two_exact_steps_then_the_smooth_tables(scheme, 
             want_dv = {v: jacobian[0][1] * du.get(v, 0) + jacobian[1][1] * dv.get(v, 0) for v in set(du) | set(dv)}
             assert {v: w for v, w in want_du.items() if w} == rows.du[k], (f, i, j)
             assert {v: w for v, w in want_dv.items() if w} == rows.dv[k], (f, i, j)
+
+
+def test_smooth_triangles_are_one_exact_step_with_their_weights_then_quads():
+    """``t smoothtriangles smooth``: every sub-face's rows (values, derivatives) are one exact step with
+    TRI_SUB_SMOOTH's 47/100 face weights, then the all-quad level-1 mesh's rows; and they are not the
+    rows of Catmull-Clark's own weights on triangles (the option changes the surface)."""
+    cage = load_cage(SHAPES / "catmark_smoothtris1.obj")
+    assert all(len(face) == 3 for face in cage.faces)
+    patches = [(f, c) for f in (0, 1, 40, 79) for c in range(3)]  # side triangles of both kinds, the caps'
+    _assert_rows_are_steps_then_rows(cage, "catmull-clark", 1, 3, patches)
+    plain = cage.without_features()
+    for f, c in patches:
+        smooth = mesh_face_rows(cage.mesh, "catmull-clark", f, 3, c, features=cage.features)
+        catmark = mesh_face_rows(plain.mesh, "catmull-clark", f, 3, c, features=plain.features)
+        assert smooth.values[0] != catmark.values[0], (f, c)  # the cage vertex's limit moves with the weights
+    assert any(w.denominator % 5 == 0 for w in smooth.values[0].values())  # 47/100 reaches the rows
+
+
+def test_valence_2_vertices_are_exact_through_refinement():
+    """At smooth interior vertices of 2 faces (the K = 2 tables): each face's rows there equal two exact
+    steps then the level-2 rows (values and derivatives, at n = 3: residue cycles), and the limit at the
+    vertex is the textbook mask K/(K+5), 4/(K(K+5)), 1/(K(K+5)) = 2/7, 2/7, 1/14 (its derivatives undefined)."""
+    cage = load_cage(SHAPES / "catmark_val2_interior.obj")
+    mesh = cage.mesh
+    two = [v for v in range(mesh.num_vertices) if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices
+           and all(len(mesh.faces[f]) == 4 for f in mesh.vertex_faces[v]) and not cage.features.vertex(v)
+           and not any(cage.features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v])]
+    assert len(two) >= 3
+    for v in two:
+        ring = mesh.ring(v)
+        want = {v: Fraction(2, 7), **{w: Fraction(2, 7) for w in ring.neighbours}}
+        want.update({mesh.next_in_face(f, v, 2): Fraction(1, 14) for f in ring.faces})
+        for f in mesh.vertex_faces[v]:
+            rows = mesh_face_rows(mesh, "catmull-clark", f, 3, features=cage.features)
+            corner = mesh.faces[f].index(v)
+            k = rows.samples.index(((0, 0), (3, 0), (3, 3), (0, 3))[corner])
+            assert rows.values[k] == want and rows.du[k] is None
+    patches = [(f, None) for v in two[:2] for f in mesh.vertex_faces[v]]
+    _assert_rows_are_steps_then_rows(cage, "catmull-clark", 2, 3, patches)
+    # The same vertices as infinitely sharp corners (a corner disk of 2 faces) and as semi-sharp ones (3/2:
+    # the corner rule, then the blend, then smooth): interpolated, then decaying to the K = 2 tables.
+    for sharpness in (Fraction(10), Fraction(3, 2)):
+        features = cage.features
+        tagged = cage.with_features(SharpFeatures(features.edges, {**features.vertices, **{v: sharpness for v in two[:2]}},
+                                                  features.holes, features.options))
+        _assert_rows_are_steps_then_rows(tagged, "catmull-clark", 2, 3, patches)
+        rows = mesh_face_rows(mesh, "catmull-clark", patches[0][0], 3, features=tagged.features)
+        corner = mesh.faces[patches[0][0]].index(two[0])
+        at = rows.values[rows.samples.index(((0, 0), (3, 0), (3, 3), (0, 3))[corner])]
+        assert (at == {two[0]: Fraction(1)}) == (sharpness == 10)
+
+
+# Two quads on the same four vertices (a closed pillow: every vertex has two faces).
+PILLOW = ([(0, 0, 0), (1, 0, 0.2), (1, 1, 0), (0, 1, 0.2)], [(0, 1, 2, 3), (0, 3, 2, 1)])
+
+
+@pytest.mark.parametrize("shape, n", [("val2", 1), ("val2", 3), ("val2", "per-face"), ("pillow", 1), ("pillow", 2)])
+def test_valence_2_vertices_tessellate_as_manifolds(shape, n):
+    """The tessellation joins a two-faced vertex to both faces' insides (no pair of triangles glued along all
+    three edges), at any resolution and with per-face resolutions (stitched patch sides); on the pillow at
+    one cell per face the two faces take different diagonals."""
+    cage = load_cage(SHAPES / "catmark_val2_interior.obj") if shape == "val2" else Cage.from_arrays(*PILLOW)
+    levels = n if n != "per-face" else np.array([2 + f % 3 for f in range(len(cage.faces))])
+    layout = surface_layout(cage, "catmull-clark", levels, progress=False)
+    holes = sharpened_features(cage.mesh, "catmull-clark", cage.features).holes
+    want = _surface_topology([face for f, face in enumerate(cage.faces) if f not in holes], len(cage.vertices))
+    got = _surface_topology([tuple(int(v) for v in t) for t in layout.triangles], layout.num_points)
+    assert got[:2] == want[:2]
+    if shape == "pillow":
+        return  # both faces have one face point: the limit surface covers one disk twice, without normals
+    surface = Surface(cage, "catmull-clark", levels, progress=False)
+    normals = np.asarray(surface.normals(jnp.asarray(cage.vertices)))
+    assert np.isfinite(normals).all() and np.allclose(np.linalg.norm(normals, axis=1), 1)

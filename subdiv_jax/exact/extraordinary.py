@@ -61,7 +61,12 @@ Coordinate = tuple[int, int, int]  # (sector, i, j)
 class SectorKind(enum.Enum):
     """The configuration around a centre vertex (boundaries.md, section 4).
 
-    SMOOTH: a full disk of K faces (K >= 3), the smooth rule (an EV, or a regular vertex).
+    SMOOTH: a full disk of K faces, the smooth rule (an EV, or a regular vertex). K = 2 (quads only):
+        its subdivision matrix has eigenvalues 1, 1/4, 1/4, -1/4, 1/8, ... (the ring, Fourier-split into
+        the parts symmetric and antisymmetric under the swap of the two faces): the limit exists (mask
+        2/7 at the centre, 2/7 at both edge neighbours, 1/14 at both opposite corners) and the faces'
+        samples are tabulated like any EV's, but three eigenvalues of modulus 1/4 leave no tangent plane
+        at the centre in general (its derivatives are undefined, as at every EV).
     DART: a full disk of K faces with one infinitely sharp ray (ray 0); the smooth rule at the centre.
     CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule.
     CORNER: k >= 1 faces between two sharp rays with the corner rule (the centre is interpolated).
@@ -91,10 +96,13 @@ class SectorKind(enum.Enum):
         """Whether the centre has the corner rule."""
         return self in (SectorKind.CORNER, SectorKind.CORNER_DISK, SectorKind.CORNER_DART)
 
-    @property
-    def smallest(self) -> int:
-        """The fewest faces the configuration takes."""
-        return {SectorKind.SMOOTH: 3, SectorKind.CORNER_DISK: 3}.get(self, 2 if self.closed else 1)
+    def smallest(self, triangular: bool = False) -> int:
+        """The fewest faces the configuration takes (quads, or triangles with ``triangular``).
+
+        A sector between two rays takes 1 face. A full disk takes 2 quads (glued along the two edges at
+        the centre) but 3 triangles: two triangles around a vertex would share all three edges.
+        """
+        return (3 if triangular else 2) if self.closed else 1
 
 
 def canonical_coordinate(k: int, s: int, i: int, j: int, closed: bool = True) -> Coordinate:
@@ -182,9 +190,10 @@ def _disk_connectivity(lattice: Lattice, k: int, rings: int, closed: bool = True
 
 
 def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
-    """The EV disk of a scheme for valence K (>= 3), or a sector of ``kind``, built and refined once.
+    """The EV disk of a scheme for valence K, or a sector of ``kind``, built and refined once.
 
-    Darts need K >= 2 faces, crease and corner sectors k >= 1; sectors exist for the schemes with
+    Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 quads or K >= 3
+    triangles, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the schemes with
     OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear).
     """
     return _ev_disk(surface_scheme(scheme), valence, rings, SectorKind(kind))
@@ -205,8 +214,10 @@ def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int
 
 @lru_cache(maxsize=64)
 def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
-    if not isinstance(valence, int) or valence < kind.smallest:
-        raise ValueError(f"valence must be an integer >= {kind.smallest} for a {kind.value} configuration, got {valence!r}")
+    fewest = kind.smallest(scheme.lattice.triangular)
+    if not isinstance(valence, int) or valence < fewest:
+        raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
+                         f"{scheme.name!r}, got {valence!r}")
     if kind is not SectorKind.SMOOTH and not scheme.sharp_features:
         raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({kind.value} sectors exist for "
                          f"{', '.join(SHARP_SCHEMES)})")

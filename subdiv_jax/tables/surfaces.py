@@ -512,8 +512,10 @@ def ev_face_table(
     scheme = surface_scheme(scheme)
     check_resolution(n, 0)
     kind = SectorKind(kind)
-    if not isinstance(valence, int) or isinstance(valence, bool) or valence < kind.smallest:
-        raise ValueError(f"valence must be an integer >= {kind.smallest} for a {kind.value} configuration, got {valence!r}")
+    fewest = kind.smallest(scheme.lattice.triangular)
+    if not isinstance(valence, int) or isinstance(valence, bool) or valence < fewest:
+        raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
+                         f"{scheme.name!r}, got {valence!r}")
     corners = None if corners is None else tuple(tuple(int(x) for x in c) for c in corners)
     return _ev_face_table(scheme, valence, n, use_cache, corners, kind)
 

@@ -9,8 +9,8 @@ the ``usd`` extra) without triangulating polygons. ``Cage.from_arrays``
 takes arrays (and ``features`` from ``sharp_features``). ``Cage.check(scheme)``
 raises a ValueError that names the problem: non-manifold edges or vertices,
 repeated or out-of-range indices, degenerate faces, non-finite coordinates,
-boundaries and sharp features (read but not evaluated yet), or faces the
-scheme cannot take.
+boundaries and sharp features for schemes without rules for them, or faces
+the scheme cannot take.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Sequence
 import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, TriangleSubdivision
+from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, surface_scheme
 from subdiv_jax.topology.features import describe_features, parse_obj_tags
 
@@ -103,9 +103,14 @@ class Cage:
 
         Catmull-Clark, Loop, Loop-Warren and bilinear evaluate boundaries and sharp features (creases,
         corners and holes, infinitely sharp or semi-sharp, uniform or Chaikin) as OpenSubdiv defines
-        them. Still refused: smooth triangles (``t smoothtriangles smooth``) for Catmull-Clark,
-        boundaries and features for the other schemes (their boundary rules are not evaluated), and
-        non-manifold cages; :meth:`without_features` drops features explicitly.
+        them, and Catmull-Clark also its smooth triangles (``t smoothtriangles smooth``: one exact step
+        with face weight 47/100 beside a triangle, all quads after it) and interior vertices of two
+        faces (a smooth disk of K = 2 quads: S's eigenvalues 1, 1/4, 1/4, -1/4, 1/8, ..., so the limit
+        exists, with mask 2/7, 2/7, 1/14 on the vertex, its two neighbours and the two opposite corners).
+        (The option changes Catmull-Clark only, as in OpenSubdiv; like the other options it is no feature
+        for the other schemes.) Still refused: boundaries and features for the other schemes (their
+        boundary rules are not evaluated), and non-manifold cages; :meth:`without_features` drops
+        features explicitly.
         """
         scheme = surface_scheme(scheme)
         sharp = scheme.sharp_features
@@ -114,13 +119,6 @@ class Cage:
                 f"the cage carries {describe_features(self.features)}; scheme {scheme.name!r} has no rules for "
                 f"sharp features (they are evaluated for {', '.join(SHARP_SCHEMES)}): drop them explicitly "
                 "with cage.without_features() (the CLI's --drop-features) to evaluate the smooth surface"
-            )
-        triangles = [f for f, face in enumerate(self.faces) if len(face) == 3]
-        if self.features.options.triangles is TriangleSubdivision.SMOOTH and not scheme.lattice.triangular and triangles:
-            raise ValueError(
-                f"the cage asks for smooth triangles (t smoothtriangles smooth) and has {len(triangles)} "
-                f"triangles (face {triangles[0]} first); that rule is not evaluated yet: drop it with "
-                "cage.without_features() (the CLI's --drop-features) to use the scheme's standard weights"
             )
         if scheme.lattice.triangular:
             bad = [f for f, face in enumerate(self.faces) if len(face) != 3]

@@ -443,6 +443,10 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     if not patches:
         raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
     sides = _patch_sides(cage, patches, lattice)
+    # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
+    two_faced = {v for v in range(len(cage.vertices)) if len(cage.mesh.vertex_faces[v]) == 2
+                 and v not in cage.mesh.boundary_vertices}
+    joined: dict[int, set[int]] = {}  # per such vertex's point, the points its patches' triangles join to it
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _Samples()
@@ -451,6 +455,10 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     for p, (f, c, r) in enumerate(patches):
         start = samples.count
         local_triangles = samples.add_patch(p, cage.faces[f], c, lattice, r, sides[p])
+        corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
+        if corners:
+            local_triangles = _spread_corners(local_triangles, samples.last_points(),
+                                              {samples.keys[("v", v)] for v in corners}, joined)
         triangles.append(local_triangles + start)
         triangle_patch.append(np.full(len(local_triangles), p, dtype=np.int64))
         for resolution, owned, chosen, rows in samples.last_pieces():
@@ -508,6 +516,39 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         tuple(groups), tuple(repeat_groups), sample_row, len(cage.vertices), sample_undefined, undefined,
         fallback, owners, levels is not None, *tangents, *extension,
     )
+
+
+def _spread_corners(triangles: np.ndarray, point: np.ndarray, corners: set, joined: dict) -> np.ndarray:
+    """The patch's triangles with the edge opposite each of ``corners`` (global points) flipped where that
+    corner lies in one triangle only.
+
+    An interior vertex of two faces is a corner of both, between the same two cage edges: were each
+    face's only triangle there (C, A, B) on the two side samples next to C, the two triangles would be
+    glued along all three edges. Flipping A-B to C-X (X across A-B in the patch) joins C to the inside.
+    ``joined[C]`` holds the points that earlier patches join to C (updated here): a flip that would join
+    them again is skipped, as is a second flip of the same triangles (a one-cell patch: two faces on the
+    same four corners, whose diagonals must then differ).
+    """
+    out = triangles.copy()
+    flipped: set[int] = set()
+    alone = [c for c in corners if (point[out] == c).any(axis=1).sum() == 1]
+    for corner in alone:
+        t = int(np.flatnonzero((point[out] == corner).any(axis=1))[0])
+        c = int(np.flatnonzero(point[out[t]] == corner)[0])
+        a, b = int(out[t][(c + 1) % 3]), int(out[t][(c + 2) % 3])
+        across = np.flatnonzero(((out == b) & (np.roll(out, -1, axis=1) == a)).any(axis=1))  # the edge b -> a
+        if not len(across) or t in flipped or int(across[0]) in flipped:
+            continue
+        u = int(across[0])
+        x = next(int(v) for v in out[u] if v not in (a, b))
+        if int(point[x]) in joined.get(corner, ()):
+            continue
+        apex = int(out[t][c])
+        out[t], out[u] = (apex, a, x), (apex, x, b)
+        flipped |= {t, u}
+    for corner in corners:
+        joined.setdefault(corner, set()).update(point[out[(point[out] == corner).any(axis=1)]].ravel().tolist())
+    return out
 
 
 # Sample classes: 0 inside a patch, then its corners, then its sides (both counter-clockwise from corner 0).
@@ -583,6 +624,10 @@ class _Samples:
         self._parts.append((patch, n, ij, point, owned, classes, rows))
         self.count += len(n)
         return triangles
+
+    def last_points(self) -> np.ndarray:
+        """The last patch's samples' global points."""
+        return self._parts[-1][3]
 
     def last_pieces(self):
         """The last patch's samples split by (resolution, class, owned): (resolution, owned, sample indices, table rows)."""

@@ -416,9 +416,9 @@ def _corner(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, f
         kind = SectorKind.CORNER_DART if corner else SectorKind.DART
     else:
         kind = SectorKind.CORNER if corner or sharp > 2 else SectorKind.CREASE
-    if k < kind.smallest:
-        raise ValueError(f"vertex {v} is a {kind.value} vertex of {k} faces; exact evaluation needs at least "
-                         f"{kind.smallest} there (valence-2 interior vertices are not evaluated)")
+    if k < kind.smallest(scheme.lattice.triangular):
+        raise ValueError(f"vertex {v} is a {kind.value} vertex of {k} faces; {scheme.name!r} has no disk of "
+                         f"fewer than {kind.smallest(scheme.lattice.triangular)} such faces")
     regular_faces = scheme.regular_valence if kind is SectorKind.SMOOTH else scheme.regular_valence // 2
     regular = kind in (SectorKind.SMOOTH, SectorKind.CREASE) and k == regular_faces
     return _Corner(kind, k, index, regular)
