@@ -3,6 +3,7 @@
 Run from the repository root:
 
     python experiments/sharp_features.py            # figures into docs/src/images/
+    python experiments/sharp_features.py --figures triangles-valence2   # one of them
 
 * ``sharp_semisharp.png``: Catmull-Clark on OpenSubdiv's cube with the four
   edges of its top face tagged at sharpness 0, 1/2, 1, 2 and 3 (exact
@@ -11,6 +12,9 @@ Run from the repository root:
   holes and boundaries, each with its cage drawn over it: the two boundary
   interpolation options on one cage, a creased cube, corners, a hole, and a
   Loop cube with creases.
+* ``sharp_triangles_valence2.png``: ``catmark_smoothtris1`` with its smooth
+  triangles (TRI_SUB_SMOOTH) and with Catmull-Clark's own weights on
+  triangles, and ``catmark_val2_interior`` (interior vertices of two faces).
 
 Every surface is ``subdiv_jax.Surface(cage, scheme, n)`` at n = 8 (exact
 tables), float64.
@@ -115,6 +119,28 @@ def shapes_figure(n: int, path: Path) -> None:
     plt.close(fig)
 
 
+def triangles_valence2_figure(n: int, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tris = load_cage(SHAPES / "catmark_smoothtris1.obj")
+    panels = [(tris, "catmark_smoothtris1: smooth triangles", (25.0, -55.0)),
+              (tris.without_features(), "catmark_smoothtris1: Catmark triangles", (25.0, -55.0)),
+              (load_cage(SHAPES / "catmark_val2_interior.obj"), "catmark_val2_interior", (-40.0, -70.0))]
+    fig = plt.figure(figsize=(12, 4))
+    for k, (cage, title, view) in enumerate(panels):
+        surface = Surface(cage, "catmull-clark", n, progress=False)
+        ax = fig.add_subplot(1, 3, k + 1, projection="3d")
+        _draw(ax, cage, surface, f"{title} (catmull-clark)")
+        ax.view_init(*view)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+FIGURES = {"semisharp": (semisharp_figure, "sharp_semisharp.png"), "shapes": (shapes_figure, "sharp_shapes.png"),
+           "triangles-valence2": (triangles_valence2_figure, "sharp_triangles_valence2.png")}
+
+
 def main() -> None:
     import matplotlib
 
@@ -122,12 +148,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=8)
     parser.add_argument("--images", default=str(IMAGES))
+    parser.add_argument("--figures", nargs="+", choices=sorted(FIGURES), default=list(FIGURES))
     args = parser.parse_args()
     images = Path(args.images)
     images.mkdir(parents=True, exist_ok=True)
-    semisharp_figure(args.n, images / "sharp_semisharp.png")
-    shapes_figure(args.n, images / "sharp_shapes.png")
-    print(f"wrote {images / 'sharp_semisharp.png'} and {images / 'sharp_shapes.png'}")
+    for name in args.figures:
+        draw, file = FIGURES[name]
+        draw(args.n, images / file)
+        print(f"wrote {images / file}")
 
 
 if __name__ == "__main__":
