@@ -291,8 +291,8 @@ def test_valence_2_vertices_are_exact_through_refinement():
     # the corner rule, then the blend, then smooth): interpolated, then decaying to the K = 2 tables.
     for sharpness in (Fraction(10), Fraction(3, 2)):
         features = cage.features
-        tagged = cage.with_features(SharpFeatures(features.edges, {**features.vertices, **{v: sharpness for v in two[:2]}},
-                                                  features.holes, features.options))
+        corners = {**features.vertices, **{v: sharpness for v in two[:2]}}
+        tagged = cage.with_features(SharpFeatures(features.edges, corners, features.holes, features.options))
         _assert_rows_are_steps_then_rows(tagged, "catmull-clark", 2, 3, patches)
         rows = mesh_face_rows(mesh, "catmull-clark", patches[0][0], 3, features=tagged.features)
         corner = mesh.faces[patches[0][0]].index(two[0])

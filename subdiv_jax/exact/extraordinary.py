@@ -193,8 +193,8 @@ def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: Se
     """The EV disk of a scheme for valence K, or a sector of ``kind``, built and refined once.
 
     Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 quads or K >= 3
-    triangles, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the schemes with
-    OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear).
+    triangles, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the
+    schemes with OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear).
     """
     return _ev_disk(surface_scheme(scheme), valence, rings, SectorKind(kind))
 
