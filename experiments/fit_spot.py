@@ -38,8 +38,13 @@ Run from the repository root:
 ``--open``: the same on ``spot_open_control_mesh.obj`` (Spot with its legs cut
 off: 155 vertices, 140 faces, four boundary loops) and the open target
 ``spot_open_triangulated.obj`` (2236 vertices; an approximate pair): the
-fit leaves out pairs that end on the other side's boundary
-(:mod:`subdiv_jax.fitting.correspondences`), the Adam baseline does not.
+fit leaves out pairs that end on the target's boundary and matches rim to
+rim where the two rims disagree (:mod:`subdiv_jax.fitting.correspondences`);
+the Adam baseline does neither. The target's rim is jagged (its triangles
+below y = -0.30 were removed: a zigzag 3.6% of the diagonal tall), which a
+smooth rim of four control points per leg cannot follow, so the table also
+gives the largest distance without the rims (target points on the target's
+boundary, samples on the surface's).
 
 Writes ``fit_spot.json`` (``fit_spot_open.json``; in the temp folder: ``subdiv-jax-experiments/``) and,
 unless ``--no-figures``, ``docs/src/images/fit_spot[_open]_convergence.png`` and ``fit_spot[_open]_renders.png``.
@@ -64,7 +69,9 @@ import numpy as np  # noqa: E402
 from _render import fit_axes  # noqa: E402
 from subdiv_jax.evaluation.surface import Surface  # noqa: E402
 from subdiv_jax.exact.refinement import refine  # noqa: E402
-from subdiv_jax.fitting import fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+from subdiv_jax.fitting import boundary_points, fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -119,11 +126,18 @@ def perturb(cage: Cage, diagonal: float, seed: int = 0) -> Cage:
 
 
 def distances(surface: Surface, control, target) -> dict:
+    """Exact distances both ways in % of the diagonal; on open meshes also without the rims
+    (target points on the target's boundary, surface points on the surface's)."""
     points = np.asarray(surface.points(jnp.asarray(control)), np.float64)
     to_surface = point_mesh_distance(target.points, points, surface.triangles)
     to_target = point_mesh_distance(points, target.vertices, target.triangles)
     d = target.diagonal
+    target_rim = boundary_points(target.triangles, len(target.vertices))[cKDTree(target.vertices).query(target.points)[1]]
+    surface_rim = boundary_points(surface.triangles, len(points))
+    inner = np.concatenate([to_surface[~target_rim], to_target[~surface_rim]])
     return {
+        "max_without_rims_percent": 100 * float(inner.max()) / d,
+        "rms_without_rims_percent": 100 * float(np.sqrt(np.mean(inner**2))) / d,
         "rms_target_to_surface_percent": 100 * float(np.sqrt(np.mean(to_surface**2))) / d,
         "rms_surface_to_target_percent": 100 * float(np.sqrt(np.mean(to_target**2))) / d,
         "max_target_to_surface_percent": 100 * float(to_surface.max()) / d,
@@ -284,7 +298,7 @@ def figures(cases, target, renders, stem="fit_spot"):
 def table(cases) -> str:
     """A markdown table of the saved results (% of the diagonal; at the finest fitting n, then at n = 8)."""
     lines = ["| scheme | cage | method | build s | solve s | outer it. | inner steps | n | RMS % | Hausdorff % | "
-             "t->s RMS / max % | s->t RMS / max % | RMS / Hausdorff % at n = 8 |", "|" + " --- |" * 13]
+             "t->s RMS / max % | s->t RMS / max % | max % without rims | RMS / Hausdorff % at n = 8 |", "|" + " --- |" * 14]
 
     def row(case, method, seconds, outer, inner, measured):
         # The fitting levels' surfaces only (the n = 8 one measures distances).
@@ -294,6 +308,7 @@ def table(cases) -> str:
                 f"{outer} | {inner} | {d['n']} | {d['rms_percent']:.4f} | {d['hausdorff_percent']:.3f} | "
                 f"{d['rms_target_to_surface_percent']:.4f} / {d['max_target_to_surface_percent']:.3f} | "
                 f"{d['rms_surface_to_target_percent']:.4f} / {d['max_surface_to_target_percent']:.3f} | "
+                f"{d.get('max_without_rims_percent', float('nan')):.3f} | "
                 f"{fine['rms_percent']:.4f} / {fine['hausdorff_percent']:.3f} |")
 
     for case in cases.values():
@@ -304,7 +319,7 @@ def table(cases) -> str:
         adam = case["adam"]
         equal = adam["at_equal_time"]
         lines.append(f"| {case['cage']} | | Adam/Chamfer at equal time (step {equal['step']}) | | {equal['seconds']:.1f} | "
-                     f"| | {max(case['levels'])} | {equal['rms_percent']:.4f} | {equal['max_percent']:.3f} | | | |")
+                     f"| | {max(case['levels'])} | {equal['rms_percent']:.4f} | {equal['max_percent']:.3f} | | | | |")
         lines.append(row(case, f"Adam/Chamfer, {adam['steps']} steps", adam["seconds"], "", "", adam["distances"]))
         if "true_cage" in case:
             lines.append(row(case, "the published cage (reference)", 0, "", "", case["true_cage"]))

@@ -230,7 +230,9 @@ def test_residual_jacobian_is_the_assembled_matrix(x64, pyramid):
 
 
 def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
-    """The sparse-assembled preconditioner H equals J^T J of the solver-unit residuals (frozen normals, no Huber)."""
+    """The sparse-assembled preconditioner H equals J^T J of the solver-unit residuals (frozen normals, no Huber),
+    rows of target points past an open surface's rim included."""
+    import equinox as eqx
     import jax
     import jax.numpy as jnp
 
@@ -241,10 +243,14 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
     control = jnp.asarray(cage.vertices)
     rng = np.random.default_rng(6)
     target = np.asarray(surface.points(control)) + rng.normal(scale=0.1, size=(surface.layout.num_points, 3))
-    for target_normals, smoothness in ((None, 0.2), (rng.normal(size=target.shape), 0.2), (None, 0.0)):
+    target_past = jnp.asarray((rng.random(len(target)) < 0.3).astype(float))
+    surface_past = jnp.asarray((rng.random(surface.layout.num_points) < 0.3).astype(float))
+    for target_normals, smoothness, rims in ((None, 0.2, (None, None)), (rng.normal(size=target.shape), 0.2,
+                                             (target_past, None)), (None, 0.0, (target_past, surface_past))):
         args = _args(surface, control, target, target_normals=target_normals, stiffness=0.6)
+        args = eqx.tree_at(lambda a: (a.target_past_rim, a.surface_past_rim), args, rims, is_leaf=lambda x: x is None)
         energy = FitEnergy(surface, EnergyWeights(point_weight=0.3, plane_weight=0.8, smoothness=smoothness,
-                                                  stiffness=True), faces=cage.faces)
+                                                  stiffness=True, rim_weight=1.7), faces=cage.faces)
         H = _gauss_newton_matrix(energy, _points_matrix(surface), args)
         y = control / args.scale
         jacobian = jax.jacfwd(_Scaled(energy).residuals)(y, (args, None))
@@ -412,3 +418,45 @@ def test_pairs_left_out_are_zero_residuals(x64, torus):
         assert np.all(np.asarray(trimmed[name])[::3] == 0) and np.any(np.asarray(full[name])[::3] != 0)
         np.testing.assert_array_equal(np.asarray(trimmed[name])[1::3], np.asarray(full[name])[1::3])
     np.testing.assert_array_equal(trimmed["target_to_surface_point"], full["target_to_surface_point"])
+
+
+def test_target_points_past_an_open_surface_s_rim_pull_it_out(x64):
+    """A flat open cage shrunk to 80% about its centre, fitted to samples of its own flat limit surface: the
+    plane terms see nothing in the plane, so without the rim term (``rim_weight=0``) only the weak point term
+    pulls; with it the target points past the rim pull point-to-point and the surface covers the target."""
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.fitting import fit, point_mesh_distance
+    from subdiv_jax.topology.cage import Cage
+
+    grid = [(i, j, 0.0) for j in range(5) for i in range(5)]
+    faces = [(5 * j + i, 5 * j + i + 1, 5 * (j + 1) + i + 1, 5 * (j + 1) + i) for j in range(4) for i in range(4)]
+    cage = Cage.from_arrays(grid, faces)
+    surface = Surface(cage, "catmull-clark", 4, progress=False)
+    target = np.asarray(surface.points(cage.vertices))
+    centre = cage.vertices.mean(axis=0)
+    start = Cage.from_arrays(centre + 0.8 * (cage.vertices - centre), faces)
+    uncovered = {}
+    for weight in (0.0, 1.0):
+        result = fit(start, "catmull-clark", target, levels=(2,), iterations=8, rim_weight=weight,
+                     surfaces={2: Surface(cage, "catmull-clark", 2, progress=False)}, progress=False)
+        points = np.asarray(result.surface.points(result.control))
+        uncovered[weight] = point_mesh_distance(target, points, result.surface.triangles).max()
+    size = np.ptp(target, axis=0).max()
+    assert uncovered[1.0] < 0.01 * size and uncovered[0.0] > 0.04 * size, uncovered
+
+
+def test_past_rim_is_outside_the_rim_only():
+    """A unit square of 2 triangles, normal +z: points beyond an edge are past the rim, points above
+    the square and points whose nearest point is the inner diagonal's end are not; closed: none."""
+    from subdiv_jax.fitting import past_rim, rim_conormals
+
+    points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
+    triangles = np.array([[0, 1, 2], [0, 2, 3]])
+    normals = np.tile([0.0, 0.0, 1.0], (4, 1))
+    target = np.array([[1.3, 0.1, 0], [-0.2, 1.1, 0], [0.9, 0.9, 0.5], [0.8, 0.2, 0.0], [0.2, -0.4, 0]])
+    nearest = np.array([1, 3, 2, 1, 0])
+    outward = rim_conormals(points, normals, triangles)
+    assert np.array_equal(outward, [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
+    assert past_rim(target, nearest, points, outward).tolist() == [True, True, False, False, True]
+    tetrahedron = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
+    assert not rim_conormals(points + [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0.3, 0.3, 1]], normals, tetrahedron).any()

@@ -6,7 +6,14 @@
 :mod:`~subdiv_jax.fitting.targets` reading targets and writing polygon cages.
 """
 
-from subdiv_jax.fitting.correspondences import Correspondences, boundary_points, nearest_correspondences, point_mesh_distance
+from subdiv_jax.fitting.correspondences import (
+    Correspondences,
+    boundary_points,
+    nearest_correspondences,
+    past_rim,
+    point_mesh_distance,
+    rim_conormals,
+)
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
 from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit, stiffness_schedule
 from subdiv_jax.fitting.targets import Target, check_cage_path, load_target, write_cage
@@ -22,6 +29,8 @@ __all__ = [
     "SOLVERS",
     "Target",
     "boundary_points",
+    "past_rim",
+    "rim_conormals",
     "check_cage_path",
     "check_target",
     "fit",

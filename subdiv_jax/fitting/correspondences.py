@@ -22,6 +22,11 @@ past the target's boundary. (Leaving out target points whose nearest sample
 is on the surface's boundary, the mirror rule, let the open Spot fit retract
 its boundary step by step: once the rim recedes, the target points it
 uncovers pair with the rim and are dropped, so nothing pulls it back.)
+Where the two rims disagree, rim meets rim (:func:`past_rim`): a target
+point past the surface's rim lies where the surface is too short, and a
+point of the surface's rim past the target's rim where it is too long; both
+pull point-to-point (:mod:`subdiv_jax.fitting.energy`, ``rim_weight``). Only
+the surface's rim is pulled back, not the strip behind it, which follows.
 
 ``point_mesh_distance`` gives the exact distance from points to a triangle
 mesh (closest point on triangles, candidates from a KD-tree of triangle
@@ -36,7 +41,8 @@ import numpy as np
 from jaxtyping import Bool, Float, Int
 from scipy.spatial import cKDTree
 
-__all__ = ["Correspondences", "boundary_points", "nearest_correspondences", "point_mesh_distance"]
+__all__ = ["Correspondences", "boundary_points", "nearest_correspondences", "past_rim", "point_mesh_distance",
+           "rim_conormals"]
 
 DIRECTIONS = ("target-to-surface", "surface-to-target")
 
@@ -68,6 +74,36 @@ def boundary_points(triangles: Int[np.ndarray, "T 3"], count: int) -> Bool[np.nd
     out = np.zeros(count, dtype=bool)
     out[unique[uses == 1].ravel()] = True
     return out
+
+
+def rim_conormals(
+    points: Float[np.ndarray, "points 3"], normals: Float[np.ndarray, "points 3"], triangles: Int[np.ndarray, "T 3"],
+) -> Float[np.ndarray, "points 3"]:
+    """Outward conormals at the boundary points of a triangulated surface, zero elsewhere.
+
+    At a point b: the sum of ``d x n_b`` over the boundary edges at b, ``d`` the edge's direction
+    in its (counter-clockwise) triangle, whose outside lies on its right.
+    """
+    points, normals = np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    directed = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    key, reverse = (directed[:, k] * len(points) + directed[:, 1 - k] for k in (0, 1))
+    edges = directed[~np.isin(key, reverse)]
+    outward = np.zeros_like(points)
+    direction = points[edges[:, 1]] - points[edges[:, 0]]
+    for end in (0, 1):
+        np.add.at(outward, edges[:, end], np.cross(direction, normals[edges[:, end]]))
+    return outward
+
+
+def past_rim(
+    queries: Float[np.ndarray, "n 3"], nearest: Int[np.ndarray, " n"], anchors: Float[np.ndarray, "m 3"],
+    outward: Float[np.ndarray, "m 3"],
+) -> Bool[np.ndarray, " n"]:
+    """Which queries lie past a rim: their nearest anchor ``a`` is on it and ``(q - a) . o_a > 0``
+    (``outward`` from :func:`rim_conormals`, zero off the rim)."""
+    nearest = np.asarray(nearest)
+    return np.einsum("ij,ij->i", np.asarray(queries) - np.asarray(anchors)[nearest], np.asarray(outward)[nearest]) > 0
 
 
 def nearest_correspondences(

@@ -12,6 +12,8 @@ E(P) = \frac{w_{ts}}{N_t} \sum_j \Big[\alpha\,\rho\big(|x_{s(j)} - t_j| / s\big)
         + \beta\,\rho\big(n_{s(j)} \cdot (x_{s(j)} - t_j) / s\big)\Big]
      + \frac{w_{st}}{N_s} \sum_i \Big[\alpha\,\rho\big(|x_i - t_{t(i)}| / s\big)
         + \beta\,\rho\big(m_{t(i)} \cdot (x_i - t_{t(i)}) / s\big)\Big]
+     + \frac{w_{ts} w_r}{N_t} \sum_{j \in \partial_t} \rho\big(|x_{s(j)} - t_j| / s\big)
+     + \frac{w_{st} w_r}{N_s} \sum_{i \in \partial_s} \rho\big(|x_i - t_{t(i)}| / s\big)
      + \frac{\lambda}{2V} \sum_v \big|(L(P - R))_v / s\big|^2
      + \frac{\mu}{2V} \sum_v \big|(L P)_v / s\big|^2
 $$
@@ -28,6 +30,14 @@ $$
   (``huber=delta``, a fraction of the diagonal): outliers pull linearly.
 * ``w_ts``, ``w_st``: the two directions (``target_to_surface``,
   ``surface_to_target``); each term is a mean over its correspondences.
+* ``w_r`` (``rim_weight``): rim to rim, where an open surface's rim and an
+  open target's disagree (:func:`~subdiv_jax.fitting.correspondences.past_rim`).
+  A target point past the surface's rim (``j`` in ``\partial_t``) lies in (or
+  near) the surface's plane there, where the plane term does not see it; a
+  point of the surface's rim past the target's rim (``i`` in ``\partial_s``)
+  pairs with nothing (its pair is left out). Both pull point-to-point with
+  this weight, so that a surface that is too short grows, and one that is too
+  long retracts, to the target's rim.
 * ``lambda`` (``smoothness``): the uniform (umbrella) Laplacian
   ``(L D)_v = D_v - mean_{u ~ v} D_u`` of the displacement ``D = P - R``
   over the cage's edges, with ``R`` the reference cage (the iterate at the
@@ -110,6 +120,7 @@ class EnergyWeights(eqx.Module):
         smoothness: lambda, Laplacian of the displacement over the cage.
         stiffness: whether the membrane term is on (its weight mu is ``FitArgs.stiffness``).
         huber: Huber's delta as a fraction of the target's diagonal, or None for least squares.
+        rim_weight: w_r, point-to-point for target points past the surface's rim (``FitArgs.target_past_rim``).
     """
 
     point_weight: float = eqx.field(static=True, default=0.02)
@@ -119,9 +130,11 @@ class EnergyWeights(eqx.Module):
     smoothness: float = eqx.field(static=True, default=1e-4)
     huber: float | None = eqx.field(static=True, default=None)
     stiffness: bool = eqx.field(static=True, default=False)
+    rim_weight: float = eqx.field(static=True, default=1.0)
 
     def __check_init__(self):
-        for name in ("point_weight", "plane_weight", "target_to_surface", "surface_to_target", "smoothness"):
+        for name in ("point_weight", "plane_weight", "target_to_surface", "surface_to_target", "smoothness",
+                     "rim_weight"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"weight {name} must be finite and >= 0, got {value}")
@@ -148,6 +161,10 @@ class FitArgs(eqx.Module):
         stiffness: scalar mu >= 0, the membrane weight (used when ``EnergyWeights.stiffness``).
         surface_kept: (N_s,) 1 for surface -> target pairs in the energy, 0 for those left out at the
             target's boundary (:func:`~subdiv_jax.fitting.correspondences.nearest_correspondences`); None keeps all.
+        target_past_rim: (N_t,) 1 for target points past the surface's rim
+            (:func:`~subdiv_jax.fitting.correspondences.past_rim`), else 0; None when there are none.
+        surface_past_rim: (N_s,) 1 for points of the surface's rim past the target's rim, else 0;
+            None when there are none.
     """
 
     target: Float[Array, "targets 3"]
@@ -160,6 +177,8 @@ class FitArgs(eqx.Module):
     scale: Float[Array, ""]
     stiffness: Float[Array, ""] = eqx.field(default_factory=lambda: jnp.zeros(()))
     surface_kept: Float[Array, " points"] | None = None
+    target_past_rim: Float[Array, " targets"] | None = None
+    surface_past_rim: Float[Array, " points"] | None = None
 
 
 class FitEnergy(eqx.Module):
@@ -226,6 +245,12 @@ class FitEnergy(eqx.Module):
         plane = jnp.where(args.has_target_normals, args.target_normals.astype(dtype)[t_of_s], normals)
         data("surface_to_target", points - target[t_of_s], plane, w.surface_to_target, points.shape[0],
              args.surface_kept)
+        if args.target_past_rim is not None and w.rim_weight > 0 and w.target_to_surface > 0:
+            past = (points[s_of_t] - target) / scale * args.target_past_rim.astype(dtype)[:, None]
+            out["target_past_rim"] = jnp.sqrt(w.rim_weight * w.target_to_surface / target.shape[0]) * huber(past, w.huber)
+        if args.surface_past_rim is not None and w.rim_weight > 0 and w.surface_to_target > 0:
+            past = (points - target[t_of_s]) / scale * args.surface_past_rim.astype(dtype)[:, None]
+            out["surface_past_rim"] = jnp.sqrt(w.rim_weight * w.surface_to_target / points.shape[0]) * huber(past, w.huber)
         if w.smoothness > 0:
             displacement = (control - args.reference.astype(dtype)) / scale
             out["smoothness"] = jnp.sqrt(w.smoothness / control.shape[0]) * self._laplacian(displacement)

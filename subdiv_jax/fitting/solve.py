@@ -39,7 +39,14 @@ from jaxtyping import ArrayLike, Float
 from scipy.spatial import cKDTree
 
 from subdiv_jax.evaluation.surface import Surface
-from subdiv_jax.fitting.correspondences import DIRECTIONS, boundary_points, nearest_correspondences, point_mesh_distance
+from subdiv_jax.fitting.correspondences import (
+    DIRECTIONS,
+    boundary_points,
+    nearest_correspondences,
+    past_rim,
+    point_mesh_distance,
+    rim_conormals,
+)
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy
 from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
 from subdiv_jax.topology.cage import Cage
@@ -199,13 +206,19 @@ def check_target(target: ArrayLike, normals: ArrayLike | None = None) -> tuple[n
     return target, normals / length[:, None]
 
 
-def _target_boundary(target: np.ndarray, vertices: np.ndarray, triangles: np.ndarray) -> np.ndarray | None:
-    """Target points that are vertices on the target mesh's boundary (None for a closed mesh)."""
+def _target_boundary(target: np.ndarray, vertices: np.ndarray, triangles: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+    """Target points that are vertices on the target mesh's boundary, and their outward conormals
+    (:func:`~subdiv_jax.fitting.correspondences.rim_conormals`, zero elsewhere); None, None for a closed mesh."""
+    import trimesh
+
     on_boundary = boundary_points(triangles, len(vertices))
     if not on_boundary.any():
-        return None
+        return None, None
     distance, vertex = cKDTree(vertices).query(target)
-    return (distance == 0) & on_boundary[vertex]
+    on_rim = (distance == 0) & on_boundary[vertex]
+    normals = trimesh.Trimesh(vertices, triangles, process=False).vertex_normals
+    return on_rim, np.where(on_rim[:, None], rim_conormals(vertices, normals, triangles)[vertex], 0.0)
 
 
 def _check_scales(cage: Cage, target: np.ndarray, ratio: float = 5.0) -> None:
@@ -301,7 +314,7 @@ def _gauss_newton_matrix(energy: FitEnergy, matrix, args: FitArgs) -> np.ndarray
     Point rows ``c (A_k y - t_k / s)`` add ``c^2 a_k a_k^T (x) I``, plane rows
     ``c n_k . (A_k y - t_k / s)`` add ``c^2 a_k a_k^T (x) n_k n_k^T`` and the
     smoothness and stiffness rows add ``(lambda + mu) L^T L (x) I`` (``(x)``: the
-    Kronecker product, indices ``3 v + i``).
+    Kronecker product, indices ``3 v + i``); rows past the rim add ``c^2 a_k a_k^T (x) I`` like point rows.
     """
     from scipy import sparse
 
@@ -325,6 +338,17 @@ def _gauss_newton_matrix(energy: FitEnergy, matrix, args: FitArgs) -> np.ndarray
                 H[:, i, :, j] += block
                 if j != i:
                     H[:, j, :, i] += block
+    if args.target_past_rim is not None and w.rim_weight > 0 and w.target_to_surface > 0:
+        A = matrix[np.asarray(args.surface_of_target)]
+        d = V * w.rim_weight * w.target_to_surface / A.shape[0] * np.asarray(args.target_past_rim, np.float64)
+        block = (A.T @ sparse.diags(d) @ A).toarray()
+        for i in range(3):
+            H[:, i, :, i] += block
+    if args.surface_past_rim is not None and w.rim_weight > 0 and w.surface_to_target > 0:
+        d = V * w.rim_weight * w.surface_to_target / matrix.shape[0] * np.asarray(args.surface_past_rim, np.float64)
+        block = (matrix.T @ sparse.diags(d) @ matrix).toarray()
+        for i in range(3):
+            H[:, i, :, i] += block
     membrane = float(args.stiffness) if w.stiffness else 0.0
     if w.smoothness > 0 or membrane > 0:
         rows, cols, values = energy.laplacian
@@ -384,6 +408,7 @@ def fit(
     linear_solver: str | lx.AbstractLinearSolver = "cg",
     precondition: bool = True,
     target_mesh: tuple[ArrayLike, ArrayLike] | None = None,
+    rim_weight: float = 1.0,
     surfaces: dict[int, Surface] | None = None,
     dtype: Any = None,
     progress: bool | Callable[[IterationRecord], None] = True,
@@ -429,6 +454,9 @@ def fit(
             surface -> target distances (point to triangle instead of point to nearest point);
             on an open target, its boundary vertices among the target points are where
             surface -> target pairs are left out (see :mod:`subdiv_jax.fitting.correspondences`).
+        rim_weight: w_r, the point-to-point weight of target points whose nearest surface point is on
+            an open surface's boundary (they lie past its rim, where the plane term is blind;
+            see :mod:`subdiv_jax.fitting.energy`); 0 switches it off.
         surfaces: prebuilt surfaces by n (their construction is then not timed).
         precondition: solve in variables ``z = R P / s`` with ``R^T R`` the Gauss-Newton matrix,
             assembled sparsely per inner solve (dense (3V)^2 Cholesky: fine up to a few thousand
@@ -475,14 +503,14 @@ def fit(
         point_weight=point_weight, plane_weight=plane_weight,
         target_to_surface=1.0 if "target-to-surface" in directions else 0.0,
         surface_to_target=1.0 if "surface-to-target" in directions else 0.0,
-        smoothness=smoothness, huber=huber, stiffness=any(mu > 0 for mu in schedule),
+        smoothness=smoothness, huber=huber, stiffness=any(mu > 0 for mu in schedule), rim_weight=rim_weight,
     )
     report_progress = _print_progress if progress is True else (progress or None)
     dtype = jnp.dtype(dtype if dtype is not None else jnp.result_type(float))
     diagonal = float(np.linalg.norm(target.max(axis=0) - target.min(axis=0)))
     report = FitReport(scheme=scheme.name, solver=solver_name, levels=levels, diagonal=diagonal,
                        weights={**{k: getattr(weights, k) for k in ("point_weight", "plane_weight", "smoothness",
-                                                                    "huber")},
+                                                                    "huber", "rim_weight")},
                                 "directions": list(directions), "smoothness_reference": smoothness_reference,
                                 "stiffness": schedule,
                                 "differentiate_normals": differentiate_normals})
@@ -493,7 +521,7 @@ def fit(
         mesh = (np.asarray(target_mesh[0], np.float64), np.asarray(target_mesh[1], np.int64))
         if mesh[0].ndim != 2 or mesh[0].shape[1] != 3 or mesh[1].ndim != 2 or mesh[1].shape[1] != 3 or not len(mesh[1]):
             raise ValueError("target_mesh must be (vertices (V, 3), triangles (T, 3)) with T >= 1")
-    target_boundary = None if mesh is None else _target_boundary(target, *mesh)
+    target_boundary, target_outward = (None, None) if mesh is None else _target_boundary(target, *mesh)
     initial = jnp.asarray(cage.vertices, dtype)
     control = initial
     target_j = jnp.asarray(target, dtype)
@@ -506,6 +534,13 @@ def fit(
         points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
         corr = nearest_correspondences(points, target, directions, target_tree=tree, target_boundary=target_boundary)
         n_s = len(points)
+        target_past = surface_past = None
+        if weights.rim_weight > 0:
+            outward = rim_conormals(points, np.nan_to_num(normals), energy.surface.triangles)
+            if corr.surface_of_target is not None:
+                target_past = past_rim(target, corr.surface_of_target, points, outward)
+            if corr.target_of_surface is not None and target_outward is not None:
+                surface_past = (outward != 0).any(axis=1) & past_rim(points, corr.target_of_surface, target, target_outward)
         args = FitArgs(
             target=target_j, target_normals=normals_j, has_target_normals=has_normals,
             surface_of_target=jnp.asarray(corr.surface_of_target if corr.surface_of_target is not None
@@ -516,6 +551,8 @@ def fit(
             reference=control if smoothness_reference == "previous" else initial,
             scale=scale, stiffness=jnp.asarray(mu, dtype),
             surface_kept=None if corr.surface_kept is None else jnp.asarray(corr.surface_kept, dtype),
+            target_past_rim=jnp.asarray(target_past, dtype) if target_past is not None and target_past.any() else None,
+            surface_past_rim=jnp.asarray(surface_past, dtype) if surface_past is not None and surface_past.any() else None,
         )
         sample = np.concatenate([d for d in (corr.target_distance, corr.surface_distance) if d is not None])
         to_surface = point_mesh_distance(target, points, energy.surface.triangles)
