@@ -48,7 +48,7 @@ from subdiv_jax.exact.fields import FieldElement, field_nullspace
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part
 from subdiv_jax.rules.parameterisation import Jacobian, Lattice
-from subdiv_jax.rules.sharpness import INFINITELY_SHARP, SharpFeatures
+from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 
 __all__ = ["EVDisk", "SectorKind", "canonical_coordinate", "ev_disk", "ev_face_rows"]
@@ -207,9 +207,9 @@ def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int
 def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
     if not isinstance(valence, int) or valence < kind.smallest:
         raise ValueError(f"valence must be an integer >= {kind.smallest} for a {kind.value} configuration, got {valence!r}")
-    if kind is not SectorKind.SMOOTH and not scheme.sharp_features:
+    if kind is not SectorKind.SMOOTH and not scheme.sharp_features and not (scheme.boundary_rules and kind is SectorKind.CREASE):
         raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({kind.value} sectors exist for "
-                         f"{', '.join(SHARP_SCHEMES)})")
+                         f"{', '.join(SHARP_SCHEMES)}; boundary sectors, kind crease, for the interpolatory schemes too)")
     lattice = scheme.lattice
     closed = kind.closed
     rings = rings or scheme.disk_rings
@@ -225,7 +225,7 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
     else:
         # A sector's rays are boundary edges of its disk: refined as a mesh (the crop drops the
         # vertices whose rules see the outer cut as a boundary), with the rays and the corner as features.
-        fine = refine(mesh, scheme, features=features)
+        fine = refine(mesh, scheme, features=features if scheme.sharp_features else NO_FEATURES)
     step: list[Row] = [dict() for _ in coordinates]
     for fine_vertex, v in as_disk.items():
         row = fine.rows[fine_vertex]

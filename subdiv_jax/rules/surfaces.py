@@ -37,6 +37,9 @@ class SurfaceScheme:
             the scheme's own rules apply (Kobbelt's rules need a quad net).
         sharp_features: OpenSubdiv's rules for creases, corners and holes apply (``refine``), and its
             boundary, crease and corner sectors are tabulated (``Surface`` of open and sharp cages).
+        boundary_rules: the scheme has boundary rules of its own but none for sharp features (the
+            interpolatory schemes): open cages are tabulated through boundary sectors and the half-plane
+            (:mod:`subdiv_jax.exact.interpolatory_boundary`); creases, corners and holes are refused.
     """
 
     name: str
@@ -49,6 +52,7 @@ class SurfaceScheme:
     disk_rings: int
     quad_net_first: bool = False
     sharp_features: bool = False
+    boundary_rules: bool = False
 
     def __repr__(self) -> str:
         return f"SurfaceScheme({self.name!r})"
@@ -70,9 +74,9 @@ class SurfaceScheme:
 
 
 def _scheme(rules: ModuleType, support_rings: int, disk_rings: int, quad_net_first: bool = False,
-            sharp_features: bool = False) -> SurfaceScheme:
+            sharp_features: bool = False, boundary_rules: bool = False) -> SurfaceScheme:
     return SurfaceScheme(rules.NAME, rules, rules.LATTICE, rules.ARITY, rules.REGULAR_SMOOTHNESS, rules.VALENCE_ONLY_IN_VERTEX_RULE,
-                         support_rings, disk_rings, quad_net_first, sharp_features)
+                         support_rings, disk_rings, quad_net_first, sharp_features, boundary_rules)
 
 
 SURFACE_SCHEMES: dict[str, SurfaceScheme] = {
@@ -81,8 +85,8 @@ SURFACE_SCHEMES: dict[str, SurfaceScheme] = {
         _scheme(loop, support_rings=2, disk_rings=7, sharp_features=True),
         _scheme(loop_warren, support_rings=2, disk_rings=7, sharp_features=True),
         _scheme(catmull_clark, support_rings=2, disk_rings=6, sharp_features=True),
-        _scheme(butterfly, support_rings=4, disk_rings=10),
-        _scheme(kobbelt, support_rings=4, disk_rings=10, quad_net_first=True),
+        _scheme(butterfly, support_rings=4, disk_rings=10, boundary_rules=True),
+        _scheme(kobbelt, support_rings=4, disk_rings=10, quad_net_first=True, boundary_rules=True),
         _scheme(bilinear, support_rings=1, disk_rings=4, sharp_features=True),
     )
 }
