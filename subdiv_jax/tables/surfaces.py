@@ -24,6 +24,7 @@ import numpy as np
 from subdiv_jax.exact._rationals import cyclic_gc_paused, fraction
 from subdiv_jax.exact.extraordinary import SectorKind, _ev_disk, _face_mirror, _flint_step, ev_disk, ev_face_rows
 from subdiv_jax.exact.fields import FieldElement, field
+from subdiv_jax.exact.interpolatory_boundary import BOUNDARY_RINGS, boundary_face_rows, clear_half_planes
 from subdiv_jax.exact.lattice import LatticeMask, check_resolution, lattice_values, lattice_values_fmpq
 from subdiv_jax.exact.refinement import _scaled_virtual_weights
 from subdiv_jax.rules.parameterisation import Lattice, Point
@@ -589,9 +590,16 @@ def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners, k
         return regular.values[r], regular.du[r], regular.dv[r]
 
     samples = scheme.lattice.samples(n)
-    disk = ev_disk(scheme, valence, kind=kind)
-    face = None if corners is None else _disk_face(disk, corners)
-    values, du, dv = ev_face_rows(scheme, valence, n, samples, regular_rows, regular.support, face, kind)
+    if scheme.boundary_rules and kind is SectorKind.CREASE:
+        # A boundary sector of an interpolatory scheme: no phantom points, its own disk and recursion.
+        disk = _ev_disk(scheme, valence, BOUNDARY_RINGS, kind)
+        if corners is not None:
+            _disk_face(disk, corners)  # checks that the corners are a face of the sector
+        values, du, dv = boundary_face_rows(scheme, valence, n, samples, regular_rows, regular.support, corners)
+    else:
+        disk = ev_disk(scheme, valence, kind=kind)
+        face = None if corners is None else _disk_face(disk, corners)
+        values, du, dv = ev_face_rows(scheme, valence, n, samples, regular_rows, regular.support, face, kind)
     used = sorted({v for rows in (values, du, dv) for row in rows if row for v in row}, key=lambda v: disk.coordinates[v])
 
     # One shared Fraction(0) for the ~10^5 missing entries, and map() keeps the loop over them in C.
@@ -638,4 +646,5 @@ def clear_memory_caches() -> None:
     for cached in (_ev_face_table, _regular_face_table, _regular_factors, _factor_arrays, _regular_weights, lattice_values,
                    _ev_disk, _face_mirror, _flint_step, _scaled_virtual_weights):
         cached.cache_clear()
+    clear_half_planes()
 

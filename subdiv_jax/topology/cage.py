@@ -23,7 +23,8 @@ import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import sharpened_features
-from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, CreaseMethod, SharpFeatures, TriangleSubdivision
+from subdiv_jax.rules.sharpness import (INFINITELY_SHARP, NO_FEATURES, BoundaryInterpolation, CreaseMethod, SharpFeatures,
+                                       TriangleSubdivision)
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.features import describe_features, parse_obj_tags
 
@@ -108,10 +109,14 @@ class Cage:
 
         Catmull-Clark, Loop, Loop-Warren and bilinear evaluate boundaries and sharp features (creases,
         corners and holes, infinitely sharp or semi-sharp, uniform or Chaikin) as OpenSubdiv defines
-        them, and non-manifold cages through their :meth:`manifold_cover`. Still refused: smooth
-        triangles (``t smoothtriangles smooth``) for Catmull-Clark, boundaries, features and
-        non-manifold cages for the other schemes (their boundary rules are not evaluated), faces that
-        repeat a vertex; :meth:`without_features` drops features explicitly.
+        them, and non-manifold cages through their :meth:`manifold_cover`. Butterfly and Kobbelt's
+        scheme evaluate open cages with their own boundary rules (the boundary limit curve is the
+        four-point curve of the boundary polygon; :mod:`subdiv_jax.rules.butterfly`,
+        :mod:`subdiv_jax.rules.kobbelt`) but have no rules for sharp features: creases, corners, holes,
+        boundary interpolation ``none`` (holes at the boundary) and non-manifold cages are refused for
+        them. Still refused:
+        smooth triangles (``t smoothtriangles smooth``) for Catmull-Clark, faces that repeat a vertex;
+        :meth:`without_features` drops features explicitly.
         """
         scheme = surface_scheme(scheme)
         cover = self.manifold_cover(scheme)
@@ -224,12 +229,18 @@ class Cage:
                     f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(self.faces[bad[0]])} "
                     f"vertices ({len(bad)} such faces)"
                 )
-        if self.mesh.boundary_vertices and not sharp:
+        if self.mesh.boundary_vertices and not sharp and not scheme.boundary_rules:
             v = min(self.mesh.boundary_vertices)
             raise ValueError(
                 f"the cage has a boundary (vertex {v} and {len(self.mesh.boundary_vertices) - 1} others); "
                 f"scheme {scheme.name!r} has no boundary rules evaluated (boundaries are evaluated for "
                 f"{', '.join(SHARP_SCHEMES)}), so only closed cages are supported"
+            )
+        if self.mesh.boundary_vertices and not sharp and self.features.options.boundary is BoundaryInterpolation.NONE:
+            raise ValueError(
+                f"the cage asks for boundary interpolation none (holes at its boundary); scheme {scheme.name!r} "
+                "has no rules for holes, its boundaries follow its own boundary rules: drop the option with "
+                "cage.without_features() (the CLI's --drop-features)"
             )
         for v in range(len(self.vertices)):
             if v in self.mesh.boundary_vertices:

@@ -334,6 +334,8 @@ def _irregular_vertices(mesh: PolygonMesh, lattice: Lattice) -> frozenset[int]:
 def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
     """(table, disk vertex -> mesh vertex) for a face that fits one configuration, else None (refine it)."""
     if not scheme.sharp_features:
+        if scheme.boundary_rules and any(v in mesh.boundary_vertices for v in face):
+            return _match_boundary(mesh, scheme, face, n)
         return _match_smooth(mesh, scheme, face, n)
     found = _structure(mesh, features, scheme, face)
     if found is None:
@@ -511,8 +513,10 @@ def _match_smooth(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...
     lattice = scheme.lattice
     if len(face) != lattice.face_size:
         return None
-    # Schemes without sharp rules: layouts refuse boundaries up front (Cage.check).
-    if mesh.boundary_vertices and any(v in mesh.boundary_vertices for v in _near(mesh, face, scheme.support_rings)):
+    # Schemes without any boundary tables: layouts refuse boundaries up front (Cage.check). With them, a
+    # face near the boundary fails the support walk below and is refined.
+    if (not scheme.boundary_rules and mesh.boundary_vertices
+            and any(v in mesh.boundary_vertices for v in _near(mesh, face, scheme.support_rings))):
         raise ValueError("the mesh has a boundary near this face; boundary rules are not implemented yet")
     # Only an irregular corner is a centre: a face with one elsewhere in its support is refined, and
     # its descendants are regular (or at an EV corner) within a few steps, with tables that many share.
@@ -523,6 +527,54 @@ def _match_smooth(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...
     if len(centres) > 1:
         return None
     return _match_centre(mesh, scheme, face, n, centres[0], len(mesh.vertex_faces[centres[0]]))
+
+
+def _match_boundary(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, ...], n: int):
+    """(table, disk vertex -> mesh vertex) for a face of an interpolatory scheme at the boundary, else None.
+
+    The centre is the face's boundary corner whose sector (its faces between its two boundary edges)
+    has other than the regular count (3 triangles, 2 quads), or its first boundary corner when none
+    has; any other irregular corner means refinement. The table is the centre's boundary sector's
+    (``kind="crease"``); it applies where the mesh is the sector over the support and the two rings
+    whose rules make it: every vertex there on the boundary exactly where the disk's is, with the
+    disk's number of faces.
+    """
+    lattice = scheme.lattice
+    size = lattice.face_size
+    if len(face) != size:
+        return None
+    regular_count = lattice.regular_valence // 2
+    fans = {c: _sector_fan(mesh, NO_FEATURES, v, face) for c, v in enumerate(face) if v in mesh.boundary_vertices}
+    irregular = [c for c, v in enumerate(face)
+                 if (len(fans[c][0]) != regular_count if c in fans else len(mesh.vertex_faces[v]) != lattice.regular_valence)]
+    if len(irregular) > 1 or (irregular and irregular[0] not in fans):
+        return None
+    centre = irregular[0] if irregular else min(fans)
+    fan, s = fans[centre]
+    if any(len(mesh.faces[f]) != size for f in fan):
+        return None
+    disk = ev_disk(scheme, len(fan), kind=SectorKind.CREASE)
+    points = ((0, 0), (1, 0), (0, 1)) if lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
+    centred = [disk.index[disk.coordinate(s, i, j)] for i, j in points]
+    disk_face = tuple(centred[(c - centre) % size] for c in range(size))
+    corners_at = None if disk_face == disk.corner_face else tuple(disk.coordinates[d] for d in disk_face)
+    table = ev_face_table(scheme, len(fan), n, corners=corners_at, kind=SectorKind.CREASE)
+    support = {disk.index[c] for c in table.support}
+    region = set(support)
+    for _ in range(2):
+        region |= {u for d in region for f in disk.mesh.vertex_faces[d] for u in disk.mesh.faces[f]}
+    if any(lattice.ring(i, j) >= disk.rings for _, i, j in (disk.coordinates[d] for d in region)):
+        raise RuntimeError(f"internal: the support of a boundary table reaches the {disk.rings}-ring disk's cut")
+
+    def admit(d: int, m: int) -> bool:
+        return ((d in disk.mesh.boundary_vertices) == (m in mesh.boundary_vertices)
+                and len(disk.mesh.vertex_faces[d]) == len(mesh.vertex_faces[m])
+                and all(len(mesh.faces[f]) == size for f in mesh.vertex_faces[m]))
+
+    pairs = _walk(disk, disk_face, mesh, face, region, admit=admit)
+    if pairs is None or not region <= set(pairs):
+        return None
+    return table, {c: pairs[disk.index[c]] for c in table.support}
 
 
 def _near(mesh: PolygonMesh, face: tuple[int, ...], rings: int) -> set[int]:
