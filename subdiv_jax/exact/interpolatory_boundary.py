@@ -54,7 +54,7 @@ Planar = tuple[int, int]
 
 # Rings of the boundary disks: faces recurse until their ball fits the half-plane, which takes
 # them about 2 * CHECK_RINGS out, and their rows reach ROW_RINGS further.
-BOUNDARY_RINGS = 26
+BOUNDARY_RINGS = 32
 # A face's limit depends on the points within its support (3 rings for both schemes) and on the
 # rules that make them (2 rings more).
 CHECK_RINGS = 5
