@@ -304,9 +304,12 @@ def test_bad_inputs_are_clear_errors(x64, torus):
         fit(cage, "catmull-clark", target, solver="adam", progress=False)
     with pytest.raises(ValueError, match="both 0"):
         fit(cage, "catmull-clark", target, point_weight=0, plane_weight=0, progress=False)
-    open_cage = Cage.from_arrays([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2, 3]])
-    with pytest.raises(ValueError, match="boundary"):  # Catmull-Clark and Loop evaluate boundaries; Kobbelt not yet
-        fit(open_cage, "kobbelt", target, progress=False)
+    from subdiv_jax.rules.sharpness import SharpFeatures
+
+    creased = Cage.from_arrays([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2, 3]],
+                               features=SharpFeatures({(0, 1): 10}))
+    with pytest.raises(ValueError, match="sharp features"):  # Kobbelt evaluates boundaries, not creases
+        fit(creased, "kobbelt", target, progress=False)
     with pytest.raises(ValueError, match="iterations"):
         fit(cage, "catmull-clark", target, iterations=0, progress=False)
 

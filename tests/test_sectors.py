@@ -198,8 +198,8 @@ def test_dart_centre_is_the_eigenvector_of_its_own_refinement():
 
 
 def test_sector_requests_are_checked():
-    with pytest.raises(ValueError, match="butterfly"):
-        ev_face_table("butterfly", 3, 2, kind="crease")
+    with pytest.raises(ValueError, match="butterfly"):  # its boundary sectors are crease sectors; it has no corners
+        ev_face_table("butterfly", 3, 2, kind="corner")
     with pytest.raises(ValueError, match=">= 1"):
         ev_face_table("catmull-clark", 0, 2, kind="corner")
     with pytest.raises(ValueError):

@@ -156,10 +156,9 @@ def test_open_cage_gradients_and_transformations(x64):
 
 
 @pytest.mark.parametrize("scheme", ["butterfly", "kobbelt"])
-def test_schemes_without_sharp_rules_refuse_open_and_tagged_cages(scheme):
-    cage = load_cage(SHAPES / ("catmark_flap.obj" if scheme == "kobbelt" else "loop_saddle_edgeonly.obj"))
-    with pytest.raises(ValueError, match="boundary"):
-        cage.check(scheme)
+def test_schemes_without_sharp_rules_refuse_tagged_cages(scheme):
+    """Open cages are evaluated with these schemes' own boundary rules (test_surface_interpolatory_boundary.py)."""
+    load_cage(SHAPES / ("catmark_xord_boundary.obj" if scheme == "kobbelt" else "loop_saddle_edgeonly.obj")).check(scheme)
     tagged = load_cage(SHAPES / ("catmark_cube_corner4.obj" if scheme == "kobbelt" else "loop_cubes_infsharp.obj"))
     with pytest.raises(ValueError, match="sharp features"):
         tagged.check(scheme)
