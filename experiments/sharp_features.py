@@ -11,6 +11,12 @@ Run from the repository root:
   holes and boundaries, each with its cage drawn over it: the two boundary
   interpolation options on one cage, a creased cube, corners, a hole, and a
   Loop cube with creases.
+* ``sharp_interpolatory.png``: open cages with the interpolatory schemes'
+  own boundary rules beside the approximating schemes' (Butterfly beside
+  Loop, Kobbelt beside Catmull-Clark; features dropped): the surfaces pass
+  through every cage vertex, and their boundaries are four-point curves.
+
+    python experiments/sharp_features.py --figure interpolatory   # that one only
 
 Every surface is ``subdiv_jax.Surface(cage, scheme, n)`` at n = 8 (exact
 tables), float64.
@@ -115,6 +121,30 @@ def shapes_figure(n: int, path: Path) -> None:
     plt.close(fig)
 
 
+def interpolatory_figure(n: int, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    triangles = load_cage(SHAPES / "loop_xord_boundary.obj").without_features()
+    quads = load_cage(SHAPES / "catmark_xord_boundary.obj").without_features()
+    saddle = load_cage(SHAPES / "loop_saddle_edgeonly.obj").without_features()
+    panels = [(triangles, "loop", "loop_xord_boundary"), (triangles, "butterfly", "loop_xord_boundary"),
+              (saddle, "butterfly", "loop_saddle_edgeonly"), (quads, "catmull-clark", "catmark_xord_boundary"),
+              (quads, "kobbelt", "catmark_xord_boundary"), (load_cage(SHAPES / "catmark_edgeonly.obj").without_features(),
+                                                            "kobbelt", "catmark_edgeonly")]
+    fig = plt.figure(figsize=(12, 6))
+    for k, (cage, scheme, title) in enumerate(panels):
+        surface = Surface(cage, scheme, n, progress=False)
+        _draw(fig.add_subplot(2, 3, k + 1, projection="3d"), cage, surface, f"{title} ({scheme})")
+    fig.suptitle("Open cages: Loop / Butterfly, Catmull-Clark / Kobbelt (features dropped)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+FIGURES = {"semisharp": (semisharp_figure, "sharp_semisharp.png"), "shapes": (shapes_figure, "sharp_shapes.png"),
+           "interpolatory": (interpolatory_figure, "sharp_interpolatory.png")}
+
+
 def main() -> None:
     import matplotlib
 
@@ -122,12 +152,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=8)
     parser.add_argument("--images", default=str(IMAGES))
+    parser.add_argument("--figure", choices=["all", *FIGURES], default="all")
     args = parser.parse_args()
     images = Path(args.images)
     images.mkdir(parents=True, exist_ok=True)
-    semisharp_figure(args.n, images / "sharp_semisharp.png")
-    shapes_figure(args.n, images / "sharp_shapes.png")
-    print(f"wrote {images / 'sharp_semisharp.png'} and {images / 'sharp_shapes.png'}")
+    for name, (draw, file) in FIGURES.items():
+        if args.figure in ("all", name):
+            draw(args.n, images / file)
+            print(f"wrote {images / file}")
 
 
 if __name__ == "__main__":

@@ -31,6 +31,11 @@ inside. Faces of the recursion along a sharp ray, away from the centre, are
 regular boundary faces: their support beyond the ray is made of phantom
 points (the scheme's ``PHANTOM_STENCILS``), substituted exactly into the
 regular rows.
+
+Butterfly and Kobbelt's scheme have boundary rules of their own and no
+phantom points: their boundary sectors (kind CREASE, refined with their own
+rules, no features) are tabulated by
+:mod:`subdiv_jax.exact.interpolatory_boundary`, which uses these disks.
 """
 
 from __future__ import annotations
@@ -63,7 +68,8 @@ class SectorKind(enum.Enum):
 
     SMOOTH: a full disk of K faces (K >= 3), the smooth rule (an EV, or a regular vertex).
     DART: a full disk of K faces with one infinitely sharp ray (ray 0); the smooth rule at the centre.
-    CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule.
+    CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule
+        (Butterfly, Kobbelt: a boundary vertex, with their boundary rules).
     CORNER: k >= 1 faces between two sharp rays with the corner rule (the centre is interpolated).
     CORNER_DISK: a full disk of K faces without sharp edges whose centre is an infinitely sharp vertex.
     CORNER_DART: a full disk of K faces with one sharp ray whose centre is an infinitely sharp vertex.
@@ -185,7 +191,9 @@ def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: Se
     """The EV disk of a scheme for valence K (>= 3), or a sector of ``kind``, built and refined once.
 
     Darts need K >= 2 faces, crease and corner sectors k >= 1; sectors exist for the schemes with
-    OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear).
+    OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear), and
+    crease sectors also for the interpolatory schemes, as their boundary sectors (k faces between two
+    boundary edges, the scheme's own boundary rules).
     """
     return _ev_disk(surface_scheme(scheme), valence, rings, SectorKind(kind))
 

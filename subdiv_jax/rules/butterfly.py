@@ -34,6 +34,12 @@ Consequence (checked exactly in the tests): on the half-plane lattice the
 boundary rows reproduce cubics, the interior edges at the boundary only
 polynomials of degree 1 (y^2 and xy fail, y the lattice coordinate off the
 boundary: a reflected wing is a linear extrapolation); the rest cubics.
+
+Evaluation: ``Surface`` of an open cage is exact with these rules
+(:mod:`subdiv_jax.exact.interpolatory_boundary`: boundary sectors of any
+number of faces and the half-plane, no phantom points). There are no rules
+for sharp features: creases, corners and holes are refused, not treated as
+boundaries.
 """
 
 from fractions import Fraction

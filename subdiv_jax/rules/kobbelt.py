@@ -76,6 +76,12 @@ stated where it is ambiguous or breaks:
 On the regular half-plane (and the quadrant) the rules are the tensor
 product of the four-point rule with its linearly extrapolated end
 (2 p0 - p1 behind p0) and the four-point rule: the tests check it exactly.
+The boundary limit curve is the four-point curve of the boundary polygon,
+ended at a corner of one face by the virtual point there. ``Surface`` of an
+open net is exact with these rules
+(:mod:`subdiv_jax.exact.interpolatory_boundary`); there are no rules for
+sharp features (creases, corners and holes are refused, not treated as
+boundaries).
 
 Regular part: the tensor product of the four-point scheme (w = 1/16): edge
 points by the four-point rule along the edge, face points by the four-point

@@ -553,10 +553,10 @@ def _match_boundary(mesh: PolygonMesh, scheme: SurfaceScheme, face: tuple[int, .
     fan, s = fans[centre]
     if any(len(mesh.faces[f]) != size for f in fan):
         return None
-    disk = ev_disk(scheme, len(fan), kind=SectorKind.CREASE)
-    points = ((0, 0), (1, 0), (0, 1)) if lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
-    centred = [disk.index[disk.coordinate(s, i, j)] for i, j in points]
-    disk_face = tuple(centred[(c - centre) % size] for c in range(size))
+    located = _locate(mesh, NO_FEATURES, scheme, face, centre, _Corner(SectorKind.CREASE, len(fan), s, not irregular), None)
+    if located is None:
+        return None
+    _, disk, disk_face, _ = located
     corners_at = None if disk_face == disk.corner_face else tuple(disk.coordinates[d] for d in disk_face)
     table = ev_face_table(scheme, len(fan), n, corners=corners_at, kind=SectorKind.CREASE)
     support = {disk.index[c] for c in table.support}
