@@ -198,3 +198,15 @@ def test_open_cages_with_features_are_refused(scheme):
                              features=SharpFeatures(options=SubdivisionOptions(boundary=BoundaryInterpolation.NONE)))
     with pytest.raises(ValueError, match="boundary interpolation none"):
         holes.check(scheme)
+
+
+@pytest.mark.parametrize("scheme, shape", [("butterfly", "loop_saddle_edgeonly"), ("kobbelt", "catmark_flap")])
+def test_fit_recovers_an_open_cage_from_its_own_surface(x64, scheme, shape):
+    """Fitting a displaced copy of an open cage to the cage's own limit points brings it back."""
+    from subdiv_jax.fitting import fit
+
+    cage = load_cage(SHAPES / f"{shape}.obj").without_features()
+    target = np.asarray(Surface(cage, scheme, 2, progress=False).points(cage.vertices))
+    start = Cage.from_arrays(cage.vertices + 0.05 * np.ptp(cage.vertices, axis=0).max(), cage.faces)
+    result = fit(start, scheme, target, levels=(2,), iterations=20, progress=False)
+    assert np.abs(result.control - cage.vertices).max() < 1e-3 * np.ptp(cage.vertices, axis=0).max()
