@@ -40,6 +40,7 @@ a boundary vertex, whose valence no rule reads), so rows are Fractions.
 from __future__ import annotations
 
 from fractions import Fraction
+
 import flint
 
 from subdiv_jax.exact._rationals import fraction
@@ -52,8 +53,8 @@ __all__ = ["boundary_face_rows", "clear_half_planes", "BOUNDARY_RINGS", "CHECK_R
 Row = dict
 Planar = tuple[int, int]
 
-# Rings of the boundary disks: faces recurse until their ball fits the half-plane, which takes
-# them about 2 * CHECK_RINGS out, and their rows reach ROW_RINGS further.
+# Rings of the boundary disks: in a sector of one face, faces within CHECK_RINGS of both rays reach
+# ring 2 CHECK_RINGS + 1 and recurse once more (to twice that), their balls CHECK_RINGS further.
 BOUNDARY_RINGS = 32
 # A face's limit depends on the points within its support (3 rings for both schemes) and on the
 # rules that make them (2 rings more).
