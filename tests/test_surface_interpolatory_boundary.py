@@ -104,7 +104,8 @@ def test_kobbelt_boundary_curve_ends_at_a_corner_of_one_face(n):
 @pytest.mark.parametrize("scheme, k, n", [("butterfly", 2, 3), ("butterfly", 4, 5), ("kobbelt", 3, 5), ("kobbelt", 2, 6)])
 def test_faces_of_a_sector_agree_on_their_shared_edge(scheme, k, n):
     """The corner face's edge to ray 1 is the next face's edge from the centre: two tables, built through
-    different faces and states, give the same rows there (the edge from the centre into the sector)."""
+    different faces and states, give the same rows there (the edge from the centre into the sector), and
+    the same derivative along it (d/dv of the first face, d/du of the second)."""
     triangles = surface_scheme(scheme).lattice.triangular
     first = ev_face_table(scheme, k, n, kind="crease", use_cache=False)
     corners = ((0, 0, 0), (1, 1, 0), (2, 1, 0)) if triangles else ((0, 0, 0), (1, 1, 0), (1, 1, 1), (2, 1, 0))
@@ -113,6 +114,7 @@ def test_faces_of_a_sector_agree_on_their_shared_edge(scheme, k, n):
         r, s = first.samples.index((0, b)), second.samples.index((b, 0))
         assert _table_row(first, r) == _table_row(second, s), b
         assert sum(_table_row(first, r).values()) == 1
+        assert _table_row(first, r, "dv") == _table_row(second, s, "du"), b
 
 
 def test_crease_sectors_only_for_schemes_with_boundary_rules():
