@@ -506,7 +506,9 @@ def ev_face_table(
     the EV in its support but not at a corner. ``kind`` (a
     :class:`~subdiv_jax.exact.extraordinary.SectorKind` or its name: ``"dart"``,
     ``"crease"``, ``"corner"``, ``"corner-disk"``, ``"corner-dart"``) asks for a sector around a sharp vertex instead,
-    ``valence`` being its number of faces. Read from the disk cache
+    ``valence`` being its number of faces; for Butterfly and Kobbelt's scheme ``"crease"`` is the
+    boundary sector of their own boundary rules
+    (:func:`~subdiv_jax.exact.interpolatory_boundary.boundary_face_rows`). Read from the disk cache
     (:mod:`subdiv_jax.tables.cache`) when present, else computed and stored
     there; ``use_cache=False`` always computes.
     """

@@ -114,9 +114,8 @@ class Cage:
         four-point curve of the boundary polygon; :mod:`subdiv_jax.rules.butterfly`,
         :mod:`subdiv_jax.rules.kobbelt`) but have no rules for sharp features: creases, corners, holes,
         boundary interpolation ``none`` (holes at the boundary) and non-manifold cages are refused for
-        them. Still refused:
-        smooth triangles (``t smoothtriangles smooth``) for Catmull-Clark, faces that repeat a vertex;
-        :meth:`without_features` drops features explicitly.
+        them. Still refused: smooth triangles (``t smoothtriangles smooth``) for Catmull-Clark, faces
+        that repeat a vertex; :meth:`without_features` drops features explicitly.
         """
         scheme = surface_scheme(scheme)
         cover = self.manifold_cover(scheme)
