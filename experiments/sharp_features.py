@@ -15,6 +15,12 @@ Run from the repository root:
 * ``sharp_triangles_valence2.png``: ``catmark_smoothtris1`` with its smooth
   triangles (TRI_SUB_SMOOTH) and with Catmull-Clark's own weights on
   triangles, and ``catmark_val2_interior`` (interior vertices of two faces).
+* ``sharp_interpolatory.png``: open cages with the interpolatory schemes'
+  own boundary rules beside the approximating schemes' (Butterfly beside
+  Loop, Kobbelt beside Catmull-Clark; features dropped): the surfaces pass
+  through every cage vertex, and their boundaries are four-point curves.
+
+    python experiments/sharp_features.py --figures interpolatory   # that one only
 
 Every surface is ``subdiv_jax.Surface(cage, scheme, n)`` at n = 8 (exact
 tables), float64.
@@ -137,8 +143,29 @@ def triangles_valence2_figure(n: int, path: Path) -> None:
     plt.close(fig)
 
 
+def interpolatory_figure(n: int, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    triangles = load_cage(SHAPES / "loop_xord_boundary.obj").without_features()
+    quads = load_cage(SHAPES / "catmark_xord_boundary.obj").without_features()
+    saddle = load_cage(SHAPES / "loop_saddle_edgeonly.obj").without_features()
+    panels = [(triangles, "loop", "loop_xord_boundary"), (triangles, "butterfly", "loop_xord_boundary"),
+              (saddle, "butterfly", "loop_saddle_edgeonly"), (quads, "catmull-clark", "catmark_xord_boundary"),
+              (quads, "kobbelt", "catmark_xord_boundary"), (load_cage(SHAPES / "catmark_edgeonly.obj").without_features(),
+                                                            "kobbelt", "catmark_edgeonly")]
+    fig = plt.figure(figsize=(12, 6))
+    for k, (cage, scheme, title) in enumerate(panels):
+        surface = Surface(cage, scheme, n, progress=False)
+        _draw(fig.add_subplot(2, 3, k + 1, projection="3d"), cage, surface, f"{title} ({scheme})")
+    fig.suptitle("Open cages: Loop / Butterfly, Catmull-Clark / Kobbelt (features dropped)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 FIGURES = {"semisharp": (semisharp_figure, "sharp_semisharp.png"), "shapes": (shapes_figure, "sharp_shapes.png"),
-           "triangles-valence2": (triangles_valence2_figure, "sharp_triangles_valence2.png")}
+           "triangles-valence2": (triangles_valence2_figure, "sharp_triangles_valence2.png"),
+           "interpolatory": (interpolatory_figure, "sharp_interpolatory.png")}
 
 
 def main() -> None:

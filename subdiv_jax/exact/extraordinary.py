@@ -31,6 +31,11 @@ inside. Faces of the recursion along a sharp ray, away from the centre, are
 regular boundary faces: their support beyond the ray is made of phantom
 points (the scheme's ``PHANTOM_STENCILS``), substituted exactly into the
 regular rows.
+
+Butterfly and Kobbelt's scheme have boundary rules of their own and no
+phantom points: their boundary sectors (kind CREASE, refined with their own
+rules, no features) are tabulated by
+:mod:`subdiv_jax.exact.interpolatory_boundary`, which uses these disks.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ from subdiv_jax.exact.fields import FieldElement, field_nullspace
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part
 from subdiv_jax.rules.parameterisation import Jacobian, Lattice
-from subdiv_jax.rules.sharpness import INFINITELY_SHARP, SharpFeatures
+from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 
 __all__ = ["EVDisk", "SectorKind", "canonical_coordinate", "ev_disk", "ev_face_rows"]
@@ -68,7 +73,8 @@ class SectorKind(enum.Enum):
         samples are tabulated like any EV's, but three eigenvalues of modulus 1/4 leave no tangent plane
         at the centre in general (its derivatives are undefined, as at every EV).
     DART: a full disk of K faces with one infinitely sharp ray (ray 0); the smooth rule at the centre.
-    CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule.
+    CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule
+        (Butterfly, Kobbelt: a boundary vertex, with their boundary rules).
     CORNER: k >= 1 faces between two sharp rays with the corner rule (the centre is interpolated).
     CORNER_DISK: a full disk of K faces without sharp edges whose centre is an infinitely sharp vertex.
     CORNER_DART: a full disk of K faces with one sharp ray whose centre is an infinitely sharp vertex.
@@ -194,7 +200,9 @@ def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: Se
 
     Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 quads or K >= 3
     triangles, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the
-    schemes with OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear).
+    schemes with OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear),
+    and crease sectors also for the interpolatory schemes, as their boundary sectors (k faces between two
+    boundary edges, the scheme's own boundary rules).
     """
     return _ev_disk(surface_scheme(scheme), valence, rings, SectorKind(kind))
 
@@ -218,9 +226,9 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
     if not isinstance(valence, int) or valence < fewest:
         raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
                          f"{scheme.name!r}, got {valence!r}")
-    if kind is not SectorKind.SMOOTH and not scheme.sharp_features:
+    if kind is not SectorKind.SMOOTH and not scheme.sharp_features and not (scheme.boundary_rules and kind is SectorKind.CREASE):
         raise ValueError(f"scheme {scheme.name!r} has no rules for sharp features ({kind.value} sectors exist for "
-                         f"{', '.join(SHARP_SCHEMES)})")
+                         f"{', '.join(SHARP_SCHEMES)}; boundary sectors, kind crease, for the interpolatory schemes too)")
     lattice = scheme.lattice
     closed = kind.closed
     rings = rings or scheme.disk_rings
@@ -236,7 +244,7 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
     else:
         # A sector's rays are boundary edges of its disk: refined as a mesh (the crop drops the
         # vertices whose rules see the outer cut as a boundary), with the rays and the corner as features.
-        fine = refine(mesh, scheme, features=features)
+        fine = refine(mesh, scheme, features=features if scheme.sharp_features else NO_FEATURES)
     step: list[Row] = [dict() for _ in coordinates]
     for fine_vertex, v in as_disk.items():
         row = fine.rows[fine_vertex]

@@ -23,7 +23,7 @@ import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import sharpened_features
-from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, CreaseMethod, SharpFeatures
+from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, BoundaryInterpolation, CreaseMethod, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.features import describe_features, parse_obj_tags
 
@@ -114,8 +114,11 @@ class Cage:
         exists, with mask 2/7, 2/7, 1/14 on the vertex, its two neighbours and the two opposite corners).
         (The option changes Catmull-Clark only, as in OpenSubdiv; like the other options it is no feature
         for the other schemes.) Non-manifold cages are evaluated through their :meth:`manifold_cover`.
-        Still refused: boundaries, features and non-manifold cages for the other schemes (their boundary
-        rules are not evaluated), faces that repeat a vertex; :meth:`without_features` drops features
+        Butterfly and Kobbelt's scheme evaluate open cages with their own boundary rules (the boundary
+        limit curve is the four-point curve of the boundary polygon; :mod:`subdiv_jax.rules.butterfly`,
+        :mod:`subdiv_jax.rules.kobbelt`) but have no rules for sharp features: creases, corners, holes,
+        boundary interpolation ``none`` (holes at the boundary) and non-manifold cages are refused for
+        them. Still refused: faces that repeat a vertex; :meth:`without_features` drops features
         explicitly.
         """
         scheme = surface_scheme(scheme)
@@ -222,12 +225,18 @@ class Cage:
                     f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(self.faces[bad[0]])} "
                     f"vertices ({len(bad)} such faces)"
                 )
-        if self.mesh.boundary_vertices and not sharp:
+        if self.mesh.boundary_vertices and not sharp and not scheme.boundary_rules:
             v = min(self.mesh.boundary_vertices)
             raise ValueError(
                 f"the cage has a boundary (vertex {v} and {len(self.mesh.boundary_vertices) - 1} others); "
                 f"scheme {scheme.name!r} has no boundary rules evaluated (boundaries are evaluated for "
                 f"{', '.join(SHARP_SCHEMES)}), so only closed cages are supported"
+            )
+        if self.mesh.boundary_vertices and not sharp and self.features.options.boundary is BoundaryInterpolation.NONE:
+            raise ValueError(
+                f"the cage asks for boundary interpolation none (holes at its boundary); scheme {scheme.name!r} "
+                "has no rules for holes, its boundaries follow its own boundary rules: drop the option with "
+                "cage.without_features() (the CLI's --drop-features)"
             )
         for v in range(len(self.vertices)):
             if v in self.mesh.boundary_vertices:
