@@ -151,3 +151,4 @@ def test_non_manifold_refusals():
         Surface(inconsistent, "butterfly", 2, progress=False)
     cover = inconsistent.manifold_cover("loop")  # OpenSubdiv: two triangles apart, their shared vertices corners
     assert cover.cage.faces == ((0, 2, 4), (1, 3, 5)) and cover.origin.tolist() == [0, 0, 1, 1, 2, 3]
+

@@ -212,3 +212,9 @@ def test_fit_recovers_an_open_cage_from_its_own_surface(x64, scheme, shape):
     start = Cage.from_arrays(cage.vertices + 0.05 * np.ptp(cage.vertices, axis=0).max(), cage.faces)
     result = fit(start, scheme, target, levels=(2,), iterations=20, progress=False)
     assert np.abs(result.control - cage.vertices).max() < 1e-3 * np.ptp(cage.vertices, axis=0).max()
+
+
+def test_interior_vertices_of_two_faces_are_refused_by_the_interpolatory_schemes():
+    cage = load_cage(SHAPES / "catmark_val2_interior.obj").without_features()
+    with pytest.raises(ValueError, match="'kobbelt'.*at least 3"):
+        Surface(cage, "kobbelt", 2, progress=False)

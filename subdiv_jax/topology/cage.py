@@ -242,7 +242,11 @@ class Cage:
             if v in self.mesh.boundary_vertices:
                 self._check_boundary_fan(v)
             else:
-                self.mesh.ring(v)  # raises on non-manifold vertices
+                ring = self.mesh.ring(v)  # raises on non-manifold vertices
+                if ring.valence < 3 and not scheme.sharp_features:  # the interpolatory stencils need three faces
+                    raise ValueError(f"vertex {v} is an interior vertex of {ring.valence} faces; scheme {scheme.name!r}'s "
+                                     "rules need at least 3 there (interior vertices of two faces are evaluated for "
+                                     "catmull-clark)")
 
     def _check_boundary_fan(self, v: int) -> None:
         """Refuse a boundary vertex whose faces are not one fan (a bow-tie: two boundaries meet there)."""
