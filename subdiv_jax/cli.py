@@ -258,6 +258,7 @@ def _fit(args: argparse.Namespace) -> int:
             directions=args.directions.split(","), progress=not args.quiet,
             stiffness=stiffness_schedule(args.stiffness) if args.stiffness else (),
             target_mesh=None if target.triangles is None else (target.vertices, target.triangles),
+            rim_weight=args.rim_weight,
         )
     write_cage(args.output, result.cage)  # the input's faces, sharp features and scheme hint
     message = f"wrote {args.output}: {len(cage.vertices)} vertices, {len(cage.faces)} faces (polygons kept)"
@@ -354,6 +355,8 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--point-weight", type=float, default=0.02, help="point-to-point weight (default 0.02)")
     fit.add_argument("--plane-weight", type=float, default=1.0, help="point-to-plane weight (default 1)")
     fit.add_argument("--smoothness", type=float, default=1e-4, help="Laplacian-of-displacement weight (default 1e-4)")
+    fit.add_argument("--rim-weight", type=float, default=1.0,
+                     help="open surface or target: pull of the rim to the other's rim where they disagree (default 1)")
     fit.add_argument("--huber", type=float, default=None, help="Huber delta as a fraction of the diagonal (robust)")
     fit.add_argument("--stiffness", type=float, default=0.0,
                      help="anneal a membrane term from this weight, halved over the first 12 iterations of the "

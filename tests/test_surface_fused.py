@@ -107,7 +107,14 @@ def _paths(surface: Surface) -> set[str]:
     return paths
 
 
-@pytest.mark.parametrize("path, scheme, n, covers, share", CASES, ids=lambda x: getattr(x, "stem", None) or str(x))
+def _case_id(x) -> str:
+    """A parameter's test id, the same in every process (set order varies with hash randomisation)."""
+    if isinstance(x, (set, frozenset)):
+        return "+".join(sorted(x))
+    return getattr(x, "stem", None) or str(x)
+
+
+@pytest.mark.parametrize("path, scheme, n, covers, share", CASES, ids=_case_id)
 def test_fused_rows_equal_xla_rows_in_float64(x64, monkeypatch, path, scheme, n, covers, share):
     import subdiv_jax.topology.layout as layout_module
 
@@ -139,7 +146,7 @@ def test_lane_runs_in_float32():
 @pytest.mark.parametrize("path, scheme, n, covers", [(CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"separable"}),
                                                       (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned"}),
                                                       (SHAPES / "catmark_torus.obj", "kobbelt", 2, {"separable turned"})],
-                         ids=lambda x: getattr(x, "stem", None) or str(x))
+                         ids=_case_id)
 def test_separable_rows_equal_xla_rows_in_float32(monkeypatch, path, scheme, n, covers):
     """The separable path in float32 (Kobbelt at n = 2 has columns left out of its valence-4 table)."""
     import subdiv_jax.topology.layout as layout_module

@@ -120,7 +120,7 @@ def test_faces_of_a_sector_agree_on_their_shared_edge(scheme, k, n):
 def test_crease_sectors_only_for_schemes_with_boundary_rules():
     for kind in ("corner", "dart"):
         with pytest.raises(ValueError, match="no rules for sharp features"):
-            ev_face_table("butterfly", 2, 2, kind=kind, use_cache=False)
+            ev_face_table("butterfly", 3, 2, kind=kind, use_cache=False)
 
 
 # ------------------------------------------------------------ open cages

@@ -17,6 +17,7 @@ from subdiv_jax.evaluation.surface import Surface, _evaluate, _extended, _xla_po
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.rules.parameterisation import QUAD
 from subdiv_jax.topology.cage import Cage, load_cage
+from subdiv_jax.topology.features import sharp_features
 from subdiv_jax.topology.patches import mesh_face_rows
 
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
@@ -319,7 +320,8 @@ def test_normals_point_outwards_on_a_convex_cage():
         (lambda: Cage.from_arrays(np.eye(3), [(0, 1, 1)]), "repeats a vertex"),
         (lambda: Cage.from_arrays([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [(0, 1, 2)]), "degenerate"),
         (lambda: Surface(Cage.from_arrays(np.eye(4)[:, :3] + 0.1, [(0, 1, 2), (0, 1, 3)]), "butterfly", 2), "non-manifold"),
-        (lambda: Surface(Cage.from_arrays(np.eye(3), [(0, 1, 2)]), "butterfly", 2), "boundary"),
+        (lambda: Surface(Cage.from_arrays(np.eye(3), [(0, 1, 2)], features=sharp_features(corners=[0], corner_sharpness=10)),
+                         "butterfly", 2), "no rules for sharp features"),
         (lambda: Surface(load_cage(SHAPES / "catmark_cube.obj"), "loop", 2), "needs a triangle mesh"),
         (lambda: Surface(load_cage(SHAPES / "catmark_cube.obj"), "catmull-clark", 0), "n must be an integer >= 1"),
         (lambda: load_cage(SHAPES / "missing.obj"), "no such file"),
