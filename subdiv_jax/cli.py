@@ -196,7 +196,12 @@ def _tessellate(args: argparse.Namespace) -> int:
     import trimesh
 
     mesh = surface.to_trimesh(cage.vertices)
-    mesh.export(args.output)
+    if args.output.lower().endswith(".obj"):  # per-corner normals: sharp creases render sharp
+        from subdiv_jax.tessellation.obj import write_surface_obj
+
+        write_surface_obj(args.output, surface, cage.vertices)
+    else:
+        mesh.export(args.output)
     rim = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
     shape = "closed (watertight)" if mesh.is_watertight else f"open, {rim} boundary edges"
     print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, {shape}")
@@ -322,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     tessellate = cage_command("tessellate", "write the watertight tessellation of a cage's limit surface",
                               n_required=False)
-    tessellate.add_argument("-o", "--output", required=True, help="any format trimesh writes (.ply, .obj, .stl, ...)")
+    tessellate.add_argument("-o", "--output", required=True, help="any format trimesh writes (.ply, .stl, ...: a normal per point); .obj has a "
+                                 "normal per side at infinitely sharp creases (f v//vn)")
     tessellate.add_argument("--tolerance", type=_tolerance_argument, default=None,
                             help="adaptive: max distance to the limit surface, in model units or as a percentage "
                                  "of the cage's bounding-box diagonal (e.g. 0.1%%)")

@@ -29,7 +29,7 @@ from subdiv_jax.evaluation import native
 from subdiv_jax.evaluation.linear_map import linear_map
 from subdiv_jax.rules.surfaces import SchemeLike
 from subdiv_jax.topology.cage import Cage
-from subdiv_jax.topology.layout import SurfaceLayout, surface_layout
+from subdiv_jax.topology.layout import NormalEstimates, SurfaceLayout, surface_layout
 
 __all__ = ["Surface"]
 
@@ -91,6 +91,22 @@ class Surface(eqx.Module):
         """(T, 3) indices into :meth:`points`, counter-clockwise: a closed, watertight mesh for a closed cage."""
         return self.layout.triangles
 
+    @property
+    def normal_triangles(self) -> np.ndarray:
+        """(T, 3) per triangle corner, its row of :meth:`side_normals` (OBJ's ``f v//vn``).
+
+        A point has one side per set of faces around it between infinitely sharp edges (its
+        crease's two sides, a corner's sectors); off such edges it has one, whose row is the point
+        itself, so that on a cage without infinitely sharp edges this equals :attr:`triangles`.
+        """
+        return self.layout.triangles if self.layout.normal_triangles is None else self.layout.normal_triangles
+
+    @property
+    def side_points(self) -> np.ndarray:
+        """Per row of :meth:`side_normals`, its global point (the identity on the first ``len(points)`` rows)."""
+        layout = self.layout
+        return np.arange(layout.num_points) if layout.side_point is None else layout.side_point
+
     def _controls(self, control: ArrayLike) -> Array:
         control = jnp.asarray(control)
         if not jnp.issubdtype(control.dtype, jnp.floating):
@@ -120,8 +136,28 @@ class Surface(eqx.Module):
         return self._jitted(_points)(self._controls(control))
 
     def normals(self, control: Float[ArrayLike, "V 3"]) -> Float[Array, "points 3"]:
-        """Unit normals at the global points (see :meth:`points_and_normals`)."""
+        """Unit normals at the global points (see :meth:`points_and_normals`).
+
+        On an infinitely sharp crease or at a sharp vertex a point has a normal per side
+        (:meth:`side_normals`); this is the side of the point's owner (the first patch that samples
+        it): ``normals(P) == side_normals(P)[:len(points)]``.
+        """
         return self.points_and_normals(control)[1]
+
+    def side_normals(self, control: Float[ArrayLike, "V 3"]) -> Float[Array, "sides 3"]:
+        """Unit normals per side of each point, indexed by :attr:`normal_triangles` (rows: :attr:`side_points`).
+
+        A side's normal is :meth:`points_and_normals`'s rule on that side alone: ``du x dv / |du x dv|``
+        of the side's first patch sample; where that has no derivative (the centre of a sector), the
+        side's limit tangent plane ``t1 x t2``, ``t_k = l_k . P`` with the sector's tangent masks
+        (:func:`subdiv_jax.tables.tangents.sector_tangent_masks`), or where it has none the
+        area-weighted normal of the side's triangles. The first ``len(points)`` rows are
+        :meth:`normals`; the positions of every side of a point are that one point's, bit for bit.
+        """
+        control = self._controls(control)
+        if control.shape[1] != 3:
+            raise ValueError("normals need 3-D control points")
+        return self._jitted(_side_normals)(control)
 
     def points_and_normals(self, control: Float[ArrayLike, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
         """The global points and their unit normals ``du x dv / |du x dv|``, from one product per block.
@@ -130,12 +166,15 @@ class Surface(eqx.Module):
         Catmull-Clark), where the patch parameters have no derivative, the
         normal is ``t1 x t2`` of the limit tangents ``t_k = l_k . P`` (the
         subdominant left eigenvectors of the local subdivision matrix, see
-        :func:`subdiv_jax.tables.tangents.ev_tangent_masks`), on the side of
+        :func:`subdiv_jax.tables.tangents.ev_tangent_masks`; at the centre of a
+        dart, crease or corner sector those of the sector's matrix), on the side of
         the surrounding triangles. At other points without derivatives (EVs of
         interpolatory schemes, EVs whose neighbourhood needs refinement, n-gon
-        centres) and everywhere for C^0 schemes (bilinear), it is the
+        centres, sectors without a tangent plane from their eigenvectors) and
+        everywhere for C^0 schemes (bilinear), it is the
         area-weighted normal of the sample triangles around the point (a float
-        estimate). Where ``du x dv`` vanishes elsewhere (a degenerate cage) the
+        estimate). On an infinitely sharp crease every rule takes the owner's
+        side only (see :meth:`side_normals`). Where ``du x dv`` vanishes elsewhere (a degenerate cage) the
         normal is NaN, or 0 in patches that also hold an EV.
         """
         control = self._controls(control)
@@ -143,12 +182,23 @@ class Surface(eqx.Module):
             raise ValueError("normals need 3-D control points")
         return self._jitted(_points_and_normals)(control)
 
-    def to_trimesh(self, control: Float[ArrayLike, "V 3"]):
-        """The tessellation as a ``trimesh.Trimesh`` with vertex normals."""
+    def to_trimesh(self, control: Float[ArrayLike, "V 3"], sides: bool = False):
+        """The tessellation as a ``trimesh.Trimesh`` with vertex normals.
+
+        By default one vertex per global point with :meth:`normals` (watertight where the cage is
+        closed). ``sides=True`` makes one vertex per side (:attr:`side_points`, with
+        :meth:`side_normals`, faces :attr:`normal_triangles`): a renderer then shows infinitely
+        sharp creases as sharp, but the vertices of a crease's sides are separate (equal positions),
+        so the mesh is open there. For both in one file see :func:`subdiv_jax.tessellation.write_surface_obj`.
+        """
         import trimesh
 
-        points, normals = (np.asarray(x, dtype=np.float64) for x in self.points_and_normals(control))
-        return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
+        if not sides:
+            points, normals = (np.asarray(x, dtype=np.float64) for x in self.points_and_normals(control))
+            return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
+        points = np.asarray(self.points(control), dtype=np.float64)[self.side_points]
+        normals = np.asarray(self.side_normals(control), dtype=np.float64)
+        return trimesh.Trimesh(points, self.normal_triangles, vertex_normals=normals, process=False)
 
 
 def _fused(products: str, progress: bool) -> bool:
@@ -199,7 +249,7 @@ def _sample_derivatives(layout: SurfaceLayout, fused: bool, control: Array) -> t
 def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
     if layout.groups[0].du is None:  # C^0 schemes have no derivative tables
         points = _points(layout, fused, control)
-        return points, _estimated_normals(layout, control, points, jnp.zeros_like(points))
+        return points, _estimated_normals(layout.point_estimates, control, points, jnp.zeros_like(points))
     native_call = partial(native.points_and_normals, layout) if fused else None
     return _with_derivatives(partial(_xla_points_and_normals, layout), native_call, control)
 
@@ -209,24 +259,45 @@ def _xla_points_and_normals(layout: SurfaceLayout, control: Array, in_place: boo
         return lambda values, du, dv: (values, _unit(_cross(du, dv), safe))
 
     points, normal = _evaluate(layout, control, layout.groups, ("values", "du", "dv"), combine, in_place)
-    return points, _estimated_normals(layout, control, points, normal)
+    return points, _estimated_normals(layout.point_estimates, control, points, normal)
 
 
-def _estimated_normals(layout: SurfaceLayout, control: Array, points: Array, normal: Array) -> Array:
-    """``normal`` with the points without ``du x dv`` set: limit tangents' normals where the
-    layout has tangent masks, else the area-weighted normal of the triangles around them."""
-    if len(layout.undefined):
-        t = layout.fallback_triangles
+def _side_normals(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
+    """The points' normals, then those of the further sides (see :meth:`Surface.side_normals`)."""
+    points, normals = _points_and_normals(layout, fused, control)
+    extra = layout.num_sides - layout.num_points
+    if not extra:
+        return normals
+    if layout.groups[0].du is None:  # C^0: every further side is estimated
+        sides = jnp.zeros((extra, 3), normals.dtype)
+    else:
+        def combine(safe):
+            return lambda du, dv: (_unit(_cross(du, dv), safe),)
+
+        # The further sides' samples are repeats (the owner's side is the point's): their rows after the points'.
+        repeats = _evaluate(layout, control, layout.repeat_groups, ("du", "dv"), combine, in_place=False)[0]
+        sides = repeats[layout.sample_row[layout.side_sample[layout.num_points:]] - layout.num_points]
+    normals = jnp.concatenate([normals, sides.astype(normals.dtype)])
+    if layout.side_estimates is None:
+        return normals
+    return _estimated_normals(layout.side_estimates, control, points, normals)
+
+
+def _estimated_normals(estimates: NormalEstimates, control: Array, points: Array, normal: Array) -> Array:
+    """``normal`` with the rows without ``du x dv`` set: limit tangents' normals where the
+    estimates have tangent masks, else the area-weighted normal of the triangles around them."""
+    if len(estimates.rows):
+        t = estimates.triangles
         cross = _cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
-        estimate = jax.ops.segment_sum(cross, layout.fallback_owner, num_segments=len(layout.undefined))
-        if layout.tangent_rows is not None:
-            weights = jnp.asarray(layout.tangent_weights, control.dtype)
-            tangents = jnp.einsum("ukm,umd->ukd", weights, control[layout.tangent_gather], precision=_HIGHEST)
+        estimate = jax.ops.segment_sum(cross, estimates.owner, num_segments=len(estimates.rows))
+        if estimates.tangent_rows is not None:
+            weights = jnp.asarray(estimates.tangent_weights, control.dtype)
+            tangents = jnp.einsum("ukm,umd->ukd", weights, control[estimates.tangent_gather], precision=_HIGHEST)
             limit = _cross(tangents[:, 0], tangents[:, 1])
             # The masks fix the plane, not its side: take the side of the surrounding triangles.
-            side = jnp.where(jnp.sum(limit * estimate[layout.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
-            estimate = estimate.at[layout.tangent_rows].set(side * limit)
-        normal = normal.at[layout.undefined].set(_unit(estimate, False))
+            side = jnp.where(jnp.sum(limit * estimate[estimates.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
+            estimate = estimate.at[estimates.tangent_rows].set(side * limit)
+        normal = normal.at[estimates.rows].set(_unit(estimate, False))
     return normal
 
 

@@ -8,6 +8,13 @@ interpolatory schemes). The eigenvalue is generally not in Q(cos 2 pi/K)
 (Catmull-Clark's involves a square root), so these masks are the one float
 table of the library: float64 eigenvectors of the exact S, checked by their
 residual.
+
+At the centre of a sector of a sharp vertex (:class:`~subdiv_jax.exact.extraordinary.SectorKind`:
+a dart, a crease or a corner sector) the tangent plane of that side is
+spanned likewise by the left eigenvectors of the sector's own matrix for
+its two largest eigenvalues below 1 (:func:`sector_tangent_masks`): for a
+crease they are the crease curve's tangent (eigenvalue 1/2) and the
+sector's cross tangent, for a corner the two sharp rays' end tangents.
 """
 
 from __future__ import annotations
@@ -16,20 +23,30 @@ from functools import lru_cache
 
 import numpy as np
 
-from subdiv_jax.exact.extraordinary import ev_disk
+from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["ev_tangent_masks"]
+__all__ = ["ev_tangent_masks", "sector_tangent_masks"]
 
 
-def _closed_neighbourhood(step) -> list[int]:
-    """The smallest set of disk vertices containing the EV that S maps into itself."""
-    closed = {0}
+def _closed_neighbourhood(step, start=frozenset({0})) -> list[int]:
+    """The smallest set of disk vertices containing ``start`` (the EV) that S maps into itself."""
+    closed = set(start)
     while True:
         grown = closed | {u for v in closed for u in step[v]}
         if grown == closed:
             return sorted(closed)
         closed = grown
+
+
+def _float_step(disk, members: list[int]) -> np.ndarray:
+    """S restricted to ``members`` (a set S maps into itself), its exact weights rounded to float64."""
+    position = {v: i for i, v in enumerate(members)}
+    matrix = np.zeros((len(members), len(members)))
+    for v in members:
+        for u, w in disk.step[v].items():
+            matrix[position[v], position[u]] = float(w.to_float()) if hasattr(w, "to_float") else float(w)
+    return matrix
 
 
 def ev_tangent_masks(scheme: SchemeLike, valence: int) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray] | None:
@@ -44,11 +61,7 @@ def ev_tangent_masks(scheme: SchemeLike, valence: int) -> tuple[tuple[tuple[int,
 def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
     disk = ev_disk(scheme, valence)
     members = _closed_neighbourhood(disk.step)
-    position = {v: i for i, v in enumerate(members)}
-    matrix = np.zeros((len(members), len(members)))
-    for v in members:
-        for u, w in disk.step[v].items():
-            matrix[position[v], position[u]] = float(w.to_float()) if hasattr(w, "to_float") else float(w)
+    matrix = _float_step(disk, members)
     eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
     order = np.argsort(-np.abs(eigenvalues))
     magnitudes = np.abs(eigenvalues[order])
@@ -63,4 +76,57 @@ def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
     residual = np.abs(masks @ matrix - subdominant.real * masks).max()
     if singular[1] < 1e-9 * singular[0] or residual > 1e-9:
         return None
+    return tuple(disk.coordinates[v] for v in members), masks
+
+
+def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
+                         ) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray] | None:
+    """``(coordinates, masks)`` at the centre of a dart, crease or corner sector of ``faces`` faces, as
+    :func:`ev_tangent_masks`: two orthonormal rows (2, m) over the sector disk's vertices spanning the
+    left eigenvectors of its one-step matrix S for the two largest eigenvalues ``|lambda| < 1``.
+
+    The span is the side's tangent plane when it contains the sharp rays' tangents (the crease
+    curve's ``e_k - e_0`` over the rays' first vertices, a corner's ``e_0 - c`` and ``e_k - c``,
+    each a left eigenvector of eigenvalue 1/2); None where it does not, or where the eigenvalues
+    do not single out a plane (complex, or a tie with the third).
+    """
+    kind = SectorKind(kind)
+    if kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
+        raise ValueError(f"sector tangent masks are for dart, crease and corner sectors, got {kind.value}")
+    return _sector_tangent_masks(surface_scheme(scheme), kind, faces)
+
+
+@lru_cache(maxsize=64)
+def _sector_tangent_masks(scheme: SurfaceScheme, kind: SectorKind, faces: int):
+    disk = ev_disk(scheme, faces, kind=kind)
+    # The centre's ring: a crease centre's own row reads only the crease, not the cross direction.
+    ring = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
+    members = _closed_neighbourhood(disk.step, frozenset(ring))
+    position = {v: i for i, v in enumerate(members)}
+    matrix = _float_step(disk, members)
+    eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
+    below = np.flatnonzero(np.abs(eigenvalues) < 1 - 1e-9)
+    order = below[np.argsort(-np.abs(eigenvalues[below]), kind="stable")]
+    if len(order) < 3 or np.abs(eigenvalues[order[:2]].imag).max() > 1e-9:
+        return None
+    magnitudes = np.abs(eigenvalues[order])
+    if magnitudes[1] - magnitudes[2] < 1e-6:
+        return None
+    basis, singular, _ = np.linalg.svd(vectors[:, order[:2]].real, full_matrices=False)
+    if singular[1] < 1e-9 * singular[0]:
+        return None
+    masks = basis[:, :2].T
+    # Each eigenvector's residual, in the plane's own basis.
+    for k in order[:2]:
+        vector = vectors[:, k].real / np.linalg.norm(vectors[:, k].real)
+        if np.abs(vector @ matrix - eigenvalues[k].real * vector).max() > 1e-9:
+            return None
+    rays = {SectorKind.DART: [], SectorKind.CREASE: [((faces, 1, 0), 1), ((0, 1, 0), -1)],
+            SectorKind.CORNER: [((0, 1, 0), 1), ((0, 0, 0), -1), ((faces, 1, 0), 1), ((0, 0, 0), -1)]}[kind]
+    for start in range(0, len(rays), 2):
+        tangent = np.zeros(len(members))
+        for coordinate, sign in rays[start:start + 2]:
+            tangent[position[disk.index[coordinate]]] += sign
+        if np.abs(tangent - (tangent @ masks.T) @ masks).max() > 1e-9 * np.abs(tangent).max():
+            return None  # the rays leave the plane: no tangent plane from these eigenvectors
     return tuple(disk.coordinates[v] for v in members), masks

@@ -41,13 +41,15 @@ from functools import lru_cache
 import numpy as np
 from tqdm import tqdm
 
+from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.rules.parameterisation import Lattice
+from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
-from subdiv_jax.tables.tangents import ev_tangent_masks
-from subdiv_jax.topology.patches import _hierarchy, ev_neighbourhood, face_tiles
+from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
+from subdiv_jax.topology.patches import _corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles
 
-__all__ = ["Group", "SurfaceLayout", "surface_layout"]
+__all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -127,6 +129,26 @@ class Group:
 
 
 @dataclass(frozen=True, eq=False)
+class NormalEstimates:
+    """Normals of rows without ``du x dv`` (rows of a normals array: points, or sides).
+
+    Attributes:
+        rows: the rows without a derivative in their patch's parameters.
+        triangles: (F, 3) point triangles around them on their side, rotated to start at the point.
+        owner: per triangle, its row in ``rows``.
+        tangent_rows, tangent_gather, tangent_weights: the rows of ``rows`` that have limit tangent
+            masks, the masks (U, 2, m) and the cage vertices (U, m) they weigh (None when none do).
+    """
+
+    rows: np.ndarray
+    triangles: np.ndarray
+    owner: np.ndarray
+    tangent_rows: np.ndarray | None = None
+    tangent_gather: np.ndarray | None = None
+    tangent_weights: np.ndarray | None = None
+
+
+@dataclass(frozen=True, eq=False)
 class SurfaceLayout:
     """Everything about a cage's tessellation that does not depend on positions.
 
@@ -151,20 +173,33 @@ class SurfaceLayout:
             ``repeat_groups``.
         num_vertices: number of cage vertices.
         sample_undefined: per output sample, True where its patch has no derivative there.
-        undefined: global points whose derivatives do not exist in their patches' parameters (EVs).
-        fallback_triangles: triangles around those points, the point first, for their normals.
+        undefined: global points whose derivatives do not exist in their owner's parameters (EVs,
+            sector centres).
+        fallback_triangles: the triangles around those points on the owner's side (see
+            ``normal_triangles``), the point first, for their normals.
         fallback_owner: for each fallback triangle, its row in ``undefined``.
         adaptive: True when built from per-face counts.
         tangent_rows, tangent_gather, tangent_weights: for the rows of ``undefined`` that are
-            extraordinary cage vertices of an approximating scheme, their two limit tangent
-            masks (U, 2, m) over the cage vertices ``tangent_gather`` (U, m); see
-            :func:`subdiv_jax.tables.tangents.ev_tangent_masks`.
+            extraordinary cage vertices of an approximating scheme or centres of its dart, crease
+            and corner sectors (on the owner's side), their two limit tangent masks (U, 2, m) over
+            the cage vertices ``tangent_gather`` (U, m); see
+            :func:`subdiv_jax.tables.tangents.ev_tangent_masks` and
+            :func:`~subdiv_jax.tables.tangents.sector_tangent_masks`.
         refined_gather, refined_weights, refined_blocks: the extended control points X after
             the cage's (None when no piece needed refinement): ``X[V + k]`` is
             ``refined_weights[k] . X[refined_gather[k]]`` (R, w), zero-padded, a vertex of a
             refined mesh from the points of the level above, all earlier in X; the
             refined levels start at rows ``refined_blocks[:-1]`` and a level's rows read only
             points before its first (``refined_blocks[-1]`` is R; see :meth:`extension`).
+        normal_triangles: (T, 3) per triangle corner, its *side* row: a side of a point is a set of
+            faces around it joined across edges that are not infinitely sharp (one side off sharp
+            features: the row is the point; the side of the point's owner is row ``point`` too,
+            further sides rows ``num_points + k``), like OBJ's ``f v//vn``.
+        side_point: per side row (N,), its global point (``side_point[:num_points]`` is the identity).
+        side_sample: per side row, the output sample whose patch's normal is the side's: the
+            point's owner for the first ``num_points``, else the side's first sample.
+        side_estimates: the normals of the sides beyond ``num_points`` without a derivative
+            (rows counted in the side rows); None when there are none.
     """
 
     scheme: SurfaceScheme
@@ -195,10 +230,24 @@ class SurfaceLayout:
     refined_gather: np.ndarray | None = None
     refined_weights: np.ndarray | None = None
     refined_blocks: np.ndarray | None = None
+    normal_triangles: np.ndarray | None = None
+    side_point: np.ndarray | None = None
+    side_sample: np.ndarray | None = None
+    side_estimates: NormalEstimates | None = None
 
     @property
     def num_points(self) -> int:
         return len(self.point_source)
+
+    @property
+    def num_sides(self) -> int:
+        return self.num_points if self.side_point is None else len(self.side_point)
+
+    @property
+    def point_estimates(self) -> NormalEstimates:
+        """The normals of the points without a derivative (``undefined`` and its fallbacks), as one record."""
+        return NormalEstimates(self.undefined, self.fallback_triangles, self.fallback_owner, self.tangent_rows,
+                               self.tangent_gather, self.tangent_weights)
 
     def extension(self):
         """E (V + R, V) sparse, with the extended control points ``E @ P`` (the groups' columns)."""
@@ -498,15 +547,30 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         sample_undefined[row_sample] = _nan_rows(groups)
         sample_undefined[repeat_sample] = _nan_rows(repeat_groups)
     undefined = np.flatnonzero(sample_undefined[row_sample])
-    fallback, owners = _fallback_triangles(triangles, undefined)
-    vertex_points = {int(renumber[point]): key[1] for key, point in samples.keys.items() if key[0] == "v"}
-    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0])
+    point_keys = {int(renumber[point]): key for key, point in samples.keys.items() if key[0] in "ve"}
+    patch_face = np.array([f for f, _, _ in patches])
+    normal_triangles, side_point, side_sample = _sides(
+        cage, hierarchy.features[0], point_keys, patch_face, arrays["patch"], sample_point, row_sample, triangles,
+        np.concatenate(triangle_patch))
+    fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
+    vertex_points = {point: key[1] for point, key in point_keys.items() if key[0] == "v"}
+    side_face = patch_face[arrays["patch"][side_sample]]
+    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], side_face[undefined])
+    side_estimates = None
+    if len(side_point) > len(row_sample):
+        rows = len(row_sample) + np.flatnonzero(sample_undefined[side_sample[len(row_sample):]])
+        if len(rows):
+            side_fallback, side_owners = _fallback_triangles(triangles, rows, normal_triangles)
+            side_tangents = _ev_tangents(cage, scheme, vertex_points, side_point[rows], hierarchy.features[0],
+                                         side_face[rows])
+            side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
     return SurfaceLayout(
-        scheme, nominal, np.array([f for f, _, _ in patches]), np.array([-1 if c is None else c for _, c, _ in patches]),
+        scheme, nominal, patch_face, np.array([-1 if c is None else c for _, c, _ in patches]),
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
         arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
         tuple(groups), tuple(repeat_groups), sample_row, len(cage.vertices), sample_undefined, undefined,
-        fallback, owners, levels is not None, *tangents, *extension,
+        fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
+        side_estimates,
     )
 
 
@@ -799,31 +863,51 @@ def _nan_rows(groups) -> np.ndarray:
     return np.concatenate(parts)
 
 
-def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles around each undefined point, rotated to start at it, and the point's row in ``undefined``."""
-    row_of = np.full(int(triangles.max(initial=-1)) + 1, -1, dtype=np.int64)
+def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
+                        corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Triangles around each undefined row, rotated to start at it, and the row's place in ``undefined``.
+
+    Rows are points, or with ``corners`` (the triangles' side rows, ``normal_triangles``) sides: a side's
+    triangles are those whose corner at the point is on that side.
+    """
+    corners = triangles if corners is None else corners
+    row_of = np.full(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, -1, dtype=np.int64)
     row_of[undefined] = np.arange(len(undefined))
     fallback, owners = [], []
     for corner in range(3):
-        hit = np.flatnonzero(row_of[triangles[:, corner]] >= 0)
+        hit = np.flatnonzero(row_of[corners[:, corner]] >= 0)
         fallback.append(np.roll(triangles[hit], -corner, axis=1))
-        owners.append(row_of[triangles[hit, corner]])
+        owners.append(row_of[corners[hit, corner]])
     order = np.argsort(np.concatenate(owners), kind="stable")
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features):
-    """Limit tangent masks of the undefined points that are EVs matched at level 0 (others keep None).
+def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features,
+                 faces: np.ndarray | None = None):
+    """Limit tangent masks of the undefined points that are EVs or sector centres matched at level 0
+    (others keep None).
 
-    ``vertex_of`` maps the global points at cage vertices to those vertices. Sharp vertices (with a
-    sharp edge or vertex sharpness, ``features`` being the cage's sharpened ones) keep None: their
-    normals are the area-weighted normals of the triangles around them.
+    ``vertex_of`` maps the global points at cage vertices to those vertices; ``faces`` (per row, a face
+    of the row's side; needed where the vertex is sharp) picks the sector. Smooth vertices take
+    :func:`~subdiv_jax.tables.tangents.ev_tangent_masks`; vertices with infinitely sharp edges take
+    their dart, crease or corner sector's :func:`~subdiv_jax.tables.tangents.sector_tangent_masks`.
+    Vertices with semi-sharp features or vertex sharpness, sectors without masks and those not matched
+    at level 0 keep None: their normals are the area-weighted normals of their side's triangles.
     """
     found = []
     for row, point in enumerate(undefined):
         v = vertex_of.get(int(point))
-        if v is None or features.vertex(v) > 0 or any(features.edge(*cage.mesh.edges[e]) > 0
-                                                       for e in cage.mesh.vertex_edges[v]):
+        if v is None:
+            continue
+        around = [features.edge(*cage.mesh.edges[e]) for e in cage.mesh.vertex_edges[v]]
+        if features.vertex(v) > 0 or any(is_semi_sharp(s) for s in around):
+            continue
+        if any(s > 0 for s in around):
+            if faces is None or not scheme.sharp_features or scheme.regular_smoothness < 1:
+                continue  # C^0 schemes (bilinear) have no tangent plane to take
+            found_sector = _sector_tangents(cage, scheme, features, v, cage.faces[int(faces[row])])
+            if found_sector is not None:
+                found.append((row, *found_sector))
             continue
         valence = len(cage.mesh.vertex_faces[v])
         masks = ev_tangent_masks(scheme, valence) if valence >= 3 else None
@@ -843,6 +927,100 @@ def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], u
         gather[k, : len(g)] = g
         weights[k, :, : len(g)] = w
     return np.array([row for row, _, _ in found], dtype=np.int64), gather, weights
+
+
+def _sector_tangents(cage: Cage, scheme: SurfaceScheme, features, v: int, face) -> tuple[list[int], np.ndarray] | None:
+    """(cage vertices, masks (2, m)) of the limit tangents at v on the side of ``face``, or None."""
+    try:
+        corner = _corner(cage.mesh, features, scheme, tuple(face), v)
+    except ValueError:  # a sector too small for exact evaluation: no masks either
+        return None
+    if corner is None or corner.kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
+        return None
+    masks = sector_tangent_masks(scheme, corner.kind, corner.faces)
+    if masks is None:
+        return None
+    disk = ev_disk(scheme, corner.faces, kind=corner.kind)
+    points = ((0, 0), (1, 0), (0, 1)) if scheme.lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
+    disk_face = tuple(disk.index[disk.coordinate(corner.index, i, j)] for i, j in points)
+    needed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
+    pairs = _walk(disk, disk_face, cage.mesh, _cycle_from(tuple(face), v), needed)
+    coordinates, weights = masks
+    if pairs is None or not needed <= set(pairs):
+        return None
+    mapping = {disk.coordinates[d]: m for d, m in pairs.items()}
+    if not all(c in mapping for c in coordinates):
+        return None
+    return [mapping[c] for c in coordinates], weights
+
+
+def _sides(cage: Cage, features, point_keys: dict, patch_face: np.ndarray, sample_patch: np.ndarray,
+           sample_point: np.ndarray, point_source: np.ndarray, triangles: np.ndarray,
+           triangle_patch: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(normal_triangles, side_point, side_sample)`` (see :class:`SurfaceLayout`).
+
+    Only points at cage vertices and on cage edges can have several sides: those of an edge are its
+    faces when it is infinitely sharp, those of a vertex the faces around it joined across its edges
+    that are not (a face with no samples, a hole, joins nothing).
+    """
+    num_points = len(point_source)
+    sharp = {edge for edge, s in features.edges.items() if is_infinite(s)}
+    identity = (triangles, np.arange(num_points), np.asarray(point_source))
+    if not sharp:
+        return identity
+    mesh = cage.mesh
+    candidates = {}
+    for point, key in point_keys.items():
+        if key[0] == "v" and any(mesh.edges[e] in sharp for e in mesh.vertex_edges[key[1]]):
+            candidates[point] = key
+        elif key[0] == "e" and (key[1], key[2]) in sharp:
+            candidates[point] = key
+    first: dict = {}  # (point, face) -> its first sample
+    is_candidate = np.zeros(num_points, dtype=bool)
+    is_candidate[list(candidates)] = True
+    for s in np.flatnonzero(is_candidate[sample_point]):
+        first.setdefault((int(sample_point[s]), int(patch_face[sample_patch[s]])), int(s))
+    faces_of: dict = {}
+    for point, face in first:
+        faces_of.setdefault(point, []).append(face)
+    side_of: dict = {}  # (point, face) -> side row
+    side_point, side_sample = [], []
+    for point, faces in faces_of.items():
+        parent = {f: f for f in faces}
+
+        def root(f):
+            while parent[f] != f:
+                f = parent[f]
+            return f
+
+        key = candidates[point]
+        if key[0] == "v":
+            for e in mesh.vertex_edges[key[1]]:
+                a, b = mesh.edges[e]
+                ends = [mesh.halfedges.get(pair, (None,))[0] for pair in ((a, b), (b, a))]
+                if (a, b) not in sharp and all(f in parent for f in ends):
+                    parent[root(ends[0])] = root(ends[1])
+        owner = int(patch_face[sample_patch[point_source[point]]])
+        components: dict = {}
+        for f in sorted(faces, key=lambda f: first[(point, f)]):
+            components.setdefault(root(f), []).append(f)
+        for members in components.values():
+            if root(owner) == root(members[0]):
+                row = point
+            else:
+                row = num_points + len(side_point)
+                side_point.append(point)
+                side_sample.append(first[(point, members[0])])
+            for f in members:
+                side_of[(point, f)] = row
+    if not side_point:
+        return identity
+    normal_triangles = triangles.copy()
+    face_of_triangle = patch_face[triangle_patch]
+    for t, c in zip(*np.nonzero(is_candidate[triangles])):
+        normal_triangles[t, c] = side_of[(int(triangles[t, c]), int(face_of_triangle[t]))]
+    return (normal_triangles, np.concatenate([np.arange(num_points), side_point]),
+            np.concatenate([point_source, side_sample]).astype(np.int64))
 
 
 @lru_cache(maxsize=128)
