@@ -274,9 +274,8 @@ def _side_normals(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
         def combine(safe):
             return lambda du, dv: (_unit(_cross(du, dv), safe),)
 
-        # The further sides' samples are repeats (the owner's side is the point's): their rows after the points'.
-        repeats = _evaluate(layout, control, layout.repeat_groups, ("du", "dv"), combine, in_place=False)[0]
-        sides = repeats[layout.sample_row[layout.side_sample[layout.num_points:]] - layout.num_points]
+        sides = _evaluate(layout, control, layout.side_groups, ("du", "dv"), combine, in_place=False)[0]
+        sides = sides[layout.side_rows]
     normals = jnp.concatenate([normals, sides.astype(normals.dtype)])
     if layout.side_estimates is None:
         return normals

@@ -200,6 +200,9 @@ class SurfaceLayout:
             point's owner for the first ``num_points``, else the side's first sample.
         side_estimates: the normals of the sides beyond ``num_points`` without a derivative
             (rows counted in the side rows); None when there are none.
+        side_groups, side_rows: the products of the derivatives at the samples of the sides beyond
+            ``num_points`` (repeats, evaluated again here so that side normals cost those rows only),
+            and per such side its row in their concatenated outputs.
     """
 
     scheme: SurfaceScheme
@@ -234,6 +237,8 @@ class SurfaceLayout:
     side_point: np.ndarray | None = None
     side_sample: np.ndarray | None = None
     side_estimates: NormalEstimates | None = None
+    side_groups: tuple[Group, ...] = ()
+    side_rows: np.ndarray | None = None
 
     @property
     def num_points(self) -> int:
@@ -564,14 +569,33 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
             side_tangents = _ev_tangents(cage, scheme, vertex_points, side_point[rows], hierarchy.features[0],
                                          side_face[rows])
             side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
+    side_groups, side_rows = _side_groups(repeated_work, side_sample[len(row_sample):], len(sample_point),
+                                          final_columns) if derivative else ((), None)
     return SurfaceLayout(
         scheme, nominal, patch_face, np.array([-1 if c is None else c for _, c, _ in patches]),
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
         arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
         tuple(groups), tuple(repeat_groups), sample_row, len(cage.vertices), sample_undefined, undefined,
         fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
-        side_estimates,
+        side_estimates, tuple(side_groups), side_rows,
     )
+
+
+def _side_groups(repeated: "_ShareGroups", samples: np.ndarray, count: int, renumber):
+    """The groups of the repeated pieces cut down to ``samples`` (du, dv), and each sample's output row."""
+    if not len(samples):
+        return (), None
+    wanted = np.zeros(count, dtype=bool)
+    wanted[samples] = True
+    work = _ShareGroups()
+    for table, parts, patch, columns, jacobian in repeated.pieces:
+        kept = [(rows[wanted[chosen]], chosen[wanted[chosen]]) for rows, chosen in parts if wanted[chosen].any()]
+        if kept:
+            work.add_piece(table, kept, patch, columns, jacobian)
+    groups, order = work.groups(("du", "dv"), renumber)
+    row = np.full(count, -1, dtype=np.int64)
+    row[order] = np.arange(len(order))
+    return groups, row[samples]
 
 
 # Sample classes: 0 inside a patch, then its corners, then its sides (both counter-clockwise from corner 0).
