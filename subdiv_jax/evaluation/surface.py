@@ -92,7 +92,7 @@ class Surface(eqx.Module):
         return self.layout.triangles
 
     @property
-    def normal_triangles(self) -> np.ndarray:
+    def normal_triangles(self) -> Int[np.ndarray, "T 3"]:
         """(T, 3) per triangle corner, its row of :meth:`side_normals` (OBJ's ``f v//vn``).
 
         A point has one side per set of faces around it between infinitely sharp edges (its
@@ -102,7 +102,7 @@ class Surface(eqx.Module):
         return self.layout.triangles if self.layout.normal_triangles is None else self.layout.normal_triangles
 
     @property
-    def side_points(self) -> np.ndarray:
+    def side_points(self) -> Int[np.ndarray, " sides"]:
         """Per row of :meth:`side_normals`, its global point (the identity on the first ``len(points)`` rows)."""
         layout = self.layout
         return np.arange(layout.num_points) if layout.side_point is None else layout.side_point
