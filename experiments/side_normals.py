@@ -108,7 +108,8 @@ def compare_opensubdiv(folder: Path) -> None:
     binary = opensubdiv_binary("limit_tangents", folder)
     if binary is None:
         return
-    print("| shape | vertex | sector | angle ours / OSD, deg | patch normals' spread to ours (n = 4, 16, 64) | to OSD's |")
+    print("| shape | vertex | sector | angle ours / OSD, deg | patch normals' spread to ours (n = 4, 16, 64) "
+          "| to OSD's |")
     print("| --- | --- | --- | --- | --- | --- |")
     for name in COMPARED:
         write_shape(parse_shape(SHAPES / f"{name}.obj"), folder / "shape.txt")

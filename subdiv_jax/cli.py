@@ -327,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     tessellate = cage_command("tessellate", "write the watertight tessellation of a cage's limit surface",
                               n_required=False)
-    tessellate.add_argument("-o", "--output", required=True, help="any format trimesh writes (.ply, .stl, ...: a normal per point); .obj has a "
+    tessellate.add_argument("-o", "--output", required=True,
+                            help="any format trimesh writes (.ply, .stl, ...: a normal per point); .obj has a "
                                  "normal per side at infinitely sharp creases (f v//vn)")
     tessellate.add_argument("--tolerance", type=_tolerance_argument, default=None,
                             help="adaptive: max distance to the limit surface, in model units or as a percentage "

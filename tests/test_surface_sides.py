@@ -26,7 +26,8 @@ def _grid(scheme: str = "catmull-clark") -> Cage:
     """An open 4 x 4 grid of quads (or its triangles for Loop), folded along a crease across it and along a
     crease up a column that meets it at vertex 12 (three sharp edges there: a corner of three sectors), bumpy."""
     bumps = np.random.default_rng(0).normal(scale=0.05, size=25)
-    vertices = [(i, j, 0.4 * abs(j - 2) + 0.3 * abs(i - 2) * (j < 2) + bumps[5 * j + i]) for j in range(5) for i in range(5)]
+    vertices = [(i, j, 0.4 * abs(j - 2) + 0.3 * abs(i - 2) * (j < 2) + bumps[5 * j + i])
+                for j in range(5) for i in range(5)]
     quads = [(5 * j + i, 5 * j + i + 1, 5 * (j + 1) + i + 1, 5 * (j + 1) + i) for j in range(4) for i in range(4)]
     faces = quads if scheme != "loop" else [t for a, b, c, d in quads for t in ((a, b, c), (a, c, d))]
     creases = [(10, 11), (11, 12), (12, 13), (13, 14), (2, 7), (7, 12)]
@@ -97,9 +98,9 @@ def test_crease_sides_share_positions_and_take_their_own_patch_normals(x64, name
     assert np.allclose(np.linalg.norm(sides, axis=1), 1)
 
 
-@pytest.mark.parametrize("name, scheme", [("catmark_torus", "catmull-clark"), ("catmark_cube_creases0", "catmull-clark"),
-                                          ("loop_cube_creases0", "loop"), ("catmark_tent", "catmull-clark"),
-                                          ("loop_xord_boundary", "loop")])
+@pytest.mark.parametrize("name, scheme", [
+    ("catmark_torus", "catmull-clark"), ("catmark_cube_creases0", "catmull-clark"), ("loop_cube_creases0", "loop"),
+    ("catmark_tent", "catmull-clark"), ("loop_xord_boundary", "loop")])
 def test_cages_without_infinitely_sharp_creases_have_one_side_per_point(x64, name, scheme):
     """Semi-sharp creases are smooth in the limit and boundaries have one side: nothing changes."""
     cage = load_cage(SHAPES / f"{name}.obj")
@@ -167,14 +168,14 @@ def _vertex_of_points(surface: Surface, cage: Cage) -> dict[int, int]:
 def test_sector_centres_take_the_tangent_plane_of_their_side(x64, name):
     """At a sector centre the side's normal is perpendicular to the crease curve there (at a crease vertex,
     the cubic B-spline's tangent ``P_b - P_a``), and it is the limit of the side's patch normals: their
-    largest angle to it over the centre's triangles shrinks with n (by the ratio of the eigenvalues after the
-    plane's per step: 0.58 for Loop's two-face corner, about 0.25 for the others, from n = 4 to 16; a normal off
-    the limit plane would keep its angle)."""
+    largest angle to it over the centre's triangles shrinks with n (per step about by the ratio of the next
+    eigenvalue to the plane's: from n = 4 to 16, 0.58 for Loop's two-face corner, about 0.25 for the others; a
+    normal off the limit plane would keep its angle)."""
     make, scheme = CREASED[name]
     cage = make()
     features = sharpened_features(cage.mesh, scheme, cage.features)
     control = jnp.asarray(cage.vertices)
-    spread = {}
+    spread, creases = {}, 0
     for n in (4, 16):
         surface = Surface(cage, scheme, n, progress=False)
         layout = surface.layout
@@ -194,6 +195,8 @@ def test_sector_centres_take_the_tangent_plane_of_their_side(x64, name):
             if len(sharp) == 2 and features.vertex(v) == 0:  # the crease rule: a cubic B-spline through v
                 tangent = cage.vertices[sharp[1]] - cage.vertices[sharp[0]]
                 assert abs(tangent @ sides[row]) < 1e-12 * np.linalg.norm(tangent)
+                creases += 1
+    assert creases > 0 or name.endswith("grid")  # the grids' masked centres are corners
     checked = 0
     for (n, v, faces), coarse in spread.items():
         if n == 4:
@@ -222,7 +225,8 @@ def test_sector_tangent_masks_span_left_eigenvectors_and_the_rays(scheme):
             step = np.zeros((len(coordinates), len(coordinates)))
             for c in coordinates:
                 for u, w in disk.step[disk.index[c]].items():
-                    step[position[c], position[disk.coordinates[u]]] = float(w.to_float()) if hasattr(w, "to_float") else float(w)
+                    value = float(w.to_float()) if hasattr(w, "to_float") else float(w)
+                    step[position[c], position[disk.coordinates[u]]] = value
             image = masks @ step
             np.testing.assert_allclose(image, (image @ masks.T) @ masks, rtol=0, atol=1e-10)
             np.testing.assert_allclose(masks @ masks.T, np.eye(2), rtol=0, atol=1e-12)
@@ -298,8 +302,8 @@ def test_tessellate_writes_obj_with_a_normal_per_side(tmp_path):
     path = tmp_path / "grid_cage.obj"
     write_cage(path, cage)
     out = tmp_path / "grid.obj"
-    subprocess.run([sys.executable, "-m", "subdiv_jax.cli", "tessellate", str(path), "--scheme", "catmull-clark", "--n", "2",
-                    "-o", str(out)], check=True, capture_output=True, text=True)
+    subprocess.run([sys.executable, "-m", "subdiv_jax.cli", "tessellate", str(path), "--scheme", "catmull-clark",
+                    "--n", "2", "-o", str(out)], check=True, capture_output=True, text=True)
     points, normals, triangles, normal_triangles = _read_obj(out)
     surface = Surface(load_cage(path), "catmull-clark", 2, progress=False)
     assert np.array_equal(triangles, surface.triangles) and np.array_equal(normal_triangles, surface.normal_triangles)

@@ -18,7 +18,8 @@ __all__ = ["write_obj", "write_surface_obj"]
 
 def write_obj(path: str | Path, points: Float[ArrayLike, "points 3"], triangles: Int[ArrayLike, "T 3"],
               normals: Float[ArrayLike, "sides 3"], normal_triangles: Int[ArrayLike, "T 3"]) -> None:
-    """Write ``v`` (points), ``vn`` (normals) and ``f a//na b//nb c//nc`` lines, 1-based, floats round-tripping (``%.17g``)."""
+    """Write ``v`` (points), ``vn`` (normals) and ``f a//na b//nb c//nc`` lines, 1-based, floats
+    round-tripping (``%.17g``)."""
     points, normals = np.asarray(points, np.float64), np.asarray(normals, np.float64)
     triangles, normal_triangles = np.asarray(triangles, np.int64), np.asarray(normal_triangles, np.int64)
     if triangles.shape != normal_triangles.shape or triangles.ndim != 2 or triangles.shape[1] != 3:
