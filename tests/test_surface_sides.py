@@ -48,6 +48,8 @@ CREASED = {
     "loop_cube_creases0": (lambda: _infinite("loop_cube_creases0"), "loop"),
     "catmark_pyramid_creases0": (lambda: _infinite("catmark_pyramid_creases0"), "catmull-clark"),
 }
+# Per-face counts for the adaptive case: the sides of edges between faces of different counts too.
+ADAPTIVE = {"grid": np.arange(16) % 3 + 1}
 
 
 def _corner_patch_normals(surface: Surface, control):
@@ -62,11 +64,11 @@ def _corner_patch_normals(surface: Surface, control):
     return unit[samples], samples
 
 
-@pytest.mark.parametrize("name", sorted(CREASED))
-def test_crease_sides_share_positions_and_take_their_own_patch_normals(x64, name):
+@pytest.mark.parametrize("name, adaptive", [(name, False) for name in sorted(CREASED)] + [("grid", True)])
+def test_crease_sides_share_positions_and_take_their_own_patch_normals(x64, name, adaptive):
     make, scheme = CREASED[name]
     cage = make()
-    surface = Surface(cage, scheme, 3, progress=False)
+    surface = Surface(cage, scheme, ADAPTIVE[name] if adaptive else 3, progress=False)
     layout = surface.layout
     control = jnp.asarray(cage.vertices)
     sides = np.asarray(surface.side_normals(control))
