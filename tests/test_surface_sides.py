@@ -208,10 +208,16 @@ def test_sector_centres_take_the_tangent_plane_of_their_side(x64, name):
     assert checked == len(spread) // 2
 
 
+def _projected(rows: np.ndarray, masks: np.ndarray) -> np.ndarray:
+    """The rows' least-squares projections onto the span of the masks' rows."""
+    return np.linalg.lstsq(masks.T, rows.T, rcond=None)[0].T @ masks
+
+
 @pytest.mark.parametrize("scheme", ["catmull-clark", "loop", "loop-warren"])
 def test_sector_tangent_masks_span_left_eigenvectors_and_the_rays(scheme):
     """Where they exist, the two masks span an S-invariant plane (``M S = A M`` for a 2 x 2 A) that holds
-    the rays' tangents; which sectors have them (the others have no plane singled out)."""
+    the rays' tangents, a corner's masks being exactly its ray tangents and a crease's first exactly the
+    crease tangent; which sectors have them (the others have no plane singled out)."""
     have = {}
     for kind in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
         for k in range(kind.smallest if kind is not SectorKind.DART else 2, 6):
@@ -229,16 +235,26 @@ def test_sector_tangent_masks_span_left_eigenvectors_and_the_rays(scheme):
                 for u, w in disk.step[disk.index[c]].items():
                     value = float(w.to_float()) if hasattr(w, "to_float") else float(w)
                     step[position[c], position[disk.coordinates[u]]] = value
-            image = masks @ step
-            np.testing.assert_allclose(image, (image @ masks.T) @ masks, rtol=0, atol=1e-10)
-            np.testing.assert_allclose(masks @ masks.T, np.eye(2), rtol=0, atol=1e-12)
+            image = masks @ step  # in the plane: M S = A M
+            np.testing.assert_allclose(_projected(image, masks), image, rtol=0, atol=1e-10)
+            gram = masks @ masks.T
+            assert np.linalg.det(gram) > 1e-6 * np.trace(gram) ** 2  # two independent rows
             rays = {SectorKind.CREASE: [{(k, 1, 0): 1, (0, 1, 0): -1}],  # the crease curve's tangent
                     SectorKind.CORNER: [{(0, 1, 0): 1, (0, 0, 0): -1}, {(k, 1, 0): 1, (0, 0, 0): -1}]}.get(kind, [])
-            for ray in rays:
-                tangent = np.zeros(len(coordinates))
+
+            def tangent_of(ray, position=position, size=len(coordinates)):
+                tangent = np.zeros(size)
                 for c, w in ray.items():
                     tangent[position[c]] = w
-                np.testing.assert_allclose(tangent, (tangent @ masks.T) @ masks, rtol=0, atol=1e-9)
+                return tangent
+
+            for ray in rays:
+                tangent = tangent_of(ray)
+                np.testing.assert_allclose(_projected(tangent[None], masks)[0], tangent, rtol=0, atol=1e-9)
+            if kind is SectorKind.CORNER:
+                assert np.array_equal(masks, np.stack([tangent_of(ray) for ray in rays]))
+            if kind is SectorKind.CREASE:
+                assert np.array_equal(masks[0], tangent_of(rays[0]))
     expected = {
         "catmull-clark": {("crease", 1): False, ("crease", 2): True, ("crease", 3): True, ("crease", 4): False,
                           ("corner", 1): True, ("corner", 2): False},

@@ -82,13 +82,16 @@ def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
 def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
                          ) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray] | None:
     """``(coordinates, masks)`` at the centre of a dart, crease or corner sector of ``faces`` faces, as
-    :func:`ev_tangent_masks`: two orthonormal rows (2, m) over the sector disk's vertices spanning the
-    left eigenvectors of its one-step matrix S for the two largest eigenvalues ``|lambda| < 1``.
+    :func:`ev_tangent_masks`: two rows (2, m) over the sector disk's vertices spanning the left
+    eigenvectors of its one-step matrix S for the two largest eigenvalues ``|lambda| < 1``.
 
     The span is the side's tangent plane when it contains the sharp rays' tangents (the crease
     curve's ``e_k - e_0`` over the rays' first vertices, a corner's ``e_0 - c`` and ``e_k - c``,
     each a left eigenvector of eigenvalue 1/2); None where it does not, or where the eigenvalues
-    do not single out a plane (complex, or a tie with the third).
+    do not single out a plane (complex, or a tie with the third). The rows are then exact where the
+    plane allows: a corner's are its two ray tangents (integers), a crease's first is the crease
+    tangent (integers) and its second the unit cross tangent orthogonal to it in the plane; a
+    dart's are an orthonormal basis of the plane.
     """
     kind = SectorKind(kind)
     if kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
@@ -123,10 +126,19 @@ def _sector_tangent_masks(scheme: SurfaceScheme, kind: SectorKind, faces: int):
             return None
     rays = {SectorKind.DART: [], SectorKind.CREASE: [((faces, 1, 0), 1), ((0, 1, 0), -1)],
             SectorKind.CORNER: [((0, 1, 0), 1), ((0, 0, 0), -1), ((faces, 1, 0), 1), ((0, 0, 0), -1)]}[kind]
+    tangents = []
     for start in range(0, len(rays), 2):
         tangent = np.zeros(len(members))
         for coordinate, sign in rays[start:start + 2]:
             tangent[position[disk.index[coordinate]]] += sign
         if np.abs(tangent - (tangent @ masks.T) @ masks).max() > 1e-9 * np.abs(tangent).max():
             return None  # the rays leave the plane: no tangent plane from these eigenvectors
+        tangents.append(tangent)
+    if kind is SectorKind.CORNER:
+        masks = np.stack(tangents)
+    elif kind is SectorKind.CREASE:
+        along = tangents[0] / np.linalg.norm(tangents[0])
+        cross = masks[np.argmin(np.abs(masks @ along))]
+        cross = cross - (cross @ along) * along
+        masks = np.stack([tangents[0], cross / np.linalg.norm(cross)])
     return tuple(disk.coordinates[v] for v in members), masks
