@@ -464,6 +464,7 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
     quads = not rules.LATTICE.triangular
     faces = _face_points(mesh) if quads else []
     method = sharp.options.crease_method
+    cut = sharp.boundary_vertices - r.intact
 
     def vertex(v: int) -> Row:
         if r.local and ((v in sharp.boundary_vertices and v not in r.intact) or not mesh.vertex_faces[v]):
@@ -487,7 +488,6 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         a, b = mesh.edges[e]
         s = sharp.edges[e]
         incident = sharp.edge_faces[e]
-        cut = sharp.boundary_vertices - r.intact
         if r.local and ((len(incident) < 2 and not {a, b} <= r.intact) or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
                                                                           ({a, b} & cut))):
             raise _NeedsRing(a)  # a cut edge, or a Chaikin decay that depends on edges beyond the cut
