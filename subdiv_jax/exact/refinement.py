@@ -28,6 +28,8 @@ from fractions import Fraction
 from functools import lru_cache
 from typing import Callable, Collection, Union
 
+import flint
+
 from subdiv_jax.exact._rationals import fraction
 from subdiv_jax.exact.fields import FieldElement, _as_fmpq, field
 from subdiv_jax.exact.meshes import PolygonMesh
@@ -100,7 +102,8 @@ def _add(row: Row, other: Row, scale: Exact = Fraction(1)) -> None:
 
 
 def _clean(row: Row) -> Row:
-    return {v: w for v, w in row.items() if w != 0}
+    """The row without its zero weights, fmpq sums (see :func:`_sharp_rows`) as Fractions."""
+    return {v: fraction(w) if type(w) is flint.fmpq else w for v, w in row.items() if w != 0}
 
 
 class _Refiner:
@@ -460,28 +463,51 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
     ``vertex_mask`` / ``edge_mask``; the face weights of a mask go to face points (Catmull-Clark) or to
     the vertices opposite the edge (Loop).
     """
+    # Rows are summed in fmpq (C arithmetic; Loop's irrational weights stay field elements) and
+    # turned into Fractions by _clean, as Kobbelt's rows are.
     mesh, sharp = r.mesh, r.sharpness
     quads = not rules.LATTICE.triangular
     faces = _face_points(mesh) if quads else []
     method = sharp.options.crease_method
     cut = sharp.boundary_vertices - r.intact
+    inverse_sizes = {k: flint.fmpq(1, k) for k in {len(face) for face in mesh.faces}} if quads else {}
+    converted: dict[int, tuple] = {}
+
+    def weights(mask) -> tuple:
+        """The mask's weights in fmpq: (vertex or ends, edges or (), faces)."""
+        # Keyed by identity (the entry keeps the mask alive): the cached masks recur as the same
+        # objects, and hashing a Fraction costs more than converting it.
+        entry = converted.get(id(mask))
+        if entry is None:
+            if isinstance(mask, VertexMask):
+                exact = (_fmpq_weight(mask.vertex), tuple(map(_fmpq_weight, mask.edges)), tuple(map(_fmpq_weight, mask.faces)))
+            else:
+                exact = (_fmpq_weight(mask.ends), (), tuple(map(_fmpq_weight, mask.faces)))
+            entry = converted[id(mask)] = (mask, exact)
+        return entry[1]
+
+    def add_face(row: dict, f: int, weight) -> None:
+        face = mesh.faces[f]
+        share = weight * inverse_sizes[len(face)]
+        for u in face:
+            _accumulate(row, u, share)
 
     def vertex(v: int) -> Row:
         if r.local and ((v in sharp.boundary_vertices and v not in r.intact) or not mesh.vertex_faces[v]):
             raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
         neighbours, edges, around = sharp.neighbourhood(v)
-        mask = sdc.vertex_vertex_mask(
+        centre, edge_weights, face_weights = weights(sdc.vertex_vertex_mask(
             lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
             sharp.vertices[v], [sharp.edges[e] for e in edges], method,
-        )
-        row: Row = {v: mask.vertex}
-        for w, weight in zip(neighbours, mask.edges):
+        ))
+        row: dict = {v: centre}
+        for w, weight in zip(neighbours, edge_weights):
             if weight:
-                row[w] = row.get(w, Fraction(0)) + weight
+                _accumulate(row, w, weight)
         if quads:
-            for f, weight in zip(around, mask.faces):
+            for f, weight in zip(around, face_weights):
                 if weight:
-                    _add(row, faces[f], weight)
+                    add_face(row, f, weight)
         return row
 
     def edge(e: int) -> Row:
@@ -495,22 +521,26 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(e, a)) + sdc.is_sharp(sharp.child_edge(e, b))) \
             if s > 0 else sdc.VertexRule.SMOOTH
         sizes = tuple(len(mesh.faces[f]) for f, _ in incident)
-        mask = sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule)
-        row: Row = {a: mask.ends, b: mask.ends}
-        for (f, corner), weight in zip(incident, mask.faces):
+        ends, _, face_weights = weights(
+            sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule))
+        row: dict = {a: ends, b: ends}
+        for (f, corner), weight in zip(incident, face_weights):
             if not weight:
                 continue
             if quads:
-                _add(row, faces[f], weight)
+                add_face(row, f, weight)
             else:
-                far = mesh.faces[f][(corner + 2) % 3]  # the vertex opposite the edge
-                row[far] = row.get(far, Fraction(0)) + weight
+                _accumulate(row, mesh.faces[f][(corner + 2) % 3], weight)  # the vertex opposite the edge
         return row
 
     vertices = [r.guarded(vertex, v) if r.wants(v) else None for v in range(mesh.num_vertices)]
     edges = [r.guarded(edge, e) if r.wants(mesh.num_vertices + e) else None for e in range(len(mesh.edges))]
     return vertices + edges + faces
 
+
+def _fmpq_weight(weight):
+    """A mask weight for fmpq sums: rationals as fmpq, field elements as they are."""
+    return weight if isinstance(weight, FieldElement) else _as_fmpq(weight)
 
 
 def _bilinear_rows(r: _Refiner, rules) -> list[Row | None]:
@@ -540,7 +570,7 @@ def _accumulate(row: dict, vertex: int, weight) -> None:
 
 def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     # Kobbelt's weights are all rational: rows are summed in fmpq (C arithmetic) and
-    # turned into Fractions once at the end; a face row sums eight edge rows, which
+    # turned into Fractions once at the end (_clean); a face row sums eight edge rows, which
     # in Fraction arithmetic made Kobbelt's refinement the slowest of all schemes.
     mesh = r.mesh
     w0, w1, w2, w3 = rules.FOUR_POINT
@@ -648,13 +678,10 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
                     _accumulate(row, v, w * weight)
         return {v: w for v, w in row.items() if w}
 
-    def as_fractions(row: dict | None) -> Row | None:
-        return None if row is None else {v: fraction(w) for v, w in row.items()}
-
     vertices: list[Row | None] = [{v: Fraction(1)} for v in range(mesh.num_vertices)]
     edges = [edge_entry(e) if r.wants(edge_point_index(mesh, *mesh.edges[e])) else None for e in range(len(mesh.edges))]
     faces = [r.guarded(face, f) if r.wants(face_point_index(mesh, f)) else None for f in range(len(mesh.faces))]
-    return vertices + [as_fractions(row) for row in edges + faces]
+    return vertices + edges + faces
 
 
 _ROWS = {
