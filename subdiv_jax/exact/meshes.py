@@ -62,7 +62,7 @@ class PolygonMesh:
         :func:`subdiv_jax.exact.refinement.refine` with Catmull-Clark, Loop or bilinear handles such a
         mesh (``halfedges``, ``ring`` and ``face_across`` refuse it).
         """
-        faces = tuple(tuple(int(v) for v in face) for face in faces)
+        faces = tuple(tuple(map(int, face)) for face in faces)
         if not faces:
             raise ValueError("the mesh has no faces")
         for index, face in enumerate(faces):
@@ -87,14 +87,13 @@ class PolygonMesh:
         """``(a, b) -> (face, corner of a)`` for every directed edge a -> b of a face."""
         result: dict[Edge, tuple[int, int]] = {}
         for f, face in enumerate(self.faces):
-            for corner, a in enumerate(face):
-                b = face[(corner + 1) % len(face)]
-                if (a, b) in result:
+            for corner, edge in enumerate(zip(face, face[1:] + face[:1])):
+                if edge in result:
                     raise ValueError(
-                        f"non-manifold or inconsistently oriented mesh: the directed edge {a}->{b} "
-                        f"appears in faces {result[(a, b)][0]} and {f}"
+                        f"non-manifold or inconsistently oriented mesh: the directed edge {edge[0]}->{edge[1]} "
+                        f"appears in faces {result[edge][0]} and {f}"
                     )
-                result[(a, b)] = (f, corner)
+                result[edge] = (f, corner)
         return result
 
     @cached_property
@@ -102,9 +101,8 @@ class PolygonMesh:
         """Undirected edges ``(min, max)`` in order of first appearance."""
         seen: dict[Edge, None] = {}
         for face in self.faces:
-            for corner, a in enumerate(face):
-                b = face[(corner + 1) % len(face)]
-                seen.setdefault((min(a, b), max(a, b)), None)
+            for a, b in zip(face, face[1:] + face[:1]):
+                seen[(a, b) if a < b else (b, a)] = None
         return tuple(seen)
 
     @cached_property
@@ -112,7 +110,7 @@ class PolygonMesh:
         return {edge: i for i, edge in enumerate(self.edges)}
 
     def edge_id(self, a: int, b: int) -> int:
-        return self.edge_index[(min(a, b), max(a, b))]
+        return self.edge_index[(a, b) if a < b else (b, a)]
 
     def face_across(self, a: int, b: int) -> int | None:
         """The face containing the directed edge b -> a (across the edge a -> b), or None on a boundary."""

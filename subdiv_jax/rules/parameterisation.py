@@ -141,7 +141,8 @@ class Lattice:
             return [(vp(a), ep(a, b), ep(c, a)), (ep(a, b), vp(b), ep(b, c)), (ep(c, a), ep(b, c), vp(c)),
                     (ep(b, c), ep(c, a), ep(a, b))]
         k = len(face)
-        return [(vp(face[c]), ep(face[c], face[(c + 1) % k]), face_point, ep(face[c - 1], face[c])) for c in range(k)]
+        edges = [ep(face[c], face[(c + 1) % k]) for c in range(k)]
+        return [(vp(face[c]), edges[c], face_point, edges[c - 1]) for c in range(k)]
 
 
 @lru_cache(maxsize=256)
