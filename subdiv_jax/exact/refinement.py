@@ -166,12 +166,14 @@ class _Sharpness:
         # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
         # that run from the lower vertex to the higher come first (the order rows have always used).
         sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
+        edge_index = mesh.edge_index
         for f, face in enumerate(mesh.faces):
-            for c, a in enumerate(face):
-                b = face[(c + 1) % len(face)]
-                sides[mesh.edge_id(a, b)].append((f, c, a > b))
+            for c, (a, b) in enumerate(zip(face, face[1:] + face[:1])):
+                sides[edge_index[(a, b) if a < b else (b, a)]].append((f, c, a > b))
         for e, x in enumerate(sides):
             a, b = mesh.edges[e]
+            if a != b and len(x) == len({f for f, _, _ in x}):
+                continue
             repeated = [f for f, _, _ in x if [g for g, _, _ in x].count(f) > 1]
             if a == b or repeated:
                 raise ValueError(
@@ -184,10 +186,14 @@ class _Sharpness:
             if len(x) > 2 or (len(x) == 2 and x[0][2] == x[1][2])
         }
         self.boundary_vertices = {v for e in self.boundary_edges for v in mesh.edges[e]}
-        self.rings = [self._fan(v) for v in range(mesh.num_vertices)]
-        given = [features.edge(a, b) for a, b in mesh.edges]
+        self._rings: dict[int, tuple[tuple[int, ...], tuple[int, ...]] | None] = {}
+        given = [Fraction(0)] * len(mesh.edges)
+        for edge, s in features.edges.items():  # each an edge of the mesh (check_features)
+            given[edge_index[edge]] = s
         self.edges = list(given)
-        self.vertices = [features.vertex(v) for v in range(mesh.num_vertices)]
+        self.vertices = [Fraction(0)] * mesh.num_vertices
+        for v, s in features.vertices.items():
+            self.vertices[v] = s
         holes = set(features.holes)
         if not local and sharpen and not features.sharpened:
             self._sharpen(given, holes)
@@ -200,7 +206,7 @@ class _Sharpness:
         for v in range(mesh.num_vertices):
             edges, faces = mesh.vertex_edges[v], mesh.vertex_faces[v]
             bounding = [e for e in edges if e in self.boundary_edges]
-            non_manifold = self.rings[v] is None and not self._boundary_fan(v)
+            non_manifold = self.ring(v) is None and not self._boundary_fan(v)
             if boundary is BoundaryInterpolation.NONE and any(not sdc.is_infinite(given[e]) for e in bounding):
                 holes.update(faces)
             if boundary is BoundaryInterpolation.EDGE_AND_CORNER and len(faces) == 1 and len(edges) == 2:
@@ -226,6 +232,12 @@ class _Sharpness:
         if any(e in self.non_manifold_edges for e in mesh.vertex_edges[v]):
             return None
         return into, out
+
+    def ring(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+        """:meth:`_fan`, found once per vertex and only for the vertices asked (a part's rows need few)."""
+        if v not in self._rings:
+            self._rings[v] = self._fan(v)
+        return self._rings[v]
 
     def _fan(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
         """The ring of an interior manifold vertex, as ``PolygonMesh.ring`` orders it; else None."""
@@ -264,8 +276,9 @@ class _Sharpness:
     def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
         """The far ends of v's edges, those edges, and v's faces: in ring order for an interior manifold vertex."""
         mesh = self.mesh
-        if self.rings[v] is not None:
-            neighbours, faces = self.rings[v]
+        ring = self.ring(v)
+        if ring is not None:
+            neighbours, faces = ring
             return neighbours, tuple(mesh.edge_id(v, w) for w in neighbours), faces
         edges = mesh.vertex_edges[v]
         return tuple(sum(mesh.edges[e]) - v for e in edges), edges, mesh.vertex_faces[v]
