@@ -52,6 +52,7 @@ __all__ = [
 ]
 
 INFINITELY_SHARP = Fraction(10)
+_SMOOTH = Fraction(0)  # one shared zero: most lookups miss, and a Fraction is slow to make
 
 
 class BoundaryInterpolation(enum.Enum):
@@ -133,11 +134,11 @@ class SharpFeatures:
 
     def edge(self, a: int, b: int) -> Fraction:
         """Sharpness of the edge (a, b); 0 where smooth."""
-        return self.edges.get((min(a, b), max(a, b)), Fraction(0))
+        return self.edges.get((min(a, b), max(a, b)), _SMOOTH)
 
     def vertex(self, v: int) -> Fraction:
         """Sharpness of the vertex v; 0 where smooth."""
-        return self.vertices.get(v, Fraction(0))
+        return self.vertices.get(v, _SMOOTH)
 
     @property
     def tagged(self) -> bool:

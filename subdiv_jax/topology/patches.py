@@ -400,11 +400,11 @@ class _Corner:
 def _corner(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], v: int) -> _Corner | None:
     """The configuration at corner v of the face, or None where it needs refinement (semi-sharp features,
     faces of another size in its sector). Raises for what refinement cannot turn into a configuration."""
-    around = [features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v]]
-    vertex_sharpness = features.vertex(v)
-    if is_semi_sharp(vertex_sharpness) or any(is_semi_sharp(x) for x in around):
+    level = _level_sharpness(mesh, features)
+    if v in level.semi_sharp_vertices:
         return None
-    sharp = sum(map(is_infinite, around))
+    vertex_sharpness = features.vertex(v)
+    sharp = level.infinite_edges_at.get(v, 0)
     fan, index = _sector_fan(mesh, features, v, face)
     if any(len(mesh.faces[f]) != scheme.face_size for f in fan):
         return None
@@ -424,18 +424,51 @@ def _corner(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, f
     return _Corner(kind, k, index, regular)
 
 
+@dataclass(frozen=True)
+class _LevelSharpness:
+    """A mesh's features as matching asks about them, per edge ``(min, max)`` and vertex.
+
+    Attributes:
+        infinite_edges, semi_sharp_edges: the mesh's edges of each kind.
+        semi_sharp_vertices: the semi-sharp vertices and the ends of semi-sharp edges.
+        infinite_edges_at: per vertex, its number of infinitely sharp edges (absent: none).
+    """
+
+    infinite_edges: frozenset[tuple[int, int]]
+    semi_sharp_edges: frozenset[tuple[int, int]]
+    semi_sharp_vertices: frozenset[int]
+    infinite_edges_at: dict[int, int]
+
+
+def _level_sharpness(mesh: PolygonMesh, features: SharpFeatures) -> _LevelSharpness:
+    """The features' summary for matching, kept with the mesh as :func:`_structure` keeps its configurations
+    (corners and walks would otherwise compare the same Fractions again for every face around them)."""
+    entry = mesh._cache.get("level sharpness")
+    if entry is None or entry[0] is not features:
+        edges = [(edge, s) for edge, s in features.edges.items() if edge in mesh.edge_index]
+        infinite = frozenset(edge for edge, s in edges if is_infinite(s))
+        semi = frozenset(edge for edge, s in edges if is_semi_sharp(s))
+        at: dict[int, int] = {}
+        for edge in infinite:
+            for v in edge:
+                at[v] = at.get(v, 0) + 1
+        vertices = frozenset({v for v, s in features.vertices.items() if is_semi_sharp(s)} | {v for edge in semi for v in edge})
+        entry = mesh._cache["level sharpness"] = (features, _LevelSharpness(infinite, semi, vertices, at))
+    return entry[1]
+
+
 def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[int, ...]) -> tuple[list[int], int]:
     """The faces of the face's sector at v, counter-clockwise from the sector's first face, and the face's place.
 
     A sector runs between two sharp edges (boundary edges are sharp); a dart's or a smooth disk's is the
     whole disk, from the face after the sharp edge (dart) or from the face itself (smooth).
     """
-    limit = len(mesh.vertex_faces[v])
+    limit = len(mesh.vertex_faces[v])  # features.edges holds the sharp edges (s > 0) only
     this = _face_id(mesh, face)
     first, steps = this, 0
     while steps <= limit:  # clockwise to the sector's first face: its edge (v, next) is sharp
         w = mesh.next_in_face(first, v)
-        previous = None if features.edge(v, w) > 0 else mesh.face_across(v, w)
+        previous = None if ((v, w) if v < w else (w, v)) in features.edges else mesh.face_across(v, w)
         if previous is None:
             break
         first, steps = previous, steps + 1
@@ -444,7 +477,7 @@ def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[
     fan = [first]
     while len(fan) <= limit:
         p = mesh.next_in_face(fan[-1], v, -1)
-        following = None if features.edge(p, v) > 0 else mesh.face_across(p, v)
+        following = None if ((p, v) if p < v else (v, p)) in features.edges else mesh.face_across(p, v)
         if following is None or following == first:
             break
         fan.append(following)
@@ -483,6 +516,7 @@ def _locate(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, f
     pairs = _walk(disk, disk_face, mesh, face, rings)
     if pairs is None or not rings <= set(pairs):
         return None
+    level = _level_sharpness(mesh, features)
     for c, d in enumerate(disk_face):  # every edge at a corner as sharp as the configuration's (smooth or infinite)
         if c == centre:
             continue
@@ -491,10 +525,10 @@ def _locate(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, f
         for e in disk.mesh.vertex_edges[d]:
             a, b = disk.mesh.edges[e]
             u = pairs[a + b - d]
-            if (min(pairs[d], u), max(pairs[d], u)) not in mesh.edge_index:
+            edge = (pairs[d], u) if pairs[d] < u else (u, pairs[d])
+            if edge not in mesh.edge_index:
                 return None
-            sharpness = features.edge(pairs[d], u)
-            if ((a, b) in disk.sharp_edges) != is_infinite(sharpness) or is_semi_sharp(sharpness):
+            if ((a, b) in disk.sharp_edges) != (edge in level.infinite_edges) or edge in level.semi_sharp_edges:
                 return None
     return configuration, disk, disk_face, pairs
 
