@@ -235,7 +235,9 @@ class _Hierarchy:
         return list(row), [self._float(w) for w in row.values()]
 
     def _float(self, weight) -> float:
-        """The weight correctly rounded to float64, once per distinct value."""
+        """The weight correctly rounded to float64 (a field element's once per distinct value)."""
+        if type(weight) is Fraction:  # int / int is correctly rounded, and cheaper than hashing the Fraction
+            return float(weight)
         irrational = hasattr(weight, "to_float")
         # A field element's hash is its rounded value: keyed by its coefficients instead.
         key = (weight.field.K, str(weight.poly)) if irrational else weight
