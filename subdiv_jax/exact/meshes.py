@@ -72,7 +72,7 @@ class PolygonMesh:
                 raise ValueError(f"face {index} repeats a vertex: {face}")
             if min(face) < 0:
                 raise ValueError(f"face {index} has a negative vertex index: {face}")
-        used = max(max(face) for face in faces) + 1
+        used = max(map(max, faces)) + 1
         if num_vertices is None:
             num_vertices = used
         elif num_vertices < used:

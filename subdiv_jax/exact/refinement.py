@@ -295,14 +295,16 @@ class _Sharpness:
         """The child level's features: decayed sharpness on the two children of each edge and on vertex
         children (edge and face children start smooth), holes' children as holes, the same options."""
         edges = {}
+        # Sharpness is never negative, and truth is cheaper than comparison: nonzero means sharp.
         for e, (a, b) in enumerate(self.mesh.edges):
-            if self.edges[e] > 0:
+            if self.edges[e]:
                 m = coarse_to_fine_edge(a, b)
                 for end in (a, b):
                     s = self.child_edge(e, end)
                     if s > 0:
                         edges[(min(end, m), max(end, m))] = s
-        vertices = {v: sdc.decay(s) for v, s in enumerate(self.vertices) if sdc.decay(s) > 0}
+        decayed = ((v, sdc.decay(s)) for v, s in enumerate(self.vertices) if s)
+        vertices = {v: s for v, s in decayed if s > 0}
         holes = frozenset(c for f in self.holes for c in children[f])
         return SharpFeatures(edges, vertices, holes, self.options, sharpened=True)
 
@@ -454,7 +456,8 @@ def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
 
 
 def _face_points(mesh: PolygonMesh) -> list[Row]:
-    return [{v: Fraction(1, len(face)) for v in face} for face in mesh.faces]
+    weights = {k: Fraction(1, k) for k in {len(face) for face in mesh.faces}}  # one Fraction per face size
+    return [dict.fromkeys(face, weights[len(face)]) for face in mesh.faces]
 
 
 @lru_cache(maxsize=None)
