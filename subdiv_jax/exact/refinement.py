@@ -511,10 +511,15 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         if r.local and ((v in sharp.boundary_vertices and v not in r.intact) or not mesh.vertex_faces[v]):
             raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
         neighbours, edges, around = sharp.neighbourhood(v)
-        centre, edge_weights, face_weights = weights(sdc.vertex_vertex_mask(
-            lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
-            sharp.vertices[v], [sharp.edges[e] for e in edges], method,
-        ))
+        edge_sharpness = [sharp.edges[e] for e in edges]
+        if sharp.vertices[v] or any(edge_sharpness):  # sharpness is never negative: nonzero means sharp
+            mask = sdc.vertex_vertex_mask(
+                lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
+                sharp.vertices[v], edge_sharpness, method,
+            )
+        else:  # vertex_vertex_mask's smooth rule, without its comparisons
+            mask = _vertex_mask(rules, sdc.VertexRule.SMOOTH, len(neighbours), len(around), None)
+        centre, edge_weights, face_weights = weights(mask)
         row: dict = {v: centre}
         for w, weight in zip(neighbours, edge_weights):
             if weight:

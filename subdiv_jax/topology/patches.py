@@ -118,7 +118,7 @@ class _PartStep:
                 wanted |= {u for c in _child_vertices(part, scheme.lattice, k) for u in c}
             self.refinement = refine_part(part, scheme, wanted, features=part_features, intact=intact)
             self.vertices, self.local, self.face_index = vertices, local, face_index
-            self.rows = tuple(None if row is None else {vertices[u]: w for u, w in row.items()}
+            self.rows = tuple(None if row is None else dict(zip(map(vertices.__getitem__, row), row.values()))
                               for row in self.refinement.rows)
             self.children = {f: self.refinement.children[k] for f, k in face_index.items()}
         self.mesh = self.refinement.mesh
