@@ -102,7 +102,7 @@ def _add(row: Row, other: Row, scale: Exact = Fraction(1)) -> None:
 
 
 def _clean(row: Row) -> Row:
-    """The row without its zero weights, fmpq sums (see :func:`_sharp_rows`) as Fractions."""
+    """The row without its zero weights, and as Fractions the fmpq weights that the sharp and Kobbelt rules sum in."""
     return {v: fraction(w) if type(w) is flint.fmpq else w for v, w in row.items() if w != 0}
 
 
