@@ -28,6 +28,8 @@ from fractions import Fraction
 from functools import lru_cache
 from typing import Callable, Collection, Union
 
+import flint
+
 from subdiv_jax.exact._rationals import fraction
 from subdiv_jax.exact.fields import FieldElement, _as_fmpq, field
 from subdiv_jax.exact.meshes import PolygonMesh
@@ -100,7 +102,8 @@ def _add(row: Row, other: Row, scale: Exact = Fraction(1)) -> None:
 
 
 def _clean(row: Row) -> Row:
-    return {v: w for v, w in row.items() if w != 0}
+    """The row without its zero weights, and as Fractions the fmpq weights that the sharp and Kobbelt rules sum in."""
+    return {v: fraction(w) if type(w) is flint.fmpq else w for v, w in row.items() if w != 0}
 
 
 class _Refiner:
@@ -163,12 +166,14 @@ class _Sharpness:
         # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
         # that run from the lower vertex to the higher come first (the order rows have always used).
         sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
+        edge_index = mesh.edge_index
         for f, face in enumerate(mesh.faces):
-            for c, a in enumerate(face):
-                b = face[(c + 1) % len(face)]
-                sides[mesh.edge_id(a, b)].append((f, c, a > b))
+            for c, (a, b) in enumerate(zip(face, face[1:] + face[:1])):
+                sides[edge_index[(a, b) if a < b else (b, a)]].append((f, c, a > b))
         for e, x in enumerate(sides):
             a, b = mesh.edges[e]
+            if a != b and len(x) == len({f for f, _, _ in x}):
+                continue
             repeated = [f for f, _, _ in x if [g for g, _, _ in x].count(f) > 1]
             if a == b or repeated:
                 raise ValueError(
@@ -181,10 +186,14 @@ class _Sharpness:
             if len(x) > 2 or (len(x) == 2 and x[0][2] == x[1][2])
         }
         self.boundary_vertices = {v for e in self.boundary_edges for v in mesh.edges[e]}
-        self.rings = [self._fan(v) for v in range(mesh.num_vertices)]
-        given = [features.edge(a, b) for a, b in mesh.edges]
+        self._rings: dict[int, tuple[tuple[int, ...], tuple[int, ...]] | None] = {}
+        given = [Fraction(0)] * len(mesh.edges)
+        for edge, s in features.edges.items():  # each an edge of the mesh (check_features)
+            given[edge_index[edge]] = s
         self.edges = list(given)
-        self.vertices = [features.vertex(v) for v in range(mesh.num_vertices)]
+        self.vertices = [Fraction(0)] * mesh.num_vertices
+        for v, s in features.vertices.items():
+            self.vertices[v] = s
         holes = set(features.holes)
         if not local and sharpen and not features.sharpened:
             self._sharpen(given, holes)
@@ -197,7 +206,7 @@ class _Sharpness:
         for v in range(mesh.num_vertices):
             edges, faces = mesh.vertex_edges[v], mesh.vertex_faces[v]
             bounding = [e for e in edges if e in self.boundary_edges]
-            non_manifold = self.rings[v] is None and not self._boundary_fan(v)
+            non_manifold = self.ring(v) is None and not self._boundary_fan(v)
             if boundary is BoundaryInterpolation.NONE and any(not sdc.is_infinite(given[e]) for e in bounding):
                 holes.update(faces)
             if boundary is BoundaryInterpolation.EDGE_AND_CORNER and len(faces) == 1 and len(edges) == 2:
@@ -223,6 +232,12 @@ class _Sharpness:
         if any(e in self.non_manifold_edges for e in mesh.vertex_edges[v]):
             return None
         return into, out
+
+    def ring(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+        """:meth:`_fan`, found once per vertex and only for the vertices asked (a part's rows need few)."""
+        if v not in self._rings:
+            self._rings[v] = self._fan(v)
+        return self._rings[v]
 
     def _fan(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
         """The ring of an interior manifold vertex, as ``PolygonMesh.ring`` orders it; else None."""
@@ -261,8 +276,9 @@ class _Sharpness:
     def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
         """The far ends of v's edges, those edges, and v's faces: in ring order for an interior manifold vertex."""
         mesh = self.mesh
-        if self.rings[v] is not None:
-            neighbours, faces = self.rings[v]
+        ring = self.ring(v)
+        if ring is not None:
+            neighbours, faces = ring
             return neighbours, tuple(mesh.edge_id(v, w) for w in neighbours), faces
         edges = mesh.vertex_edges[v]
         return tuple(sum(mesh.edges[e]) - v for e in edges), edges, mesh.vertex_faces[v]
@@ -279,14 +295,16 @@ class _Sharpness:
         """The child level's features: decayed sharpness on the two children of each edge and on vertex
         children (edge and face children start smooth), holes' children as holes, the same options."""
         edges = {}
+        # Sharpness is never negative, and truth is cheaper than comparison: nonzero means sharp.
         for e, (a, b) in enumerate(self.mesh.edges):
-            if self.edges[e] > 0:
+            if self.edges[e]:
                 m = coarse_to_fine_edge(a, b)
                 for end in (a, b):
                     s = self.child_edge(e, end)
                     if s > 0:
                         edges[(min(end, m), max(end, m))] = s
-        vertices = {v: sdc.decay(s) for v, s in enumerate(self.vertices) if sdc.decay(s) > 0}
+        decayed = ((v, sdc.decay(s)) for v, s in enumerate(self.vertices) if s)
+        vertices = {v: s for v, s in decayed if s > 0}
         holes = frozenset(c for f in self.holes for c in children[f])
         return SharpFeatures(edges, vertices, holes, self.options, sharpened=True)
 
@@ -438,7 +456,8 @@ def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
 
 
 def _face_points(mesh: PolygonMesh) -> list[Row]:
-    return [{v: Fraction(1, len(face)) for v in face} for face in mesh.faces]
+    weights = {k: Fraction(1, k) for k in {len(face) for face in mesh.faces}}  # one Fraction per face size
+    return [dict.fromkeys(face, weights[len(face)]) for face in mesh.faces]
 
 
 @lru_cache(maxsize=None)
@@ -460,34 +479,61 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
     ``vertex_mask`` / ``edge_mask``; the face weights of a mask go to face points (Catmull-Clark) or to
     the vertices opposite the edge (Loop).
     """
+    # Rows are summed in fmpq (C arithmetic; Loop's irrational weights stay field elements) and
+    # turned into Fractions by _clean, as Kobbelt's rows are.
     mesh, sharp = r.mesh, r.sharpness
     quads = not rules.LATTICE.triangular
     faces = _face_points(mesh) if quads else []
     method = sharp.options.crease_method
+    cut = sharp.boundary_vertices - r.intact
+    inverse_sizes = {k: flint.fmpq(1, k) for k in {len(face) for face in mesh.faces}} if quads else {}
+    converted: dict[int, tuple] = {}
+
+    def weights(mask) -> tuple:
+        """The mask's weights in fmpq: (vertex or ends, edges or (), faces)."""
+        # Keyed by identity (the entry keeps the mask alive): the cached masks recur as the same
+        # objects, and hashing a Fraction costs more than converting it.
+        entry = converted.get(id(mask))
+        if entry is None:
+            if isinstance(mask, VertexMask):
+                exact = (_fmpq_weight(mask.vertex), tuple(map(_fmpq_weight, mask.edges)), tuple(map(_fmpq_weight, mask.faces)))
+            else:
+                exact = (_fmpq_weight(mask.ends), (), tuple(map(_fmpq_weight, mask.faces)))
+            entry = converted[id(mask)] = (mask, exact)
+        return entry[1]
+
+    def add_face(row: dict, f: int, weight) -> None:
+        share = weight * inverse_sizes[len(mesh.faces[f])]
+        for u in faces[f]:  # the face point's row: a vertex that a face repeats counts once
+            _accumulate(row, u, share)
 
     def vertex(v: int) -> Row:
         if r.local and ((v in sharp.boundary_vertices and v not in r.intact) or not mesh.vertex_faces[v]):
             raise _NeedsRing(v)  # the cut hides some of its edges (or all): its rule is unknown
         neighbours, edges, around = sharp.neighbourhood(v)
-        mask = sdc.vertex_vertex_mask(
-            lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
-            sharp.vertices[v], [sharp.edges[e] for e in edges], method,
-        )
-        row: Row = {v: mask.vertex}
-        for w, weight in zip(neighbours, mask.edges):
+        edge_sharpness = [sharp.edges[e] for e in edges]
+        if sharp.vertices[v] or any(edge_sharpness):  # sharpness is never negative: nonzero means sharp
+            mask = sdc.vertex_vertex_mask(
+                lambda rule, ends: _vertex_mask(rules, rule, len(neighbours), len(around), ends),
+                sharp.vertices[v], edge_sharpness, method,
+            )
+        else:  # vertex_vertex_mask's smooth rule, without its comparisons
+            mask = _vertex_mask(rules, sdc.VertexRule.SMOOTH, len(neighbours), len(around), None)
+        centre, edge_weights, face_weights = weights(mask)
+        row: dict = {v: centre}
+        for w, weight in zip(neighbours, edge_weights):
             if weight:
-                row[w] = row.get(w, Fraction(0)) + weight
+                _accumulate(row, w, weight)
         if quads:
-            for f, weight in zip(around, mask.faces):
+            for f, weight in zip(around, face_weights):
                 if weight:
-                    _add(row, faces[f], weight)
+                    add_face(row, f, weight)
         return row
 
     def edge(e: int) -> Row:
         a, b = mesh.edges[e]
         s = sharp.edges[e]
         incident = sharp.edge_faces[e]
-        cut = sharp.boundary_vertices - r.intact
         if r.local and ((len(incident) < 2 and not {a, b} <= r.intact) or (s > 0 and method is not sdc.CreaseMethod.UNIFORM and
                                                                           ({a, b} & cut))):
             raise _NeedsRing(a)  # a cut edge, or a Chaikin decay that depends on edges beyond the cut
@@ -495,22 +541,26 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         child_rule = sdc.vertex_rule(Fraction(0), sdc.is_sharp(sharp.child_edge(e, a)) + sdc.is_sharp(sharp.child_edge(e, b))) \
             if s > 0 else sdc.VertexRule.SMOOTH
         sizes = tuple(len(mesh.faces[f]) for f, _ in incident)
-        mask = sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule)
-        row: Row = {a: mask.ends, b: mask.ends}
-        for (f, corner), weight in zip(incident, mask.faces):
+        ends, _, face_weights = weights(
+            sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule))
+        row: dict = {a: ends, b: ends}
+        for (f, corner), weight in zip(incident, face_weights):
             if not weight:
                 continue
             if quads:
-                _add(row, faces[f], weight)
+                add_face(row, f, weight)
             else:
-                far = mesh.faces[f][(corner + 2) % 3]  # the vertex opposite the edge
-                row[far] = row.get(far, Fraction(0)) + weight
+                _accumulate(row, mesh.faces[f][(corner + 2) % 3], weight)  # the vertex opposite the edge
         return row
 
     vertices = [r.guarded(vertex, v) if r.wants(v) else None for v in range(mesh.num_vertices)]
     edges = [r.guarded(edge, e) if r.wants(mesh.num_vertices + e) else None for e in range(len(mesh.edges))]
     return vertices + edges + faces
 
+
+def _fmpq_weight(weight):
+    """A mask weight for fmpq sums: rationals as fmpq, field elements as they are."""
+    return weight if isinstance(weight, FieldElement) else _as_fmpq(weight)
 
 
 def _bilinear_rows(r: _Refiner, rules) -> list[Row | None]:
@@ -540,7 +590,7 @@ def _accumulate(row: dict, vertex: int, weight) -> None:
 
 def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
     # Kobbelt's weights are all rational: rows are summed in fmpq (C arithmetic) and
-    # turned into Fractions once at the end; a face row sums eight edge rows, which
+    # turned into Fractions once at the end (_clean); a face row sums eight edge rows, which
     # in Fraction arithmetic made Kobbelt's refinement the slowest of all schemes.
     mesh = r.mesh
     w0, w1, w2, w3 = rules.FOUR_POINT
@@ -648,13 +698,10 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
                     _accumulate(row, v, w * weight)
         return {v: w for v, w in row.items() if w}
 
-    def as_fractions(row: dict | None) -> Row | None:
-        return None if row is None else {v: fraction(w) for v, w in row.items()}
-
     vertices: list[Row | None] = [{v: Fraction(1)} for v in range(mesh.num_vertices)]
     edges = [edge_entry(e) if r.wants(edge_point_index(mesh, *mesh.edges[e])) else None for e in range(len(mesh.edges))]
     faces = [r.guarded(face, f) if r.wants(face_point_index(mesh, f)) else None for f in range(len(mesh.faces))]
-    return vertices + [as_fractions(row) for row in edges + faces]
+    return vertices + edges + faces
 
 
 _ROWS = {
