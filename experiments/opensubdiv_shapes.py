@@ -24,9 +24,10 @@ the vertices after L uniform steps (PrimvarRefiner::Limit).
 
 Ours: ``Surface(load_cage(path), scheme, n)`` in float64, matched to
 OpenSubdiv's samples by (face, sub-face, i, j); a cage that Surface refuses
-is reported as ``refused: <first line of the error>``. Note that load_cage
-reads no tags today: on a tagged shape that Surface accepts, our error
-measures the tags' effect, not a bug (the table's ``tags`` column says which).
+is reported as ``refused: <first line of the error>``. ``load_cage`` reads
+the shape's tags itself (:mod:`subdiv_jax.topology.features`), independently
+of this script's parser. ``--float32-sharpness`` rounds every sharpness to
+float32 first, as OpenSubdiv stores it, to tell its rounding from ours.
 
 A markdown table goes to stdout, everything (per shape: counts, errors,
 times) as JSON to ``--output`` (default: a new temporary folder).
