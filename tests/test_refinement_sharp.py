@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import refine
+from subdiv_jax.exact.refinement import face_point_index, refine
 from subdiv_jax.rules import sharpness as sdc
 from subdiv_jax.rules.sharpness import (
     INFINITELY_SHARP,
@@ -489,3 +489,20 @@ def test_chaikin_edge_above_one_whose_children_decay_extrapolates(far_build):
         step = refine(mesh, "catmull-clark", features=level)
         mesh, points, level = step.mesh, _apply(step.rows, points), step.features
         _assert_same_surface(step, points, expected, expected_faces, 1e-12)
+
+
+def test_a_face_that_repeats_a_vertex_counts_it_once_per_corner(far_build):
+    """Non-manifold input: the hexagon (0, 1, 2, 0, 3, 4) meets itself at vertex 0. Its face point is the
+    centroid of its six corners (vertex 0 twice, 1/3), every row sums to 1, and one step agrees with Far."""
+    vertices = [(0.0, 0.0, 0.0), (1.0, -0.5, 0.1), (1.2, 0.6, 0.0), (-1.1, 0.5, 0.2), (-0.9, -0.7, 0.0)]
+    faces = [(0, 1, 2, 0, 3, 4)]
+    mesh = PolygonMesh.from_faces(faces, manifold=False)
+    step = refine(mesh, "catmull-clark")
+    assert step.rows[face_point_index(mesh, 0)] == {0: Fraction(1, 3), 1: Fraction(1, 6), 2: Fraction(1, 6),
+                                                   3: Fraction(1, 6), 4: Fraction(1, 6)}
+    assert all(sum(row.values()) == 1 for row in step.rows)
+    far = far_refinement(vertices, faces, NO_FEATURES, "catmull-clark", 1, far_build)
+    if far is None:
+        pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
+    expected, expected_faces, _ = far[0]
+    _assert_same_surface(step, _apply(step.rows, np.array(vertices)), expected, expected_faces, 1e-12)

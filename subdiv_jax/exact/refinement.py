@@ -456,8 +456,14 @@ def _butterfly_rows(r: _Refiner, rules) -> list[Row | None]:
 
 
 def _face_points(mesh: PolygonMesh) -> list[Row]:
+    """The centroid of each face's corners (a vertex a face repeats counts once per corner)."""
     weights = {k: Fraction(1, k) for k in {len(face) for face in mesh.faces}}  # one Fraction per face size
-    return [dict.fromkeys(face, weights[len(face)]) for face in mesh.faces]
+    rows = [dict.fromkeys(face, weights[len(face)]) for face in mesh.faces]
+    for row, face in zip(rows, mesh.faces):
+        if len(row) < len(face):  # non-manifold input only
+            for v in set(face):
+                row[v] = face.count(v) * weights[len(face)]
+    return rows
 
 
 @lru_cache(maxsize=None)
