@@ -62,45 +62,11 @@ CHECK_RINGS = 5
 # Rows of a half-plane state live on the points within this many rings of its face.
 ROW_RINGS = 4
 
-_DIRECTIONS = {3: ((1, 0), (0, 1), (-1, 1), (-1, 0)), 4: ((1, 0), (0, 1), (-1, 0))}
-
-
-def _distance(lattice: Lattice, p: Planar, q: Planar) -> int:
-    dx, dy = p[0] - q[0], p[1] - q[1]
-    return max(abs(dx), abs(dy), abs(dx + dy)) if lattice.triangular else max(abs(dx), abs(dy))
-
-
 def _ball(lattice: Lattice, face: tuple[Planar, ...], rings: int) -> list[Planar]:
     """The half-plane points (y >= 0) within ``rings`` of a face's corners."""
     xs, ys = [p[0] for p in face], [p[1] for p in face]
     return [(x, y) for x in range(min(xs) - rings, max(xs) + rings + 1) for y in range(max(0, min(ys) - rings), max(ys) + rings + 1)
-            if min(_distance(lattice, (x, y), p) for p in face) <= rings]
-
-
-def _half_plane_position(lattice: Lattice, q: Planar) -> tuple[str, int, int, int]:
-    """Where a half-plane point lies: ("centre", 0, 0, 0), ("ray", r, distance, 0) or ("sector", s, i, j)."""
-    x, y = q
-    if lattice.triangular:
-        if x == 0 and y == 0:
-            return ("centre", 0, 0, 0)
-        if y == 0:
-            return ("ray", 0, x, 0) if x > 0 else ("ray", 3, -x, 0)
-        if x == 0:
-            return ("ray", 1, y, 0)
-        if x + y == 0:
-            return ("ray", 2, y, 0)
-        if x > 0:
-            return ("sector", 0, x, y)
-        if x + y > 0:
-            return ("sector", 1, x + y, -x)
-        return ("sector", 2, y, -x - y)
-    if x == 0 and y == 0:
-        return ("centre", 0, 0, 0)
-    if y == 0:
-        return ("ray", 0, x, 0) if x > 0 else ("ray", 2, -x, 0)
-    if x == 0:
-        return ("ray", 1, y, 0)
-    return ("sector", 0, x, y) if x > 0 else ("sector", 1, y, -x)
+            if min(lattice.distance((x, y), p) for p in face) <= rings]
 
 
 class _Chart:
@@ -109,7 +75,7 @@ class _Chart:
     def __init__(self, disk: EVDisk, shift: int):
         self.disk, self.shift = disk, shift
         self.lattice = disk.scheme.lattice
-        self.last = len(_DIRECTIONS[self.lattice.face_size]) - 1  # the half-plane's second boundary ray
+        self.last = len(self.lattice.half_plane_rays) - 1  # the half-plane's second boundary ray
 
     def planar(self, v: int) -> Planar | None:
         """The half-plane point of disk vertex v, or None outside the chart."""
@@ -119,7 +85,7 @@ class _Chart:
         h = s + self.shift
         if not 0 <= h <= (self.last if j == 0 else self.last - 1):
             return None
-        e = _DIRECTIONS[self.lattice.face_size]
+        e = self.lattice.half_plane_rays
         first, second = e[h], e[h + 1] if j else (0, 0)
         return (i * first[0] + j * second[0], i * first[1] + j * second[1])
 
@@ -128,7 +94,7 @@ class _Chart:
 
         The centre only with ``centre`` (D_k is H); a ray must be a boundary ray in both or in neither.
         """
-        where, s, i, j = _half_plane_position(self.lattice, q)
+        where, s, i, j = self.lattice.half_plane_position(q)
         k = self.disk.valence
         if where == "centre":
             return 0 if centre else None
@@ -338,7 +304,7 @@ def boundary_face_rows(scheme: SurfaceScheme, k: int, n: int, samples: list[tupl
     corner = disk.corner_face if face is None else tuple(disk.index[disk.coordinate(*c)] for c in face)
     half = _half_plane(scheme, n, regular_rows, regular_support)
     regular_count = lattice.regular_valence // 2
-    charts = [_Chart(disk, shift) for shift in range(len(_DIRECTIONS[lattice.face_size]) - 1, -k - 1, -1)]
+    charts = [_Chart(disk, shift) for shift in range(len(lattice.half_plane_rays) - 1, -k - 1, -1)]
     corners = lattice.corners(n)
     memo: dict = {}
 

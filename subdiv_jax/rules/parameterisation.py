@@ -69,6 +69,41 @@ class Lattice:
         """The ring of the lattice point (i, j) of a sector around its corner."""
         return i + j if self.triangular else max(i, j)
 
+    def distance(self, p: Point, q: Point) -> int:
+        """Rings between two points of the plane's lattice: ``max(|dx|, |dy|, |dx + dy|)``, or ``max(|dx|, |dy|)``."""
+        dx, dy = p[0] - q[0], p[1] - q[1]
+        return max(abs(dx), abs(dy), abs(dx + dy)) if self.triangular else max(abs(dx), abs(dy))
+
+    @property
+    def half_plane_rays(self) -> tuple[Point, ...]:
+        """The lattice directions from the origin in the half-plane y >= 0, counter-clockwise from +x."""
+        return ((1, 0), (0, 1), (-1, 1), (-1, 0)) if self.triangular else ((1, 0), (0, 1), (-1, 0))
+
+    def half_plane_position(self, q: Point) -> tuple[str, int, int, int]:
+        """Where a point of the half-plane y >= 0 lies around the origin: ``("centre", 0, 0, 0)``,
+        ``("ray", r, distance, 0)`` on ray r of :attr:`half_plane_rays`, or ``("sector", s, i, j)``
+        with (i, j) its coordinates in sector s (between rays s and s + 1)."""
+        x, y = q
+        if x == 0 and y == 0:
+            return ("centre", 0, 0, 0)
+        if self.triangular:
+            if y == 0:
+                return ("ray", 0, x, 0) if x > 0 else ("ray", 3, -x, 0)
+            if x == 0:
+                return ("ray", 1, y, 0)
+            if x + y == 0:
+                return ("ray", 2, y, 0)
+            if x > 0:
+                return ("sector", 0, x, y)
+            if x + y > 0:
+                return ("sector", 1, x + y, -x)
+            return ("sector", 2, y, -x - y)
+        if y == 0:
+            return ("ray", 0, x, 0) if x > 0 else ("ray", 2, -x, 0)
+        if x == 0:
+            return ("ray", 1, y, 0)
+        return ("sector", 0, x, y) if x > 0 else ("sector", 1, y, -x)
+
     def samples(self, n: int) -> list[Point]:
         """Sample numerators (i, j) of a face at resolution n, row-major in j then i."""
         return list(_samples(self, n))

@@ -6,11 +6,13 @@ give the sharp features, see :mod:`subdiv_jax.topology.features`), OFF and
 PLY (via plyfile; no features), and USD (``.usda``/``.usdc``/``.usd``, a
 UsdGeomMesh with its creases, corners, holes and boundary interpolation; needs
 the ``usd`` extra) without triangulating polygons. ``Cage.from_arrays``
-takes arrays (and ``features`` from ``sharp_features``). ``Cage.check(scheme)``
-raises a ValueError that names the problem: non-manifold edges or vertices,
-repeated or out-of-range indices, degenerate faces, non-finite coordinates,
-boundaries and sharp features for schemes without rules for them, or faces
-the scheme cannot take.
+takes arrays (and ``features`` from ``sharp_features``). Non-manifold cages
+load; ``Cage.manifold_cover`` cuts them into a manifold cage with the same
+limit surface. ``Cage.check(scheme)`` raises a ValueError that names the
+problem: faces that repeat a vertex, out-of-range indices, degenerate faces,
+non-finite coordinates, sharp features (and, for the interpolatory schemes,
+non-manifold cages) for schemes without rules for them, a non-manifold cut
+that would change a rule, or faces the scheme cannot take.
 """
 
 from __future__ import annotations
