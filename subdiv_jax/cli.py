@@ -125,13 +125,18 @@ def _evaluate(args: argparse.Namespace) -> int:
     layout = surface.layout
     control = np.asarray(cage.vertices, dtype=np.float64)
     points = np.asarray(surface.sample_values(control), dtype=np.float64)
+    # Where du x dv has no direction (EVs, sector centres; everywhere for C^0 schemes) a sample takes
+    # the normal of its point's side that holds its patch (Surface.side_normals).
+    sides = np.asarray(surface.side_normals(control), dtype=np.float64)[_sample_sides(layout)]
     if layout.groups[0].du is not None:
         du, dv = (np.asarray(x, dtype=np.float64) for x in surface.sample_derivatives(control))
         cross = np.cross(du, dv)
+        length = np.linalg.norm(cross, axis=1, keepdims=True)
         with np.errstate(invalid="ignore", divide="ignore"):
-            normals = cross / np.linalg.norm(cross, axis=1, keepdims=True)
+            normals = np.where(np.isfinite(length) & (length > 0), cross / length, sides)
     else:
-        du = dv = normals = np.full_like(points, np.nan)
+        du = dv = np.full_like(points, np.nan)
+        normals = sides
     np.savez(
         args.output,
         face=layout.patch_face[layout.sample_patch].astype(np.int64),
@@ -142,6 +147,21 @@ def _evaluate(args: argparse.Namespace) -> int:
     )
     print(f"wrote {args.output}: {len(points)} samples of {len(cage.faces)} faces ({args.scheme}, n = {args.n})")
     return 0
+
+
+def _sample_sides(layout):
+    """Per output sample, the side row (``Surface.side_normals``) of its point on its patch's side."""
+    import numpy as np
+
+    count = layout.num_points
+    sides = layout.triangles if layout.normal_triangles is None else layout.normal_triangles
+    keys = (np.repeat(layout.triangle_patch, 3) * count + layout.triangles.ravel())
+    order = np.argsort(keys, kind="stable")
+    wanted = layout.sample_patch * count + layout.sample_point
+    at = np.minimum(np.searchsorted(keys[order], wanted), len(keys) - 1)
+    if not np.array_equal(keys[order][at], wanted):
+        raise AssertionError("every sample is a corner of its own patch's triangles")
+    return sides.ravel()[order][at]
 
 
 def _tolerance_argument(text: str) -> tuple[float, bool]:

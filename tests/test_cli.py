@@ -49,7 +49,7 @@ def _run(*args):
     return subprocess.run([sys.executable, "-m", "subdiv_jax.cli", *args], capture_output=True, text=True, check=True)
 
 
-def test_evaluate_writes_the_conventions_arrays(tmp_path):
+def test_evaluate_writes_the_conventions_arrays(tmp_path, x64):
     import numpy as np
 
     from conftest import SHARED
@@ -64,7 +64,22 @@ def test_evaluate_writes_the_conventions_arrays(tmp_path):
     # 4 triangles -> 3 sub-faces at n = 2 (9 samples each); the quad at 2n = 4 (25 samples).
     assert len(data["points"]) == 4 * 3 * 9 + 25
     assert set(data["n"][data["subface"] < 0]) == {4} and set(data["n"][data["subface"] >= 0]) == {2}
-    assert np.allclose(np.linalg.norm(data["normals"][~np.isnan(data["normals"]).any(axis=1)], axis=1), 1)
+    # Every sample has a unit normal: du x dv normalised where it has a direction, else (the EV corners)
+    # the normal of the sample's side.
+    normals, cross = data["normals"], np.cross(data["du"], data["dv"])
+    defined = np.isfinite(cross).all(axis=1)
+    assert np.isfinite(normals).all() and np.allclose(np.linalg.norm(normals, axis=1), 1)
+    assert 0 < (~defined).sum() < len(defined)
+    np.testing.assert_allclose(normals[defined], cross[defined] / np.linalg.norm(cross[defined], axis=1)[:, None], atol=1e-12)
+    from subdiv_jax.cli import _sample_sides
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SHARED / "data" / "opensubdiv" / "shapes" / "catmark_pyramid.obj")
+    surface = Surface(cage, "catmull-clark", 2, progress=False)
+    sides = np.asarray(surface.side_normals(cage.vertices))[_sample_sides(surface.layout)]
+    assert np.array_equal(normals[~defined], sides[~defined])
+    assert np.allclose(np.einsum("ij,ij->i", normals, sides), 1, atol=1e-6)  # one side per point: C^1, the same plane
 
 
 def test_tessellate_and_bench(tmp_path):
