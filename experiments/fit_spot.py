@@ -199,7 +199,7 @@ def adam_chamfer(surface: Surface, start, target_, seconds: float, min_steps: in
     return np.asarray(P), {"steps": k, "seconds": elapsed, "history": history, "at_equal_time": at_budget[-1]}
 
 
-def run_case(name, scheme, cage, start, target, levels, solvers, metric_levels):
+def run_case(name, scheme, cage, start, target, levels, solvers, metric_levels, rim_weight=1.0):
     build = {}
     surfaces = {}
     for n in sorted(set(levels) | set(metric_levels)):
@@ -213,7 +213,7 @@ def run_case(name, scheme, cage, start, target, levels, solvers, metric_levels):
     for solver in solvers:
         result = fit(start, scheme, target.points, target.normals, levels=levels, solver=solver, surfaces=surfaces,
                      iterations=40 if solver != "bfgs" else 10, inner_steps=20 if solver != "bfgs" else 50,
-                     target_mesh=(target.vertices, target.triangles), progress=False,
+                     target_mesh=(target.vertices, target.triangles), progress=False, rim_weight=rim_weight,
                      stiffness=stiffness_schedule() if solver != "bfgs" else ())
         report = result.report
         entry = {"seconds": report.solve_seconds, "outer_iterations": report.iterations,
@@ -332,6 +332,7 @@ def main() -> None:
                         help="kobbelt-net: kobbelt on the Spot cage's quad net, every vertex free")
     parser.add_argument("--open", action="store_true", help="the open Spot cage and target (catmull-clark, loop)")
     parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--rim-weight", type=float, default=1.0, help="fit's rim_weight (open cages and targets)")
     parser.add_argument("--output", default=None, help="results JSON (default: fit_spot[_open].json in the temp folder)")
     parser.add_argument("--figures-only", action="store_true", help="redraw the figures from the saved results")
     args = parser.parse_args()
@@ -364,7 +365,7 @@ def main() -> None:
         solvers = ["gauss-newton", "levenberg-marquardt", "bfgs"] if scheme == "catmull-clark" else ["gauss-newton"]
         start = perturb(cage, diagonal)
         starts[name] = start.vertices
-        cases[name] = run_case(name, scheme, cage, start, target, levels, solvers, metric)
+        cases[name] = run_case(name, scheme, cage, start, target, levels, solvers, metric, args.rim_weight)
         if scheme == "catmull-clark" and not args.open:
             cases[name]["true_cage"] = [distances(cases[name]["surfaces"][n], quad.vertices, target) for n in metric]
             print(f"[{name}] the published cage itself: {cases[name]['true_cage']}", flush=True)
