@@ -506,3 +506,10 @@ def test_a_face_that_repeats_a_vertex_counts_it_once_per_corner(far_build):
         pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
     expected, expected_faces, _ = far[0]
     _assert_same_surface(step, _apply(step.rows, np.array(vertices)), expected, expected_faces, 1e-12)
+    # A quad across the edge (1, 2): that edge's point reads the hexagon's face point.
+    vertices += [(1.9, -0.6, 0.3), (2.1, 0.7, -0.2)]
+    faces.append((2, 1, 5, 6))
+    step = refine(PolygonMesh.from_faces(faces, manifold=False), "catmull-clark")
+    assert all(sum(row.values()) == 1 for row in step.rows)
+    expected, expected_faces, _ = far_refinement(vertices, faces, NO_FEATURES, "catmull-clark", 1, far_build)[0]
+    _assert_same_surface(step, _apply(step.rows, np.array(vertices)), expected, expected_faces, 1e-12)

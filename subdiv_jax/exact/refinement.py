@@ -509,8 +509,9 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         return entry[1]
 
     def add_face(row: dict, f: int, weight) -> None:
-        share = weight * inverse_sizes[len(mesh.faces[f])]
-        for u in faces[f]:  # the face point's row: a vertex that a face repeats counts once
+        face = mesh.faces[f]
+        share = weight * inverse_sizes[len(face)]
+        for u in face:  # the face point's row, corner by corner (as _face_points counts them)
             _accumulate(row, u, share)
 
     def vertex(v: int) -> Row:
