@@ -91,7 +91,7 @@ def _tables(args: argparse.Namespace) -> int:
         start = time.perf_counter()
         table = ev_face_table(args.scheme, k, n, kind=args.kind)
         tqdm.write(
-            f"  {'valence' if args.kind.value in ('smooth', 'dart', 'corner-disk', 'corner-dart') else 'faces'} {k:>3}  n {n:>3}: {len(table.samples)} samples x {len(table.support)} control points "
+            f"  {'valence' if args.kind.closed else 'faces'} {k:>3}  n {n:>3}: {len(table.samples)} samples x {len(table.support)} control points "
             f"in {time.perf_counter() - start:.2f} s"
         )
     print(f"done in {time.perf_counter() - total:.1f} s")
@@ -215,15 +215,19 @@ def _tessellate(args: argparse.Namespace) -> int:
     cage, surface = _surface(args, resolution=_adaptive_counts(args) if adaptive else None)
     import trimesh
 
-    mesh = surface.to_trimesh(cage.vertices)
     if args.output.lower().endswith(".obj"):  # per-corner normals: sharp creases render sharp
-        from subdiv_jax.tessellation.obj import write_surface_obj
+        from subdiv_jax.tessellation.obj import write_obj
 
-        write_surface_obj(args.output, surface, cage.vertices)
+        points = surface.points(cage.vertices)
+        write_obj(args.output, points, surface.triangles, surface.side_normals(cage.vertices), surface.normal_triangles)
+        mesh = trimesh.Trimesh(points, surface.triangles, process=False)
     else:
+        mesh = surface.to_trimesh(cage.vertices)
         mesh.export(args.output)
-    rim = len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))
-    shape = "closed (watertight)" if mesh.is_watertight else f"open, {rim} boundary edges"
+    if mesh.is_watertight:
+        shape = "closed (watertight)"
+    else:
+        shape = f"open, {len(trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1))} boundary edges"
     print(f"wrote {args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} triangles, {shape}")
     return 0
 

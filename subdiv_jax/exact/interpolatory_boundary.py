@@ -307,8 +307,14 @@ def boundary_face_rows(scheme: SurfaceScheme, k: int, n: int, samples: list[tupl
     charts = [_Chart(disk, shift) for shift in range(len(lattice.half_plane_rays) - 1, -k - 1, -1)]
     corners = lattice.corners(n)
     memo: dict = {}
+    found_charts: dict = {}  # a face's chart depends on the face alone, not on the sample
 
     def chart_of(current: tuple[int, ...]):
+        if current not in found_charts:
+            found_charts[current] = _find_chart(current)
+        return found_charts[current]
+
+    def _find_chart(current: tuple[int, ...]):
         for chart in charts:
             planar = [chart.planar(v) for v in current]
             if any(p is None for p in planar):

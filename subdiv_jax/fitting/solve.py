@@ -530,17 +530,27 @@ def fit(
     scale = jnp.asarray(diagonal, dtype)
     surface = None
 
+    rims: dict[int, np.ndarray | None] = {}  # per surface: its boundary points; None when closed or unweighted
+
+    def surface_rim(surface: Surface) -> np.ndarray | None:
+        if id(surface) not in rims:
+            rim = boundary_points(surface.triangles, surface.layout.num_points) if weights.rim_weight > 0 else None
+            rims[id(surface)] = rim if rim is not None and rim.any() else None
+        return rims[id(surface)]
+
     def measure(energy, control, mu=0.0):
         points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
         corr = nearest_correspondences(points, target, directions, target_tree=tree, target_boundary=target_boundary)
         n_s = len(points)
+        # The masks are present for the whole level (all zeros at times): FitArgs keeps its structure.
         target_past = surface_past = None
-        if weights.rim_weight > 0:
+        rim = surface_rim(energy.surface)
+        if rim is not None:
             outward = rim_conormals(points, np.nan_to_num(normals), energy.surface.triangles)
             if corr.surface_of_target is not None:
                 target_past = past_rim(target, corr.surface_of_target, points, outward)
             if corr.target_of_surface is not None and target_outward is not None:
-                surface_past = (outward != 0).any(axis=1) & past_rim(points, corr.target_of_surface, target, target_outward)
+                surface_past = rim & past_rim(points, corr.target_of_surface, target, target_outward)
         args = FitArgs(
             target=target_j, target_normals=normals_j, has_target_normals=has_normals,
             surface_of_target=jnp.asarray(corr.surface_of_target if corr.surface_of_target is not None
@@ -551,8 +561,8 @@ def fit(
             reference=control if smoothness_reference == "previous" else initial,
             scale=scale, stiffness=jnp.asarray(mu, dtype),
             surface_kept=None if corr.surface_kept is None else jnp.asarray(corr.surface_kept, dtype),
-            target_past_rim=jnp.asarray(target_past, dtype) if target_past is not None and target_past.any() else None,
-            surface_past_rim=jnp.asarray(surface_past, dtype) if surface_past is not None and surface_past.any() else None,
+            target_past_rim=None if target_past is None else jnp.asarray(target_past, dtype),
+            surface_past_rim=None if surface_past is None else jnp.asarray(surface_past, dtype),
         )
         sample = np.concatenate([d for d in (corr.target_distance, corr.surface_distance) if d is not None])
         to_surface = point_mesh_distance(target, points, energy.surface.triangles)

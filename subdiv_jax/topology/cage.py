@@ -17,7 +17,7 @@ that would change a rule, or faces the scheme cannot take.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
@@ -49,6 +49,7 @@ class Cage:
     mesh: PolygonMesh
     features: SharpFeatures = NO_FEATURES
     scheme_hint: str | None = None
+    _covers: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # scheme name -> cover
 
     @property
     def faces(self) -> tuple[tuple[int, ...], ...]:
@@ -142,6 +143,12 @@ class Cage:
         no corner, Chaikin decay (which averages over edges the cut separates) at a split vertex.
         """
         scheme = surface_scheme(scheme)
+        if scheme.name not in self._covers:  # check() and every Surface of the cage ask again
+            self._covers[scheme.name] = self._cut(scheme)
+        return self._covers[scheme.name]
+
+    def _cut(self, scheme: SurfaceScheme) -> "ManifoldCover | None":
+        """:meth:`manifold_cover`, computed."""
         mesh, faces = self.mesh, self.mesh.faces
         sides: dict[tuple[int, int], list[tuple[int, bool]]] = {}  # undirected edge -> (face, runs low to high)
         for f, face in enumerate(faces):
@@ -186,8 +193,7 @@ class Cage:
                 s = features.edge(face[c], face[(c + 1) % len(face)])
                 if s > 0:
                     edges[(cut[c], cut[(c + 1) % len(face)])] = s
-        vertices = {int(copy): features.vertex(int(origin[copy])) for copy in range(len(origin))
-                    if features.vertex(int(origin[copy])) > 0}
+        vertices = {int(copy): s for v, s in features.vertices.items() for copy in range(copies[v], copies[v + 1])}
         cut_features = SharpFeatures(edges, vertices, features.holes, features.options, sharpened=True)
         # A fan is consistently wound, so two faces on one edge in one fan at both ends wind oppositely:
         # the cut faces form a manifold.

@@ -42,6 +42,7 @@ import numpy as np
 from tqdm import tqdm
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
+from subdiv_jax.exact.refinement import sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
@@ -490,7 +491,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     key_faces = [tuple(int(origin[v]) for v in face) for face in cage.faces]
     size = lattice.face_size
     mixed = not lattice.triangular and cage.mesh.has_non_quads
-    holes = _hierarchy(cage.mesh, scheme, cage.features).features[0].holes  # given, and made by the boundary options
+    holes = sharpened_features(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
     patches = []
     for f, face in enumerate(cage.faces):
         if f in holes:

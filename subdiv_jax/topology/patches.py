@@ -172,9 +172,9 @@ class _Hierarchy:
             part = None
             if self.sparse:
                 pending = {f for f in self._pending[-1] if _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
-                part = sorted(_grow(coarse, pending, self.RINGS))
                 needed = _grow(coarse, pending, 1)
-                if len(part) == len(coarse.faces) and len(needed) == len(coarse.faces):
+                part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
+                if len(needed) == len(coarse.faces):  # then part is every face too
                     part = None
             step = _PartStep(coarse, self.scheme, features, part, needed if part is not None else None)
             self.steps.append(step)
@@ -192,16 +192,14 @@ class _Hierarchy:
         lattice, size = self.scheme.lattice, self.scheme.face_size
         held, below = self._samples[level], {}
         coarse = self.meshes[level]
+        every = {n: lattice.samples(n) for n in self.resolutions}
         for f in pending:
-            if held is None or held.get(f) is None:
-                # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
-                samples = {n: lattice.samples(n) for n in self.resolutions}
-            else:
-                samples = held[f]
             if level == 0 and len(coarse.faces[f]) != size:
                 for c in step.children[f]:
                     below[c] = None
                 continue
+            # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
+            samples = every if held is None or held.get(f) is None else held[f]
             for n, points in samples.items():
                 for a, b in points:
                     child, a2, b2, _ = lattice.child_sample(n, a, b)
@@ -764,7 +762,7 @@ def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: i
                               tuple((k, index[(a, b)]) for k, a, b in items)))
             continue
         hierarchy.mesh(level + 1)
-        if level + 1 < len(hierarchy.meshes) and _face_id(hierarchy.meshes[level], current) not in hierarchy.steps[level].children:
+        if _face_id(hierarchy.meshes[level], current) not in hierarchy.steps[level].children:
             raise RuntimeError(f"internal: face {f}: a level-{level} face to refine lies outside the refined part")
         for child, (composed, child_items) in _by_child(lattice, n, jacobian, items).items():
             work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, composed, child_items))
