@@ -44,7 +44,12 @@ the Adam baseline does neither. The target's rim is jagged (its triangles
 below y = -0.30 were removed: a zigzag 3.6% of the diagonal tall), which a
 smooth rim of four control points per leg cannot follow, so the table also
 gives the largest distance without the rims (target points on the target's
-boundary, samples on the surface's).
+boundary, samples on the surface's). ``experiments/spot_open_rim_bound.py``
+measures the floor that zigzag sets for a rim running round each leg at one
+height (1.36% Hausdorff). ``catmull-clark-net`` (on by default with
+``--open``) fits the cage after one exact Catmull-Clark step instead: the
+same limit surface with eight control points per leg rim, as Loop's
+1-to-4 split triangle cage has.
 
 Writes ``fit_spot.json`` (``fit_spot_open.json``; in the temp folder: ``subdiv-jax-experiments/``) and,
 unless ``--no-figures``, ``docs/src/images/fit_spot[_open]_convergence.png`` and ``fit_spot[_open]_renders.png``.
@@ -109,9 +114,11 @@ def triangle_cage(cage: Cage) -> Cage:
     return Cage.from_arrays(np.array(vertices), faces)
 
 
-def quad_net(cage: Cage) -> Cage:
-    """The midpoint split that Kobbelt's scheme applies to a net with non-quads (its vertices are free here)."""
-    step = refine(cage.mesh, "bilinear")
+def refined_net(cage: Cage, scheme: str) -> Cage:
+    """The cage after one exact step of the scheme, its vertices then free: for ``bilinear`` the midpoint
+    split that Kobbelt's scheme applies to a net with non-quads; for ``catmull-clark`` the same limit
+    surface with twice the control points along each rim."""
+    step = refine(cage.mesh, scheme)
     weights = np.zeros((len(step.rows), len(cage.vertices)))
     for fine, row in enumerate(step.rows):
         for coarse, weight in row.items():
@@ -329,8 +336,10 @@ def table(cases) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--schemes", default="catmull-clark,kobbelt,kobbelt-net,loop,butterfly",
-                        help="kobbelt-net: kobbelt on the Spot cage's quad net, every vertex free")
-    parser.add_argument("--open", action="store_true", help="the open Spot cage and target (catmull-clark, loop)")
+                        help="kobbelt-net: kobbelt on the Spot cage's quad net, every vertex free; "
+                             "catmull-clark-net: catmull-clark on the cage after one Catmull-Clark step")
+    parser.add_argument("--open", action="store_true",
+                        help="the open Spot cage and target (catmull-clark, catmull-clark-net, loop)")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--rim-weight", type=float, default=1.0, help="fit's rim_weight (open cages and targets)")
     parser.add_argument("--output", default=None, help="results JSON (default: fit_spot[_open].json in the temp folder)")
@@ -339,7 +348,7 @@ def main() -> None:
     stem = "fit_spot_open" if args.open else "fit_spot"
     args.output = args.output or str(RESULTS / f"{stem}.json")
     if args.open and args.schemes == parser.get_default("schemes"):
-        args.schemes = "catmull-clark,loop"
+        args.schemes = "catmull-clark,catmull-clark-net,loop"
 
     target = load_target(DATA / "targets" / ("spot_open_triangulated.obj" if args.open else "spot_triangulated.obj"))
     diagonal = float(np.linalg.norm(np.ptp(target.points, axis=0)))
@@ -354,9 +363,11 @@ def main() -> None:
     tri = triangle_cage(quad)
     cases, starts = {}, {}
     for case in args.schemes.split(","):
-        scheme = "kobbelt" if case == "kobbelt-net" else case
+        scheme = case.removesuffix("-net")
         if case == "kobbelt-net":
-            cage, levels, name = quad_net(quad), (2,), "spot-quad-net-kobbelt"
+            cage, levels, name = refined_net(quad, "bilinear"), (2,), "spot-quad-net-kobbelt"
+        elif case == "catmull-clark-net":
+            cage, levels, name = refined_net(quad, "catmull-clark"), (2,), "spot-refined-catmull-clark"
         elif scheme in ("catmull-clark", "kobbelt"):
             cage, levels, name = quad, (1, 2), f"spot-quad-{scheme}"
         else:
