@@ -278,6 +278,27 @@ def test_to_float_near_a_tie_needs_more_than_the_start_precision(K):
     assert (-x).to_float() == -expected
 
 
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_the_quick_rounding_is_the_certified_one(dtype, monkeypatch):
+    import random
+
+    import subdiv_jax.exact.fields as fields_module
+
+    rng = random.Random(1)
+    F = field(7)
+    elements = [F.from_coefficients([Fraction(rng.randint(-10**30, 10**30), rng.randint(1, 10**30))
+                                     for _ in range(F.degree)]) * Fraction(1, 2 ** rng.randint(0, 140))
+                for _ in range(300)]
+    quick = [fields_module._round_ball(x.to_arb(80), dtype) for x in elements]
+    assert sum(q is not None for q in quick) >= 290  # the quick path decides nearly always at 80 bits
+    monkeypatch.setattr(fields_module, "_round_ball", lambda ball, scalar: None)
+    for x, q in zip(elements, quick):
+        certified = x.to_float(dtype)
+        _assert_nearest(x, certified)
+        if q is not None:
+            assert type(q) is dtype and q.tobytes() == certified.tobytes()
+
+
 # -- sign and ordering -----------------------------------------------------------------
 
 

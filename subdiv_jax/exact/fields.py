@@ -569,6 +569,9 @@ class FieldElement:
         if self.is_rational():
             value = self.as_fraction()
             return _numpy_float(_round_fraction(value, fmt), value < 0, dtype)
+        quick = _round_ball(self.to_arb(_START_PRECISION), np.dtype(dtype).type)
+        if quick is not None:
+            return quick
         prec = _START_PRECISION
         while prec <= _MAX_PRECISION:
             ball = self.to_arb(prec)
@@ -581,6 +584,25 @@ class FieldElement:
 
     def __float__(self) -> float:
         return float(self.to_float(np.float64))
+
+
+def _round_ball(ball: flint.arb, scalar) -> Optional[np.floating]:
+    """The nonzero finite float nearest to every point of the ball, or None where that is not certain.
+
+    A guess from the ball's midpoint is checked, not trusted: the ball must lie strictly between the
+    midpoints from the guess to its two neighbours (exact in arb), where everything rounds to it.
+    """
+    if not ball.is_finite():
+        return None
+    with np.errstate(over="ignore"):
+        guess = scalar(float(ball.mid()))
+    if guess == 0 or not np.isfinite(guess):
+        return None
+    below, above = np.nextafter(guess, scalar(-np.inf)), np.nextafter(guess, scalar(np.inf))
+    with flint.ctx.workprec(128):  # sums of two adjacent floats are exact at 55 bits
+        low = (flint.arb(float(below)) + flint.arb(float(guess))) / 2
+        high = (flint.arb(float(guess)) + flint.arb(float(above))) / 2
+    return guess if (ball > low and ball < high) else None
 
 
 def _round_interval(low: Fraction, high: Fraction, fmt: tuple[int, int, int]) -> Optional[Fraction]:
