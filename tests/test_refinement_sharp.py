@@ -8,6 +8,7 @@ from ``sdc/crease.cpp``, ``sdc/scheme.h`` and the schemes' rules.
 
 from __future__ import annotations
 
+from collections import Counter
 from fractions import Fraction
 
 import numpy as np
@@ -37,12 +38,10 @@ HBR_SHAPES = sorted(p.name[: -len("_sub1.obj")] for p in (OPENSUBDIV / "hbr_base
 # sharp edges and takes 3/4 s - 1 for a lone edge; hbr/vertex.h GetFractionalMask blends by edges
 # with s < 1): from level 2 on these follow Far, checked against the library below.
 HBR_CHAIKIN = {"catmark_chaikin1", "loop_chaikin1"}
-# Non-manifold input that refine() takes (an edge of three faces, edges of two faces of the same winding).
-NON_MANIFOLD = {"catmark_fan"}
-# Degenerate edges, an edge twice in one face, and (Loop) two faces sharing two edges at a vertex, whose
-# children are parallel edges: OpenSubdiv keeps such edges apart, edges keyed by their vertices cannot.
-UNSUPPORTED = {"catmark_nonman_edges": "degenerate or repeated", "loop_nonman_edges": "degenerate or repeated",
-               "loop_val2_interior": "parallel edges"}
+# Non-manifold input: an edge of three faces, edges of two faces of the same winding, degenerate edges,
+# an edge twice in one face, and (Loop) two faces sharing two edges at a vertex, whose children are
+# parallel edges (each kept apart, as OpenSubdiv's Vtr does).
+NON_MANIFOLD = {"catmark_fan", "catmark_nonman_edges", "loop_nonman_edges", "loop_val2_interior"}
 ALL_SHAPES = sorted(p.stem for p in (OPENSUBDIV / "shapes").glob("*.obj"))
 
 
@@ -58,7 +57,7 @@ def _levels(shape: str, levels: int):
     vertices, faces = read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")
     features = read_shape_features(OPENSUBDIV / "shapes" / f"{shape}.obj")
     scheme = SCHEME_OF_PREFIX[shape.split("_")[0]]
-    mesh = PolygonMesh.from_faces(faces, len(vertices), manifold=shape not in NON_MANIFOLD | set(UNSUPPORTED))
+    mesh = PolygonMesh.from_faces(faces, len(vertices), manifold=shape not in NON_MANIFOLD)
     points = np.array(vertices)
     for _ in range(levels):
         step = refine(mesh, scheme, features=features)
@@ -71,16 +70,35 @@ def _canonical(face) -> tuple[int, ...]:
 
 
 def _assert_same_surface(step, points, expected, expected_faces, tolerance, expected_holes=None):
-    """A bijection of the vertices within tolerance, and the same faces (and holes) through it."""
+    """The same points within tolerance, and the same faces (and holes) through them.
+
+    Points are matched up to coincidence: points within tolerance of each other (a degenerate edge's
+    point and its vertex, where the edge is sharp) form one class, matched as a multiset.
+    """
     assert len(points) == len(expected)
-    distance, match = cKDTree(expected).query(points)
+    tree = cKDTree(expected)
+    distance, match = tree.query(points)
     assert distance.max() < tolerance, distance.max()
-    assert len(set(match.tolist())) == len(points)
-    ours = {_canonical([int(match[v]) for v in face]) for face in step.mesh.faces}
-    assert ours == {_canonical(face) for face in expected_faces}
+    cls = list(range(len(expected)))  # union-find of coincident expected points
+
+    def root(i):
+        while cls[i] != i:
+            i = cls[i]
+        return i
+
+    for i, j in tree.query_pairs(tolerance):
+        cls[root(i)] = root(j)
+    mine = [root(int(match[v])) for v in range(len(points))]
+    theirs = [root(u) for u in range(len(expected))]
+    assert Counter(mine) == Counter(theirs)
+
+    def faces(faces, name):
+        return Counter(_canonical([name[v] for v in face]) for face in faces)
+
+    assert faces(step.mesh.faces, mine) == faces(expected_faces, theirs)
     if expected_holes is not None:
-        holes = {_canonical([int(match[v]) for v in step.mesh.faces[f]]) for f in step.features.holes}
-        assert holes == {_canonical(expected_faces[f]) for f in expected_holes}
+        holes = faces([step.mesh.faces[f] for f in step.features.holes], mine)
+        assert holes == faces([expected_faces[f] for f in expected_holes], theirs)
 
 
 def test_all_hbr_shapes_are_tested():
@@ -114,10 +132,11 @@ def far_build(tmp_path_factory):
     return tmp_path_factory.mktemp("far")
 
 
-@pytest.mark.parametrize("shape", [s for s in ALL_SHAPES if s not in UNSUPPORTED])
+@pytest.mark.parametrize("shape", ALL_SHAPES)
 def test_refinement_matches_opensubdiv_far(shape, far_build):
-    """Every manifold-edged regression shape against OpenSubdiv's Far library (float64 positions):
-    holes, VTX_BOUNDARY_NONE, Chaikin, smooth triangles and bow-tie vertices included."""
+    """Every regression shape against OpenSubdiv's Far library (float64 positions): holes,
+    VTX_BOUNDARY_NONE, Chaikin, smooth triangles, bow-tie vertices, degenerate and repeated edges and
+    parallel edges included."""
     vertices, faces = read_obj(OPENSUBDIV / "shapes" / f"{shape}.obj")
     features = read_shape_features(OPENSUBDIV / "shapes" / f"{shape}.obj")
     levels = 3 if len(faces) < 200 else 1
@@ -129,12 +148,6 @@ def test_refinement_matches_opensubdiv_far(shape, far_build):
     tolerance = (1e-12 if _float32_exact(features) else 1e-6) * scale
     for (step, points), (expected, expected_faces, holes) in zip(_levels(shape, levels), far):
         _assert_same_surface(step, points, expected, expected_faces, tolerance, holes)
-
-
-@pytest.mark.parametrize("shape", sorted(UNSUPPORTED))
-def test_unsupported_non_manifold_input_is_refused_clearly(shape):
-    with pytest.raises(ValueError, match=UNSUPPORTED[shape]):
-        list(_levels(shape, 1))
 
 
 def test_non_manifold_input_needs_the_flag():
@@ -513,3 +526,74 @@ def test_a_face_that_repeats_a_vertex_counts_it_once_per_corner(far_build):
     assert all(sum(row.values()) == 1 for row in step.rows)
     expected, expected_faces, _ = far_refinement(vertices, faces, NO_FEATURES, "catmull-clark", 1, far_build)[0]
     _assert_same_surface(step, _apply(step.rows, np.array(vertices)), expected, expected_faces, 1e-12)
+
+
+def test_edge_instances_follow_vtr():
+    """Faces that repeat a vertex get OpenSubdiv's edges (``Vtr::Level::completeTopologyFromFaceVertices``):
+    a side whose first edge this face already has is a new edge, as is every degenerate side; a later
+    face takes the pair's first edge. Worked out by hand from Vtr's loop; a pair of several edges has no
+    ``edge_id``, and a mesh without such faces has none of this."""
+    faces = [(0, 1, 0, 2), (1, 0, 3), (4, 4, 5)]
+    mesh = PolygonMesh.from_faces(faces, manifold=False)
+    assert mesh.has_edge_instances
+    assert mesh.face_edges == ((0, 1, 2, 3), (0, 4, 5), (6, 7, 8))
+    assert mesh.edges == ((0, 1), (0, 1), (0, 2), (0, 2), (0, 3), (1, 3), (4, 4), (4, 5), (4, 5))
+    assert mesh.edges_between(1, 0) == (0, 1) and mesh.edges_between(0, 3) == (4,) and mesh.edges_between(2, 3) == ()
+    with pytest.raises(ValueError, match="ends of 2 edges"):
+        mesh.edge_id(0, 1)
+    assert mesh.edge_id(3, 0) == 4
+    plain = PolygonMesh.from_faces([(0, 1, 2), (0, 2, 3), (0, 1, 3)], manifold=False)  # an edge of three faces
+    assert not plain.has_edge_instances and plain.face_edges == ((0, 1, 2), (2, 3, 4), (0, 5, 4))
+    given = PolygonMesh.from_faces(faces, manifold=False, face_edges=mesh.face_edges)
+    assert given.edges == mesh.edges and given.face_edges == mesh.face_edges
+    with pytest.raises(ValueError, match="also joins"):
+        PolygonMesh.from_faces(faces, manifold=False, face_edges=((0, 1, 0, 3), (0, 4, 5), (6, 7, 8)))
+    with pytest.raises(ValueError, match="number the edges"):
+        PolygonMesh.from_faces(faces, manifold=False, face_edges=((0, 1, 2, 3), (0, 4, 5), (6, 7, 9)))
+    with pytest.raises(ValueError, match="manifold=False"):
+        PolygonMesh.from_faces([(0, 1, 2)], face_edges=((0, 1, 2),))
+
+
+def _loop_beta(valence: int) -> Fraction:
+    """Loop's beta(K) = (5/8 - (3/8 + cos(2 pi / K) / 4)^2) / K, at the two valences whose cosine is rational."""
+    cosine = {2: Fraction(-1), 6: Fraction(1, 2)}[valence]
+    return (Fraction(5, 8) - (Fraction(3, 8) + cosine / 4) ** 2) / valence
+
+
+def test_loop_pillow_keeps_its_parallel_edges_apart(far_build):
+    """Two triangles glued along all three edges, a sphere (V - E + F = 3 - 3 + 2 = 2). One Loop step:
+    8 faces, 3 + 3 vertices, 2 * 3 + 3 * 2 edges, V - E + F = 2 again: the two inner triangles have the
+    same three vertices, and their edges are distinct (parallel edges), each with two faces of opposite
+    winding. Rows: beta(2) = 39/128 at the valence-2 vertices (OpenSubdiv's), the smooth edge rule, and at
+    the next step the edge points have valence 6 (each parallel edge counted, beta(6) = 1/16). With a fin
+    at vertex 2 that vertex is non-manifold: a corner."""
+    mesh = PolygonMesh.from_faces([(0, 1, 2), (1, 0, 2)])
+    assert mesh.num_vertices - len(mesh.edges) + len(mesh.faces) == 2
+    step = refine(mesh, "loop")
+    fine = step.mesh
+    assert (fine.num_vertices, len(fine.edges), len(fine.faces)) == (6, 12, 8)
+    ab, bc, ca = step.edge_point(0, 1), step.edge_point(1, 2), step.edge_point(2, 0)
+    assert {pair for pair in set(fine.edges) if len(fine.edges_between(*pair)) > 1} == {
+        tuple(sorted(pair)) for pair in ((ab, bc), (bc, ca), (ca, ab))}
+    sides: dict = {}
+    for face, ids in zip(fine.faces, fine.face_edges):
+        for e, a, b in zip(ids, face, face[1:] + face[:1]):
+            sides.setdefault(e, []).append((a, b))
+    assert len(sides) == 12 and all(len(x) == 2 and x[0] == x[1][::-1] for x in sides.values())
+    b2, b6 = _loop_beta(2), _loop_beta(6)
+    assert b2 == Fraction(39, 128) and b6 == Fraction(1, 16)
+    assert step.rows[0] == {0: 1 - 2 * b2, 1: b2, 2: b2}
+    assert step.rows[ab] == {0: Fraction(3, 8), 1: Fraction(3, 8), 2: Fraction(1, 4)}
+    second = refine(fine, "loop", features=step.features)
+    assert second.mesh.num_vertices - len(second.mesh.edges) + len(second.mesh.faces) == 18 - 48 + 32 == 2
+    assert second.rows[ab] == {ab: 1 - 6 * b6, 0: b6, 1: b6, bc: 2 * b6, ca: 2 * b6}
+    assert second.rows[0] == {0: 1 - 2 * b2, ab: b2, ca: b2}
+    vertices = [(0.0, 0.0, 0.0), (1.0, 0.1, 0.0), (0.4, 0.9, 0.3)]
+    far = far_refinement(vertices, mesh.faces, NO_FEATURES, "loop", 2, far_build)
+    if far is None:
+        pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
+    points = _apply(step.rows, np.array(vertices))
+    _assert_same_surface(step, points, *far[0][:2], 1e-12)
+    _assert_same_surface(second, _apply(second.rows, points), *far[1][:2], 1e-12)
+    fin = refine(PolygonMesh.from_faces([(0, 1, 2), (1, 0, 2), (2, 3, 4)], manifold=False), "loop")
+    assert fin.rows[2] == {2: 1} and fin.rows[0] == {0: 1 - 2 * b2, 1: b2, 2: b2}

@@ -4,6 +4,12 @@ A mesh is a tuple of faces, each a tuple of vertex indices in counter-
 clockwise order. Manifold meshes only: every directed edge appears at most
 once. Boundaries are allowed (a local patch has one); rules that need a full
 ring around a boundary vertex refuse it.
+
+Edges are named by their two vertices, except on meshes with edge instances
+(OpenSubdiv's Vtr): non-manifold input whose faces have a degenerate side
+(v, v) or an edge twice in one face, and refined levels with parallel edges
+(two edges with the same two ends). There each face side names its edge
+(``face_edges``), and only :func:`subdiv_jax.exact.refinement.refine` reads them.
 """
 
 from __future__ import annotations
@@ -51,16 +57,26 @@ class PolygonMesh:
     faces: tuple[tuple[int, ...], ...]
     num_vertices: int
     _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    # (edges, face_edges) where a vertex pair names several edges or an edge is degenerate; else None.
+    _instances: tuple | None = field(default=None, repr=False, compare=False)
 
     @classmethod
     def from_faces(cls, faces: Sequence[Sequence[int]], num_vertices: int | None = None, *,
-                   manifold: bool = True) -> "PolygonMesh":
+                   manifold: bool = True, face_edges: Sequence[Sequence[int]] | None = None) -> "PolygonMesh":
         """The mesh of the given faces, checked.
 
         ``manifold=False`` accepts non-manifold input as OpenSubdiv does (an edge in more than two
         faces, two faces of the same winding on an edge, a face repeating a vertex); only
         :func:`subdiv_jax.exact.refinement.refine` with Catmull-Clark, Loop or bilinear handles such a
-        mesh (``halfedges``, ``ring`` and ``face_across`` refuse it).
+        mesh (``halfedges``, ``ring`` and ``face_across`` refuse it). Its edges are OpenSubdiv's
+        (``Vtr::Level::completeTopologyFromFaceVertices``): a side (a, b) is the first edge made for
+        that pair, except that a degenerate side (v, v), and a side whose first edge this face already
+        has, is an edge of its own; edges are numbered in order of first appearance, face by face,
+        side by side.
+
+        ``face_edges`` (with ``manifold=False``) gives the edges instead: ``face_edges[f][c]`` is the
+        edge of side c, from ``faces[f][c]`` to ``faces[f][c + 1]``; the ids are ``0 .. E - 1`` and the
+        sides of one edge have the same two ends.
         """
         faces = tuple(tuple(map(int, face)) for face in faces)
         if not faces:
@@ -77,7 +93,14 @@ class PolygonMesh:
             num_vertices = used
         elif num_vertices < used:
             raise ValueError(f"a face refers to vertex {used - 1} but the mesh has {num_vertices} vertices")
-        mesh = cls(faces, num_vertices)
+        if face_edges is not None and manifold:
+            raise ValueError("face_edges are for non-manifold meshes (manifold=False)")
+        instances = None
+        if face_edges is not None:
+            instances = _given_edges(faces, face_edges)
+        elif not manifold:
+            instances = _vtr_edges(faces)
+        mesh = cls(faces, num_vertices, _instances=instances)
         if manifold:
             mesh.halfedges  # validates manifoldness now
         return mesh
@@ -98,7 +121,10 @@ class PolygonMesh:
 
     @cached_property
     def edges(self) -> tuple[Edge, ...]:
-        """Undirected edges ``(min, max)`` in order of first appearance."""
+        """Undirected edges ``(min, max)`` in order of first appearance (with edge instances, a pair may
+        recur and an edge may be degenerate, ``(v, v)``)."""
+        if self._instances is not None:
+            return self._instances[0]
         seen: dict[Edge, None] = {}
         for face in self.faces:
             for a, b in zip(face, face[1:] + face[:1]):
@@ -106,10 +132,48 @@ class PolygonMesh:
         return tuple(seen)
 
     @cached_property
+    def face_edges(self) -> tuple[tuple[int, ...], ...]:
+        """``face_edges[f][c]``: the edge (index into ``edges``) of side c of face f, from ``faces[f][c]`` to ``faces[f][c + 1]``."""
+        if self._instances is not None:
+            return self._instances[1]
+        index = self.edge_index
+        return tuple(tuple(index[(a, b) if a < b else (b, a)] for a, b in zip(face, face[1:] + face[:1]))
+                     for face in self.faces)
+
+    @property
+    def has_edge_instances(self) -> bool:
+        """Whether a vertex pair names several edges or an edge is degenerate (see ``from_faces``)."""
+        return self._instances is not None
+
+    @cached_property
     def edge_index(self) -> dict[Edge, int]:
-        return {edge: i for i, edge in enumerate(self.edges)}
+        """``(min, max) -> edge``; with edge instances, the pair's first edge."""
+        if self._instances is None:
+            return {edge: i for i, edge in enumerate(self.edges)}
+        index: dict[Edge, int] = {}
+        for i, edge in enumerate(self.edges):
+            index.setdefault(edge, i)
+        return index
+
+    @cached_property
+    def _pair_edges(self) -> dict[Edge, tuple[int, ...]]:
+        pairs: dict[Edge, list[int]] = {}
+        for i, edge in enumerate(self.edges):
+            pairs.setdefault(edge, []).append(i)
+        return {edge: tuple(ids) for edge, ids in pairs.items()}
+
+    def edges_between(self, a: int, b: int) -> tuple[int, ...]:
+        """Every edge with the ends a and b (one, unless the mesh has edge instances; none if no edge)."""
+        key = (a, b) if a < b else (b, a)
+        if self._instances is None:
+            return (self.edge_index[key],) if key in self.edge_index else ()
+        return self._pair_edges.get(key, ())
 
     def edge_id(self, a: int, b: int) -> int:
+        """The edge with the ends a and b (ValueError where several edges have them)."""
+        if self._instances is not None and len(self.edges_between(a, b)) > 1:
+            raise ValueError(f"the vertices {a} and {b} are the ends of {len(self.edges_between(a, b))} edges; "
+                             "name the edge by its face side (face_edges)")
         return self.edge_index[(a, b) if a < b else (b, a)]
 
     def face_across(self, a: int, b: int) -> int | None:
@@ -192,3 +256,45 @@ class PolygonMesh:
     def valence(self, v: int) -> int:
         """Number of edges at v (for interior vertices, the number of faces)."""
         return sum(1 for (a, b) in self.edges if v in (a, b)) if v in self.boundary_vertices else len(self.vertex_faces[v])
+
+
+def _vtr_edges(faces: tuple[tuple[int, ...], ...]) -> tuple | None:
+    """``(edges, face_edges)`` as OpenSubdiv's Vtr makes them from face vertices, or None where they are
+    one edge per vertex pair (no degenerate side, no edge twice in one face)."""
+    edges: list[Edge] = []
+    last_face: list[int] = []
+    first: dict[Edge, int] = {}  # Vtr's findEdge: the first edge of the pair
+    face_edges = []
+    for f, face in enumerate(faces):
+        sides = []
+        for a, b in zip(face, face[1:] + face[:1]):
+            key = (a, b) if a < b else (b, a)
+            e = first.get(key) if a != b else None
+            if e is None or last_face[e] == f:  # new, degenerate, or already a side of this face
+                e = len(edges)
+                edges.append(key)
+                last_face.append(f)
+                first.setdefault(key, e)
+            last_face[e] = f
+            sides.append(e)
+        face_edges.append(tuple(sides))
+    if len(edges) == len(first) and all(a != b for a, b in edges):
+        return None
+    return tuple(edges), tuple(face_edges)
+
+
+def _given_edges(faces: tuple[tuple[int, ...], ...], face_edges: Sequence[Sequence[int]]) -> tuple:
+    """``(edges, face_edges)`` from explicit face sides, checked: one id per side, ids ``0 .. E - 1``,
+    each edge's sides with the same ends."""
+    face_edges = tuple(tuple(map(int, ids)) for ids in face_edges)
+    if len(face_edges) != len(faces) or any(len(ids) != len(face) for ids, face in zip(face_edges, faces)):
+        raise ValueError("face_edges needs one edge per side of every face")
+    ends: dict[int, Edge] = {}
+    for f, (face, ids) in enumerate(zip(faces, face_edges)):
+        for e, a, b in zip(ids, face, face[1:] + face[:1]):
+            key = (a, b) if a < b else (b, a)
+            if ends.setdefault(e, key) != key:
+                raise ValueError(f"edge {e} is the side ({a}, {b}) of face {f} but also joins {ends[e]}")
+    if sorted(ends) != list(range(len(ends))):
+        raise ValueError(f"face_edges must number the edges 0 .. {len(ends) - 1}")
+    return tuple(ends[e] for e in range(len(ends))), face_edges

@@ -5,7 +5,8 @@ sparse matrix A with ``P_fine = A P_coarse``: one row per fine vertex, a dict
 ``{coarse vertex: weight}``. Weights are Fractions, or elements of
 Q(cos 2 pi / K) where a rule uses cosines (Loop's beta(K), the modified
 Butterfly's K >= 5 stencils). Fine vertices: the vertex points first (same
-indices), then one edge point per coarse edge (in ``mesh.edges`` order),
+indices), then one edge point per coarse edge (in ``mesh.edges`` order; on a
+mesh with edge instances, one per instance: see ``PolygonMesh.from_faces``),
 then, for quad schemes, one face point per coarse face.
 
 Catmull-Clark and Loop follow OpenSubdiv's Sdc semantics for boundaries,
@@ -87,7 +88,8 @@ class Refinement:
 
 
 def edge_point_index(coarse: PolygonMesh, a: int, b: int) -> int:
-    """The fine vertex that the edge (a, b) of ``coarse`` becomes (known before refining)."""
+    """The fine vertex that the edge (a, b) of ``coarse`` becomes (known before refining); edge e's is
+    ``coarse.num_vertices + e`` (ValueError for a pair that names several edges)."""
     return coarse.num_vertices + coarse.edge_id(a, b)
 
 
@@ -146,8 +148,9 @@ class _Sharpness:
     """A mesh's sharpness as OpenSubdiv's level 0 sees it (``prepareComponentTagsAndSharpness``,
     ``far/topologyRefinerFactory.cpp``), and its decay to the child level.
 
-    Boundary edges are infinitely sharp, and so are non-manifold edges (more than two faces, or two
-    faces of the same winding; degenerate edges and an edge twice in one face are refused). With ``EDGE_AND_CORNER`` a vertex with one
+    Boundary edges are infinitely sharp, and so are non-manifold edges (more than two faces, two
+    faces of the same winding, a degenerate edge (v, v), an edge twice in one face: each occurrence
+    its own edge, see ``PolygonMesh.from_faces``). With ``EDGE_AND_CORNER`` a vertex with one
     face and two edges is an infinitely sharp corner. A non-manifold vertex (on a non-manifold edge,
     or whose faces do not form one fan: a bow-tie) is infinitely sharp, except on an interior
     non-manifold crease (two non-manifold edges, no boundary edge, more faces than edges). With
@@ -157,7 +160,8 @@ class _Sharpness:
     ``Refinement.features``) says it is done. On a local patch (``local=True``) the mesh's boundary
     is a cut, not a boundary: only the given features count.
 
-    Topology comes from the faces alone (no half-edges), so that non-manifold meshes work.
+    Topology comes from the faces and their sides' edges (``PolygonMesh.face_edges``; no half-edges), so
+    that non-manifold meshes and parallel edges work.
     """
 
     def __init__(self, mesh: PolygonMesh, features: SharpFeatures, local: bool, sharpen: bool):
@@ -166,30 +170,26 @@ class _Sharpness:
         # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
         # that run from the lower vertex to the higher come first (the order rows have always used).
         sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
-        edge_index = mesh.edge_index
-        for f, face in enumerate(mesh.faces):
-            for c, (a, b) in enumerate(zip(face, face[1:] + face[:1])):
-                sides[edge_index[(a, b) if a < b else (b, a)]].append((f, c, a > b))
-        for e, x in enumerate(sides):
-            a, b = mesh.edges[e]
-            if a != b and len(x) == len({f for f, _, _ in x}):
-                continue
-            repeated = [f for f, _, _ in x if [g for g, _, _ in x].count(f) > 1]
-            if a == b or repeated:
-                raise ValueError(
-                    f"edge ({a}, {b}) is degenerate or repeated in face {(repeated or [x[0][0]])[0]}: OpenSubdiv "
-                    "gives each such occurrence its own edge, which edges keyed by their two vertices cannot represent")
+        # Vtr's new instances are non-manifold: degenerate edges, and an edge whose ends another side of one of its faces joins.
+        repeated = {e for e, (a, b) in enumerate(mesh.edges) if a == b} if mesh.has_edge_instances else set()
+        for f, (face, ids) in enumerate(zip(mesh.faces, mesh.face_edges)):
+            for c, (e, a, b) in enumerate(zip(ids, face, face[1:] + face[:1])):
+                sides[e].append((f, c, a > b))
+            if mesh.has_edge_instances:
+                pairs = [mesh.edges[e] for e in ids]
+                repeated.update(e for e, pair in zip(ids, pairs) if pairs.count(pair) > 1)
         self.edge_faces = [tuple((f, c) for f, c, _ in sorted(x, key=lambda side: side[2])) for x in sides]
         self.boundary_edges = {e for e, x in enumerate(sides) if len(x) == 1}
-        self.non_manifold_edges = {
+        self.non_manifold_edges = repeated | {
             e for e, x in enumerate(sides)
             if len(x) > 2 or (len(x) == 2 and x[0][2] == x[1][2])
         }
         self.boundary_vertices = {v for e in self.boundary_edges for v in mesh.edges[e]}
-        self._rings: dict[int, tuple[tuple[int, ...], tuple[int, ...]] | None] = {}
+        self._rings: dict[int, tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None] = {}
         given = [Fraction(0)] * len(mesh.edges)
-        for edge, s in features.edges.items():  # each an edge of the mesh (check_features)
-            given[edge_index[edge]] = s
+        for edge, s in features.edges.items():  # each an edge of the mesh (check_features); a pair names all its edges
+            for e in mesh.edges_between(*edge):
+                given[e] = s
         self.edges = list(given)
         self.vertices = [Fraction(0)] * mesh.num_vertices
         for v, s in features.vertices.items():
@@ -216,8 +216,9 @@ class _Sharpness:
                 if not crease:
                     self.vertices[v] = sdc.INFINITELY_SHARP
 
-    def _corners(self, v: int) -> dict | None:
-        """v's face corners as {previous vertex: face} and {next vertex: face}, or None if v is not manifold there."""
+    def _corners(self, v: int) -> tuple[dict, dict] | None:
+        """v's face corners as {edge into v: face} and {edge out of v: (face, next vertex)}, or None if v
+        is not manifold there (a face repeating it, an edge of two of its corners alike, a non-manifold edge)."""
         mesh = self.mesh
         into, out = {}, {}
         for f in mesh.vertex_faces[v]:
@@ -225,37 +226,41 @@ class _Sharpness:
             if face.count(v) != 1:
                 return None
             c = face.index(v)
-            u, w = face[c - 1], face[(c + 1) % len(face)]
-            if u in into or w in out:
+            before, after = mesh.face_edges[f][c - 1], mesh.face_edges[f][c]
+            if before in into or after in out:
                 return None
-            into[u], out[w] = f, f
+            into[before], out[after] = f, (f, face[(c + 1) % len(face)])
         if any(e in self.non_manifold_edges for e in mesh.vertex_edges[v]):
             return None
         return into, out
 
-    def ring(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
+    def ring(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None:
         """:meth:`_fan`, found once per vertex and only for the vertices asked (a part's rows need few)."""
         if v not in self._rings:
             self._rings[v] = self._fan(v)
         return self._rings[v]
 
-    def _fan(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...]] | None:
-        """The ring of an interior manifold vertex, as ``PolygonMesh.ring`` orders it; else None."""
+    def _fan(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None:
+        """(neighbours, edges, faces) of an interior manifold vertex, as ``PolygonMesh.ring`` orders it; else None."""
         mesh = self.mesh
         corners = self._corners(v) if mesh.vertex_faces[v] and v not in self.boundary_vertices else None
         if corners is None:
             return None
-        into, _ = corners
+        into, out = corners
+        by_face = {f: (e, w) for e, (f, w) in out.items()}
         start = f = mesh.vertex_faces[v][0]
-        neighbours, faces = [], []
+        neighbours, edges, faces = [], [], []
         while True:
-            w = mesh.next_in_face(f, v)
+            e, w = by_face[f]
             neighbours.append(w)
+            edges.append(e)
             faces.append(f)
-            f = into.get(w)
+            f = into.get(e)
             if f is None or f == start or len(faces) > len(mesh.vertex_faces[v]):
                 break
-        return (tuple(neighbours), tuple(faces)) if f == start and len(faces) == len(mesh.vertex_faces[v]) else None
+        if f == start and len(faces) == len(mesh.vertex_faces[v]):
+            return tuple(neighbours), tuple(edges), tuple(faces)
+        return None
 
     def _boundary_fan(self, v: int) -> bool:
         """Whether a boundary vertex's faces form one fan (a half disk)."""
@@ -264,13 +269,14 @@ class _Sharpness:
         if corners is None:
             return False
         into, out = corners
-        starts = [f for u, f in into.items() if u not in out]  # the face after the boundary edge u -> v
+        starts = [f for e, f in into.items() if e not in out]  # the face after the boundary edge into v
         if len(starts) != 1:
             return False
+        by_face = {f: e for e, (f, _) in out.items()}
         count, f = 0, starts[0]
         while f is not None and count <= len(mesh.vertex_faces[v]):
             count += 1
-            f = into.get(mesh.next_in_face(f, v))
+            f = into.get(by_face[f])
         return count == len(mesh.vertex_faces[v])
 
     def neighbourhood(self, v: int) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
@@ -278,8 +284,7 @@ class _Sharpness:
         mesh = self.mesh
         ring = self.ring(v)
         if ring is not None:
-            neighbours, faces = ring
-            return neighbours, tuple(mesh.edge_id(v, w) for w in neighbours), faces
+            return ring
         edges = mesh.vertex_edges[v]
         return tuple(sum(mesh.edges[e]) - v for e in edges), edges, mesh.vertex_faces[v]
 
@@ -291,14 +296,18 @@ class _Sharpness:
         around = [self.edges[d] for d in self.mesh.vertex_edges[at]]
         return sdc.child_edge_sharpness(s, around, self.options.crease_method)
 
-    def child_features(self, coarse_to_fine_edge: Callable[[int, int], int], children) -> SharpFeatures:
+    def child_features(self, children) -> SharpFeatures:
         """The child level's features: decayed sharpness on the two children of each edge and on vertex
-        children (edge and face children start smooth), holes' children as holes, the same options."""
+        children (edge and face children start smooth), holes' children as holes, the same options.
+
+        Keyed by vertex pairs: two child edges share a pair only as the halves of a degenerate edge
+        (the same sharpness) or as face children (smooth), so the pairs say it all."""
         edges = {}
+        base = self.mesh.num_vertices  # edge e's point is base + e (edge_point_index)
         # Sharpness is never negative, and truth is cheaper than comparison: nonzero means sharp.
         for e, (a, b) in enumerate(self.mesh.edges):
             if self.edges[e]:
-                m = coarse_to_fine_edge(a, b)
+                m = base + e
                 for end in (a, b):
                     s = self.child_edge(e, end)
                     if s > 0:
@@ -307,30 +316,6 @@ class _Sharpness:
         vertices = {v: s for v, s in decayed if s > 0}
         holes = frozenset(c for f in self.holes for c in children[f])
         return SharpFeatures(edges, vertices, holes, self.options, sharpened=True)
-
-
-def _refuse_parallel_edges(coarse: PolygonMesh, sharpness: _Sharpness, fine_faces) -> None:
-    """Refuse a step whose child faces meet along an edge that is no child of a non-manifold edge.
-
-    Two triangles sharing two edges at a vertex give, split in four, two child edges with the same two
-    vertices, which OpenSubdiv keeps apart as parallel edges; edges keyed by their vertices cannot.
-    (On a manifold mesh ``PolygonMesh.from_faces`` refuses the child already.)
-    """
-    allowed = set()
-    for e in sharpness.non_manifold_edges:
-        a, b = coarse.edges[e]
-        m = edge_point_index(coarse, a, b)
-        allowed |= {(min(a, m), max(a, m)), (min(b, m), max(b, m))}
-    count: dict[tuple[int, int], int] = {}
-    for face in fine_faces:
-        for c, a in enumerate(face):
-            b = face[(c + 1) % len(face)]
-            key = (min(a, b), max(a, b))
-            count[key] = count.get(key, 0) + 1
-    bad = [key for key, n in count.items() if n > 2 and key not in allowed]
-    if bad:
-        raise ValueError(f"refining gives parallel edges between the fine vertices {bad[0]}, which this mesh "
-                         "representation (edges keyed by their two vertices) does not support")
 
 
 def _refuse_features(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, local: bool) -> None:
@@ -363,19 +348,61 @@ class _NeedsRing(ValueError):
         super().__init__(f"the rule at vertex {vertex} needs the full ring, which the cut of this local patch removes")
 
 
-def _child_topology(mesh: PolygonMesh, lattice: Lattice) -> tuple[list[tuple[int, ...]], list[tuple[int, ...]]]:
-    """The fine faces in split order (:meth:`Lattice.child_faces`), and each coarse face's children."""
-    faces, children = [], []
+@lru_cache(maxsize=None)
+def _split(lattice: Lattice, k: int) -> tuple[tuple[tuple[int, ...], ...], tuple[tuple[tuple, ...], ...]]:
+    """A k-gon's children (:meth:`Lattice.child_faces`) named locally: corner c is c, side c's edge
+    point k + c, the face point 2k; and each child side's parent: ``("half", side, corner)`` for the
+    half of a side at one of its corners, ``("inner", x, y)`` for an edge inside the face."""
+    children = lattice.child_faces(tuple(range(k)), int, lambda i, j: k + (i if (i + 1) % k == j else j),
+                                   None if lattice.triangular else 2 * k)
+    parents = tuple(
+        tuple(("half", max(x, y) - k, min(x, y)) if min(x, y) < k else ("inner", min(x, y), max(x, y))
+              for x, y in zip(child, child[1:] + child[:1]))
+        for child in children)
+    return tuple(map(tuple, children)), parents
 
-    def edge_point(a: int, b: int) -> int:
-        return edge_point_index(mesh, a, b)
 
-    for f, face in enumerate(mesh.faces):
+def _child_topology(mesh: PolygonMesh, lattice: Lattice):
+    """The fine faces in split order (:meth:`Lattice.child_faces`), each coarse face's children, and the
+    fine faces' edges (``face_edges``) where the fine mesh has parallel edges, else None.
+
+    Edge points are those of the sides' edges (``mesh.face_edges``). Child edges come from their
+    parents as in OpenSubdiv's Vtr (``vtr/quadRefinement.cpp``, ``triRefinement.cpp``): two halves of
+    each edge (of a degenerate edge, told apart by the side's start and end) and the edges inside
+    each face, never looked up by their vertices; the fine mesh needs them where that would join two
+    distinct edges: the halves of a degenerate edge, the inner edges of two triangles that share
+    two edges (a pillow), and below such a mesh.
+    """
+    base, centres = mesh.num_vertices, mesh.num_vertices + len(mesh.edges)
+    keyed = mesh.has_edge_instances or (lattice.triangular and len(set(map(frozenset, mesh.faces))) < len(mesh.faces))
+    faces, children, fine_edges, keys = [], [], [], {}
+    for f, (face, ids) in enumerate(zip(mesh.faces, mesh.face_edges)):
+        local, parents = _split(lattice, len(face))
+        names = face + tuple(base + e for e in ids) + (() if lattice.triangular else (centres + f,))
         start = len(faces)
-        centre = None if lattice.triangular else face_point_index(mesh, f)
-        faces += lattice.child_faces(face, int, edge_point, centre)
+        faces += [tuple(names[x] for x in child) for child in local]
         children.append(tuple(range(start, len(faces))))
-    return faces, children
+        if not keyed:
+            continue
+        for sides in parents:
+            edges = []
+            for kind, x, y in sides:
+                if kind == "inner":
+                    key = (kind, f, x, y)
+                else:
+                    e = ids[x]
+                    a, b = mesh.edges[e]
+                    key = (kind, e, face[y]) if a != b else ("degenerate half", e, y == x)
+                edges.append(keys.setdefault(key, len(keys)))
+            fine_edges.append(tuple(edges))
+    if keyed:
+        ends = {}
+        for face, edges in zip(faces, fine_edges):
+            for e, a, b in zip(edges, face, face[1:] + face[:1]):
+                ends[e] = (a, b) if a < b else (b, a)
+        if len(set(ends.values())) < len(ends):
+            return faces, children, fine_edges
+    return faces, children, None
 
 
 def _boundary_neighbours(mesh: PolygonMesh, scheme: str) -> dict[int, tuple[int, int]]:
@@ -550,7 +577,7 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         sizes = tuple(len(mesh.faces[f]) for f, _ in incident)
         ends, _, face_weights = weights(
             sdc.edge_vertex_mask(lambda rule: _edge_mask(rules, rule, sizes, sharp.options.triangles), s, child_rule))
-        row: dict = {a: ends, b: ends}
+        row: dict = {a: ends, b: ends} if a != b else {a: 2 * ends}  # (v, v): a degenerate edge
         for (f, corner), weight in zip(incident, face_weights):
             if not weight:
                 continue
@@ -572,7 +599,7 @@ def _fmpq_weight(weight):
 
 def _bilinear_rows(r: _Refiner, rules) -> list[Row | None]:
     mesh = r.mesh
-    edges = [{a: Fraction(1, 2), b: Fraction(1, 2)} for a, b in mesh.edges]
+    edges = [{a: Fraction(1, 2), b: Fraction(1, 2)} if a != b else {a: Fraction(1)} for a, b in mesh.edges]
     return [{v: Fraction(1)} for v in range(mesh.num_vertices)] + edges + _face_points(mesh)
 
 
@@ -706,7 +733,7 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
         return {v: w for v, w in row.items() if w}
 
     vertices: list[Row | None] = [{v: Fraction(1)} for v in range(mesh.num_vertices)]
-    edges = [edge_entry(e) if r.wants(edge_point_index(mesh, *mesh.edges[e])) else None for e in range(len(mesh.edges))]
+    edges = [edge_entry(e) if r.wants(mesh.num_vertices + e) else None for e in range(len(mesh.edges))]
     faces = [r.guarded(face, f) if r.wants(face_point_index(mesh, f)) else None for f in range(len(mesh.faces))]
     return vertices + edges + faces
 
@@ -741,8 +768,13 @@ def refine(mesh: PolygonMesh, scheme: SchemeLike, *, features: SharpFeatures = N
     repeated calls give OpenSubdiv's levels 2, 3, ... Non-manifold meshes
     (``PolygonMesh.from_faces(..., manifold=False)``) are refined as
     OpenSubdiv does (non-manifold edges infinitely sharp, non-manifold
-    vertices corners), except degenerate or repeated edges and steps that
-    would make parallel edges (ValueError).
+    vertices corners), degenerate edges (v, v) and an edge twice in one face
+    included: each face side has its edge (``PolygonMesh.face_edges``), child
+    edges come from their parents, and where two come out with the same ends
+    (parallel edges: the halves of a degenerate edge, the inner edges of two
+    triangles that share two edges) the fine mesh keeps them apart. Features
+    stay keyed by vertex pairs: a crease on a pair that names several edges
+    applies to all of them.
 
     The modified Butterfly and Kobbelt's scheme have boundary rules of their
     own (the four-point rule along the boundary polygon; see
@@ -804,7 +836,7 @@ def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: froze
         bad = [f for f, face in enumerate(mesh.faces) if len(face) != 3]
         if bad:
             raise ValueError(f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(mesh.faces[bad[0]])} vertices")
-    faces, children = _child_topology(mesh, scheme.lattice)
+    faces, children, face_edges = _child_topology(mesh, scheme.lattice)
     sharpness = None
     if scheme.sharp_features:
         # Bilinear has no neighbourhood: OpenSubdiv makes no holes and sharpens nothing for it.
@@ -818,10 +850,8 @@ def _refine(mesh: PolygonMesh, scheme: SurfaceScheme, local: bool, wanted: froze
         # midpoint split. It keeps every vertex, so the limit still interpolates the cage.
         step_rules = _bilinear_rows
     rows = tuple(None if row is None else _clean(row) for row in step_rules(refiner, rules))
-    if sharpness is not None and sharpness.non_manifold_edges:
-        _refuse_parallel_edges(mesh, sharpness, faces)
-    # Non-manifold edges have non-manifold children.
-    fine = PolygonMesh.from_faces(faces, len(rows), manifold=not (sharpness and sharpness.non_manifold_edges))
-    child_features = NO_FEATURES if sharpness is None else sharpness.child_features(
-        lambda a, b: edge_point_index(mesh, a, b), children)
+    # Non-manifold edges have non-manifold children; parallel edges need their face sides' edges.
+    manifold = face_edges is None and not (sharpness and sharpness.non_manifold_edges)
+    fine = PolygonMesh.from_faces(faces, len(rows), manifold=manifold, face_edges=face_edges)
+    child_features = NO_FEATURES if sharpness is None else sharpness.child_features(children)
     return Refinement(mesh, fine, rows, tuple(children), child_features)
