@@ -597,3 +597,25 @@ def test_loop_pillow_keeps_its_parallel_edges_apart(far_build):
     _assert_same_surface(second, _apply(second.rows, points), *far[1][:2], 1e-12)
     fin = refine(PolygonMesh.from_faces([(0, 1, 2), (1, 0, 2), (2, 3, 4)], manifold=False), "loop")
     assert fin.rows[2] == {2: 1} and fin.rows[0] == {0: 1 - 2 * b2, 1: b2, 2: b2}
+
+
+def test_an_edge_twice_in_one_face_is_non_manifold_for_its_other_faces_too(far_build):
+    """The pentagon (0, 1, 2, 1, 3) runs along the pair (1, 2) twice (two edges, Vtr's second a new one);
+    the triangle (2, 1, 4) joins the first with the opposite winding, which would be an ordinary
+    interior edge, but Vtr tags both edges of the pair non-manifold: infinitely sharp, so its point is
+    the midpoint. One step agrees with Far."""
+    vertices = [(0.0, 0.0, 0.0), (1.0, 0.0, 0.1), (1.5, 1.0, 0.0), (0.2, 1.2, -0.1), (2.3, 0.2, 0.3)]
+    faces = [(0, 1, 2, 1, 3), (2, 1, 4)]
+    mesh = PolygonMesh.from_faces(faces, manifold=False)
+    first, second = mesh.edges_between(1, 2)
+    assert mesh.face_edges[1][0] == first
+    step = refine(mesh, "catmull-clark")
+    half = Fraction(1, 2)
+    assert step.rows[mesh.num_vertices + first] == step.rows[mesh.num_vertices + second] == {1: half, 2: half}
+    far = far_refinement(vertices, faces, NO_FEATURES, "catmull-clark", 2, far_build)
+    if far is None:
+        pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
+    points = _apply(step.rows, np.array(vertices))
+    _assert_same_surface(step, points, *far[0][:2], 1e-12)
+    second_step = refine(step.mesh, "catmull-clark", features=step.features)
+    _assert_same_surface(second_step, _apply(second_step.rows, points), *far[1][:2], 1e-12)
