@@ -49,31 +49,46 @@ def _book(pages: int = 3, triangles: bool = False) -> Cage:
     return Cage.from_arrays(vertices, faces)
 
 
-def _cage_edges(faces) -> dict[frozenset, int]:
-    count: dict[frozenset, int] = {}
-    for face in faces:
-        for a, b in zip(face, face[1:] + face[:1]):
-            count[frozenset((a, b))] = count.get(frozenset((a, b)), 0) + 1
+def _cage_edges(faces) -> dict:
+    """Face sides per edge of the complex, edges as OpenSubdiv makes them: a degenerate side (v, v) is an
+    edge of its own (a loop at v), so is a side on an edge its face has already, else a side joins the
+    first edge between its two vertices."""
+    count: dict = {}
+    first: dict = {}  # vertex pair -> its first edge
+    for f, face in enumerate(faces):
+        mine: set = set()  # this face's edges so far
+        for c, (a, b) in enumerate(zip(face, face[1:] + face[:1])):
+            key = first.setdefault(frozenset((a, b)), (f, c)) if a != b else (f, c)
+            if key in mine:
+                key = (f, c)
+            mine.add(key)
+            count[key] = count.get(key, 0) + 1
     return count
 
 
-@pytest.mark.parametrize("name", ["catmark_fan", "catmark_nonman_verts", "book", "book_loop"])
+@pytest.mark.parametrize("name", ["catmark_fan", "catmark_nonman_verts", "book", "book_loop", "catmark_nonman_edges",
+                                  "loop_nonman_edges"])
 def test_tessellations_have_the_cages_topology(name):
     """The triangles of n = 2 form the cage's complex: the same Euler characteristic, each of the cage's
-    edges of k faces becomes edges of k triangles, and no other edge is in more than two."""
-    scheme = "loop" if name.endswith("loop") else "catmull-clark"
+    edges of k faces becomes edges of k triangles, and no other edge is in more than two. A degenerate
+    edge (v, v) is a loop at v in one face, and a face's second side on one edge an edge of its own:
+    their samples are their own, not folded onto each other (Loop at n = 4: at 2 segments both halves
+    of a loop would join the same two points)."""
+    scheme = "loop" if "loop" in name else "catmull-clark"
     cage = _book(triangles=scheme == "loop") if name.startswith("book") else load_cage(SHAPES / f"{name}.obj")
-    layout = surface_layout(cage, scheme, 2, progress=False)
+    n = 4 if name == "loop_nonman_edges" else 2
+    layout = surface_layout(cage, scheme, n, progress=False)
     cage_edges = _cage_edges(cage.faces)
     used = {v for face in cage.faces for v in face}
     euler = len(used) - len(cage_edges) + len(cage.faces)
     triangles = [tuple(int(v) for v in t) for t in layout.triangles]
     edges = _cage_edges(triangles)
     assert layout.num_points - len(edges) + len(triangles) == euler
-    segments = 4 if cage.mesh.has_non_quads and scheme == "catmull-clark" else 2
-    for k in range(3, 6):
+    segments = 2 * n if cage.mesh.has_non_quads and scheme == "catmull-clark" else n
+    for k in range(3, 9):
         assert sum(c == k for c in edges.values()) == segments * sum(c == k for c in cage_edges.values())
     assert max(cage_edges.values()) >= 3 or name == "catmark_nonman_verts"
+    assert all(len(set(t)) == 3 for t in triangles)
 
 
 @pytest.mark.parametrize("scheme", ["catmull-clark", "loop"])

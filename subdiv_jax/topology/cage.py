@@ -18,6 +18,7 @@ that would change a rule, or faces the scheme cannot take.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from fractions import Fraction
 from pathlib import Path
 from typing import Sequence
 
@@ -77,10 +78,7 @@ class Cage:
             out = [v for v in face if not 0 <= v < len(vertices)]
             if out:
                 raise ValueError(f"face {index} refers to vertex {out[0]}, outside 0..{len(vertices) - 1}")
-        for index, face in enumerate(faces):
-            if len(set(face)) != len(face):
-                raise ValueError(f"face {index} repeats a vertex: {face} (OpenSubdiv gives each repeated corner an edge "
-                                 "of its own, which edges named by their two vertices cannot represent)")
+        # Faces may repeat a vertex, as in OpenSubdiv: manifold_cover gives each such corner a copy of its own.
         mesh = PolygonMesh.from_faces(faces, len(vertices), manifold=False)  # Cage.check decides what a scheme takes
         cage = cls(vertices, mesh, scheme_hint=scheme_hint)
         cage._check_geometry()
@@ -97,7 +95,11 @@ class Cage:
         return replace(self, features=NO_FEATURES)
 
     def _check_geometry(self) -> None:
+        """Refuse faces without area, except those that repeat a vertex: OpenSubdiv's degenerate edges
+        (v, v) give a face with fewer corners, possibly a curve or a point (its limit is one too)."""
         for index, face in enumerate(self.mesh.faces):
+            if len(set(face)) != len(face):
+                continue
             points = self.vertices[list(face)]
             normal = np.zeros(3)
             for k in range(len(face)):  # Newell's normal: zero for a face without area
@@ -131,16 +133,20 @@ class Cage:
     def manifold_cover(self, scheme: SchemeLike) -> "ManifoldCover | None":
         """The cage cut apart where it is not a manifold surface; None where there is nothing to cut.
 
-        Around each vertex the faces fall into fans, faces joined through edges of exactly two faces
-        of opposite winding; a vertex with several fans (on an edge of three or more faces, or a
-        bow-tie) gets one copy per fan, and a vertex in no face is dropped. OpenSubdiv makes every
-        edge it cuts infinitely sharp and such vertices corners, except on a non-manifold crease (two
-        edges of three or more faces), whose crease rule reads only those two edges' far ends, which
-        every fan keeps: so no rule reads across a cut, and the cover's limit surface is the cage's.
-        The cover carries the cage's sharpened features
-        (:func:`~subdiv_jax.exact.refinement.sharpened_features`), so that its cuts are not sharpened
-        again. ValueError where a cut could change a rule: semi-sharp edges at a split vertex that is
-        no corner, Chaikin decay (which averages over edges the cut separates) at a split vertex.
+        The edges are OpenSubdiv's (:func:`_edge_instances`): a degenerate edge (v, v), and an edge
+        met twice in one face, get an instance per occurrence. Around each vertex the face corners
+        fall into fans, corners joined through edges of exactly two faces of opposite winding; a vertex
+        with several fans (on an edge of three or more faces, a bow-tie, or repeated in a face: each
+        repeated corner is in a fan of its own) gets one copy per fan, and a vertex in no face is
+        dropped, so a degenerate edge becomes a boundary edge between two copies. OpenSubdiv makes
+        every edge it cuts infinitely sharp and such vertices corners, except on a non-manifold crease
+        (two edges of three or more faces), whose crease rule reads only those two edges' far ends,
+        which every fan keeps: so no rule reads across a cut, and the cover's limit surface is the
+        cage's. The cover carries the sharpening OpenSubdiv gives the cage (its corners and cut edges
+        given, the rest by :func:`~subdiv_jax.exact.refinement.sharpened_features` of the cover), so
+        that its cuts are not sharpened again. ValueError where a cut could change a rule: semi-sharp
+        edges at a split vertex that is no corner, Chaikin decay (which averages over edges the cut
+        separates) at a split vertex, a fan that meets one face twice.
         """
         scheme = surface_scheme(scheme)
         if scheme.name not in self._covers:  # check() and every Surface of the cage ask again
@@ -149,71 +155,116 @@ class Cage:
 
     def _cut(self, scheme: SurfaceScheme) -> "ManifoldCover | None":
         """:meth:`manifold_cover`, computed."""
-        mesh, faces = self.mesh, self.mesh.faces
-        sides: dict[tuple[int, int], list[tuple[int, bool]]] = {}  # undirected edge -> (face, runs low to high)
-        for f, face in enumerate(faces):
-            for c, a in enumerate(face):
-                b = face[(c + 1) % len(face)]
-                sides.setdefault((min(a, b), max(a, b)), []).append((f, a < b))
-        joined = {e for e, x in sides.items() if len(x) == 2 and x[0][1] != x[1][1]}
-        fans: dict[tuple[int, int], int] = {}  # (vertex, face) -> fan number at that vertex
+        faces, given = self.mesh.faces, self.features
+        instances, non_manifold = _edge_instances(faces)
+        sides = [x for _, _, x in instances]
+        size = [len(face) for face in faces]
+        parent = {(f, c): (f, c) for f, face in enumerate(faces) for c in range(len(face))}
+
+        def root(corner):
+            while parent[corner] != corner:
+                parent[corner] = parent[parent[corner]]
+                corner = parent[corner]
+            return corner
+
+        for e, x in enumerate(sides):
+            if len(x) == 2 and e not in non_manifold:  # a manifold edge a -> b of f, b -> a of g
+                (f, c), (g, d) = x
+                parent[root((f, c))] = root((g, (d + 1) % size[g]))  # the corners at a
+                parent[root((f, (c + 1) % size[f]))] = root((g, d))  # at b
+        fans: dict[tuple[int, int], int] = {}  # (face, corner) -> fan number at its vertex
         count = np.zeros(len(self.vertices), dtype=np.int64)
-        for v, around in enumerate(mesh.vertex_faces):
-            parent = {f: f for f in around}
-
-            def root(f):
-                while parent[f] != f:
-                    parent[f] = parent[parent[f]]
-                    f = parent[f]
-                return f
-
-            for f in around:
-                face = faces[f]
-                c = face.index(v)
-                for w in (face[c - 1], face[(c + 1) % len(face)]):
-                    edge = (min(v, w), max(v, w))
-                    if edge in joined:
-                        g = next(g for g, _ in sides[edge] if g != f)
-                        parent[root(f)] = root(g)
-            roots = {}
-            for f in around:
-                fans[(v, f)] = roots.setdefault(root(f), len(roots))
-            count[v] = len(roots)
+        roots: dict[tuple[int, int], int] = {}
+        for f, face in enumerate(faces):
+            for c, v in enumerate(face):
+                r = root((f, c))
+                if r not in roots:
+                    roots[r] = int(count[v])
+                    count[v] += 1
+                fans[(f, c)] = roots[r]
         if (count == 1).all():
             return None
         copies = np.concatenate([[0], np.cumsum(count)])
         origin = np.repeat(np.arange(len(self.vertices)), count)
-        cut_faces = [tuple(int(copies[v]) + fans[(v, f)] for v in face) for f, face in enumerate(faces)]
-        features = sharpened_features(mesh, scheme, self.features)
-        for v in np.flatnonzero(count > 1):
-            self._check_cut(int(v), int(count[v]), features, scheme)
-        edges = {}
+        cut_faces = [tuple(int(copies[v]) + fans[(f, c)] for c, v in enumerate(face)) for f, face in enumerate(faces)]
         for f, (face, cut) in enumerate(zip(faces, cut_faces)):
-            for c in range(len(face)):
-                s = features.edge(face[c], face[(c + 1) % len(face)])
-                if s > 0:
-                    edges[(cut[c], cut[(c + 1) % len(face)])] = s
-        vertices = {int(copy): s for v, s in features.vertices.items() for copy in range(copies[v], copies[v + 1])}
-        cut_features = SharpFeatures(edges, vertices, features.holes, features.options, sharpened=True)
+            if len(set(cut)) != len(cut):
+                v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
+                raise ValueError(f"face {f} {face} meets itself around vertex {v} (one fan of faces reaches both its "
+                                 "corners there); such a non-manifold cage is not evaluated")
+        sharpen = scheme.sharp_features and scheme.name != "bilinear"  # as sharpened_features: bilinear sharpens nothing
+        edges: dict[tuple[int, int], Fraction] = {}
+        for e, x in enumerate(sides):
+            for f, c in x:
+                a, b = faces[f][c], faces[f][(c + 1) % size[f]]
+                cut = (cut_faces[f][c], cut_faces[f][(c + 1) % size[f]])
+                if sharpen and e in non_manifold:  # given, as two degenerate edges can meet in the cover
+                    edges[cut] = INFINITELY_SHARP
+                elif given.edge(a, b) > 0:
+                    edges[cut] = given.edge(a, b)
+        corners, holes = self._non_manifold_sharpening(instances, non_manifold, count) if sharpen else (set(), set())
+        vertices = {int(copy): s for v, s in given.vertices.items() for copy in range(copies[v], copies[v + 1])}
+        vertices |= {int(copy): INFINITELY_SHARP for v in corners for copy in range(copies[v], copies[v + 1])}
+        hole_faces = given.holes | holes
+        cut_mesh = PolygonMesh.from_faces(cut_faces, len(origin))
+        cut_features = sharpened_features(cut_mesh, scheme, SharpFeatures(edges, vertices, hole_faces, given.options))
+        cut_features = replace(cut_features, sharpened=True)  # (bilinear: returned as given)
+        for v in np.flatnonzero(count > 1):
+            v = int(v)
+            self._check_cut(v, cut_mesh, cut_features, range(copies[v], copies[v + 1]), origin, scheme, v in corners)
         # A fan is consistently wound, so two faces on one edge in one fan at both ends wind oppositely:
         # the cut faces form a manifold.
-        cut_mesh = PolygonMesh.from_faces(cut_faces, len(origin))
-        return ManifoldCover(Cage(self.vertices[origin], cut_mesh, cut_features, self.scheme_hint), origin)
+        on = [[(0, True)] * n for n in size]
+        for e, (a, _, x) in enumerate(instances):
+            for f, c in x:
+                on[f][c] = (e, faces[f][c] == a)
+        return ManifoldCover(Cage(self.vertices[origin], cut_mesh, cut_features, self.scheme_hint), origin,
+                             tuple(map(tuple, on)))
 
-    def _check_cut(self, v: int, fans: int, features: SharpFeatures, scheme: SurfaceScheme) -> None:
-        """Refuse a split of vertex v (into ``fans`` copies) under which a copy's rule could differ from v's."""
-        where = f"vertex {v} (where {fans} fans of faces meet)"
+    def _non_manifold_sharpening(self, instances, non_manifold: set[int], fans: np.ndarray) -> tuple[set[int], set[int]]:
+        """The vertices OpenSubdiv makes infinitely sharp for being non-manifold, and the holes of
+        ``BoundaryInterpolation.NONE`` (``prepareComponentTagsAndSharpness``, as
+        :class:`~subdiv_jax.exact.refinement._Sharpness` does on edges named by their vertices, here
+        over :func:`_edge_instances`): a vertex on a non-manifold edge or with several fans is a corner
+        unless it is on an interior non-manifold crease (two non-manifold edges, no boundary edge, more
+        faces than edges); with ``NONE`` every face at a vertex with a boundary edge not tagged
+        infinitely sharp is a hole."""
+        given = self.features
+        at: list[list[int]] = [[] for _ in self.vertices]  # the edge instances at each vertex (a loop twice)
+        for e, (a, b, _) in enumerate(instances):
+            at[a].append(e)
+            at[b].append(e)
+        corners, holes = set(), set()
+        for v, edges in enumerate(at):
+            around = self.mesh.vertex_faces[v]  # a face once per corner at v
+            boundary = [e for e in edges if len(instances[e][2]) == 1]
+            if given.options.boundary is BoundaryInterpolation.NONE and any(
+                    given.edge(*instances[e][:2]) < INFINITELY_SHARP for e in boundary):
+                holes.update(around)
+            if fans[v] > 1 or any(e in non_manifold for e in edges):
+                crease = sum(e in non_manifold for e in edges) == 2 and not boundary and len(around) > len(edges)
+                if not crease:
+                    corners.add(v)
+        return corners, holes
+
+    def _check_cut(self, v: int, cut: PolygonMesh, features: SharpFeatures, copies, origin: np.ndarray,
+                   scheme: SurfaceScheme, corner: bool) -> None:
+        """Refuse a split of vertex v (into ``copies`` of the cover ``cut`` with ``features``) under which a
+        copy's rule could differ from v's."""
+        where = f"vertex {v} (where {len(copies)} fans of faces meet)"
         if not scheme.sharp_features:
             raise ValueError(f"{where}: the cage is non-manifold; scheme {scheme.name!r} has no rules for non-manifold "
                              f"cages (they are evaluated for {', '.join(SHARP_SCHEMES)})")
-        around = [features.edge(*self.mesh.edges[e]) for e in self.mesh.vertex_edges[v]]
-        if features.options.crease_method is CreaseMethod.CHAIKIN and any(0 < s < INFINITELY_SHARP for s in around):
+        around = {(int(origin[sum(cut.edges[e]) - copy]), features.edge(*cut.edges[e]))
+                  for copy in copies for e in cut.vertex_edges[copy]}
+        semi = any(0 < s < INFINITELY_SHARP for _, s in around)
+        if features.options.crease_method is CreaseMethod.CHAIKIN and semi:
             raise ValueError(f"{where}: Chaikin decay of its semi-sharp edges averages over edges the cut separates; "
                              "such a cage is not evaluated")
-        if features.vertex(v) >= INFINITELY_SHARP:
+        if corner or self.features.vertex(v) >= INFINITELY_SHARP:
             return  # a corner: its rule reads no neighbour
-        ends = {sum(self.mesh.edges[e]) - v for e, s in zip(self.mesh.vertex_edges[v], around) if s > 0}
-        if any(0 < s < INFINITELY_SHARP for s in around) or len(ends) != 2:
+        ends = {w for w, s in around if s > 0}
+        if semi or len(ends) != 2 or any(features.vertex(copy) >= INFINITELY_SHARP for copy in copies):
             raise ValueError(f"{where}: the cut would change its rule (it is neither a corner nor on one infinitely "
                              "sharp crease); such a non-manifold cage is not evaluated")
 
@@ -266,6 +317,36 @@ class Cage:
                              "non-manifold cages are not evaluated")
 
 
+def _edge_instances(faces) -> tuple[list[tuple[int, int, list[tuple[int, int]]]], set[int]]:
+    """OpenSubdiv's edges of a list of faces (``Vtr::internal::Level::completeTopologyFromFaceVertices``).
+
+    Face by face, corner by corner, the side a -> b joins the first edge between a and b, except that
+    a degenerate side (a == b), and a side of a face that edge already has, start an edge of their own.
+    Returns the edges as ``(a, b, sides)`` (a -> b as first met; sides as (face, corner where the side
+    starts)) and the non-manifold ones: degenerate, met twice in a face (both), of three or more faces,
+    or of two faces of the same winding.
+    """
+    instances: list[tuple[int, int, list[tuple[int, int]]]] = []
+    non_manifold: set[int] = set()
+    at: dict[int, list[int]] = {}  # vertex -> its edges, in order of creation
+    for f, face in enumerate(faces):
+        for c, a in enumerate(face):
+            b = face[(c + 1) % len(face)]
+            e = None if a == b else next((e for e in at.get(a, ()) if b in instances[e][:2]), None)
+            again = e is not None and instances[e][2][-1][0] == f  # the edge is in this face already
+            if e is not None and (again or len(instances[e][2]) > 1 or instances[e][0] == a):
+                non_manifold.add(e)
+            if e is None or again:
+                if a == b or again:
+                    non_manifold.add(len(instances))
+                e = len(instances)
+                instances.append((a, b, []))
+                at.setdefault(a, []).append(e)
+                at.setdefault(b, []).append(e)
+            instances[e][2].append((f, c))
+    return instances, non_manifold
+
+
 @dataclass(frozen=True, eq=False)
 class ManifoldCover:
     """A non-manifold cage cut into a manifold one (:meth:`Cage.manifold_cover`).
@@ -274,10 +355,14 @@ class ManifoldCover:
         cage: the cut cage (its vertices copies of the original's), with the sharpened features.
         origin: (V',) for each of its vertices, the original vertex it copies; control points map
             as ``P[origin]``.
+        sides: per face, per side (from corner c to c + 1), the cage's edge it lies on (OpenSubdiv's,
+            numbered as :func:`_edge_instances`) and whether it runs along that edge: two sides on one
+            edge are one curve of the limit surface (a tessellation shares their samples).
     """
 
     cage: Cage
     origin: np.ndarray
+    sides: tuple[tuple[tuple[int, bool], ...], ...]
 
 
 def _read_obj(path: Path) -> tuple[list, list, list]:

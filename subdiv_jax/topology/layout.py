@@ -281,39 +281,51 @@ def _edge_key(a: int, b: int, t: Fraction):
     return ("e", a, b, t) if a < b else ("e", b, a, 1 - t)
 
 
-def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: Lattice, r: int):
-    """A function (i, j) -> key for samples on the patch boundary, or None inside."""
+def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: Lattice, r: int, edges=None):
+    """A function (i, j) -> key for samples on the patch boundary, or None inside.
+
+    ``edges``: per side of the face, the cage edge it lies on and whether it runs along it
+    (:attr:`~subdiv_jax.topology.cage.ManifoldCover.sides`), where edges are not named by their two
+    vertices (a degenerate edge (v, v), an edge twice in one face); None: they are.
+    """
+    k = len(face)
+    f_id = face  # faces are unique tuples; use them as the face's name
+
+    def side_key(side: int, t: Fraction):
+        """The point at t along the face's side from face[side]."""
+        if edges is None or t in (0, 1):
+            return _edge_key(face[side], face[(side + 1) % k], t)
+        edge, forward = edges[side]
+        return ("i", edge, t if forward else 1 - t)
+
     if subface is None:
-        k = len(face)
 
         def key(i, j):
             position = lattice.boundary_position(r, i, j)
             if position is None:
                 return None
-            side, t = position
-            return _edge_key(face[side], face[(side + 1) % k], t)
+            return side_key(*position)
 
         return key
-    k, c = len(face), subface
-    f_id = face  # faces are unique tuples; use them as the face's name
+    c = subface
 
     def spoke(edge: int, t: Fraction):
         """Point at t from the midpoint of edge (v_edge, v_edge+1) towards the face centre."""
         if t == 0:
-            return _edge_key(face[edge], face[(edge + 1) % k], Fraction(1, 2))
+            return side_key(edge, Fraction(1, 2))
         if t == 1:
             return ("c", f_id)
         return ("s", f_id, edge, t)
 
     def key(i, j):
         if j == 0:  # v_c -> e_c: first half of edge (c, c+1)
-            return _edge_key(face[c], face[(c + 1) % k], Fraction(i, 2 * r))
+            return side_key(c, Fraction(i, 2 * r))
         if i == r:  # e_c -> F
             return spoke(c, Fraction(j, r))
         if j == r:  # F -> e_{c-1}
             return spoke((c - 1) % k, Fraction(i, r))
         if i == 0:  # e_{c-1} -> v_c: second half of edge (c-1, c)
-            return _edge_key(face[c - 1], face[c], Fraction(1, 2) + Fraction(r - j, 2 * r))
+            return side_key((c - 1) % k, Fraction(1, 2) + Fraction(r - j, 2 * r))
         return None
 
     return key
@@ -515,7 +527,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     triangles, triangle_patch = [], []
     for p, (f, c, r) in enumerate(patches):
         start = samples.count
-        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p])
+        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p], None if cover is None else cover.sides[f])
         corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
         if corners:
             local_triangles = _spread_corners(local_triangles, samples.last_points(),
@@ -683,8 +695,9 @@ class _Samples:
         self.num_points += 1
         return self.num_points - 1, True
 
-    def add_patch(self, patch: int, face, subface, lattice: Lattice, r: int, sides) -> np.ndarray:
-        """Add a patch's samples; its triangles (T, 3) over its own sample indices."""
+    def add_patch(self, patch: int, face, subface, lattice: Lattice, r: int, sides, edges=None) -> np.ndarray:
+        """Add a patch's samples; its triangles (T, 3) over its own sample indices (``edges`` as for
+        :func:`_boundary_keys`)."""
         if all(s == r for s in sides):
             ij, triangles, classes, members = _grid_template(lattice, r)
             n = np.full(len(ij), r, dtype=np.int64)
@@ -693,7 +706,7 @@ class _Samples:
             point = np.empty(len(ij), dtype=np.int64)
             point[owned] = self.num_points + np.arange(int(owned.sum()))
             self.num_points += int(owned.sum())
-            key_of = _boundary_keys(face, subface, lattice, r)
+            key_of = _boundary_keys(face, subface, lattice, r, edges)
             for indices in members.values():
                 for k in indices:
                     point[k], owned[k] = self._point(key_of(int(ij[k, 0]), int(ij[k, 1])))
@@ -710,7 +723,7 @@ class _Samples:
             key_of: dict = {}
             for k, (s, i, j) in enumerate(listed):
                 if s not in key_of:
-                    key_of[s] = _boundary_keys(face, subface, lattice, s)
+                    key_of[s] = _boundary_keys(face, subface, lattice, s, edges)
                 key = key_of[s](i, j)
                 if key is None:
                     point[k], owned[k] = self.num_points, True
