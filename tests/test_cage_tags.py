@@ -23,9 +23,6 @@ from subdiv_jax.topology.features import sharp_features
 
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
 TAGGED = sorted(p.stem for p in SHAPES.glob("*.obj") if any(line.startswith("t ") for line in p.open()))
-# OpenSubdiv accepts these shapes with a vertex repeated in a face; load_cage refuses them before any
-# tag is read (non-manifold edges and vertices load: Cage.check decides, see test_nonmanifold.py).
-NON_MANIFOLD = {"catmark_nonman_edges", "loop_nonman_edges"}
 CUBE = SHAPES / "catmark_cube.obj"
 
 
@@ -57,16 +54,12 @@ def _independent_tags(path: Path) -> SharpFeatures:
 
 
 def test_there_are_66_tagged_shapes():
-    assert len(TAGGED) == 66 and NON_MANIFOLD <= set(TAGGED)
+    assert len(TAGGED) == 66 and {"catmark_nonman_edges", "loop_nonman_edges"} <= set(TAGGED)  # faces repeat a vertex
 
 
 @pytest.mark.parametrize("shape", TAGGED)
 def test_every_tagged_shape_loads_with_the_features_of_its_tags(shape):
     path = SHAPES / f"{shape}.obj"
-    if shape in NON_MANIFOLD:
-        with pytest.raises(ValueError, match="repeats a vertex"):
-            load_cage(path)
-        return
     cage = load_cage(path)
     expected = _independent_tags(path)
     assert cage.features == expected, shape
@@ -199,12 +192,8 @@ def test_arrays_are_checked_against_the_mesh(features, message):
         Cage.from_arrays(cube.vertices, cube.faces, features=features)
 
 
-def _loadable_tagged():
-    return [s for s in TAGGED if s not in NON_MANIFOLD]
-
-
 def test_obj_round_trip_is_exact_for_every_shape(tmp_path):
-    for shape in _loadable_tagged():
+    for shape in TAGGED:
         cage = load_cage(SHAPES / f"{shape}.obj")
         write_cage(tmp_path / "again.obj", cage)
         again = load_cage(tmp_path / "again.obj")
@@ -280,7 +269,7 @@ def test_usd_round_trip_of_a_tagged_cage(tmp_path):
 
 @usd
 def test_obj_shapes_equal_their_usd_copies(tmp_path):
-    for shape in _loadable_tagged():
+    for shape in TAGGED:
         cage = load_cage(SHAPES / f"{shape}.obj")
         write_cage(tmp_path / "shape.usda", cage)
         again = load_cage(tmp_path / "shape.usda")

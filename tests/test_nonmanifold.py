@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections import Counter
 from fractions import Fraction
 
 import jax.numpy as jnp
@@ -9,6 +10,10 @@ import numpy as np
 import pytest
 from conftest import SHARED
 from jax.test_util import check_grads
+from references import far_refinement
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.exact.meshes import PolygonMesh
@@ -166,4 +171,110 @@ def test_non_manifold_refusals():
         Surface(inconsistent, "butterfly", 2, progress=False)
     cover = inconsistent.manifold_cover("loop")  # OpenSubdiv: two triangles apart, their shared vertices corners
     assert cover.cage.faces == ((0, 2, 4), (1, 3, 5)) and cover.origin.tolist() == [0, 0, 1, 1, 2, 3]
+    repeating = Cage.from_arrays([(0, 0, 0), (1, 0, 0), (0.5, 1, 0.1)], [(0, 1, 2, 2)])  # a degenerate edge (2, 2)
+    for scheme in ("butterfly", "kobbelt"):
+        with pytest.raises(ValueError, match=f"{scheme}.*no rules for non-manifold"):
+            Surface(repeating, scheme, 2, progress=False)
+    with pytest.raises(ValueError, match="faces need at least 3"):
+        Cage.from_arrays(np.eye(3), [(0, 1, 2), (1, 2)])
+    # One fan around vertex 0 through both of the hexagon's corners there: the cover would repeat a vertex.
+    points = [(0, 0, 0), (1, 0, 0.1), (0.8, 0.9, 0), (-0.9, 0.1, 0.3), (-0.2, -1, 0), (0.6, -0.7, -0.2)]
+    with pytest.raises(ValueError, match="meets itself around vertex 0"):
+        Cage.from_arrays(points, [(0, 1, 2, 0, 3, 4), (1, 0, 2), (3, 0, 4)]).check("catmull-clark")
 
+
+
+REPEATING = [("catmark_nonman_edges", "catmull-clark"), ("loop_nonman_edges", "loop")]
+
+
+def _repeat_corners(faces) -> set[int]:
+    """The vertices of a degenerate side (v, v), or of a vertex pair met twice in one face: OpenSubdiv
+    tags their edges non-manifold and boundary, so they are infinitely sharp corners."""
+    corners = set()
+    for face in faces:
+        sides = [frozenset(side) for side in zip(face, face[1:] + face[:1])]
+        corners |= {v for side in sides if len(side) == 1 or sides.count(side) > 1 for v in side}
+    return corners
+
+
+@pytest.mark.parametrize("name, scheme", REPEATING)
+def test_repeated_corners_are_interpolated(name, scheme, x64):
+    cage = load_cage(SHAPES / f"{name}.obj")
+    corners = _repeat_corners(cage.faces)
+    assert len(corners) >= 5 and any(len(set(face)) < len(face) - 1 for face in cage.faces)
+    points = np.asarray(Surface(cage, scheme, 2, progress=False).points(cage.vertices))
+    for v in corners:
+        assert (points == cage.vertices[v]).all(axis=1).any(), v
+
+
+@pytest.mark.parametrize("name, scheme", REPEATING)
+def test_points_of_repeating_faces_are_linear_in_the_cages_vertices(name, scheme, x64):
+    cage = load_cage(SHAPES / f"{name}.obj")
+    surface = Surface(cage, scheme, 2, progress=False)
+    check_grads(lambda p: surface.points(p), (jnp.asarray(cage.vertices),), order=1, modes=("fwd", "rev"))
+
+
+def test_a_step_of_the_cover_weighs_a_repeated_vertex_once_per_corner():
+    """Catmull-Clark on the quads (0, 1, 2, 2) and (1, 0, 3, 4), by hand (OpenSubdiv's rules, edge-only
+    boundaries): the face point of the first counts vertex 2 twice; vertex 2 is a corner (its degenerate
+    edge is non-manifold and a boundary); 0, 1, 3 and 4 are crease vertices of the boundary polygon;
+    the boundary and degenerate edges' points are midpoints; the shared edge's point is the average of
+    its ends and the two face points."""
+    cage = Cage.from_arrays([(0, 0, 0), (1, 0, 0), (0.5, 1, 0.1), (0, -1, 0.2), (1, -1, 0)], [(0, 1, 2, 2), (1, 0, 3, 4)])
+    cover = cage.manifold_cover("catmull-clark")
+    assert cover.origin.tolist() == [0, 1, 2, 2, 3, 4]
+    step = refine(cover.cage.mesh, "catmull-clark", features=cover.cage.features)
+    half, eighth, quarter = Fraction(1, 2), Fraction(1, 8), Fraction(1, 4)
+    face = [{0: quarter, 1: quarter, 2: half}, {0: quarter, 1: quarter, 3: quarter, 4: quarter}]
+    edge = {(0, 2): {0: half, 2: half}, (1, 2): {1: half, 2: half}, (2, 2): {2: Fraction(1)}, (0, 3): {0: half, 3: half},
+            (3, 4): {3: half, 4: half}, (1, 4): {1: half, 4: half}}
+    edge[(0, 1)] = {0: Fraction(3, 8), 1: Fraction(3, 8), 2: eighth, 3: Fraction(1, 16), 4: Fraction(1, 16)}
+    vertex = {0: {0: Fraction(3, 4), 2: eighth, 3: eighth}, 1: {1: Fraction(3, 4), 2: eighth, 4: eighth},
+              2: {2: Fraction(1)}, 3: {3: Fraction(3, 4), 0: eighth, 4: eighth}, 4: {4: Fraction(3, 4), 1: eighth, 3: eighth}}
+
+    def on_cage(row):
+        mapped: dict[int, Fraction] = {}
+        for u, w in row.items():
+            mapped[int(cover.origin[u])] = mapped.get(int(cover.origin[u]), Fraction(0)) + w
+        return mapped
+
+    mesh = cover.cage.mesh
+    for v in range(mesh.num_vertices):
+        assert on_cage(step.rows[v]) == vertex[int(cover.origin[v])], v
+    for a, b in mesh.edges:
+        ends = tuple(sorted((int(cover.origin[a]), int(cover.origin[b]))))
+        assert on_cage(step.rows[edge_point_index(mesh, a, b)]) == edge[ends], (a, b)
+    for f in range(2):
+        assert on_cage(step.rows[face_point_index(mesh, f)]) == face[f]
+
+
+def _canonical_faces(faces, place) -> Counter:
+    """Faces as cycles of places (rotated to start at the least): a multiset."""
+    cycles = [tuple(int(place[v]) for v in face) for face in faces]
+    return Counter(min(c[k:] + c[:k] for k in range(len(c))) for c in cycles)
+
+
+@pytest.mark.parametrize("name, scheme", REPEATING)
+def test_the_covers_refinement_is_opensubdivs(name, scheme, tmp_path_factory):
+    """Two steps of the cover (refine, exact) give the points of two steps of Far on the cage itself, and
+    the same faces through them: points at one place (copies of a repeated vertex, and what they make)
+    are one place, so faces are compared as cycles of places."""
+    cage = load_cage(SHAPES / f"{name}.obj")
+    far = far_refinement(cage.vertices.tolist(), cage.faces, cage.features, scheme, 2, tmp_path_factory.mktemp("far"))
+    if far is None:
+        pytest.skip("OpenSubdiv's Far library (libosd-dev) or g++ is not installed")
+    cover = cage.manifold_cover(scheme)
+    mesh, features, points = cover.cage.mesh, cover.cage.features, cage.vertices[cover.origin]
+    tolerance = 1e-12 * np.ptp(cage.vertices, axis=0).max()
+    for expected, expected_faces, _ in far:
+        step = refine(mesh, scheme, features=features)
+        points = np.array([sum(float(w) * points[u] for u, w in row.items()) for row in step.rows])
+        mesh, features = step.mesh, step.features
+        assert cKDTree(expected).query(points)[0].max() < tolerance
+        assert cKDTree(points).query(expected)[0].max() < tolerance
+        both = np.concatenate([expected, points])
+        near = np.array(sorted(cKDTree(both).query_pairs(tolerance))).reshape(-1, 2)
+        graph = coo_matrix((np.ones(len(near)), (near[:, 0], near[:, 1])), shape=(len(both), len(both)))
+        place = connected_components(graph, directed=False)[1]
+        assert _canonical_faces(mesh.faces, place[len(expected):]) == _canonical_faces(expected_faces, place)
+        assert len(set(place)) < len(points)  # places shared by copies: the comparison is not by index

@@ -317,7 +317,7 @@ def test_normals_point_outwards_on_a_convex_cage():
         (lambda: Cage.from_arrays(np.zeros((3, 2)), [(0, 1, 2)]), "shape \\(V, 3\\)"),
         (lambda: Cage.from_arrays([[0, 0, 0], [1, 0, 0], [np.nan, 1, 0]], [(0, 1, 2)]), "non-finite"),
         (lambda: Cage.from_arrays(np.eye(3), [(0, 1, 5)]), "outside 0..2"),
-        (lambda: Cage.from_arrays(np.eye(3), [(0, 1, 1)]), "repeats a vertex"),
+        (lambda: Cage.from_arrays(np.eye(3), [(0, 1)]), "faces need at least 3"),
         (lambda: Cage.from_arrays([[0, 0, 0], [1, 0, 0], [2, 0, 0]], [(0, 1, 2)]), "degenerate"),
         (lambda: Surface(Cage.from_arrays(np.eye(4)[:, :3] + 0.1, [(0, 1, 2), (0, 1, 3)]), "butterfly", 2), "non-manifold"),
         (lambda: Surface(Cage.from_arrays(np.eye(3), [(0, 1, 2)], features=sharp_features(corners=[0], corner_sharpness=10)),
