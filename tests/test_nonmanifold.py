@@ -278,3 +278,26 @@ def test_the_covers_refinement_is_opensubdivs(name, scheme, tmp_path_factory):
         place = connected_components(graph, directed=False)[1]
         assert _canonical_faces(mesh.faces, place[len(expected):]) == _canonical_faces(expected_faces, place)
         assert len(set(place)) < len(points)  # places shared by copies: the comparison is not by index
+
+
+@pytest.mark.parametrize("name, scheme", REPEATING)
+def test_normals_exist_off_faces_without_area(name, scheme, x64):
+    """Along a degenerate edge (v, v) du vanishes: such points take the estimated normal, not du x dv
+    (0, or rounding noise there). Faces of fewer than three distinct vertices (their limit is a curve or a
+    point) have no normal."""
+    cage = load_cage(SHAPES / f"{name}.obj")
+    surface = Surface(cage, scheme, 4, progress=False)
+    normals = np.asarray(surface.normals(cage.vertices))
+    layout = surface.layout
+    flat = [f for f, face in enumerate(cage.faces) if len(set(face)) < 3]
+    assert flat
+    with_area = np.unique(layout.triangles[~np.isin(layout.patch_face[layout.triangle_patch], flat)])
+    assert np.allclose(np.linalg.norm(normals[with_area], axis=1), 1)
+    collapsed = [[v for c, v in enumerate(face) if v != face[c - 1]] for face in cage.faces]
+    triangles = [f for f, face in enumerate(collapsed) if len(face) == 3 and len(cage.faces[f]) == 4]
+    assert len(triangles) >= 3 or scheme == "loop"
+    for f in triangles:  # a quad with a degenerate edge is a triangle: its normals face the triangle's normal
+        corners = cage.vertices[collapsed[f]]
+        plane = np.cross(corners[1] - corners[0], corners[2] - corners[0])
+        inside = np.unique(layout.triangles[layout.patch_face[layout.triangle_patch] == f])
+        assert (normals[inside] @ plane > 0).all(), f

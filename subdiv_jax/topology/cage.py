@@ -214,10 +214,10 @@ class Cage:
             self._check_cut(v, cut_mesh, cut_features, range(copies[v], copies[v + 1]), origin, scheme, v in corners)
         # A fan is consistently wound, so two faces on one edge in one fan at both ends wind oppositely:
         # the cut faces form a manifold.
-        on = [[(0, True)] * n for n in size]
-        for e, (a, _, x) in enumerate(instances):
+        on = [[0] * n for n in size]
+        for e, (_, _, x) in enumerate(instances):
             for f, c in x:
-                on[f][c] = (e, faces[f][c] == a)
+                on[f][c] = e
         return ManifoldCover(Cage(self.vertices[origin], cut_mesh, cut_features, self.scheme_hint), origin,
                              tuple(map(tuple, on)))
 
@@ -356,13 +356,13 @@ class ManifoldCover:
         origin: (V',) for each of its vertices, the original vertex it copies; control points map
             as ``P[origin]``.
         sides: per face, per side (from corner c to c + 1), the cage's edge it lies on (OpenSubdiv's,
-            numbered as :func:`_edge_instances`) and whether it runs along that edge: two sides on one
-            edge are one curve of the limit surface (a tessellation shares their samples).
+            numbered as :func:`_edge_instances`): sides on one edge are one curve of the limit surface
+            (a tessellation shares their samples).
     """
 
     cage: Cage
     origin: np.ndarray
-    sides: tuple[tuple[tuple[int, bool], ...], ...]
+    sides: tuple[tuple[int, ...], ...]
 
 
 def _read_obj(path: Path) -> tuple[list, list, list]:

@@ -175,7 +175,8 @@ class SurfaceLayout:
         num_vertices: number of cage vertices.
         sample_undefined: per output sample, True where its patch has no derivative there.
         undefined: global points whose derivatives do not exist in their owner's parameters (EVs,
-            sector centres).
+            sector centres), and those on a degenerate cage edge (v, v), where ``du x dv`` vanishes:
+            the points whose normals are estimated.
         fallback_triangles: the triangles around those points on the owner's side (see
             ``normal_triangles``), the point first, for their normals.
         fallback_owner: for each fallback triangle, its row in ``undefined``.
@@ -284,19 +285,17 @@ def _edge_key(a: int, b: int, t: Fraction):
 def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: Lattice, r: int, edges=None):
     """A function (i, j) -> key for samples on the patch boundary, or None inside.
 
-    ``edges``: per side of the face, the cage edge it lies on and whether it runs along it
-    (:attr:`~subdiv_jax.topology.cage.ManifoldCover.sides`), where edges are not named by their two
-    vertices (a degenerate edge (v, v), an edge twice in one face); None: they are.
+    ``edges``: per side of the face, the cage edge it lies on (:attr:`~subdiv_jax.topology.cage.ManifoldCover.sides`),
+    where edges are not named by their two vertices alone (a degenerate edge (v, v), an edge twice in
+    one face): its keys then name the edge too; None: they are.
     """
     k = len(face)
     f_id = face  # faces are unique tuples; use them as the face's name
 
     def side_key(side: int, t: Fraction):
         """The point at t along the face's side from face[side]."""
-        if edges is None or t in (0, 1):
-            return _edge_key(face[side], face[(side + 1) % k], t)
-        edge, forward = edges[side]
-        return ("i", edge, t if forward else 1 - t)
+        key = _edge_key(face[side], face[(side + 1) % k], t)
+        return key if edges is None or key[0] == "v" else key + (edges[side],)
 
     if subface is None:
 
@@ -580,6 +579,9 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         sample_undefined[repeat_sample] = _nan_rows(repeat_groups)
     undefined = np.flatnonzero(sample_undefined[row_sample])
     point_keys = {int(renumber[point]): key for key, point in samples.keys.items() if key[0] in "ve"}
+    # Along a degenerate edge (v, v) the limit is the point v: du x dv vanishes there, so estimate.
+    undefined = np.union1d(undefined, [p for p, key in point_keys.items() if key[0] == "e" and key[1] == key[2]])
+    undefined = undefined.astype(np.int64)
     patch_face = np.array([f for f, _, _ in patches])
     normal_triangles, side_point, side_sample = _sides(
         cage, hierarchy.features[0], point_keys, patch_face, arrays["patch"], sample_point, row_sample, triangles,
