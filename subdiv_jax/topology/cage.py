@@ -7,12 +7,14 @@ PLY (via plyfile; no features), and USD (``.usda``/``.usdc``/``.usd``, a
 UsdGeomMesh with its creases, corners, holes and boundary interpolation; needs
 the ``usd`` extra) without triangulating polygons. ``Cage.from_arrays``
 takes arrays (and ``features`` from ``sharp_features``). Non-manifold cages
-load; ``Cage.manifold_cover`` cuts them into a manifold cage with the same
-limit surface. ``Cage.check(scheme)`` raises a ValueError that names the
-problem: faces that repeat a vertex, out-of-range indices, degenerate faces,
-non-finite coordinates, sharp features (and, for the interpolatory schemes,
-non-manifold cages) for schemes without rules for them, a non-manifold cut
-that would change a rule, or faces the scheme cannot take.
+load, faces that repeat a vertex too (OpenSubdiv's degenerate edges);
+``Cage.manifold_cover`` cuts them into a manifold cage with the same limit
+surface. Loading refuses out-of-range indices, faces of fewer than three
+vertices, faces without area (unless they repeat a vertex) and non-finite
+coordinates; ``Cage.check(scheme)`` raises a ValueError that names the
+problem: sharp features (and, for the interpolatory schemes, non-manifold
+cages and faces that repeat a vertex) for schemes without rules for them, a
+non-manifold cut that would change a rule, or faces the scheme cannot take.
 """
 
 from __future__ import annotations
@@ -61,7 +63,9 @@ class Cage:
                     scheme_hint: str | None = None) -> "Cage":
         """A cage from (V, 3) positions, a list of faces (any polygon sizes) and optional sharp features.
 
-        ``features`` (e.g. from :func:`subdiv_jax.topology.features.sharp_features`) is checked against
+        A face may repeat a vertex, as OpenSubdiv allows: (a, b, c, c) has a degenerate edge (c, c),
+        an infinitely sharp edge of its own, and c becomes an infinitely sharp corner (see
+        :meth:`manifold_cover`). ``features`` (e.g. from :func:`subdiv_jax.topology.features.sharp_features`) is checked against
         the mesh: a crease on a vertex pair that is not an edge, or a vertex or face index out of range,
         is a ValueError.
         """
@@ -118,13 +122,13 @@ class Cage:
         faces (a smooth disk of K = 2 quads: S's eigenvalues 1, 1/4, 1/4, -1/4, 1/8, ..., so the limit
         exists, with mask 2/7, 2/7, 1/14 on the vertex, its two neighbours and the two opposite corners).
         (The option changes Catmull-Clark only, as in OpenSubdiv; like the other options it is no feature
-        for the other schemes.) Non-manifold cages are evaluated through their :meth:`manifold_cover`.
-        Butterfly and Kobbelt's scheme evaluate open cages with their own boundary rules (the boundary
-        limit curve is the four-point curve of the boundary polygon; :mod:`subdiv_jax.rules.butterfly`,
-        :mod:`subdiv_jax.rules.kobbelt`) but have no rules for sharp features: creases, corners, holes,
-        boundary interpolation ``none`` (holes at the boundary) and non-manifold cages are refused for
-        them. Still refused: faces that repeat a vertex; :meth:`without_features` drops features
-        explicitly.
+        for the other schemes.) Non-manifold cages, faces that repeat a vertex included, are evaluated
+        through their :meth:`manifold_cover`. Butterfly and Kobbelt's scheme evaluate open cages with
+        their own boundary rules (the boundary limit curve is the four-point curve of the boundary
+        polygon; :mod:`subdiv_jax.rules.butterfly`, :mod:`subdiv_jax.rules.kobbelt`) but have no rules
+        for sharp features: creases, corners, holes, boundary interpolation ``none`` (holes at the
+        boundary) and non-manifold cages (faces that repeat a vertex too) are refused for them;
+        :meth:`without_features` drops features explicitly.
         """
         scheme = surface_scheme(scheme)
         cover = self.manifold_cover(scheme)
