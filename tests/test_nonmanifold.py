@@ -17,8 +17,8 @@ from scipy.spatial import cKDTree
 
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine
-from subdiv_jax.rules.sharpness import CreaseMethod, SharpFeatures, SubdivisionOptions
+from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, sharpened_features
+from subdiv_jax.rules.sharpness import BoundaryInterpolation, CreaseMethod, SharpFeatures, SubdivisionOptions
 from subdiv_jax.topology.cage import Cage, load_cage
 from subdiv_jax.topology.layout import surface_layout
 
@@ -301,3 +301,19 @@ def test_normals_exist_off_faces_without_area(name, scheme, x64):
         plane = np.cross(corners[1] - corners[0], corners[2] - corners[0])
         inside = np.unique(layout.triangles[layout.patch_face[layout.triangle_patch] == f])
         assert (normals[inside] @ plane > 0).all(), f
+
+
+@pytest.mark.parametrize("boundary", list(BoundaryInterpolation))
+@pytest.mark.parametrize("scheme", ["catmull-clark", "loop"])
+def test_the_cover_carries_the_cages_sharpening(boundary, scheme):
+    """On a cage without repeated vertices refine's own sharpening (sharpened_features) is the reference:
+    every copy has its vertex's sharpness, every cut side its edge's, and the holes are the same."""
+    features = SharpFeatures(edges={(1, 2): Fraction(3, 2)}, options=SubdivisionOptions(boundary))
+    cage = _book(triangles=scheme == "loop").with_features(features)
+    expected = sharpened_features(cage.mesh, scheme, cage.features)
+    cover = cage.manifold_cover(scheme)
+    ours, origin = cover.cage.features, cover.origin
+    assert ours.holes == expected.holes and (boundary is not BoundaryInterpolation.NONE or ours.holes)
+    assert {c: ours.vertex(c) for c in range(len(origin))} == {c: expected.vertex(int(v)) for c, v in enumerate(origin)}
+    assert {e: ours.edge(*e) for e in cover.cage.mesh.edges} == \
+        {(a, b): expected.edge(int(origin[a]), int(origin[b])) for a, b in cover.cage.mesh.edges}

@@ -28,6 +28,7 @@ import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import sharpened_features
+from subdiv_jax.rules import bilinear
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, BoundaryInterpolation, CreaseMethod, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.features import describe_features, parse_obj_tags
@@ -196,7 +197,7 @@ class Cage:
                 v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
                 raise ValueError(f"face {f} {face} meets itself around vertex {v} (one fan of faces reaches both its "
                                  "corners there); such a non-manifold cage is not evaluated")
-        sharpen = scheme.sharp_features and scheme.name != "bilinear"  # as sharpened_features: bilinear sharpens nothing
+        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # as sharpened_features: bilinear sharpens nothing
         edges: dict[tuple[int, int], Fraction] = {}
         for e, x in enumerate(sides):
             for f, c in x:
@@ -210,14 +211,13 @@ class Cage:
         vertices = {int(copy): s for v, s in given.vertices.items() for copy in range(copies[v], copies[v + 1])}
         vertices |= {int(copy): INFINITELY_SHARP for v in corners for copy in range(copies[v], copies[v + 1])}
         hole_faces = given.holes | holes
+        # A fan is consistently wound, so two sides on one edge in one fan at both ends wind oppositely.
         cut_mesh = PolygonMesh.from_faces(cut_faces, len(origin))
         cut_features = sharpened_features(cut_mesh, scheme, SharpFeatures(edges, vertices, hole_faces, given.options))
         cut_features = replace(cut_features, sharpened=True)  # (bilinear: returned as given)
         for v in np.flatnonzero(count > 1):
             v = int(v)
             self._check_cut(v, cut_mesh, cut_features, range(copies[v], copies[v + 1]), origin, scheme, v in corners)
-        # A fan is consistently wound, so two faces on one edge in one fan at both ends wind oppositely:
-        # the cut faces form a manifold.
         on = [[0] * n for n in size]
         for e, (_, _, x) in enumerate(instances):
             for f, c in x:
