@@ -183,7 +183,6 @@ def test_non_manifold_refusals():
         Cage.from_arrays(points, [(0, 1, 2, 0, 3, 4), (1, 0, 2), (3, 0, 4)]).check("catmull-clark")
 
 
-
 REPEATING = [("catmark_nonman_edges", "catmull-clark"), ("loop_nonman_edges", "loop")]
 
 
@@ -220,17 +219,19 @@ def test_a_step_of_the_cover_weighs_a_repeated_vertex_once_per_corner():
     edge is non-manifold and a boundary); 0, 1, 3 and 4 are crease vertices of the boundary polygon;
     the boundary and degenerate edges' points are midpoints; the shared edge's point is the average of
     its ends and the two face points."""
-    cage = Cage.from_arrays([(0, 0, 0), (1, 0, 0), (0.5, 1, 0.1), (0, -1, 0.2), (1, -1, 0)], [(0, 1, 2, 2), (1, 0, 3, 4)])
+    vertices = [(0, 0, 0), (1, 0, 0), (0.5, 1, 0.1), (0, -1, 0.2), (1, -1, 0)]
+    cage = Cage.from_arrays(vertices, [(0, 1, 2, 2), (1, 0, 3, 4)])
     cover = cage.manifold_cover("catmull-clark")
     assert cover.origin.tolist() == [0, 1, 2, 2, 3, 4]
     step = refine(cover.cage.mesh, "catmull-clark", features=cover.cage.features)
     half, eighth, quarter = Fraction(1, 2), Fraction(1, 8), Fraction(1, 4)
     face = [{0: quarter, 1: quarter, 2: half}, {0: quarter, 1: quarter, 3: quarter, 4: quarter}]
-    edge = {(0, 2): {0: half, 2: half}, (1, 2): {1: half, 2: half}, (2, 2): {2: Fraction(1)}, (0, 3): {0: half, 3: half},
-            (3, 4): {3: half, 4: half}, (1, 4): {1: half, 4: half}}
+    edge = {(0, 2): {0: half, 2: half}, (1, 2): {1: half, 2: half}, (2, 2): {2: Fraction(1)},
+            (0, 3): {0: half, 3: half}, (3, 4): {3: half, 4: half}, (1, 4): {1: half, 4: half}}
     edge[(0, 1)] = {0: Fraction(3, 8), 1: Fraction(3, 8), 2: eighth, 3: Fraction(1, 16), 4: Fraction(1, 16)}
-    vertex = {0: {0: Fraction(3, 4), 2: eighth, 3: eighth}, 1: {1: Fraction(3, 4), 2: eighth, 4: eighth},
-              2: {2: Fraction(1)}, 3: {3: Fraction(3, 4), 0: eighth, 4: eighth}, 4: {4: Fraction(3, 4), 1: eighth, 3: eighth}}
+    three = Fraction(3, 4)
+    vertex = {0: {0: three, 2: eighth, 3: eighth}, 1: {1: three, 2: eighth, 4: eighth}, 2: {2: Fraction(1)},
+              3: {3: three, 0: eighth, 4: eighth}, 4: {4: three, 1: eighth, 3: eighth}}
 
     def on_cage(row):
         mapped: dict[int, Fraction] = {}

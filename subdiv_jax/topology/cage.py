@@ -66,8 +66,8 @@ class Cage:
 
         A face may repeat a vertex, as OpenSubdiv allows: (a, b, c, c) has a degenerate edge (c, c),
         an infinitely sharp edge of its own, and c becomes an infinitely sharp corner (see
-        :meth:`manifold_cover`). ``features`` (e.g. from :func:`subdiv_jax.topology.features.sharp_features`) is checked against
-        the mesh: a crease on a vertex pair that is not an edge, or a vertex or face index out of range,
+        :meth:`manifold_cover`). ``features`` (e.g. from :func:`subdiv_jax.topology.features.sharp_features`)
+        is checked against the mesh: a crease on a vertex pair that is not an edge, or a vertex or face index out of range,
         is a ValueError.
         """
         vertices = np.asarray(vertices, dtype=np.float64)
@@ -197,7 +197,7 @@ class Cage:
                 v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
                 raise ValueError(f"face {f} {face} meets itself around vertex {v} (one fan of faces reaches both its "
                                  "corners there); such a non-manifold cage is not evaluated")
-        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # as sharpened_features: bilinear sharpens nothing
+        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # bilinear sharpens nothing (sharpened_features)
         edges: dict[tuple[int, int], Fraction] = {}
         for e, x in enumerate(sides):
             for f, c in x:
@@ -225,7 +225,8 @@ class Cage:
         return ManifoldCover(Cage(self.vertices[origin], cut_mesh, cut_features, self.scheme_hint), origin,
                              tuple(map(tuple, on)))
 
-    def _non_manifold_sharpening(self, instances, non_manifold: set[int], fans: np.ndarray) -> tuple[set[int], set[int]]:
+    def _non_manifold_sharpening(self, instances, non_manifold: set[int],
+                                 fans: np.ndarray) -> tuple[set[int], set[int]]:
         """The vertices OpenSubdiv makes infinitely sharp for being non-manifold, and the holes of
         ``BoundaryInterpolation.NONE`` (``prepareComponentTagsAndSharpness``, as
         :class:`~subdiv_jax.exact.refinement._Sharpness` does on edges named by their vertices, here

@@ -526,7 +526,8 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     triangles, triangle_patch = [], []
     for p, (f, c, r) in enumerate(patches):
         start = samples.count
-        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p], None if cover is None else cover.sides[f])
+        edges = None if cover is None else cover.sides[f]
+        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p], edges)
         corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
         if corners:
             local_triangles = _spread_corners(local_triangles, samples.last_points(),
