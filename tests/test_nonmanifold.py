@@ -318,3 +318,25 @@ def test_the_cover_carries_the_cages_sharpening(boundary, scheme):
     assert {c: ours.vertex(c) for c in range(len(origin))} == {c: expected.vertex(int(v)) for c, v in enumerate(origin)}
     assert {e: ours.edge(*e) for e in cover.cage.mesh.edges} == \
         {(a, b): expected.edge(int(origin[a]), int(origin[b])) for a, b in cover.cage.mesh.edges}
+
+
+def test_obj_output_names_no_normal_where_none_exists(tmp_path, x64):
+    from subdiv_jax.tessellation import write_surface_obj
+
+    cage = load_cage(SHAPES / "loop_nonman_edges.obj")
+    surface = Surface(cage, "loop", 2, progress=False)
+    normals = np.asarray(surface.side_normals(cage.vertices))
+    missing = ~np.isfinite(normals).all(axis=1)
+    assert missing.any()
+    write_surface_obj(tmp_path / "out.obj", surface, cage.vertices)
+    lines = (tmp_path / "out.obj").read_text().splitlines()
+    assert not any("nan" in line for line in lines)
+    written = np.array([[float(x) for x in line.split()[1:]] for line in lines if line.startswith("vn ")])
+    assert np.array_equal(written, normals[~missing])
+    faces = [line.split()[1:] for line in lines if line.startswith("f ")]
+    plain = [all("//" not in corner for corner in face) for face in faces]
+    assert plain == missing[surface.normal_triangles].any(axis=1).tolist()
+    number = np.cumsum(~missing)
+    for face, t, n in zip(faces, surface.triangles, surface.normal_triangles):
+        if "//" in face[0]:
+            assert face == [f"{a + 1}//{number[b]}" for a, b in zip(t, n)]
