@@ -174,8 +174,10 @@ class Surface(eqx.Module):
         everywhere for C^0 schemes (bilinear), it is the
         area-weighted normal of the sample triangles around the point (a float
         estimate). On an infinitely sharp crease every rule takes the owner's
-        side only (see :meth:`side_normals`). Where ``du x dv`` vanishes elsewhere (a degenerate cage) the
-        normal is NaN, or 0 in patches that also hold an EV.
+        side only (see :meth:`side_normals`). Along a degenerate edge (v, v) (a face that repeats a
+        vertex) ``du`` vanishes, and the normal is estimated too. Where ``du x dv`` vanishes elsewhere (a
+        degenerate cage, a face of fewer than three distinct vertices) the normal is NaN (or rounding
+        noise), or 0 in patches that also hold an EV.
         """
         control = self._controls(control)
         if control.shape[1] != 3:
