@@ -340,3 +340,14 @@ def test_obj_output_names_no_normal_where_none_exists(tmp_path, x64):
     for face, t, n in zip(faces, surface.triangles, surface.normal_triangles):
         if "//" in face[0]:
             assert face == [f"{a + 1}//{number[b]}" for a, b in zip(t, n)]
+
+
+@pytest.mark.parametrize("name", ["catmark_fan", "catmark_nonman_edges"])
+def test_bilinear_cuts_change_no_rule(name, x64):
+    """Bilinear refinement reads a vertex, an edge's ends or a face's corners only: every cut is safe, and
+    the limit interpolates every cage vertex and edge midpoint (n = 2 samples both)."""
+    cage = load_cage(SHAPES / f"{name}.obj")
+    points = np.asarray(Surface(cage, "bilinear", 2, progress=False).points(cage.vertices))
+    for a, b in {tuple(sorted(side)) for face in cage.faces for side in zip(face, face[1:] + face[:1])}:
+        for target in (cage.vertices[a], (cage.vertices[a] + cage.vertices[b]) / 2):
+            assert np.abs(points - target).max(axis=1).min() < 1e-15

@@ -141,17 +141,18 @@ class Cage:
         The edges are OpenSubdiv's (:func:`_edge_instances`): a degenerate edge (v, v), and an edge
         met twice in one face, get an instance per occurrence. Around each vertex the face corners
         fall into fans, corners joined through edges of exactly two faces of opposite winding; a vertex
-        with several fans (on an edge of three or more faces, a bow-tie, or repeated in a face: each
-        repeated corner is in a fan of its own) gets one copy per fan, and a vertex in no face is
-        dropped, so a degenerate edge becomes a boundary edge between two copies. OpenSubdiv makes
+        with several fans (on an edge of three or more faces, a bow-tie, or repeated in a face, whose
+        corners there lie in different fans) gets one copy per fan, and a vertex in no face is dropped;
+        so a degenerate edge becomes a boundary edge between two copies. OpenSubdiv makes
         every edge it cuts infinitely sharp and such vertices corners, except on a non-manifold crease
         (two edges of three or more faces), whose crease rule reads only those two edges' far ends,
         which every fan keeps: so no rule reads across a cut, and the cover's limit surface is the
         cage's. The cover carries the sharpening OpenSubdiv gives the cage (its corners and cut edges
         given, the rest by :func:`~subdiv_jax.exact.refinement.sharpened_features` of the cover), so
-        that its cuts are not sharpened again. ValueError where a cut could change a rule: semi-sharp
-        edges at a split vertex that is no corner, Chaikin decay (which averages over edges the cut
-        separates) at a split vertex, a fan that meets one face twice.
+        that its cuts are not sharpened again. ValueError where a cut could change a rule (never for
+        bilinear, whose rules read no neighbour): semi-sharp edges at a split vertex that is no corner,
+        Chaikin decay (which averages over edges the cut separates) at a split vertex; and where a fan
+        meets one face twice.
         """
         scheme = surface_scheme(scheme)
         if scheme.name not in self._covers:  # check() and every Surface of the cage ask again
@@ -260,6 +261,8 @@ class Cage:
         if not scheme.sharp_features:
             raise ValueError(f"{where}: the cage is non-manifold; scheme {scheme.name!r} has no rules for non-manifold "
                              f"cages (they are evaluated for {', '.join(SHARP_SCHEMES)})")
+        if scheme.name == bilinear.NAME:
+            return  # its points read their own vertex, edge or face only
         around = {(int(origin[sum(cut.edges[e]) - copy]), features.edge(*cut.edges[e]))
                   for copy in copies for e in cut.vertex_edges[copy]}
         semi = any(0 < s < INFINITELY_SHARP for _, s in around)
