@@ -67,8 +67,8 @@ class Cage:
         A face may repeat a vertex, as OpenSubdiv allows: (a, b, c, c) has a degenerate edge (c, c),
         an infinitely sharp edge of its own, and c becomes an infinitely sharp corner (see
         :meth:`manifold_cover`). ``features`` (e.g. from :func:`subdiv_jax.topology.features.sharp_features`)
-        is checked against the mesh: a crease on a vertex pair that is not an edge, or a vertex or face index out of range,
-        is a ValueError.
+        is checked against the mesh: a crease on a vertex pair that is not an edge, or a vertex or face
+        index out of range, is a ValueError.
         """
         vertices = np.asarray(vertices, dtype=np.float64)
         if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
@@ -198,13 +198,13 @@ class Cage:
                 v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
                 raise ValueError(f"face {f} {face} meets itself around vertex {v} (one fan of faces reaches both its "
                                  "corners there); such a non-manifold cage is not evaluated")
-        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # bilinear sharpens nothing (sharpened_features)
+        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # as sharpened_features: bilinear sharpens none
         edges: dict[tuple[int, int], Fraction] = {}
         for e, x in enumerate(sides):
             for f, c in x:
                 a, b = faces[f][c], faces[f][(c + 1) % size[f]]
                 cut = (cut_faces[f][c], cut_faces[f][(c + 1) % size[f]])
-                if sharpen and e in non_manifold:  # given, as two degenerate edges can meet in the cover
+                if sharpen and e in non_manifold:  # given: two degenerate edges may be one edge of the cover
                     edges[cut] = INFINITELY_SHARP
                 elif given.edge(a, b) > 0:
                     edges[cut] = given.edge(a, b)
