@@ -198,7 +198,7 @@ class Cage:
                 v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
                 raise ValueError(f"face {f} {face} meets itself around vertex {v} (one fan of faces reaches both its "
                                  "corners there); such a non-manifold cage is not evaluated")
-        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # as sharpened_features: bilinear sharpens none
+        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # bilinear sharpens none (sharpened_features)
         edges: dict[tuple[int, int], Fraction] = {}
         for e, x in enumerate(sides):
             for f, c in x:
