@@ -37,6 +37,7 @@ from subdiv_jax.exact._rationals import coprime_fraction, nearest_float
 __all__ = [
     "CosineField",
     "FieldElement",
+    "certified_float",
     "field",
     "field_matmul",
     "field_nullspace",
@@ -569,21 +570,36 @@ class FieldElement:
         if self.is_rational():
             value = self.as_fraction()
             return _numpy_float(_round_fraction(value, fmt), value < 0, dtype)
-        quick = _round_ball(self.to_arb(_START_PRECISION), np.dtype(dtype).type)
-        if quick is not None:
-            return quick
-        prec = _START_PRECISION
-        while prec <= _MAX_PRECISION:
-            ball = self.to_arb(prec)
-            if ball.is_finite():
-                low, high = _arb_to_interval(ball)
-                if (low > 0 or high < 0) and _round_interval(low, high, fmt) is not None:
-                    return _numpy_float(_round_interval(low, high, fmt), high < 0, dtype)
-            prec *= 2
-        raise ArithmeticError(f"rounding of {self!r} undecided at {_MAX_PRECISION} bits")
+        return certified_float(self.to_arb, dtype, repr(self))
 
     def __float__(self) -> float:
         return float(self.to_float(np.float64))
+
+
+def certified_float(to_arb, dtype=np.float64, name: str = "the value") -> np.floating:
+    """The float nearest to a nonzero real number that is not a rounding tie, given by its balls.
+
+    ``to_arb(prec)`` encloses the number at ``prec`` bits (an irrational number is never a tie, so
+    the refinement, 80 bits and doubling, ends once both endpoints of a ball round alike).
+
+    Raises:
+        ValueError: for a dtype other than float32/float64.
+        OverflowError: if the value rounds beyond the largest finite float.
+        ArithmeticError: if undecided at the maximum precision (``name`` says which number).
+    """
+    fmt = _float_format(dtype)
+    quick = _round_ball(to_arb(_START_PRECISION), np.dtype(dtype).type)
+    if quick is not None:
+        return quick
+    prec = _START_PRECISION
+    while prec <= _MAX_PRECISION:
+        ball = to_arb(prec)
+        if ball.is_finite():
+            low, high = _arb_to_interval(ball)
+            if (low > 0 or high < 0) and _round_interval(low, high, fmt) is not None:
+                return _numpy_float(_round_interval(low, high, fmt), high < 0, dtype)
+        prec *= 2
+    raise ArithmeticError(f"rounding of {name} undecided at {_MAX_PRECISION} bits")
 
 
 def _round_ball(ball: flint.arb, scalar) -> Optional[np.floating]:

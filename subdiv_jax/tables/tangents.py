@@ -24,9 +24,10 @@ from functools import lru_cache
 import numpy as np
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
+from subdiv_jax.exact.subdominant import subdominant_eigenvectors
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["ev_tangent_masks", "sector_tangent_masks"]
+__all__ = ["ev_tangent_masks", "exact_ev_tangent_masks", "sector_tangent_masks"]
 
 
 def _closed_neighbourhood(step, start=frozenset({0})) -> list[int]:
@@ -45,24 +46,41 @@ def _float_step(disk, members: list[int]) -> np.ndarray:
     matrix = np.zeros((len(members), len(members)))
     for v in members:
         for u, w in disk.step[v].items():
-            matrix[position[v], position[u]] = float(w.to_float()) if hasattr(w, "to_float") else float(w)
+            matrix[position[v], position[u]] = _rounded(w)
     return matrix
 
 
 def ev_tangent_masks(scheme: SchemeLike, valence: int) -> tuple[tuple[tuple[int, int, int], ...], np.ndarray] | None:
     """``(coordinates, masks)``: two rows (2, m) over disk vertices whose products with P span the tangent plane.
 
-    None when the subdominant eigenvalue is not a double real one (no tangent plane from it).
+    The rows are the exact masks of :func:`exact_ev_tangent_masks` correctly rounded to float64 where
+    those exist, else float64 eigenvectors of the exact S (an orthonormal basis of the eigenspace,
+    checked by residual). None when the subdominant eigenvalue is not a double real one (no tangent
+    plane from it).
     """
     return _ev_tangent_masks(surface_scheme(scheme), valence)
 
 
+def exact_ev_tangent_masks(scheme: SchemeLike, valence: int):
+    """``(coordinates, lambda, (u_1, u_2))``: the subdominant eigenvalue and two left eigenvectors of S, exactly.
+
+    ``u_k S = lambda u_k`` with entries (and lambda) rational, in ``Q(cos 2 pi / K)`` or in a
+    quadratic extension of it (:mod:`subdiv_jax.exact.subdominant`); ``u_1`` is symmetric about
+    ray 0 and 1 on its first vertex, ``u_2`` is ``u_1`` turned by one sector. None where the
+    configuration has no tangent plane from S or lambda lies in a field not built (Kobbelt's scheme).
+    """
+    return _exact_ev_tangent_masks(surface_scheme(scheme), valence)
+
+
 @lru_cache(maxsize=64)
-def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
+def _ev_neighbourhood(scheme: SurfaceScheme, valence: int):
+    """(disk, members, float S on them, float subdominant eigenvalue) where that is a double real one, else None."""
     disk = ev_disk(scheme, valence)
-    members = _closed_neighbourhood(disk.step)
+    # From the centre's ring, not the centre: an interpolatory scheme's centre row reads only itself.
+    ring = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
+    members = _closed_neighbourhood(disk.step, frozenset(ring))
     matrix = _float_step(disk, members)
-    eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
+    eigenvalues = np.linalg.eigvals(matrix)
     order = np.argsort(-np.abs(eigenvalues))
     magnitudes = np.abs(eigenvalues[order])
     if len(order) < 4 or abs(magnitudes[1] - magnitudes[2]) > 1e-9 or magnitudes[2] - magnitudes[3] < 1e-6:
@@ -70,13 +88,44 @@ def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
     subdominant = eigenvalues[order[1]]
     if abs(subdominant.imag) > 1e-9 or abs(eigenvalues[order[2]] - subdominant) > 1e-9:
         return None
-    space = np.concatenate([vectors[:, order[1:3]].real, vectors[:, order[1:3]].imag], axis=1)
+    return disk, members, matrix, float(subdominant.real)
+
+
+@lru_cache(maxsize=64)
+def _exact_ev_tangent_masks(scheme: SurfaceScheme, valence: int):
+    found = _ev_neighbourhood(scheme, valence)
+    if found is None:
+        return None
+    disk, members, _, subdominant = found
+    exact = subdominant_eigenvectors(disk, members, subdominant)
+    if exact is None:
+        return None
+    return tuple(disk.coordinates[v] for v in members), exact[0], exact[1]
+
+
+@lru_cache(maxsize=64)
+def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
+    found = _ev_neighbourhood(scheme, valence)
+    if found is None:
+        return None
+    disk, members, matrix, subdominant = found
+    exact = _exact_ev_tangent_masks(scheme, valence)
+    if exact is not None:
+        return exact[0], np.array([[_rounded(x) for x in u] for u in exact[2]])
+    eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
+    pair = np.argsort(np.abs(eigenvalues - subdominant))[:2]
+    space = np.concatenate([vectors[:, pair].real, vectors[:, pair].imag], axis=1)
     basis, singular, _ = np.linalg.svd(space, full_matrices=False)
     masks = basis[:, :2].T
-    residual = np.abs(masks @ matrix - subdominant.real * masks).max()
+    residual = np.abs(masks @ matrix - subdominant * masks).max()
     if singular[1] < 1e-9 * singular[0] or residual > 1e-9:
         return None
     return tuple(disk.coordinates[v] for v in members), masks
+
+
+def _rounded(x) -> float:
+    """An exact weight (Fraction, FieldElement, QuadraticElement) correctly rounded to float64."""
+    return float(x.to_float()) if hasattr(x, "to_float") else float(x)
 
 
 def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int

@@ -1,0 +1,252 @@
+"""Exact limit tangent masks at extraordinary vertices, against OpenSubdiv's closed forms and exact samples."""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from math import isqrt
+
+import mpmath
+import numpy as np
+import pytest
+from conftest import SHARED
+
+from subdiv_jax.exact.extraordinary import ev_disk
+from subdiv_jax.exact.fields import FieldElement, field, field_nullspace
+from subdiv_jax.exact.quadratic import QuadraticElement, QuadraticField
+from subdiv_jax.tables.surfaces import ev_face_table
+from subdiv_jax.tables.tangents import ev_tangent_masks, exact_ev_tangent_masks
+
+VALENCES = range(3, 13)
+SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
+
+
+def _reference_float(x) -> np.float64:
+    """The float nearest to an exact weight, from mpmath at 300 digits (independent of arb)."""
+    with mpmath.workdps(300):
+        c = mpmath.cos(2 * mpmath.pi / x.field.base.K if isinstance(x, QuadraticElement) else 2 * mpmath.pi / x.field.K)
+
+        def value(element):
+            return sum(mpmath.mpf(a.numerator) / a.denominator * c**k for k, a in enumerate(element.coefficients()))
+
+        if isinstance(x, QuadraticElement):
+            big = value(x.a) + value(x.b) * mpmath.sqrt(value(x.field.d))
+        else:
+            big = value(x)
+        negative, mantissa, exponent, _ = mpmath.mpf(big)._mpf_
+    return np.float64(float((-1) ** negative * Fraction(int(mantissa)) * Fraction(2) ** int(exponent)))
+
+
+# ----------------------------------------------------------------- the quadratic extension
+
+
+def test_quadratic_extension_arithmetic_is_exact():
+    F = field(7)
+    c = F.generator
+    L = QuadraticField(F, (1 + c) * (9 + c))
+    x, y = L(c / 3 - 1, 2 * c * c + Fraction(1, 5)), L(Fraction(-7, 4), c - 2)
+    assert (x * y) / y == x and x * x.inverse() == L.one and (x + y) - y == x
+    assert x * x.conjugate() == L(x.a * x.a - x.b * x.b * L.d)  # the norm lies in F
+    assert L.root * L.root == L.d and L.root > 0 and -L.root < 0
+    for value in (x, y, x * y, x - y, L.root):
+        assert value.to_float() == _reference_float(value)
+        assert value.sign() == (1 if mpmath.mpf(float(value)) > 0 else -1)
+    assert not (x - x) and (x - x).to_float() == 0
+
+
+def test_quadratic_extension_of_a_square_radicand():
+    # sqrt(9/4) = 3/2 lies in Q: the zero test, sign and inverse must not assume an irrational root.
+    L = QuadraticField(field(4), Fraction(9, 4))
+    assert L(Fraction(-3, 2), 1).is_zero() and not L(Fraction(3, 2), 1).is_zero()
+    assert L(Fraction(3, 2), 1).inverse() == L(Fraction(1, 3)) and L(1, -1).sign() == -1
+    assert L(1, 1).to_float() == np.float64(2.5)
+    with pytest.raises(ZeroDivisionError):
+        L(Fraction(-3, 2), 1).inverse()
+    with pytest.raises(ValueError, match="positive"):
+        QuadraticField(field(5), -field(5).generator)
+
+
+# ----------------------------------------------------------------- the masks
+
+
+def _rank(rows, in_field) -> int:
+    """Exact rank of a few rows (lists of field elements) over ``in_field``."""
+    return len(rows[0]) - len(field_nullspace(rows, in_field))
+
+
+def _times_step(disk, coordinates, vector):
+    """``u S`` over the disk's coordinates, from the exact rows of S."""
+    index = [disk.index[c] for c in coordinates]
+    position = {v: k for k, v in enumerate(index)}
+    result = [0] * len(index)
+    for k, v in enumerate(index):
+        for u, w in disk.step[v].items():
+            result[position[u]] = result[position[u]] + vector[k] * w
+    return result
+
+
+@pytest.mark.parametrize("scheme", ["catmull-clark", "loop", "butterfly"])
+@pytest.mark.parametrize("valence", VALENCES)
+def test_masks_are_exact_left_eigenvectors_rounded_correctly(scheme, valence):
+    found = exact_ev_tangent_masks(scheme, valence)
+    assert found is not None
+    coordinates, lam, masks = found
+    disk = ev_disk(scheme, valence)
+    for u in masks:
+        assert _times_step(disk, coordinates, u) == [lam * x for x in u]
+    assert any(masks[0][k] * masks[1][m] != masks[0][m] * masks[1][k]
+               for k in range(len(coordinates)) for m in range(k))  # independent
+    # The subdominant eigenvalue: the float eigenvalues of S below 1 are at most lambda.
+    eigenvalues = np.abs(np.linalg.eigvals(_float_matrix(disk, coordinates)))
+    assert np.sort(eigenvalues)[-3] <= float(lam) + 1e-12 < 1
+    floats = ev_tangent_masks(scheme, valence)
+    assert floats[0] == coordinates
+    expected = np.array([[_reference_float(x) if isinstance(x, (FieldElement, QuadraticElement)) else float(x)
+                          for x in u] for u in masks])
+    assert floats[1].tobytes() == expected.tobytes()
+
+
+def _float_matrix(disk, coordinates):
+    index = {disk.index[c]: k for k, c in enumerate(coordinates)}
+    matrix = np.zeros((len(index), len(index)))
+    for v, k in index.items():
+        for u, w in disk.step[v].items():
+            matrix[k, index[u]] = float(w)
+    return matrix
+
+
+@pytest.mark.parametrize("valence", VALENCES)
+def test_catmull_clark_masks_span_opensubdivs_closed_form(valence):
+    # sdc/catmarkScheme.h, assignSmoothLimitTangentMasks: tan1 has 4 cos(i theta) on edge i and
+    # (cos(i theta) + cos((i + 1) theta)) / (4 lambda - 1) on face i (between edges i and i + 1),
+    # lambda = 5/16 + (cos theta + cos(theta/2) sqrt(2 (9 + cos theta))) / 16; tan2 is tan1 turned by one.
+    # Exact in Q(cos(theta/2))(sqrt(18 + 2 cos theta)).
+    coordinates, lam, masks = exact_ev_tangent_masks("catmull-clark", valence)
+    F2 = field(2 * valence)
+    cos_theta, cos_half = F2.cos(2), F2.cos(1)
+    L2 = QuadraticField(F2, 2 * (9 + cos_theta))
+    half_root = L2(0, cos_half)  # cos(theta/2) sqrt(18 + 2 cos theta) = sqrt((1 + cos theta)(9 + cos theta))
+    lam_osd = Fraction(5, 16) + (cos_theta + half_root) / 16
+
+    def embed(x):
+        if isinstance(x, QuadraticElement):
+            # Our radicand is (1 + c)(9 + c) times a rational square t: sqrt(d) = sqrt(t) * half_root.
+            t = (x.field.d.lift(F2) / (half_root * half_root).a)
+            assert t.is_rational()
+            t = t.as_fraction()
+            root = Fraction(isqrt(t.numerator), isqrt(t.denominator))
+            assert root * root == t
+            return L2(x.a) + L2(x.b) * root * half_root
+        return L2(x)
+
+    assert embed(lam) == lam_osd
+    tan1 = []
+    for s, i, j in coordinates:
+        if (i, j) == (0, 0):
+            tan1.append(L2(0))
+        elif (i, j) == (1, 0):
+            tan1.append(L2(4 * F2.cos(2 * s)))
+        else:
+            assert (i, j) == (1, 1)
+            tan1.append((F2.cos(2 * s) + F2.cos(2 * s + 2)) / (4 * lam_osd - 1))
+    turned = {(s, i, j): ((s + 1) % valence, i, j) for s, i, j in coordinates}
+    tan2 = [None] * len(coordinates)
+    for k, c in enumerate(coordinates):
+        tan2[coordinates.index(turned[c]) if c != (0, 0, 0) else k] = tan1[k]
+    ours = [[embed(x) for x in u] for u in masks]
+    assert _rank(ours, L2) == _rank([tan1, tan2], L2) == 2
+    assert _rank(ours + [tan1, tan2], L2) == 2
+
+
+@pytest.mark.parametrize("valence", VALENCES)
+def test_loop_masks_span_opensubdivs_closed_form(valence):
+    # sdc/loopScheme.h, assignSmoothLimitTangentMasks: cos(i alpha) and sin(i alpha) on edge i, 0 at the
+    # vertex (K = 6: the same values written out). sin(i alpha) = cos(2 pi (4 i - K) / 4K): exact in Q(cos 2 pi / 4K).
+    coordinates, lam, masks = exact_ev_tangent_masks("loop", valence)
+    F4 = field(4 * valence)
+
+    def lifted(x):
+        return x.lift(F4) if isinstance(x, FieldElement) else F4.element(x)
+
+    assert lifted(lam) == Fraction(3, 8) + F4.cos(4) / 4
+    tan1 = [F4.zero if c == (0, 0, 0) else F4.cos(4 * c[0]) for c in coordinates]
+    tan2 = [F4.zero if c == (0, 0, 0) else F4.cos(4 * c[0] - valence) for c in coordinates]
+    assert {c[1:] for c in coordinates} == {(0, 0), (1, 0)}
+    ours = [[lifted(x) for x in u] for u in masks]
+    assert _rank(ours, F4) == _rank([tan1, tan2], F4) == 2
+    assert _rank(ours + [tan1, tan2], F4) == 2
+
+
+def test_kobbelt_masks_stay_float_where_lambda_needs_a_larger_field():
+    # Kobbelt's lambda is a root of a sextic over Q(cos 2 pi / K) (K != 4): the float path, checked by residual.
+    assert exact_ev_tangent_masks("kobbelt", 5) is None
+    coordinates, masks = ev_tangent_masks("kobbelt", 5)
+    assert exact_ev_tangent_masks("kobbelt", 4) is not None  # the regular valence: lambda = 1/2
+    disk = ev_disk("kobbelt", 5)
+    matrix = _float_matrix(disk, coordinates)
+    lam = np.sort(np.abs(np.linalg.eigvals(matrix)))[-2]
+    assert np.abs(masks @ matrix - lam * masks).max() < 1e-12
+
+
+@pytest.mark.parametrize("scheme, valence, resolutions, rate", [
+    ("butterfly", 3, (4, 8, 16, 32), 0.6), ("butterfly", 5, (4, 8, 16, 32), 0.6), ("butterfly", 9, (8, 16, 32, 64), 0.6),
+    ("kobbelt", 3, (8, 16, 32, 64), 0.85), ("kobbelt", 6, (8, 16, 32, 64), 0.85)])
+def test_interpolatory_masks_are_the_limit_of_the_exact_sample_normals(scheme, valence, resolutions, rate):
+    """The masks' normal against ``du x dv`` of the exact table at (1/n, 0): the angle shrinks geometrically
+    (Butterfly: halving, lambda_3 / lambda = 1/2; Kobbelt: about lambda_3 / lambda, 0.57 at K = 3, 0.81 at
+    K = 6); a wrong tangent plane would leave it at a constant."""
+    coordinates, masks = ev_tangent_masks(scheme, valence)
+    rng = np.random.default_rng(valence)
+    directions = 2 * np.pi * np.arange(valence) / valence
+    rays = np.stack([np.cos(directions), np.sin(directions), np.zeros(valence)], axis=1)
+    points = {}
+
+    def control(c):
+        if c not in points:  # the lattice's own layout, lifted at random
+            s, i, j = c
+            points[c] = i * rays[s % valence] + j * rays[(s + 1) % valence] + [0, 0, 0.3 * rng.normal()]
+        return points[c]
+
+    normal = np.cross(*(masks @ np.array([control(c) for c in coordinates])))
+    normal /= np.linalg.norm(normal)
+    angles = []
+    for n in resolutions:
+        table = ev_face_table(scheme, valence, n)
+        P = np.array([control(c) for c in table.support])
+        row = table.samples.index((1, 0))
+        sample = np.cross(table.array("du")[row] @ P, table.array("dv")[row] @ P)
+        angles.append(np.arccos(min(1.0, abs(sample @ normal) / np.linalg.norm(sample))))
+    ratios = np.array(angles[1:]) / np.array(angles[:-1])
+    assert np.all(ratios < 0.9) and np.all(ratios[-2:] < rate), (angles, ratios)
+
+
+def test_butterfly_surface_normals_at_evs_are_the_limit_of_nearby_normals(x64):
+    import jax.numpy as jnp
+
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SHAPES / "loop_icosahedron.obj")  # twelve EVs of valence 5
+    control = jnp.asarray(cage.vertices + np.random.default_rng(5).normal(scale=0.1, size=cage.vertices.shape))
+
+    def corner_points(surface, samples):
+        """Cage vertex -> global point of the sample next to it (or at it), for the corners named by ``samples``."""
+        layout = surface.layout
+        found = {}
+        for s, ij in enumerate(layout.sample_ij):
+            corner = samples.get(tuple(int(x) for x in ij))
+            if corner is not None:
+                found[cage.faces[int(layout.patch_face[layout.sample_patch[s]])][corner]] = int(layout.sample_point[s])
+        return found
+
+    coarse = Surface(cage, "butterfly", 1, progress=False)
+    assert coarse.layout.tangent_rows is not None and len(coarse.layout.tangent_rows) == len(coarse.layout.undefined) == 12
+    at_ev = np.asarray(coarse.normals(control))
+    evs = corner_points(coarse, {(0, 0): 0, (1, 0): 1, (0, 1): 2})
+    gaps = []
+    for n in (4, 16):
+        fine = Surface(cage, "butterfly", n, progress=False)
+        normals = np.asarray(fine.normals(control))
+        # One step from each corner along the face's edges: derivatives exist there.
+        near = corner_points(fine, {(1, 0): 0, (n - 1, 1): 1, (0, n - 1): 2})
+        gaps.append(max(np.arccos(np.clip(at_ev[evs[v]] @ normals[near[v]], -1, 1)) for v in evs))
+    assert gaps[1] < gaps[0] / 2.5 and gaps[1] < 0.15, gaps  # two halvings: about a quarter
