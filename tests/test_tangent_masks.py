@@ -14,7 +14,8 @@ from subdiv_jax.exact.extraordinary import ev_disk
 from subdiv_jax.exact.fields import FieldElement, field, field_nullspace
 from subdiv_jax.exact.quadratic import QuadraticElement, QuadraticField
 from subdiv_jax.tables.surfaces import ev_face_table
-from subdiv_jax.tables.tangents import ev_tangent_masks, exact_ev_tangent_masks
+from subdiv_jax.tables.tangents import (ev_tangent_masks, exact_crease_tangent_masks, exact_ev_tangent_masks,
+                                       sector_tangent_masks)
 
 VALENCES = range(3, 13)
 SHAPES = SHARED / "data" / "opensubdiv" / "shapes"
@@ -174,6 +175,35 @@ def test_loop_masks_span_opensubdivs_closed_form(valence):
     ours = [[lifted(x) for x in u] for u in masks]
     assert _rank(ours, F4) == _rank([tan1, tan2], F4) == 2
     assert _rank(ours + [tan1, tan2], F4) == 2
+
+
+@pytest.mark.parametrize("scheme, faces", [("catmull-clark", 2), ("catmull-clark", 3), ("loop", 2), ("loop", 3),
+                                           ("loop", 4), ("loop", 5)])
+def test_crease_cross_tangents_are_exact_left_eigenvectors_rounded_correctly(scheme, faces):
+    coordinates, lam, u = exact_crease_tangent_masks(scheme, faces)
+    disk = ev_disk(scheme, faces, kind="crease")
+    assert _times_step(disk, coordinates, u) == [lam * x for x in u]
+    eigenvalues = np.sort(np.abs(np.linalg.eigvals(_float_matrix(disk, coordinates))))
+    assert min(abs(eigenvalues[-3:-1] - float(lam))) < 1e-12  # one of the two largest below 1
+    found = sector_tangent_masks(scheme, "crease", faces)
+    assert found[0] == coordinates
+    expected = [_reference_float(x) if isinstance(x, (FieldElement, QuadraticElement)) else float(x) for x in u]
+    assert found[1][1].tobytes() == np.array(expected).tobytes()
+    # The first row is the crease tangent e_k - e_0, and the two are independent.
+    assert np.linalg.matrix_rank(found[1]) == 2
+
+
+def test_regular_catmull_clark_crease_plane_holds_opensubdivs_cross_tangent():
+    # sdc/catmarkScheme.h, assignCreaseLimitTangentMasks, one interior edge (the regular boundary): the
+    # uniform B-spline cross tangent -4/6 at the vertex, -1/6, 4/6, -1/6 on the edges, 1/6 on both faces.
+    coordinates, lam, u = exact_crease_tangent_masks("catmull-clark", 2)
+    osd = {(0, 0, 0): Fraction(-4, 6), (0, 1, 0): Fraction(-1, 6), (1, 1, 0): Fraction(4, 6),
+           (2, 1, 0): Fraction(-1, 6), (0, 1, 1): Fraction(1, 6), (1, 1, 1): Fraction(1, 6)}
+    assert set(coordinates) == set(osd)
+    along = [{(2, 1, 0): 1, (0, 1, 0): -1}.get(c, 0) for c in coordinates]
+    Q = field(1)
+    rows = [[Q.element(x) for x in row] for row in (along, u, [osd[c] for c in coordinates])]
+    assert _rank(rows[:2], Q) == 2 and _rank(rows, Q) == 2
 
 
 def test_kobbelt_masks_stay_float_where_lambda_needs_a_larger_field():

@@ -40,7 +40,7 @@ import numpy as np
 from subdiv_jax.exact.fields import CosineField, FieldElement, field, field_nullspace
 from subdiv_jax.exact.quadratic import QuadraticElement, QuadraticField
 
-__all__ = ["subdominant_eigenvectors"]
+__all__ = ["crease_cross_eigenvector", "left_eigenvector", "subdominant_eigenvectors"]
 
 _MAX_DEGREE = 8  # Krylov vectors tried before giving up (p is at most 6 for the schemes here)
 
@@ -60,9 +60,8 @@ def subdominant_eigenvectors(disk, members: list[int], approximate: float):
     K = disk.valence
     F = field(K)
     position = {v: i for i, v in enumerate(members)}
-    try:
-        step = [{position[u]: _lift(F, w) for u, w in disk.step[v].items()} for v in members]
-    except (KeyError, ValueError):  # a row leaves the set, or weights outside F
+    step = _lifted_step(disk, members, position, F)
+    if step is None:
         return None
     rotation = _rotation(disk, members, position, step)
     if rotation is None:
@@ -70,6 +69,57 @@ def subdominant_eigenvectors(disk, members: list[int], approximate: float):
     w = [F.zero] * len(members)
     for t in range(K):
         w[position[disk.index[(t, 1, 0)]]] = F.cos(t)
+    found = left_eigenvector(step, w, approximate, F)
+    if found is None:
+        return None
+    root, u1 = found
+    ray, next_ray = position[disk.index[(0, 1, 0)]], position[disk.index[(1, 1, 0)]]
+    if u1[ray]:
+        u1 = [x / u1[ray] for x in u1]
+    u2 = [None] * len(members)
+    for i, x in enumerate(u1):
+        u2[rotation[i]] = x
+    if not (u1[ray] * u2[next_ray] - u1[next_ray] * u2[ray]):
+        return None
+    if _times(u2, step, root) != [root * x for x in u2]:
+        return None
+    return _simplified(root), ([_simplified(x) for x in u1], [_simplified(x) for x in u2])
+
+
+def crease_cross_eigenvector(disk, members: list[int], approximate: float):
+    """``(lambda, u)`` for the cross tangent of a crease sector of k faces, exactly, or None (as above).
+
+    The start vector is ``sin(pi t / k)`` on the first vertex of ray t (``cos(2 pi (k - 2t) / 4k)``,
+    in ``Q(cos 2 pi / 4k)``; 0 on the two crease rays), symmetric under the sector's reflection like
+    the cross tangent; for k = 1, where it vanishes, the vertices off the rays.
+    """
+    k = disk.valence
+    F = field(4 * k)
+    position = {v: i for i, v in enumerate(members)}
+    step = _lifted_step(disk, members, position, F)
+    if step is None:
+        return None
+    w = [F.zero] * len(members)
+    for t in range(k + 1):
+        w[position[disk.index[(t, 1, 0)]]] = F.cos(k - 2 * t)
+    if not any(w):
+        w = [F.zero if disk.coordinates[v][2] == 0 else F.one for v in members]
+    found = left_eigenvector(step, w, approximate, F)
+    if found is None:
+        return None
+    root, u = found
+    pivot = next(x for x in u if x)
+    return _simplified(root), [_simplified(x / pivot) for x in u]
+
+
+def left_eigenvector(step: list[dict], w: list, approximate: float, F: CosineField):
+    """``(lambda, u)``: lambda the root of w's minimal polynomial under S next to ``approximate``, exactly
+    (steps 1 and 2 of the module), and ``u = w (mu / (x - lambda))(S)``, checked: ``u S = lambda u``.
+
+    ``step[i]`` is row i of S over positions (weights in F); None where lambda is not found.
+    """
+    if not any(w):
+        return None
     krylov, mu = _krylov(step, w, F)
     if mu is None:
         return None
@@ -79,22 +129,18 @@ def subdominant_eigenvectors(disk, members: list[int], approximate: float):
     quotient, remainder = _divide_by_root(mu, root)
     if remainder:
         return None
-    u1 = [sum((q * vector[i] for q, vector in zip(quotient, krylov)), F.zero) for i in range(len(members))]
-    ray = position[disk.index[(0, 1, 0)]]
-    pivot = u1[ray] if u1[ray] else next((x for x in u1 if x), None)
-    if pivot is None:
+    u = [sum((q * vector[i] for q, vector in zip(quotient, krylov)), root * 0) for i in range(len(w))]
+    if not any(u) or _times(u, step, root) != [root * x for x in u]:
         return None
-    u1 = [x / pivot for x in u1]
-    u2 = [None] * len(members)
-    for i, x in enumerate(u1):
-        u2[rotation[i]] = x
-    next_ray = position[disk.index[(1, 1, 0)]]
-    if not (u1[ray] * u2[next_ray] - u1[next_ray] * u2[ray]):
+    return root, u
+
+
+def _lifted_step(disk, members, position, F):
+    """S's rows over positions in ``members``, weights in F; None if a row leaves them or a weight is not in F."""
+    try:
+        return [{position[u]: _lift(F, w) for u, w in disk.step[v].items()} for v in members]
+    except (KeyError, ValueError):
         return None
-    for u in (u1, u2):
-        if _times(u, step, root) != [root * x for x in u]:
-            return None
-    return _simplified(root), ([_simplified(x) for x in u1], [_simplified(x) for x in u2])
 
 
 def _lift(F: CosineField, w):

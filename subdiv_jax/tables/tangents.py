@@ -24,10 +24,10 @@ from functools import lru_cache
 import numpy as np
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
-from subdiv_jax.exact.subdominant import subdominant_eigenvectors
+from subdiv_jax.exact.subdominant import crease_cross_eigenvector, subdominant_eigenvectors
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["ev_tangent_masks", "exact_ev_tangent_masks", "sector_tangent_masks"]
+__all__ = ["ev_tangent_masks", "exact_crease_tangent_masks", "exact_ev_tangent_masks", "sector_tangent_masks"]
 
 
 def _closed_neighbourhood(step, start=frozenset({0})) -> list[int]:
@@ -38,6 +38,12 @@ def _closed_neighbourhood(step, start=frozenset({0})) -> list[int]:
         if grown == closed:
             return sorted(closed)
         closed = grown
+
+
+def _sector_members(disk) -> list[int]:
+    """The closed set around the centre's ring (a crease centre's own row reads only the crease)."""
+    ring = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
+    return _closed_neighbourhood(disk.step, frozenset(ring))
 
 
 def _float_step(disk, members: list[int]) -> np.ndarray:
@@ -151,9 +157,7 @@ def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
 @lru_cache(maxsize=64)
 def _sector_tangent_masks(scheme: SurfaceScheme, kind: SectorKind, faces: int):
     disk = ev_disk(scheme, faces, kind=kind)
-    # The centre's ring: a crease centre's own row reads only the crease, not the cross direction.
-    ring = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
-    members = _closed_neighbourhood(disk.step, frozenset(ring))
+    members = _sector_members(disk)
     position = {v: i for i, v in enumerate(members)}
     matrix = _float_step(disk, members)
     eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
@@ -186,8 +190,56 @@ def _sector_tangent_masks(scheme: SurfaceScheme, kind: SectorKind, faces: int):
     if kind is SectorKind.CORNER:
         masks = np.stack(tangents)
     elif kind is SectorKind.CREASE:
-        along = tangents[0] / np.linalg.norm(tangents[0])
-        cross = masks[np.argmin(np.abs(masks @ along))]
-        cross = cross - (cross @ along) * along
-        masks = np.stack([tangents[0], cross / np.linalg.norm(cross)])
+        exact = _exact_crease_cross(disk, members, tangents[0], eigenvalues[order[:2]].real)
+        if exact is not None:
+            masks = np.stack([tangents[0], [_rounded(x) for x in exact[1]]])
+        else:
+            along = tangents[0] / np.linalg.norm(tangents[0])
+            cross = masks[np.argmin(np.abs(masks @ along))]
+            cross = cross - (cross @ along) * along
+            masks = np.stack([tangents[0], cross / np.linalg.norm(cross)])
     return tuple(disk.coordinates[v] for v in members), masks
+
+
+def exact_crease_tangent_masks(scheme: SchemeLike, faces: int):
+    """``(coordinates, lambda, u)``: the cross tangent of a crease sector of ``faces`` faces exactly.
+
+    ``u S = lambda u`` (:func:`subdiv_jax.exact.subdominant.crease_cross_eigenvector`), u symmetric
+    under the sector's reflection and 1 on its first nonzero entry; it is the second row of
+    :func:`sector_tangent_masks` (rounded) where that has a tangent plane. None where it has none or
+    lambda lies in a field not built here.
+    """
+    scheme = surface_scheme(scheme)
+    if _sector_tangent_masks(scheme, SectorKind.CREASE, faces) is None:
+        return None
+    found = _crease_cross(scheme, faces)
+    return None if found is None else (tuple(found[0]), found[1], found[2])
+
+
+@lru_cache(maxsize=64)
+def _crease_cross(scheme: SurfaceScheme, faces: int):
+    disk = ev_disk(scheme, faces, kind=SectorKind.CREASE)
+    members = _sector_members(disk)
+    matrix = _float_step(disk, members)
+    eigenvalues = np.linalg.eigvals(matrix)
+    below = eigenvalues[np.abs(eigenvalues) < 1 - 1e-9]
+    top = below[np.argsort(-np.abs(below), kind="stable")][:2].real
+    tangent = np.zeros(len(members))
+    position = {v: i for i, v in enumerate(members)}
+    tangent[position[disk.index[(faces, 1, 0)]]], tangent[position[disk.index[(0, 1, 0)]]] = 1, -1
+    exact = _exact_crease_cross(disk, members, tangent, top)
+    return None if exact is None else ([disk.coordinates[v] for v in members], exact[0], exact[1])
+
+
+def _exact_crease_cross(disk, members, tangent: np.ndarray, top: np.ndarray):
+    """The exact cross eigenvector for the one of the two top eigenvalues that is not the crease's 1/2
+    (1/2 itself where both are), or None; it must not be a multiple of the crease tangent."""
+    cross = top[0] if abs(top[1] - 0.5) < 1e-9 else top[1]
+    found = crease_cross_eigenvector(disk, members, float(cross))
+    if found is None:
+        return None
+    u = found[1]
+    ends = [i for i, x in enumerate(tangent) if x]
+    if all(not u[i] for i in range(len(u)) if i not in ends) and not (u[ends[0]] + u[ends[1]]):
+        return None  # a multiple of the crease tangent (antisymmetric on its two ends, 0 elsewhere)
+    return found
