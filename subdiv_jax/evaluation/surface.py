@@ -162,14 +162,15 @@ class Surface(eqx.Module):
     def points_and_normals(self, control: Float[ArrayLike, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
         """The global points and their unit normals ``du x dv / |du x dv|``, from one product per block.
 
-        At extraordinary cage vertices of approximating schemes (Loop,
-        Catmull-Clark), where the patch parameters have no derivative, the
+        At extraordinary cage vertices (Loop, Catmull-Clark, Butterfly), where
+        the patch parameters have no derivative, the
         normal is ``t1 x t2`` of the limit tangents ``t_k = l_k . P`` (the
-        subdominant left eigenvectors of the local subdivision matrix, see
+        subdominant left eigenvectors of the local subdivision matrix, exact and
+        correctly rounded, see
         :func:`subdiv_jax.tables.tangents.ev_tangent_masks`; at the centre of a
         dart, crease or corner sector those of the sector's matrix), on the side of
         the surrounding triangles. At other points without derivatives (EVs of
-        interpolatory schemes, EVs whose neighbourhood needs refinement, n-gon
+        Kobbelt's scheme, whose masks span two rings, EVs whose neighbourhood needs refinement, n-gon
         centres, sectors without a tangent plane from their eigenvectors) and
         everywhere for C^0 schemes (bilinear), it is the
         area-weighted normal of the sample triangles around the point (a float

@@ -1,20 +1,35 @@
-"""Limit tangent masks at an extraordinary vertex (float64 eigenvectors of the exact local matrix).
+"""Limit tangent masks at an extraordinary vertex and at the centre of a sector, exact where their field is built.
 
 At an EV the face parameterisation has no derivative, but the limit surface
 has a tangent plane: it is spanned by ``l_1 . P`` and ``l_2 . P`` where
 ``l_1, l_2`` span the left eigenspace of the local subdivision matrix S for
-its subdominant eigenvalue (a double one for Loop, Catmull-Clark and the
-interpolatory schemes). The eigenvalue is generally not in Q(cos 2 pi/K)
-(Catmull-Clark's involves a square root), so these masks are the one float
-table of the library: float64 eigenvectors of the exact S, checked by their
-residual.
+its subdominant eigenvalue lambda (a double one for Loop, Catmull-Clark and
+the interpolatory schemes). S acts on the smallest set of disk vertices that
+contains the centre's ring and that S maps into itself (the ring, not the
+centre alone: an interpolatory scheme's centre row reads only itself).
+
+What is exact (:func:`exact_ev_tangent_masks`, :mod:`subdiv_jax.exact.subdominant`):
+lambda and ``l_1, l_2`` with ``l_k S = lambda l_k`` in exact arithmetic, for
+Loop (lambda = 3/8 + cos(2 pi/K)/4 in ``Q(cos 2 pi/K)``), Butterfly (lambda =
+1/2) and Catmull-Clark (lambda in the quadratic extension of ``Q(cos 2 pi/K)``
+by ``sqrt((1 + c)(9 + c))``, :mod:`subdiv_jax.exact.quadratic`), each weight
+correctly rounded to float64 in :func:`ev_tangent_masks`; ``l_1`` is
+symmetric about ray 0 and 1 on its first vertex, ``l_2`` is ``l_1`` turned by
+one sector (OpenSubdiv's shape). What stays float64 (eigenvectors of the
+exact S rounded to float64, an orthonormal basis checked by its residual):
+Kobbelt's scheme at K != 4, whose lambda is a root of a sextic over the
+cosine field, and any configuration whose lambda is not found exactly.
 
 At the centre of a sector of a sharp vertex (:class:`~subdiv_jax.exact.extraordinary.SectorKind`:
 a dart, a crease or a corner sector) the tangent plane of that side is
 spanned likewise by the left eigenvectors of the sector's own matrix for
 its two largest eigenvalues below 1 (:func:`sector_tangent_masks`): for a
-crease they are the crease curve's tangent (eigenvalue 1/2) and the
-sector's cross tangent, for a corner the two sharp rays' end tangents.
+crease they are the crease curve's tangent (eigenvalue 1/2, integers) and
+the sector's cross tangent (exact, :func:`exact_crease_tangent_masks`, in
+``Q(cos 2 pi/4k)`` or its quadratic extension, correctly rounded), for a
+corner the two sharp rays' end tangents (integers); a dart's are a float64
+orthonormal basis of the plane (no rotation symmetry, eigenvalues in fields
+not built here).
 """
 
 from __future__ import annotations
@@ -145,8 +160,10 @@ def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
     each a left eigenvector of eigenvalue 1/2); None where it does not, or where the eigenvalues
     do not single out a plane (complex, or a tie with the third). The rows are then exact where the
     plane allows: a corner's are its two ray tangents (integers), a crease's first is the crease
-    tangent (integers) and its second the unit cross tangent orthogonal to it in the plane; a
-    dart's are an orthonormal basis of the plane.
+    tangent (integers) and its second the cross tangent, the exact left eigenvector of
+    :func:`exact_crease_tangent_masks` correctly rounded (where its eigenvalue is not found exactly,
+    the unit vector orthogonal to the crease tangent in the float plane); a dart's are an
+    orthonormal basis of the plane.
     """
     kind = SectorKind(kind)
     if kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
