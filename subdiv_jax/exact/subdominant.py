@@ -23,6 +23,14 @@ without a full eigen-decomposition (Fourier route, Krylov form):
    ``u_2 = u_1 R`` (rotated by one sector) is the second. Both are checked
    exactly, ``u_k S = lambda u_k``, and independent.
 
+A crease sector of k faces (:func:`crease_cross_eigenvector`) has no
+rotation but a reflection swapping its two crease rays; its cross tangent is
+symmetric under it, and the same Krylov form from ``sin(pi t / k)`` on ray t
+(0 on the crease rays, in ``Q(cos 2 pi / 4k)``) finds it: the minimal
+polynomial there has degree at most 4 for Catmull-Clark (roots 1, 1/4 and a
+quadratic pair) and 3 for Loop (1, 1/4 and lambda = 3/8 + cos(pi/k)/4).
+(Darts have neither symmetry to reduce S with: their masks stay float.)
+
 Why this route rather than the null space of ``S^T - lambda I`` over the
 extension: it needs no elimination over ``F(sqrt disc)`` (only p + 1 vectors
 over F and one combination), finds lambda from S itself rather than from a

@@ -126,13 +126,13 @@ def _exact_ev_tangent_masks(scheme: SurfaceScheme, valence: int):
 
 @lru_cache(maxsize=64)
 def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
-    found = _ev_neighbourhood(scheme, valence)
-    if found is None:
-        return None
-    disk, members, matrix, subdominant = found
     exact = _exact_ev_tangent_masks(scheme, valence)
     if exact is not None:
         return exact[0], np.array([[_rounded(x) for x in u] for u in exact[2]])
+    found = _ev_neighbourhood(scheme, valence)  # the float path: lambda's field is not built
+    if found is None:
+        return None
+    disk, members, matrix, subdominant = found
     eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
     pair = np.argsort(np.abs(eigenvalues - subdominant))[:2]
     space = np.concatenate([vectors[:, pair].real, vectors[:, pair].imag], axis=1)
