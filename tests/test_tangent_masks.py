@@ -50,7 +50,7 @@ def test_quadratic_extension_arithmetic_is_exact():
     assert L.root * L.root == L.d and L.root > 0 and -L.root < 0
     for value in (x, y, x * y, x - y, L.root):
         assert value.to_float() == _reference_float(value)
-        assert value.sign() == (1 if mpmath.mpf(float(value)) > 0 else -1)
+        assert value.sign() == (1 if _reference_float(value) > 0 else -1)
     assert not (x - x) and (x - x).to_float() == 0
 
 
