@@ -96,33 +96,55 @@ def test_tessellations_have_the_cages_topology(name):
     assert all(len(set(t)) == 3 for t in triangles)
 
 
-@pytest.mark.parametrize("scheme", ["catmull-clark", "loop"])
-def test_a_cut_changes_no_rule(scheme):
-    """Two exact refinement steps of the non-manifold cage (OpenSubdiv's rules) equal those of its cover:
-    every vertex, edge and face point of the cover has the cage's row, read through ``origin``."""
-    cage = _book(triangles=scheme == "loop")
-    features = SharpFeatures(edges={(1, 2): Fraction(3, 2)})  # a semi-sharp edge beside the cuts
-    cage = cage.with_features(features)
+def _assert_the_covers_rows_are_the_cages(cage: Cage, scheme: str, levels: int = 2) -> None:
+    """Exact refinement steps of the non-manifold cage itself (OpenSubdiv's rules, refine()) equal those
+    of its cover: at every level each point of the cover, as a combination of the cage's vertices
+    (through ``origin``), is the cage's point at the same corner of the same face. Points are matched
+    by face corners, not by vertex pairs, which edge instances repeat, nor one to one: where the cover
+    joins two of the cage's edges (two degenerate edges (v, v) of faces of one fan) one point of the
+    cover is two of the cage's, at one place."""
     cover = cage.manifold_cover(scheme)
     assert len(cover.origin) > len(cage.vertices)
-    mesh, cut, origin = PolygonMesh.from_faces(cage.faces, manifold=False), cover.cage.mesh, cover.origin
-    given, cut_features = cage.features, cover.cage.features
-    for _ in range(2):
-        ours, theirs = refine(cut, scheme, features=cut_features), refine(mesh, scheme, features=given)
-        fine_origin = np.empty(ours.mesh.num_vertices, dtype=np.int64)
-        fine_origin[: cut.num_vertices] = origin
-        for a, b in cut.edges:
-            fine_origin[edge_point_index(cut, a, b)] = edge_point_index(mesh, origin[a], origin[b])
-        if scheme == "catmull-clark":
-            for f in range(len(cut.faces)):
-                fine_origin[face_point_index(cut, f)] = face_point_index(mesh, f)
-        for v, row in enumerate(ours.rows):
-            mapped: dict[int, Fraction] = {}
+    for f, face in enumerate(cover.cage.faces):
+        assert [int(cover.origin[v]) for v in face] == list(cage.faces[f])
+    mesh, cut, given, cut_features = cage.mesh, cover.cage.mesh, cage.features, cover.cage.features
+    theirs_total = [{v: Fraction(1)} for v in range(mesh.num_vertices)]  # each point over the cage's vertices
+    ours_total = [{int(v): Fraction(1)} for v in cover.origin]
+
+    def compose(rows, total):
+        result = []
+        for row in rows:
+            point: dict[int, Fraction] = {}
             for u, w in row.items():
-                mapped[int(origin[u])] = mapped.get(int(origin[u]), Fraction(0)) + w
-            assert mapped == dict(theirs.rows[fine_origin[v]]), v
-        mesh, cut, origin = theirs.mesh, ours.mesh, fine_origin
-        given, cut_features = theirs.features, ours.features
+                for v, x in total[u].items():
+                    point[v] = point.get(v, Fraction(0)) + w * x
+            result.append({v: x for v, x in point.items() if x})
+        return result
+
+    for _ in range(levels):
+        ours, theirs = refine(cut, scheme, features=cut_features), refine(mesh, scheme, features=given)
+        ours_total, theirs_total = compose(ours.rows, ours_total), compose(theirs.rows, theirs_total)
+        assert len(ours.mesh.faces) == len(theirs.mesh.faces)
+        for f, (face, other) in enumerate(zip(ours.mesh.faces, theirs.mesh.faces)):
+            for x, y in zip(face, other, strict=True):
+                assert ours_total[x] == theirs_total[y], (f, x, y)
+        mesh, cut, given, cut_features = theirs.mesh, ours.mesh, theirs.features, ours.features
+
+
+@pytest.mark.parametrize("scheme", ["catmull-clark", "loop"])
+def test_a_cut_changes_no_rule(scheme):
+    features = SharpFeatures(edges={(1, 2): Fraction(3, 2)})  # a semi-sharp edge beside the cuts
+    _assert_the_covers_rows_are_the_cages(_book(triangles=scheme == "loop").with_features(features), scheme)
+
+
+@pytest.mark.parametrize("name, scheme", [("catmark_fan", "catmull-clark"), ("catmark_nonman_verts", "catmull-clark"),
+                                          ("catmark_nonman_edges", "catmull-clark"), ("loop_nonman_edges", "loop")])
+def test_the_covers_refinement_is_the_cages(name, scheme):
+    """OpenSubdiv's shapes, faces that repeat a vertex included (refine() takes the cage itself: its
+    edge instances are Vtr's)."""
+    cage = load_cage(SHAPES / f"{name}.obj")
+    assert cage.mesh.has_edge_instances == ("nonman_edges" in name)
+    _assert_the_covers_rows_are_the_cages(cage, scheme)
 
 
 def test_points_are_linear_in_the_cages_vertices_and_skip_unused_ones(x64):

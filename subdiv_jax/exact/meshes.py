@@ -9,7 +9,8 @@ Edges are named by their two vertices, except on meshes with edge instances
 (OpenSubdiv's Vtr): non-manifold input whose faces have a degenerate side
 (v, v) or an edge twice in one face, and refined levels with parallel edges
 (two edges with the same two ends). There each face side names its edge
-(``face_edges``), and only :func:`subdiv_jax.exact.refinement.refine` reads them.
+(``face_edges``), and only :func:`subdiv_jax.exact.refinement.refine` and the
+manifold cover of a cage (:mod:`subdiv_jax.topology.cage`) read them.
 """
 
 from __future__ import annotations
@@ -139,6 +140,34 @@ class PolygonMesh:
         index = self.edge_index
         return tuple(tuple(index[(a, b) if a < b else (b, a)] for a, b in zip(face, face[1:] + face[:1]))
                      for face in self.faces)
+
+    @cached_property
+    def edge_sides(self) -> tuple[tuple[tuple[int, int], ...], ...]:
+        """``edge_sides[e]``: the face sides on edge e, as ``(face, corner where the side starts)``, face by face."""
+        sides: list[list[tuple[int, int]]] = [[] for _ in self.edges]
+        for f, ids in enumerate(self.face_edges):
+            for c, e in enumerate(ids):
+                sides[e].append((f, c))
+        return tuple(map(tuple, sides))
+
+    @cached_property
+    def non_manifold_edges(self) -> frozenset[int]:
+        """OpenSubdiv's non-manifold edges: of more than two faces, of two faces of the same winding, and
+        the edge instances of ``from_faces`` (a degenerate edge (v, v); both edges of a vertex pair that
+        one face's sides meet twice)."""
+        faces = self.faces
+
+        def rising(f: int, c: int) -> bool:
+            return faces[f][c] < faces[f][(c + 1) % len(faces[f])]
+
+        bad = {e for e, x in enumerate(self.edge_sides)
+               if len(x) > 2 or (len(x) == 2 and rising(*x[0]) == rising(*x[1]))}
+        if self.has_edge_instances:
+            bad.update(e for e, (a, b) in enumerate(self.edges) if a == b)
+            for ids in self.face_edges:
+                pairs = [self.edges[e] for e in ids]
+                bad.update(e for e, pair in zip(ids, pairs) if pairs.count(pair) > 1)
+        return frozenset(bad)
 
     @property
     def has_edge_instances(self) -> bool:

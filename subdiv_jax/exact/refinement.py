@@ -41,7 +41,7 @@ from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, BoundaryInterpolation, SharpFeatures, VertexMask
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
 
-__all__ = ["Refinement", "refine", "exact_weight", "sharpened_features"]
+__all__ = ["Refinement", "exact_weight", "refine", "sharpened_edge_instances", "sharpened_features"]
 
 Exact = Union[Fraction, FieldElement]
 Row = dict[int, Exact]
@@ -167,23 +167,17 @@ class _Sharpness:
     def __init__(self, mesh: PolygonMesh, features: SharpFeatures, local: bool, sharpen: bool):
         self.mesh, self.options = mesh, features.options
         mesh.check_features(features)
+        faces = mesh.faces
+
+        def falling(side: tuple[int, int]) -> bool:
+            f, c = side
+            return faces[f][c] > faces[f][(c + 1) % len(faces[f])]
+
         # edge_faces[e]: (face, corner where the edge starts) for each face side on edge e; the sides
         # that run from the lower vertex to the higher come first (the order rows have always used).
-        sides: list[list[tuple[int, int, bool]]] = [[] for _ in mesh.edges]
-        # Vtr's new instances are non-manifold: degenerate edges, and an edge whose ends another side of one of its faces joins.
-        repeated = {e for e, (a, b) in enumerate(mesh.edges) if a == b} if mesh.has_edge_instances else set()
-        for f, (face, ids) in enumerate(zip(mesh.faces, mesh.face_edges)):
-            for c, (e, a, b) in enumerate(zip(ids, face, face[1:] + face[:1])):
-                sides[e].append((f, c, a > b))
-            if mesh.has_edge_instances:
-                pairs = [mesh.edges[e] for e in ids]
-                repeated.update(e for e, pair in zip(ids, pairs) if pairs.count(pair) > 1)
-        self.edge_faces = [tuple((f, c) for f, c, _ in sorted(x, key=lambda side: side[2])) for x in sides]
-        self.boundary_edges = {e for e, x in enumerate(sides) if len(x) == 1}
-        self.non_manifold_edges = repeated | {
-            e for e, x in enumerate(sides)
-            if len(x) > 2 or (len(x) == 2 and x[0][2] == x[1][2])
-        }
+        self.edge_faces = [tuple(sorted(x, key=falling)) for x in mesh.edge_sides]
+        self.boundary_edges = {e for e, x in enumerate(mesh.edge_sides) if len(x) == 1}
+        self.non_manifold_edges = mesh.non_manifold_edges
         self.boundary_vertices = {v for e in self.boundary_edges for v in mesh.edges[e]}
         self._rings: dict[int, tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]] | None] = {}
         given = [Fraction(0)] * len(mesh.edges)
@@ -804,13 +798,23 @@ def sharpened_features(mesh: PolygonMesh, scheme: SchemeLike, features: SharpFea
     next levels. Schemes without sharp rules (and bilinear, which sharpens nothing) get ``features``
     back unchanged.
     """
+    return sharpened_edge_instances(mesh, scheme, features)[0]
+
+
+def sharpened_edge_instances(mesh: PolygonMesh, scheme: SchemeLike,
+                             features: SharpFeatures = NO_FEATURES) -> tuple[SharpFeatures, tuple[Fraction, ...]]:
+    """:func:`sharpened_features`, and the sharpness of each edge (``mesh.edges`` order).
+
+    The features name edges by their two vertices; where a pair names several edges (edge instances,
+    see ``PolygonMesh.from_faces``) the second value has each one's own.
+    """
     scheme = surface_scheme(scheme)
     if not scheme.sharp_features or scheme.name == bilinear.NAME or features.sharpened:
-        return features
+        return features, tuple(features.edge(a, b) for a, b in mesh.edges)
     sharpness = _Sharpness(mesh, features, local=False, sharpen=True)
     edges = {edge: s for edge, s in zip(mesh.edges, sharpness.edges) if s > 0}
     vertices = {v: s for v, s in enumerate(sharpness.vertices) if s > 0}
-    return SharpFeatures(edges, vertices, sharpness.holes, features.options, sharpened=True)
+    return SharpFeatures(edges, vertices, sharpness.holes, features.options, sharpened=True), tuple(sharpness.edges)
 
 
 def refine_part(mesh: PolygonMesh, scheme: SchemeLike, wanted: Collection[int], *, features: SharpFeatures = NO_FEATURES,

@@ -20,14 +20,13 @@ non-manifold cut that would change a rule, or faces the scheme cannot take.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from fractions import Fraction
 from pathlib import Path
 from typing import Sequence
 
 import numpy as np
 
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import sharpened_features
+from subdiv_jax.exact.refinement import sharpened_edge_instances, sharpened_features
 from subdiv_jax.rules import bilinear
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, BoundaryInterpolation, CreaseMethod, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
@@ -138,21 +137,22 @@ class Cage:
     def manifold_cover(self, scheme: SchemeLike) -> "ManifoldCover | None":
         """The cage cut apart where it is not a manifold surface; None where there is nothing to cut.
 
-        The edges are OpenSubdiv's (:func:`_edge_instances`): a degenerate edge (v, v), and an edge
-        met twice in one face, get an instance per occurrence. Around each vertex the face corners
-        fall into fans, corners joined through edges of exactly two faces of opposite winding; a vertex
-        with several fans (on an edge of three or more faces, a bow-tie, or repeated in a face, whose
-        corners there lie in different fans) gets one copy per fan, and a vertex in no face is dropped;
-        so a degenerate edge becomes a boundary edge between two copies. OpenSubdiv makes
-        every edge it cuts infinitely sharp and such vertices corners, except on a non-manifold crease
-        (two edges of three or more faces), whose crease rule reads only those two edges' far ends,
-        which every fan keeps: so no rule reads across a cut, and the cover's limit surface is the
-        cage's. The cover carries the sharpening OpenSubdiv gives the cage (its corners and cut edges
-        given, the rest by :func:`~subdiv_jax.exact.refinement.sharpened_features` of the cover), so
-        that its cuts are not sharpened again. ValueError where a cut could change a rule (never for
-        bilinear, whose rules read no neighbour): semi-sharp edges at a split vertex that is no corner,
-        Chaikin decay (which averages over edges the cut separates) at a split vertex; and where a fan
-        meets one face twice.
+        The edges are OpenSubdiv's (``mesh.face_edges``, see
+        :meth:`~subdiv_jax.exact.meshes.PolygonMesh.from_faces`): a degenerate edge (v, v), and an edge
+        met twice in one face, get an instance per occurrence. Around each vertex the face corners fall
+        into fans, corners joined through manifold edges (two faces of opposite winding; not in
+        ``mesh.non_manifold_edges``); a vertex with several fans (on an edge of three or more faces, a
+        bow-tie, or repeated in a face, whose corners there lie in different fans) gets one copy per
+        fan, and a vertex in no face is dropped; so a degenerate edge becomes a boundary edge between
+        two copies. OpenSubdiv makes every edge it cuts infinitely sharp and such vertices corners,
+        except on a non-manifold crease (two edges of three or more faces), whose crease rule reads only
+        those two edges' far ends, which every fan keeps: so no rule reads across a cut, and the
+        cover's limit surface is the cage's. The cover carries the sharpening OpenSubdiv gives the cage
+        (:func:`~subdiv_jax.exact.refinement.sharpened_edge_instances`: each side its edge's sharpness,
+        each copy its vertex's, the same holes), so that its cuts are not sharpened again. ValueError
+        where a cut could change a rule (never for bilinear, whose rules read no neighbour): semi-sharp
+        edges at a split vertex that is no corner, Chaikin decay (which averages over edges the cut
+        separates) at a split vertex; and where a fan meets one face twice.
         """
         scheme = surface_scheme(scheme)
         if scheme.name not in self._covers:  # check() and every Surface of the cage ask again
@@ -161,9 +161,7 @@ class Cage:
 
     def _cut(self, scheme: SurfaceScheme) -> "ManifoldCover | None":
         """:meth:`manifold_cover`, computed."""
-        faces, given = self.mesh.faces, self.features
-        instances, non_manifold = _edge_instances(faces)
-        sides = [x for _, _, x in instances]
+        mesh, faces = self.mesh, self.mesh.faces
         size = [len(face) for face in faces]
         parent = {(f, c): (f, c) for f, face in enumerate(faces) for c in range(len(face))}
 
@@ -173,8 +171,8 @@ class Cage:
                 corner = parent[corner]
             return corner
 
-        for e, x in enumerate(sides):
-            if len(x) == 2 and e not in non_manifold:  # a manifold edge a -> b of f, b -> a of g
+        for e, x in enumerate(mesh.edge_sides):
+            if len(x) == 2 and e not in mesh.non_manifold_edges:  # a manifold edge a -> b of f, b -> a of g
                 (f, c), (g, d) = x
                 parent[root((f, c))] = root((g, (d + 1) % size[g]))  # the corners at a
                 parent[root((f, (c + 1) % size[f]))] = root((g, d))  # at b
@@ -198,60 +196,24 @@ class Cage:
                 v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
                 raise ValueError(f"face {f} {face} meets itself around vertex {v} (one fan of faces reaches both its "
                                  "corners there); such a non-manifold cage is not evaluated")
-        sharpen = scheme.sharp_features and scheme.name != bilinear.NAME  # bilinear sharpens none (sharpened_features)
-        edges: dict[tuple[int, int], Fraction] = {}
-        for e, x in enumerate(sides):
-            for f, c in x:
-                a, b = faces[f][c], faces[f][(c + 1) % size[f]]
-                cut = (cut_faces[f][c], cut_faces[f][(c + 1) % size[f]])
-                if sharpen and e in non_manifold:  # given: two degenerate edges may be one edge of the cover
-                    edges[cut] = INFINITELY_SHARP
-                elif given.edge(a, b) > 0:
-                    edges[cut] = given.edge(a, b)
-        corners, holes = self._non_manifold_sharpening(instances, non_manifold, count) if sharpen else (set(), set())
-        vertices = {int(copy): s for v, s in given.vertices.items() for copy in range(copies[v], copies[v + 1])}
-        vertices |= {int(copy): INFINITELY_SHARP for v in corners for copy in range(copies[v], copies[v + 1])}
-        hole_faces = given.holes | holes
+        # OpenSubdiv's sharpening of the cage, per edge instance (a cut side has its own edge's) and per vertex.
+        sharpened, sharpness = sharpened_edge_instances(mesh, scheme, self.features)
+        edges = {(cut_faces[f][c], cut_faces[f][(c + 1) % size[f]]): sharpness[e]
+                 for e, x in enumerate(mesh.edge_sides) if sharpness[e] > 0 for f, c in x}
+        vertices = {int(copy): s for v, s in sharpened.vertices.items() for copy in range(copies[v], copies[v + 1])}
         # A fan is consistently wound, so two sides on one edge in one fan at both ends wind oppositely.
         cut_mesh = PolygonMesh.from_faces(cut_faces, len(origin))
-        cut_features = sharpened_features(cut_mesh, scheme, SharpFeatures(edges, vertices, hole_faces, given.options))
+        # The cover's own sharpening adds only EDGE_AND_CORNER's corner at a copy left with one face
+        # (of a crease vertex: _check_cut refuses it).
+        cut_features = sharpened_features(cut_mesh, scheme, SharpFeatures(edges, vertices, sharpened.holes,
+                                                                          sharpened.options))
         cut_features = replace(cut_features, sharpened=True)  # (bilinear: returned as given)
         for v in np.flatnonzero(count > 1):
             v = int(v)
-            self._check_cut(v, cut_mesh, cut_features, range(copies[v], copies[v + 1]), origin, scheme, v in corners)
-        on = [[0] * n for n in size]
-        for e, (_, _, x) in enumerate(instances):
-            for f, c in x:
-                on[f][c] = e
+            corner = sharpened.vertex(v) >= INFINITELY_SHARP
+            self._check_cut(v, cut_mesh, cut_features, range(copies[v], copies[v + 1]), origin, scheme, corner)
         return ManifoldCover(Cage(self.vertices[origin], cut_mesh, cut_features, self.scheme_hint), origin,
-                             tuple(map(tuple, on)))
-
-    def _non_manifold_sharpening(self, instances, non_manifold: set[int],
-                                 fans: np.ndarray) -> tuple[set[int], set[int]]:
-        """The vertices OpenSubdiv makes infinitely sharp for being non-manifold, and the holes of
-        ``BoundaryInterpolation.NONE`` (``prepareComponentTagsAndSharpness``, as
-        :class:`~subdiv_jax.exact.refinement._Sharpness` does on edges named by their vertices, here
-        over :func:`_edge_instances`): a vertex on a non-manifold edge or with several fans is a corner
-        unless it is on an interior non-manifold crease (two non-manifold edges, no boundary edge, more
-        faces than edges); with ``NONE`` every face at a vertex with a boundary edge not tagged
-        infinitely sharp is a hole."""
-        given = self.features
-        at: list[list[int]] = [[] for _ in self.vertices]  # the edge instances at each vertex (a loop twice)
-        for e, (a, b, _) in enumerate(instances):
-            at[a].append(e)
-            at[b].append(e)
-        corners, holes = set(), set()
-        for v, edges in enumerate(at):
-            around = self.mesh.vertex_faces[v]  # a face once per corner at v
-            boundary = [e for e in edges if len(instances[e][2]) == 1]
-            if given.options.boundary is BoundaryInterpolation.NONE and any(
-                    given.edge(*instances[e][:2]) < INFINITELY_SHARP for e in boundary):
-                holes.update(around)
-            if fans[v] > 1 or any(e in non_manifold for e in edges):
-                crease = sum(e in non_manifold for e in edges) == 2 and not boundary and len(around) > len(edges)
-                if not crease:
-                    corners.add(v)
-        return corners, holes
+                             mesh.face_edges)
 
     def _check_cut(self, v: int, cut: PolygonMesh, features: SharpFeatures, copies, origin: np.ndarray,
                    scheme: SurfaceScheme, corner: bool) -> None:
@@ -269,8 +231,8 @@ class Cage:
         if features.options.crease_method is CreaseMethod.CHAIKIN and semi:
             raise ValueError(f"{where}: Chaikin decay of its semi-sharp edges averages over edges the cut separates; "
                              "such a cage is not evaluated")
-        if corner or self.features.vertex(v) >= INFINITELY_SHARP:
-            return  # a corner: its rule reads no neighbour
+        if corner:
+            return  # its rule reads no neighbour
         ends = {w for w, s in around if s > 0}
         if semi or len(ends) != 2 or any(features.vertex(copy) >= INFINITELY_SHARP for copy in copies):
             raise ValueError(f"{where}: the cut would change its rule (it is neither a corner nor on one infinitely "
@@ -325,36 +287,6 @@ class Cage:
                              "non-manifold cages are not evaluated")
 
 
-def _edge_instances(faces) -> tuple[list[tuple[int, int, list[tuple[int, int]]]], set[int]]:
-    """OpenSubdiv's edges of a list of faces (``Vtr::internal::Level::completeTopologyFromFaceVertices``).
-
-    Face by face, corner by corner, the side a -> b joins the first edge between a and b, except that
-    a degenerate side (a == b), and a side of a face that edge already has, start an edge of their own.
-    Returns the edges as ``(a, b, sides)`` (a -> b as first met; sides as (face, corner where the side
-    starts)) and the non-manifold ones: degenerate, met twice in a face (both), of three or more faces,
-    or of two faces of the same winding.
-    """
-    instances: list[tuple[int, int, list[tuple[int, int]]]] = []
-    non_manifold: set[int] = set()
-    at: dict[int, list[int]] = {}  # vertex -> its edges, in order of creation
-    for f, face in enumerate(faces):
-        for c, a in enumerate(face):
-            b = face[(c + 1) % len(face)]
-            e = None if a == b else next((e for e in at.get(a, ()) if b in instances[e][:2]), None)
-            again = e is not None and instances[e][2][-1][0] == f  # the edge is in this face already
-            if e is not None and (again or len(instances[e][2]) > 1 or instances[e][0] == a):
-                non_manifold.add(e)
-            if e is None or again:
-                if a == b or again:
-                    non_manifold.add(len(instances))
-                e = len(instances)
-                instances.append((a, b, []))
-                at.setdefault(a, []).append(e)
-                at.setdefault(b, []).append(e)
-            instances[e][2].append((f, c))
-    return instances, non_manifold
-
-
 @dataclass(frozen=True, eq=False)
 class ManifoldCover:
     """A non-manifold cage cut into a manifold one (:meth:`Cage.manifold_cover`).
@@ -363,9 +295,9 @@ class ManifoldCover:
         cage: the cut cage (its vertices copies of the original's), with the sharpened features.
         origin: (V',) for each of its vertices, the original vertex it copies; control points map
             as ``P[origin]``.
-        sides: per face, per side (from corner c to c + 1), the cage's edge it lies on (OpenSubdiv's,
-            numbered as :func:`_edge_instances`): sides on one edge are one curve of the limit surface
-            (a tessellation shares their samples).
+        sides: per face, per side (from corner c to c + 1), the cage's edge it lies on (OpenSubdiv's:
+            the cage's ``mesh.face_edges``): sides on one edge are one curve of the limit surface (a
+            tessellation shares their samples).
     """
 
     cage: Cage
