@@ -16,7 +16,6 @@ from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from subdiv_jax.evaluation.surface import Surface
-from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, sharpened_features
 from subdiv_jax.rules.sharpness import BoundaryInterpolation, CreaseMethod, SharpFeatures, SubdivisionOptions
 from subdiv_jax.topology.cage import Cage, load_cage

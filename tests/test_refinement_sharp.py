@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from subdiv_jax.exact.fields import FieldElement
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import face_point_index, refine
+from subdiv_jax.exact.refinement import face_point_index, refine, sharpened_edge_instances, sharpened_features
 from subdiv_jax.rules import sharpness as sdc
 from subdiv_jax.rules.sharpness import (
     INFINITELY_SHARP,
@@ -542,8 +542,13 @@ def test_edge_instances_follow_vtr():
     with pytest.raises(ValueError, match="ends of 2 edges"):
         mesh.edge_id(0, 1)
     assert mesh.edge_id(3, 0) == 4
-    plain = PolygonMesh.from_faces([(0, 1, 2), (0, 2, 3), (0, 1, 3)], manifold=False)  # an edge of three faces
+    assert mesh.edge_sides == (((0, 0), (1, 0)), ((0, 1),), ((0, 2),), ((0, 3),), ((1, 1),), ((1, 2),), ((2, 0),),
+                               ((2, 1),), ((2, 2),))
+    # Both edges of each pair a face meets twice ((0, 1) and (0, 2) in face 0, (4, 5) in face 2), and the loop.
+    assert mesh.non_manifold_edges == {0, 1, 2, 3, 6, 7, 8}
+    plain = PolygonMesh.from_faces([(0, 1, 2), (0, 2, 3), (0, 1, 3)], manifold=False)  # two edges of faces alike wound
     assert not plain.has_edge_instances and plain.face_edges == ((0, 1, 2), (2, 3, 4), (0, 5, 4))
+    assert plain.non_manifold_edges == {0, 4}
     given = PolygonMesh.from_faces(faces, manifold=False, face_edges=mesh.face_edges)
     assert given.edges == mesh.edges and given.face_edges == mesh.face_edges
     with pytest.raises(ValueError, match="also joins"):
@@ -552,6 +557,22 @@ def test_edge_instances_follow_vtr():
         PolygonMesh.from_faces(faces, manifold=False, face_edges=((0, 1, 2, 3), (0, 4, 5), (6, 7, 9)))
     with pytest.raises(ValueError, match="manifold=False"):
         PolygonMesh.from_faces([(0, 1, 2)], face_edges=((0, 1, 2),))
+
+
+def test_sharpened_edge_instances_give_each_edge_its_own():
+    """Where a vertex pair names several edges (``face_edges`` given), each has its own sharpness: (0, 1)
+    is an interior edge of two faces of opposite winding (smooth) and, apart, a boundary edge of a third
+    face (infinitely sharp); the pair-keyed features hold one value for both. A crease on the pair is on
+    every edge it names."""
+    mesh = PolygonMesh.from_faces([(0, 1, 2), (1, 0, 3), (0, 1, 4)], manifold=False,
+                                  face_edges=[(0, 1, 2), (0, 3, 4), (5, 6, 7)])
+    assert mesh.edges_between(0, 1) == (0, 5) and mesh.non_manifold_edges == set()
+    features, sharpness = sharpened_edge_instances(mesh, "catmull-clark")
+    assert sharpness == (0,) + (INFINITELY_SHARP,) * 7
+    assert features == sharpened_features(mesh, "catmull-clark") and features.edge(0, 1) == INFINITELY_SHARP
+    crease = SharpFeatures({(0, 1): Fraction(2)})
+    assert sharpened_edge_instances(mesh, "bilinear", crease) == (crease, (2, 0, 0, 0, 0, 2, 0, 0))  # no sharpening
+    assert sharpened_edge_instances(mesh, "loop", crease)[1] == (2,) + (INFINITELY_SHARP,) * 7
 
 
 def _loop_beta(valence: int) -> Fraction:
