@@ -130,6 +130,15 @@ def limit_stencil(scheme: str, mesh, vertex: int) -> dict:
 
     if scheme in ("butterfly", "kobbelt", "bilinear"):
         return {vertex: Fraction(1)}
+    if mesh.has_edge_instances and scheme != "catmull-clark":  # parallel edges: one ring position per edge
+        neighbours = [sum(mesh.edges[e]) - vertex for e in mesh.vertex_edges[vertex]]
+        k = len(neighbours)
+        beta = exact_weight((loop if scheme == "loop" else loop_warren).beta(k, minimum=2))
+        chi = 1 / (Fraction(3, 8) / beta + k)
+        stencil = {vertex: 1 - k * chi}
+        for w in neighbours:
+            stencil[w] = stencil.get(w, Fraction(0)) + chi
+        return stencil
     ring = mesh.ring(vertex)
     k = ring.valence
     if scheme == "catmull-clark":

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from conftest import SHARED
 from jax.test_util import check_grads
-from references import child_sample, coarse_row, sharp_limit_stencil
+from references import child_sample, coarse_row, dyadic_sample_vertex, sharp_limit_stencil
 
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.exact.refinement import refine, sharpened_features
@@ -320,3 +320,166 @@ def test_valence_2_vertices_tessellate_as_manifolds(shape, n):
     surface = Surface(cage, "catmull-clark", levels, progress=False)
     normals = np.asarray(surface.normals(jnp.asarray(cage.vertices)))
     assert np.isfinite(normals).all() and np.allclose(np.linalg.norm(normals, axis=1), 1)
+
+
+LOOP_PILLOWS = SHAPES / "loop_val2_interior.obj"  # three pillows of two triangles, two of them non-manifold
+
+
+def _loop_pillow_cover():
+    """loop_val2_interior's manifold cover (the cage Surface evaluates) and its smooth vertices of two faces."""
+    cover = load_cage(LOOP_PILLOWS).manifold_cover("loop")
+    cage, mesh = cover.cage, cover.cage.mesh
+    two = [v for v in range(mesh.num_vertices) if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices
+           and not cage.features.vertex(v) and not any(cage.features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v])]
+    return cover, two
+
+
+def test_loop_disk_of_two_triangles_is_the_refined_pillow():
+    """The K = 2 Loop disk (two triangles around the centre: one parallel pair, the edge between its two
+    neighbours once per sector) is a disk, and its one-step matrix S is, row by row and exactly, that of
+    refine() on a pillow (two triangles glued along all three edges) after 3 steps, where the centre's
+    neighbourhood is the disk: disk point (s, i, j) is the pillow's sample (i, j) / 2^L of face s. On the
+    centre and its two neighbours S is Loop's rule with beta(2) = (5/8 - (3/8 + cos(pi)/4)^2)/2 = 39/128,
+    its eigenvalues 1, 1/8, 1/64, and its left eigenvector for 1 the disk's limit mask 8/21, 13/42, 13/42
+    (chi = 1/(3/(8 beta) + K))."""
+    import flint
+
+    from subdiv_jax.exact.extraordinary import ev_disk
+    from subdiv_jax.exact.meshes import PolygonMesh
+
+    disk = ev_disk("loop", 2)
+    mesh = disk.mesh
+    assert mesh.num_vertices - len(mesh.edges) + len(mesh.faces) == 1
+    pairs = {}
+    for e, pair in enumerate(mesh.edges):
+        pairs.setdefault(pair, []).append(e)
+    centre, r0, r1 = 0, disk.index[(0, 1, 0)], disk.index[(1, 1, 0)]
+    assert [pair for pair, ids in pairs.items() if len(ids) > 1] == [(min(r0, r1), max(r0, r1))]
+    # The pillow with both faces' corner 0 at vertex 0: face s runs along ray s, then ray s + 1.
+    pillow = PolygonMesh.from_faces([(0, 1, 2), (0, 2, 1)])
+    steps, levels = [], 3
+    for _ in range(levels + 1):
+        steps.append(refine(pillow if not steps else steps[-1].mesh, "loop"))
+
+    def at(level: int, s: int, i: int, j: int) -> int:
+        return dyadic_sample_vertex(steps[:level], "triangle", s, 2**level, i, j)
+
+    coarse = {}  # level-L pillow vertex -> disk vertex
+    for v, (s, i, j) in enumerate(disk.coordinates):
+        assert coarse.setdefault(at(levels, s, i, j), v) == v
+    assert len(coarse) == len(disk.coordinates)
+    for v, (s, i, j) in enumerate(disk.coordinates):
+        row = steps[levels].rows[at(levels + 1, s, i, j)]
+        assert {coarse[u]: w for u, w in row.items()} == disk.step[v], disk.coordinates[v]
+    beta = (Fraction(5, 8) - (Fraction(3, 8) + Fraction(-1, 4)) ** 2) / 2
+    assert beta == Fraction(39, 128)
+    ring = [centre, r0, r1]
+    rule = {centre: {centre: 1 - 2 * beta, r0: beta, r1: beta},
+            r0: {centre: Fraction(3, 8), r0: Fraction(3, 8), r1: Fraction(1, 4)},
+            r1: {centre: Fraction(3, 8), r0: Fraction(1, 4), r1: Fraction(3, 8)}}
+    assert {v: disk.step[v] for v in ring} == rule
+    weights = [rule[v].get(u, Fraction(0)) for v in ring for u in ring]
+    matrix = flint.fmpq_mat(3, 3, [flint.fmpq(w.numerator, w.denominator) for w in weights])
+    x = flint.fmpq_poly([0, 1])
+    assert matrix.charpoly() == (x - 1) * (x - flint.fmpq(1, 8)) * (x - flint.fmpq(1, 64))
+    # l S = l: solve (S^T - I) l^T = 0 with l's centre weight 1, then normalise.
+    system = matrix.transpose() - flint.fmpq_mat(3, 3, [int(a == b) for a in range(3) for b in range(3)])
+    reduced = flint.fmpq_mat(2, 2, [system[r, c] for r in (1, 2) for c in (1, 2)])
+    rest = reduced.solve(flint.fmpq_mat(2, 1, [-system[1, 0], -system[2, 0]]))
+    left = [Fraction(1), *(Fraction(int(rest[k, 0].p), int(rest[k, 0].q)) for k in range(2))]
+    total = sum(left)
+    chi = 1 / (Fraction(3, 8) / beta + 2)
+    assert [w / total for w in left] == [1 - 2 * chi, chi, chi] == [Fraction(8, 21), Fraction(13, 42), Fraction(13, 42)]
+    assert disk.limit == dict(zip(ring, (w / total for w in left)))
+
+
+def test_loop_valence_2_vertices_are_exact_through_refinement():
+    """On loop_val2_interior's cover: the limit at each smooth vertex of two triangles is 8/21 there and 13/42
+    at its two neighbours (derivatives undefined), and every face's rows (values, derivatives, n = 3) equal two
+    exact steps then the level-2 mesh's rows (its parallel edges matched by their faces)."""
+    cover, two = _loop_pillow_cover()
+    mesh = cover.cage.mesh
+    assert len({int(cover.origin[v]) for v in two}) == 6  # cage vertices 1, 2, 8, 9, 10 and 13 (0-based)
+    for v in two:
+        neighbours = {u for f in mesh.vertex_faces[v] for u in mesh.faces[f]} - {v}
+        assert len(neighbours) == 2
+        want = {v: Fraction(8, 21), **{u: Fraction(13, 42) for u in neighbours}}
+        for f in mesh.vertex_faces[v]:
+            rows = mesh_face_rows(mesh, "loop", f, 3, features=cover.cage.features)
+            k = rows.samples.index(((0, 0), (3, 0), (0, 3))[mesh.faces[f].index(v)])
+            assert rows.values[k] == want and rows.du[k] is None
+    _assert_rows_are_steps_then_rows(cover.cage, "loop", 2, 3, [(f, None) for f in range(len(mesh.faces))])
+
+
+def test_loop_pillows_dyadic_samples_are_refinement_then_limit_masks():
+    """At n = 4 each sample of loop_val2_interior's cover is 2 exact steps and the limit mask at its fine
+    vertex (smooth of valence 2 or 6 beside parallel edges, corner, crease; darts skipped)."""
+    cover, _ = _loop_pillow_cover()
+    cage = cover.cage
+    features = sharpened_features(cage.mesh, "loop", cage.features)
+    steps, mesh = [], cage.mesh
+    for _ in range(2):
+        steps.append(refine(mesh, "loop", features=features))
+        mesh, features = steps[-1].mesh, steps[-1].features
+    assert mesh.has_edge_instances
+    checked = 0
+    for f in range(len(cage.faces)):
+        rows = mesh_face_rows(cage.mesh, "loop", f, 4, features=cage.features)
+        for (i, j), got in zip(rows.samples, rows.values):
+            row = sharp_limit_stencil("loop", mesh, features, dyadic_sample_vertex(steps, "triangle", f, 4, i, j))
+            if row is not None:
+                assert {v: w for v, w in coarse_row(steps, row).items() if w} == got, (f, i, j)
+                checked += 1
+    assert checked > 0.9 * 15 * len(cage.faces)
+
+
+@pytest.mark.parametrize("n", [1, 3, 4, "per-face"])
+def test_loop_pillows_tessellate_as_the_cages_complex(n):
+    """Triangles of loop_val2_interior form the cage's complex: its Euler characteristic, n triangle edges of
+    one triangle per boundary edge and of four per the edge of four faces, every other edge in two
+    triangles, each directed edge once but along the edge of four faces (two of each winding there), and
+    from n = 3 no two triangles on the same three points. (At n = 2 a pillow's faces have samples on their
+    shared sides only, so their triangles coincide.)"""
+    cage = load_cage(LOOP_PILLOWS)
+    levels = n if n != "per-face" else np.array([3 + f % 2 for f in range(len(cage.faces))])
+    layout = surface_layout(cage, "loop", levels, progress=False)
+    triangles = [tuple(int(v) for v in t) for t in layout.triangles]
+    directed, undirected, cage_edges = {}, {}, {}
+    for t in triangles:
+        for a, b in zip(t, t[1:] + t[:1]):
+            directed[(a, b)] = directed.get((a, b), 0) + 1
+            undirected[frozenset((a, b))] = undirected.get(frozenset((a, b)), 0) + 1
+    for face in cage.faces:
+        for a, b in zip(face, face[1:] + face[:1]):
+            cage_edges[frozenset((a, b))] = cage_edges.get(frozenset((a, b)), 0) + 1
+    used = {v for face in cage.faces for v in face}
+    assert layout.num_points - len(undirected) + len(triangles) == len(used) - len(cage_edges) + len(cage.faces)
+    counts = list(undirected.values())
+    assert set(counts) == {1, 2, 4} and sorted(cage_edges.values()).count(4) == 1
+    if n != "per-face":
+        assert counts.count(4) == n and counts.count(1) == n * list(cage_edges.values()).count(1)
+    along = {v for e, count in undirected.items() if count == 4 for v in e}
+    assert all(count == 1 or (count == 2 and set(pair) <= along) for pair, count in directed.items())
+    if n != 1:  # at n = 1 the pillows are the cage's own faces
+        assert len({frozenset(t) for t in triangles}) == len(triangles)
+
+
+def test_loop_pillow_points_have_gradients(x64):
+    """Surface on loop_val2_interior: points linear in the control points (forward and reverse), and the
+    floats are the exact rows over the cover's vertices, rounded."""
+    cage = load_cage(LOOP_PILLOWS)
+    surface = Surface(cage, "loop", 3, progress=False)
+    control = jnp.asarray(np.random.default_rng(2).normal(size=(len(cage.vertices), 3)))
+    check_grads(surface.points, (control,), order=1, modes=("fwd", "rev"))
+    cover = cage.manifold_cover("loop")
+    layout = surface.layout
+    got = np.asarray(surface.sample_values(control))
+    on_cover = np.asarray(control)[cover.origin]
+    rows = {}
+    for s, (p, (i, j)) in enumerate(zip(layout.sample_patch, layout.sample_ij)):
+        f = int(layout.patch_face[p])
+        if f not in rows:
+            exact = mesh_face_rows(cover.cage.mesh, "loop", f, 3, features=cover.cage.features)
+            rows[f] = dict(zip(exact.samples, exact.values))
+        want = sum(float(w) * on_cover[v] for v, w in rows[f][(int(i), int(j))].items())
+        np.testing.assert_allclose(got[s], want, rtol=0, atol=1e-12)

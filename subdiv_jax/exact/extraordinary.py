@@ -51,7 +51,7 @@ import flint
 from subdiv_jax.exact._rationals import coprime_fraction, fraction
 from subdiv_jax.exact.fields import FieldElement, field_nullspace
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part
+from subdiv_jax.exact.refinement import face_point_index, refine, refine_part
 from subdiv_jax.rules.parameterisation import Jacobian, Lattice
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
@@ -66,12 +66,16 @@ Coordinate = tuple[int, int, int]  # (sector, i, j)
 class SectorKind(enum.Enum):
     """The configuration around a centre vertex (boundaries.md, section 4).
 
-    SMOOTH: a full disk of K faces, the smooth rule (an EV, or a regular vertex). K = 2 (quads only):
-        its subdivision matrix has eigenvalues 1, 1/4, 1/4, -1/4, 1/8, ... (the ring, Fourier-split into
+    SMOOTH: a full disk of K faces, the smooth rule (an EV, or a regular vertex). K = 2 quads: its
+        subdivision matrix has eigenvalues 1, 1/4, 1/4, -1/4, 1/8, ... (the ring, Fourier-split into
         the parts symmetric and antisymmetric under the swap of the two faces): the limit exists (mask
         2/7 at the centre, 2/7 at both edge neighbours, 1/14 at both opposite corners) and the faces'
         samples are tabulated like any EV's, but three eigenvalues of modulus 1/4 leave no tangent plane
-        at the centre in general (its derivatives are undefined, as at every EV).
+        at the centre in general (its derivatives are undefined, as at every EV). K = 2 triangles (Loop's
+        pillow: the two faces share both edges at the centre, and the edge between its two neighbours is
+        two parallel edges, one per sector, so the disk names its edges by sector, ``face_edges``): S on
+        the centre and its two neighbours has eigenvalues 1, 1/8 (their difference), 1/64, and with
+        beta(2) = 39/128 the limit mask is 8/21 at the centre and 13/42 at each neighbour.
     DART: a full disk of K faces with one infinitely sharp ray (ray 0); the smooth rule at the centre.
     CREASE: k >= 1 faces between two sharp rays (a boundary or one side of a crease); the crease rule
         (Butterfly, Kobbelt: a boundary vertex, with their boundary rules).
@@ -103,12 +107,12 @@ class SectorKind(enum.Enum):
         return self in (SectorKind.CORNER, SectorKind.CORNER_DISK, SectorKind.CORNER_DART)
 
     def smallest(self, triangular: bool = False) -> int:
-        """The fewest faces the configuration takes (quads, or triangles with ``triangular``).
+        """The fewest faces the configuration takes (quads, or triangles with ``triangular``: the same).
 
-        A sector between two rays takes 1 face. A full disk takes 2 quads (glued along the two edges at
-        the centre) but 3 triangles: two triangles around a vertex would share all three edges.
+        A sector between two rays takes 1 face, a full disk 2 (glued along the two edges at the centre;
+        two triangles then also share the third edge's ends, as two parallel edges: a pillow).
         """
-        return (3 if triangular else 2) if self.closed else 1
+        return 2 if self.closed else 1
 
 
 def canonical_coordinate(k: int, s: int, i: int, j: int, closed: bool = True) -> Coordinate:
@@ -149,7 +153,8 @@ class EVDisk:
         coordinates: ``coordinates[v] = (sector, i, j)``.
         step: ``step[v]`` = row of S: level-(l+1) vertex v from level-l vertices.
         vertex_point, edge_point, face_point: the disk vertex (at the next level) that a
-            vertex, an edge ``(min, max)`` or a face (frozenset) becomes; absent if it leaves the disk.
+            vertex, an edge (index into ``mesh.edges``) or a face (frozenset) becomes; absent if it leaves
+            the disk.
         corner_face: the face (EV, a_0, ...) whose corner 0 is the EV, as a vertex tuple.
         limit: the limit mask at the EV (row over disk vertices).
         index: ``index[coordinate]`` = the disk vertex there (read only).
@@ -198,8 +203,7 @@ def _disk_connectivity(lattice: Lattice, k: int, rings: int, closed: bool = True
 def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
     """The EV disk of a scheme for valence K, or a sector of ``kind``, built and refined once.
 
-    Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 quads or K >= 3
-    triangles, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the
+    Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 faces, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the
     schemes with OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear),
     and crease sectors also for the interpolatory schemes, as their boundary sectors (k faces between two
     boundary edges, the scheme's own boundary rules).
@@ -234,7 +238,11 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
     rings = rings or scheme.disk_rings
     coordinates, faces, face_coordinates = _disk_connectivity(lattice, valence, rings, closed)
     index = {c: v for v, c in enumerate(coordinates)}
-    mesh = PolygonMesh.from_faces(faces, len(coordinates))
+    sides = _disk_face_edges(valence, face_coordinates, closed)
+    if sides is None:
+        mesh = PolygonMesh.from_faces(faces, len(coordinates))
+    else:  # parallel edges (a disk of two triangles): each face side names its edge
+        mesh = PolygonMesh.from_faces(faces, len(coordinates), manifold=False, face_edges=sides)
     fine_name = _fine_names(mesh, lattice, valence, coordinates, face_coordinates, closed)
     as_disk = {fine_vertex: index[name] for fine_vertex, name in fine_name.items() if name in index}
     sharp_edges, features = _sector_features(kind, valence, index, rings, closed)
@@ -253,10 +261,10 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
         step[v] = row
     vertex_point = {v: as_disk[v] for v in range(len(coordinates)) if v in as_disk}
     edge_point = {}
-    for a, b in mesh.edges:
-        fine_vertex = fine.edge_point(a, b)
+    for e in range(len(mesh.edges)):
+        fine_vertex = mesh.num_vertices + e  # edge_point_index, by edge rather than by its ends
         if fine_vertex in as_disk:
-            edge_point[(a, b)] = as_disk[fine_vertex]
+            edge_point[e] = as_disk[fine_vertex]
     face_point = {}
     if not lattice.triangular:
         for f, face in enumerate(faces):
@@ -268,6 +276,27 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
                   index, kind, sharp_edges)
 
 
+def _disk_face_edges(valence: int, face_coordinates, closed: bool) -> list[tuple[int, ...]] | None:
+    """Each disk face's side edges where naming edges by their two ends would join distinct edges, else None.
+
+    An edge along a ray is shared by the sectors on both sides of it; any other lies inside one sector
+    and is named there. Only a disk of two triangles needs this: in each sector the edge between the
+    two ring-1 vertices, the same two ends, one edge per sector.
+    """
+    names: dict = {}
+    sides = []
+    for corners in face_coordinates:
+        ids = []
+        for c, (s, i1, j1) in enumerate(corners):
+            _, i2, j2 = corners[(c + 1) % len(corners)]
+            ends = frozenset((canonical_coordinate(valence, s, i1, j1, closed), canonical_coordinate(valence, s, i2, j2, closed)))
+            on_ray = (j1 == 0 and j2 == 0) or (i1 == 0 and i2 == 0)
+            ids.append(names.setdefault(ends if on_ray else (s, ends), len(names)))
+        sides.append(tuple(ids))
+    pairs = {key if isinstance(key, frozenset) else key[1] for key in names}
+    return None if len(pairs) == len(names) else sides
+
+
 def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, face_coordinates,
                 closed: bool = True) -> dict[int, Coordinate]:
     """Every fine vertex of the refined disk, named by its disk coordinate at the finer level (doubling)."""
@@ -277,10 +306,9 @@ def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, 
     for f, corners in enumerate(face_coordinates):
         s = corners[0][0]
         points = [(i, j) for _, i, j in corners]
-        ids = mesh.faces[f]
         for c in range(len(points)):
             (i1, j1), (i2, j2) = points[c], points[(c + 1) % len(points)]
-            edge_point = edge_point_index(mesh, ids[c], ids[(c + 1) % len(ids)])
+            edge_point = mesh.num_vertices + mesh.face_edges[f][c]  # edge_point_index of the side's edge
             fine_name[edge_point] = canonical_coordinate(valence, s, i1 + i2, j1 + j2, closed)
         if not lattice.triangular:
             i, j = points[0]
@@ -290,8 +318,18 @@ def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, 
 
 def _children(disk: EVDisk, face: tuple[int, ...], lattice: Lattice) -> list[tuple[int, ...] | None]:
     """The child faces of a disk face in split order, for this rotation; None where a child leaves the disk."""
+    mesh = disk.mesh
+    f = mesh.face_of(face)
+    corners = mesh.faces[f]
+    size = len(corners)
+    # Edge points by the face's own sides: two sides elsewhere may join the same two vertices.
+    points = {}
+    for c, e in enumerate(mesh.face_edges[f]):
+        a, b = corners[c], corners[(c + 1) % size]
+        points[(a, b)] = points[(b, a)] = disk.edge_point.get(e)
+
     def edge_point(a, b):
-        return disk.edge_point.get((min(a, b), max(a, b)))
+        return points[(a, b)]
 
     centre = None if lattice.triangular else disk.face_point.get(frozenset(face))
     kids = lattice.child_faces(face, disk.vertex_point.get, edge_point, centre)
@@ -356,16 +394,17 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
     wanted = set(support)
     position: dict[int, tuple[int, int]] = dict(zip(face, base))
     vertex_at: dict[tuple[int, int], int] = {p: v for v, p in position.items()}
-    queue = [tuple(face)]
-    seen = {frozenset(face)}
+    start = mesh.face_of(face)
+    queue = [(tuple(face), start)]
+    seen = {start}
     while queue:
-        current = queue.pop()
+        current, here = queue.pop()
         size = len(current)
         for c in range(size):
             a, b = current[c], current[(c + 1) % size]
             if (min(a, b), max(a, b)) in disk.sharp_edges:
                 continue
-            other = mesh.face_across(a, b)
+            other = mesh.face_beyond(here, a, b)
             if other is None:
                 return None
             ring = mesh.faces[other]
@@ -387,10 +426,9 @@ def _unfold(disk: EVDisk, face: tuple[int, ...], support: tuple[tuple[int, int],
                     return None
                 position[v] = p
                 vertex_at[p] = v
-            key = frozenset(cycle)
-            if key not in seen:
-                seen.add(key)
-                queue.append(cycle)
+            if other not in seen:
+                seen.add(other)
+                queue.append((cycle, other))
     if disk.kind is not SectorKind.SMOOTH:
         if 0 in position:
             return None

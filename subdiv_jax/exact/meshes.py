@@ -181,6 +181,58 @@ class PolygonMesh:
         entry = self.halfedges.get((b, a))
         return None if entry is None else entry[0]
 
+    def face_of(self, face: Sequence[int]) -> int:
+        """The face with these corners in this cyclic order (any rotation); KeyError if none.
+
+        Without edge instances the side ``face[0] -> face[1]`` names it (as ``halfedges``); with them
+        (two faces may share a directed side) the whole cycle does, and a cycle of two faces is refused.
+        """
+        if self._instances is None:
+            return self.halfedges[(face[0], face[1])][0]
+        found = self._cycles.get(_least_rotation(face))
+        if found is None:
+            raise KeyError(f"no face {tuple(face)}")
+        if found < 0:
+            raise ValueError(f"two faces have the corners {tuple(face)}")
+        return found
+
+    def face_beyond(self, f: int, a: int, b: int) -> int | None:
+        """The face across side a -> b of face f: the other face of that side's edge, which runs b -> a
+        there; None where there is none (a boundary, an edge of more faces or of one winding).
+
+        Without edge instances, ``face_across(a, b)``; with them the side's edge (``face_edges``) decides,
+        so that parallel edges (two edges with the same ends) lead to their own faces.
+        """
+        if self._instances is None:
+            return self.face_across(a, b)
+        face = self.faces[f]
+        size = len(face)
+        c = next(c for c in range(size) if face[c] == a and face[(c + 1) % size] == b)
+        sides = self._edge_sides[self.face_edges[f][c]]
+        if len(sides) != 2:
+            return None
+        (g, d), = [side for side in sides if side != (f, c)]
+        other = self.faces[g]
+        return g if (other[d], other[(d + 1) % len(other)]) == (b, a) else None
+
+    @cached_property
+    def _cycles(self) -> dict[tuple[int, ...], int]:
+        """Each face's least rotation -> the face (-1 where several faces have it)."""
+        cycles: dict[tuple[int, ...], int] = {}
+        for f, face in enumerate(self.faces):
+            key = _least_rotation(face)
+            cycles[key] = -1 if key in cycles else f
+        return cycles
+
+    @cached_property
+    def _edge_sides(self) -> tuple[tuple[tuple[int, int], ...], ...]:
+        """Per edge, its face sides (face, side index)."""
+        sides: list[list[tuple[int, int]]] = [[] for _ in self.edges]
+        for f, ids in enumerate(self.face_edges):
+            for c, e in enumerate(ids):
+                sides[e].append((f, c))
+        return tuple(map(tuple, sides))
+
     @cached_property
     def vertex_faces(self) -> tuple[tuple[int, ...], ...]:
         lists: list[list[int]] = [[] for _ in range(self.num_vertices)]
@@ -200,6 +252,9 @@ class PolygonMesh:
 
     @cached_property
     def boundary_vertices(self) -> frozenset[int]:
+        """The ends of edges of one face side (with edge instances, by ``face_edges``)."""
+        if self._instances is not None:
+            return frozenset(v for e, sides in enumerate(self._edge_sides) if len(sides) == 1 for v in self.edges[e])
         return frozenset(a for (a, b) in self.halfedges if (b, a) not in self.halfedges) | frozenset(
             b for (a, b) in self.halfedges if (b, a) not in self.halfedges
         )
@@ -298,3 +353,9 @@ def _given_edges(faces: tuple[tuple[int, ...], ...], face_edges: Sequence[Sequen
     if sorted(ends) != list(range(len(ends))):
         raise ValueError(f"face_edges must number the edges 0 .. {len(ends) - 1}")
     return tuple(ends[e] for e in range(len(ends))), face_edges
+
+
+def _least_rotation(face: Sequence[int]) -> tuple[int, ...]:
+    """The face's rotation that is least as a tuple (one name per cyclic order)."""
+    face = tuple(face)
+    return min(face[c:] + face[:c] for c in range(len(face)))

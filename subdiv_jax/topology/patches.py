@@ -176,6 +176,8 @@ class _Hierarchy:
                 part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
                 if len(needed) == len(coarse.faces):  # then part is every face too
                     part = None
+                elif coarse.has_edge_instances:  # parts are cut out by vertex pairs: parallel edges are not
+                    part = None
             step = _PartStep(coarse, self.scheme, features, part, needed if part is not None else None)
             self.steps.append(step)
             self.meshes.append(step.mesh)
@@ -261,23 +263,26 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
     back = {m: d for d, m in pairs.items()}
     if len(back) != len(pairs) or (admit is not None and not all(admit(d, m) for d, m in pairs.items())):
         return None
-    queue = deque([(disk_face, mesh_face)])
+    # Faces are followed by id, across their own sides (face_beyond): two faces may join the same
+    # vertices (a disk of two triangles), and parallel edges the same two ends.
+    d_start = disk.mesh.face_of(disk_face)
+    queue = deque([(disk_face, mesh_face, d_start, mesh.face_of(mesh_face))])
     take = queue.pop if until is None else queue.popleft
-    seen = {frozenset(disk_face)}
+    seen = {d_start}
     while queue:
         if until is not None and all(v in back for v in until):
             return pairs
-        d_face, m_face = take()
+        d_face, m_face, d_here, m_here = take()
         size = len(d_face)
         for c in range(size):
             a, b = d_face[c], d_face[(c + 1) % size]
-            d_other = disk.mesh.face_across(a, b)
+            d_other = disk.mesh.face_beyond(d_here, a, b)
             if d_other is None:
                 continue
             d_cycle = _cycle_from(disk.mesh.faces[d_other], b)
-            if not set(d_cycle) <= needed or frozenset(d_cycle) in seen:
+            if not set(d_cycle) <= needed or d_other in seen:
                 continue
-            m_other = mesh.face_across(pairs[a], pairs[b])
+            m_other = mesh.face_beyond(m_here, pairs[a], pairs[b])
             if m_other is None:
                 return None
             m_cycle = _cycle_from(mesh.faces[m_other], pairs[b])
@@ -289,8 +294,8 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
                     return None
                 if new and admit is not None and not admit(dv, mv):
                     return None
-            seen.add(frozenset(d_cycle))
-            queue.append((d_cycle, m_cycle))
+            seen.add(d_other)
+            queue.append((d_cycle, m_cycle, d_other, m_other))
     return pairs
 
 
@@ -470,7 +475,7 @@ def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[
     first, steps = this, 0
     while steps <= limit:  # clockwise to the sector's first face: its edge (v, next) is sharp
         w = mesh.next_in_face(first, v)
-        previous = None if ((v, w) if v < w else (w, v)) in features.edges else mesh.face_across(v, w)
+        previous = None if ((v, w) if v < w else (w, v)) in features.edges else mesh.face_beyond(first, v, w)
         if previous is None:
             break
         first, steps = previous, steps + 1
@@ -479,7 +484,7 @@ def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[
     fan = [first]
     while len(fan) <= limit:
         p = mesh.next_in_face(fan[-1], v, -1)
-        following = None if ((p, v) if p < v else (v, p)) in features.edges else mesh.face_across(p, v)
+        following = None if ((p, v) if p < v else (v, p)) in features.edges else mesh.face_beyond(fan[-1], p, v)
         if following is None or following == first:
             break
         fan.append(following)
@@ -487,8 +492,7 @@ def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[
 
 
 def _face_id(mesh: PolygonMesh, face: tuple[int, ...]) -> int:
-    f = mesh.halfedges[(face[0], face[1])][0]
-    return f
+    return mesh.face_of(face)
 
 
 def _locate(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], centre: int,
@@ -701,12 +705,30 @@ def _grow(mesh: PolygonMesh, faces: set[int], rings: int) -> set[int]:
 def _child_face(step: "_PartStep", face: tuple[int, ...], lattice: Lattice, child: int) -> tuple[int, ...]:
     """Child ``child`` of a face given in any rotation (in the mesh's orientation), in split order."""
     centre = None
+    edge_point = step.edge_point
     if not lattice.triangular:
         f = step.coarse.halfedges[(face[0], face[1])][0]
         if _cycle_from(step.coarse.faces[f], face[0]) != tuple(face):
             raise ValueError(f"{face} is not a face of the mesh in its orientation")
         centre = step.face_point(f)
-    return lattice.child_faces(face, step.vertex_point, step.edge_point, centre)[child]
+    elif step.coarse.has_edge_instances:
+        edge_point = _side_points(step, face)
+    return lattice.child_faces(face, step.vertex_point, edge_point, centre)[child]
+
+
+def _side_points(step: "_PartStep", face: tuple[int, ...]):
+    """``edge_point(a, b)`` of a face's own sides, for a whole-level step of a mesh with edge instances
+    (parallel edges elsewhere join the same two vertices; each has its point)."""
+    coarse = step.coarse
+    if step.local is not None:
+        raise RuntimeError("internal: a part of a level with edge instances")
+    f = coarse.face_of(face)
+    corners = coarse.faces[f]
+    points = {}
+    for c, e in enumerate(coarse.face_edges[f]):
+        a, b = corners[c], corners[(c + 1) % len(corners)]
+        points[(a, b)] = points[(b, a)] = coarse.num_vertices + e  # edge_point_index of the side's edge
+    return lambda a, b: points[(a, b)]
 
 
 def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
