@@ -160,7 +160,9 @@ def test_derivatives_match_finite_differences_of_exact_samples():
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda: ev_face_table("loop", 2, 4), "valence must be an integer >= 3"),  # two triangles share 3 edges
+        # Two triangles share their three edges' ends (a pillow): Loop keeps the parallel edges apart, Butterfly cannot.
+        (lambda: ev_face_table("butterfly", 2, 4), "valence must be an integer >= 3"),
+        (lambda: ev_face_table("loop", 1, 4), "valence must be an integer >= 2"),
         (lambda: ev_face_table("catmull-clark", 1, 4), "valence must be an integer >= 2"),
         (lambda: ev_face_table("loop", 5, 0), "n must be an integer >= 1"),
         (lambda: ev_face_table("doo-sabin", 5, 2), "unknown surface scheme"),

@@ -483,3 +483,26 @@ def test_loop_pillow_points_have_gradients(x64):
             rows[f] = dict(zip(exact.samples, exact.values))
         want = sum(float(w) * on_cover[v] for v, w in rows[f][(int(i), int(j))].items())
         np.testing.assert_allclose(got[s], want, rtol=0, atol=1e-12)
+
+
+def test_loop_pillow_beside_a_creased_cage_is_refined_in_parts():
+    """A pillow beside loop_cube_creases0 (semi-sharp creases: several levels, refined around the faces that
+    need it, parts of levels with parallel edges among them): every face's rows are those of its component
+    alone, and two exact steps then the level-2 rows."""
+    from subdiv_jax.topology.patches import _hierarchy
+
+    base = load_cage(SHAPES / "loop_cube_creases0.obj")
+    count, size = len(base.vertices), len(base.faces)
+    pillow = [(0, 1, 2), (1, 0, 2)]
+    alone = Cage.from_arrays([(5, 0, 0), (6, 0, 0.1), (5.5, 0.2, 0.8)], pillow)
+    cage = Cage.from_arrays(np.vstack([base.vertices, alone.vertices]),
+                            list(base.faces) + [tuple(count + v for v in face) for face in pillow], features=base.features)
+    for f in range(len(cage.faces)):
+        rows = mesh_face_rows(cage.mesh, "loop", f, 5, features=cage.features)
+        own, shift = (base, 0) if f < size else (alone, count)
+        want = mesh_face_rows(own.mesh, "loop", f if f < size else f - size, 5, features=own.features)
+        assert [{v - shift: w for v, w in row.items()} for row in rows.values] == list(want.values), f
+        assert [None if row is None else {v - shift: w for v, w in row.items()} for row in rows.du] == list(want.du)
+    steps = _hierarchy(cage.mesh, surface_scheme("loop"), cage.features).steps
+    assert any(step.local is not None and step.coarse.has_edge_instances for step in steps)
+    _assert_rows_are_steps_then_rows(cage, "loop", 2, 3, [(f, None) for f in (0, size, size + 1)])

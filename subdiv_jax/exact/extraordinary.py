@@ -106,13 +106,17 @@ class SectorKind(enum.Enum):
         """Whether the centre has the corner rule."""
         return self in (SectorKind.CORNER, SectorKind.CORNER_DISK, SectorKind.CORNER_DART)
 
-    def smallest(self, triangular: bool = False) -> int:
-        """The fewest faces the configuration takes (quads, or triangles with ``triangular``: the same).
+    def smallest(self, triangular: bool = False, parallel_edges: bool = True) -> int:
+        """The fewest faces the configuration takes (quads, or triangles with ``triangular``).
 
-        A sector between two rays takes 1 face, a full disk 2 (glued along the two edges at the centre;
-        two triangles then also share the third edge's ends, as two parallel edges: a pillow).
+        A sector between two rays takes 1 face, a full disk 2 (glued along the two edges at the centre).
+        Two triangles then also share the third edge's ends, as two parallel edges (a pillow), which only
+        the refinement with OpenSubdiv's rules keeps apart (``parallel_edges``; the schemes with
+        ``sharp_features``): else a disk takes 3 triangles.
         """
-        return 2 if self.closed else 1
+        if not self.closed:
+            return 1
+        return 3 if triangular and not parallel_edges else 2
 
 
 def canonical_coordinate(k: int, s: int, i: int, j: int, closed: bool = True) -> Coordinate:
@@ -226,7 +230,7 @@ def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int
 
 @lru_cache(maxsize=64)
 def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
-    fewest = kind.smallest(scheme.lattice.triangular)
+    fewest = kind.smallest(scheme.lattice.triangular, scheme.sharp_features)
     if not isinstance(valence, int) or valence < fewest:
         raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
                          f"{scheme.name!r}, got {valence!r}")
@@ -318,18 +322,11 @@ def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, 
 
 def _children(disk: EVDisk, face: tuple[int, ...], lattice: Lattice) -> list[tuple[int, ...] | None]:
     """The child faces of a disk face in split order, for this rotation; None where a child leaves the disk."""
-    mesh = disk.mesh
-    f = mesh.face_of(face)
-    corners = mesh.faces[f]
-    size = len(corners)
     # Edge points by the face's own sides: two sides elsewhere may join the same two vertices.
-    points = {}
-    for c, e in enumerate(mesh.face_edges[f]):
-        a, b = corners[c], corners[(c + 1) % size]
-        points[(a, b)] = points[(b, a)] = disk.edge_point.get(e)
+    sides = disk.mesh.side_edges(disk.mesh.face_of(face))
 
     def edge_point(a, b):
-        return points[(a, b)]
+        return disk.edge_point.get(sides[(a, b)])
 
     centre = None if lattice.triangular else disk.face_point.get(frozenset(face))
     kids = lattice.child_faces(face, disk.vertex_point.get, edge_point, centre)

@@ -215,6 +215,16 @@ class PolygonMesh:
         other = self.faces[g]
         return g if (other[d], other[(d + 1) % len(other)]) == (b, a) else None
 
+    def side_edges(self, f: int) -> dict[Edge, int]:
+        """``{(a, b): edge}`` for each side of face f, both directions (an edge by its face side: with edge
+        instances two edges elsewhere may have the same ends)."""
+        face, ids = self.faces[f], self.face_edges[f]
+        sides = {}
+        for c, e in enumerate(ids):
+            a, b = face[c], face[(c + 1) % len(face)]
+            sides[(a, b)] = sides[(b, a)] = e
+        return sides
+
     @cached_property
     def _cycles(self) -> dict[tuple[int, ...], int]:
         """Each face's least rotation -> the face (-1 where several faces have it)."""

@@ -515,7 +515,7 @@ def ev_face_table(
     scheme = surface_scheme(scheme)
     check_resolution(n, 0)
     kind = SectorKind(kind)
-    fewest = kind.smallest(scheme.lattice.triangular)
+    fewest = kind.smallest(scheme.lattice.triangular, scheme.sharp_features)
     if not isinstance(valence, int) or isinstance(valence, bool) or valence < fewest:
         raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
                          f"{scheme.name!r}, got {valence!r}")

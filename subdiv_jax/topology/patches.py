@@ -102,7 +102,7 @@ class _PartStep:
         else:
             vertices = sorted({v for f in faces for v in coarse.faces[f]})
             local = {v: k for k, v in enumerate(vertices)}
-            part = PolygonMesh.from_faces([tuple(local[v] for v in coarse.faces[f]) for f in faces], len(vertices))
+            part = _part_mesh(coarse, faces, local)
             face_index = {f: k for k, f in enumerate(faces)}
             part_features = SharpFeatures(
                 {(local[a], local[b]): x for (a, b), x in features.edges.items()
@@ -175,8 +175,6 @@ class _Hierarchy:
                 needed = _grow(coarse, pending, 1)
                 part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
                 if len(needed) == len(coarse.faces):  # then part is every face too
-                    part = None
-                elif coarse.has_edge_instances:  # parts are cut out by vertex pairs: parallel edges are not
                     part = None
             step = _PartStep(coarse, self.scheme, features, part, needed if part is not None else None)
             self.steps.append(step)
@@ -688,7 +686,18 @@ def _disk_within(scheme: SurfaceScheme, valence: int, radius: int) -> frozenset[
 def _child_vertices(mesh: PolygonMesh, lattice: Lattice, f: int) -> list[tuple[int, ...]]:
     """The fine vertices of face f's children after one step of ``mesh`` (refinement's numbering)."""
     centre = None if lattice.triangular else face_point_index(mesh, f)
-    return lattice.child_faces(mesh.faces[f], int, lambda a, b: edge_point_index(mesh, a, b), centre)
+    edge_point = _side_points(mesh, f) if mesh.has_edge_instances else (lambda a, b: edge_point_index(mesh, a, b))
+    return lattice.child_faces(mesh.faces[f], int, edge_point, centre)
+
+
+def _part_mesh(coarse: PolygonMesh, faces: list[int], local: dict[int, int]) -> PolygonMesh:
+    """The faces of ``coarse`` in the local numbering; with edge instances each side keeps its own edge."""
+    renamed = [tuple(local[v] for v in coarse.faces[f]) for f in faces]
+    if not coarse.has_edge_instances:
+        return PolygonMesh.from_faces(renamed, len(local))
+    edges: dict[int, int] = {}
+    sides = [tuple(edges.setdefault(e, len(edges)) for e in coarse.face_edges[f]) for f in faces]
+    return PolygonMesh.from_faces(renamed, len(local), manifold=False, face_edges=sides)
 
 
 def _grow(mesh: PolygonMesh, faces: set[int], rings: int) -> set[int]:
@@ -712,23 +721,20 @@ def _child_face(step: "_PartStep", face: tuple[int, ...], lattice: Lattice, chil
             raise ValueError(f"{face} is not a face of the mesh in its orientation")
         centre = step.face_point(f)
     elif step.coarse.has_edge_instances:
-        edge_point = _side_points(step, face)
+        f = step.coarse.face_of(face)
+        if step.local is None:
+            edge_point = _side_points(step.coarse, f)
+        else:
+            inner = _side_points(step.refinement.coarse, step.face_index[f])
+            edge_point = lambda a, b: inner(step.local[a], step.local[b])  # noqa: E731
     return lattice.child_faces(face, step.vertex_point, edge_point, centre)[child]
 
 
-def _side_points(step: "_PartStep", face: tuple[int, ...]):
-    """``edge_point(a, b)`` of a face's own sides, for a whole-level step of a mesh with edge instances
-    (parallel edges elsewhere join the same two vertices; each has its point)."""
-    coarse = step.coarse
-    if step.local is not None:
-        raise RuntimeError("internal: a part of a level with edge instances")
-    f = coarse.face_of(face)
-    corners = coarse.faces[f]
-    points = {}
-    for c, e in enumerate(coarse.face_edges[f]):
-        a, b = corners[c], corners[(c + 1) % len(corners)]
-        points[(a, b)] = points[(b, a)] = coarse.num_vertices + e  # edge_point_index of the side's edge
-    return lambda a, b: points[(a, b)]
+def _side_points(mesh: PolygonMesh, f: int):
+    """``edge_point(a, b)`` on the sides of face f (``edge_point_index`` of each side's own edge): with
+    edge instances, parallel edges elsewhere join the same two vertices, and each has its point."""
+    sides, base = mesh.side_edges(f), mesh.num_vertices
+    return lambda a, b: base + sides[(a, b)]
 
 
 def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
