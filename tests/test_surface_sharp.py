@@ -329,8 +329,9 @@ def _loop_pillow_cover():
     """loop_val2_interior's manifold cover (the cage Surface evaluates) and its smooth vertices of two faces."""
     cover = load_cage(LOOP_PILLOWS).manifold_cover("loop")
     cage, mesh = cover.cage, cover.cage.mesh
+    features = cage.features
     two = [v for v in range(mesh.num_vertices) if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices
-           and not cage.features.vertex(v) and not any(cage.features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v])]
+           and not features.vertex(v) and not any(features.edge(*mesh.edges[e]) for e in mesh.vertex_edges[v])]
     return cover, two
 
 
@@ -495,8 +496,8 @@ def test_loop_pillow_beside_a_creased_cage_is_refined_in_parts():
     count, size = len(base.vertices), len(base.faces)
     pillow = [(0, 1, 2), (1, 0, 2)]
     alone = Cage.from_arrays([(5, 0, 0), (6, 0, 0.1), (5.5, 0.2, 0.8)], pillow)
-    cage = Cage.from_arrays(np.vstack([base.vertices, alone.vertices]),
-                            list(base.faces) + [tuple(count + v for v in face) for face in pillow], features=base.features)
+    faces = list(base.faces) + [tuple(count + v for v in face) for face in pillow]
+    cage = Cage.from_arrays(np.vstack([base.vertices, alone.vertices]), faces, features=base.features)
     for f in range(len(cage.faces)):
         rows = mesh_face_rows(cage.mesh, "loop", f, 5, features=cage.features)
         own, shift = (base, 0) if f < size else (alone, count)
@@ -506,3 +507,27 @@ def test_loop_pillow_beside_a_creased_cage_is_refined_in_parts():
     steps = _hierarchy(cage.mesh, surface_scheme("loop"), cage.features).steps
     assert any(step.local is not None and step.coarse.has_edge_instances for step in steps)
     _assert_rows_are_steps_then_rows(cage, "loop", 2, 3, [(f, None) for f in (0, size, size + 1)])
+
+
+def test_parallel_edges_are_crossed_by_their_face_sides():
+    """One Loop step of a pillow: each inner edge of a triangle is its own edge beside a parallel one with the
+    same ends; ``face_beyond`` crosses each side to the other face of that side's edge (never to the faces of
+    the parallel edge), ``face_of`` names a face by its cycle in any rotation, and the mesh is closed."""
+    from subdiv_jax.exact.meshes import PolygonMesh
+
+    fine = refine(PolygonMesh.from_faces([(0, 1, 2), (1, 0, 2)]), "loop").mesh
+    assert fine.has_edge_instances and not fine.boundary_vertices
+    with pytest.raises(ValueError, match="directed edge"):
+        fine.face_across(3, 4)
+    parallel = [pair for pair in set(fine.edges) if len(fine.edges_between(*pair)) == 2]
+    assert len(parallel) == 3  # the three inner edges of each coarse face
+    for f, face in enumerate(fine.faces):
+        assert fine.face_of(face[1:] + face[:1]) == f
+        sides = fine.side_edges(f)
+        for c in range(3):
+            a, b = face[c], face[(c + 1) % 3]
+            g = fine.face_beyond(f, a, b)
+            other = fine.faces[g]
+            d = next(d for d in range(3) if (other[d], other[(d + 1) % 3]) == (b, a))
+            assert fine.side_edges(g)[(b, a)] == sides[(a, b)] == fine.face_edges[f][c]
+            assert fine.face_beyond(g, b, a) == f and fine.face_edges[g][d] == sides[(a, b)]

@@ -207,7 +207,9 @@ def _disk_connectivity(lattice: Lattice, k: int, rings: int, closed: bool = True
 def ev_disk(scheme: SchemeLike, valence: int, rings: int | None = None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
     """The EV disk of a scheme for valence K, or a sector of ``kind``, built and refined once.
 
-    Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 faces, crease and corner sectors k >= 1 (:meth:`SectorKind.smallest`); sectors exist for the
+    Full disks (smooth, dart, with or without a corner at the centre) need K >= 2 faces (3 triangles for
+    the schemes without OpenSubdiv's rules), crease and corner sectors k >= 1
+    (:meth:`SectorKind.smallest`); sectors exist for the
     schemes with OpenSubdiv's sharp rules and phantom points (Catmull-Clark, Loop, Loop-Warren, bilinear),
     and crease sectors also for the interpolatory schemes, as their boundary sectors (k faces between two
     boundary edges, the scheme's own boundary rules).
@@ -293,7 +295,8 @@ def _disk_face_edges(valence: int, face_coordinates, closed: bool) -> list[tuple
         ids = []
         for c, (s, i1, j1) in enumerate(corners):
             _, i2, j2 = corners[(c + 1) % len(corners)]
-            ends = frozenset((canonical_coordinate(valence, s, i1, j1, closed), canonical_coordinate(valence, s, i2, j2, closed)))
+            ends = frozenset((canonical_coordinate(valence, s, i1, j1, closed),
+                              canonical_coordinate(valence, s, i2, j2, closed)))
             on_ray = (j1 == 0 and j2 == 0) or (i1 == 0 and i2 == 0)
             ids.append(names.setdefault(ends if on_ray else (s, ends), len(names)))
         sides.append(tuple(ids))

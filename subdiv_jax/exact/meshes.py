@@ -9,7 +9,10 @@ Edges are named by their two vertices, except on meshes with edge instances
 (OpenSubdiv's Vtr): non-manifold input whose faces have a degenerate side
 (v, v) or an edge twice in one face, and refined levels with parallel edges
 (two edges with the same two ends). There each face side names its edge
-(``face_edges``), and only :func:`subdiv_jax.exact.refinement.refine` reads them.
+(``face_edges``), which :func:`subdiv_jax.exact.refinement.refine` reads, and
+faces are found and crossed by their sides (``face_of``, ``face_beyond``,
+``side_edges``; ``halfedges``, and with it ``face_across`` and ``ring``, refuse
+one where a directed side repeats).
 """
 
 from __future__ import annotations
