@@ -121,7 +121,9 @@ class Cage:
         with face weight 47/100 beside a triangle, all quads after it) and interior vertices of two
         faces (a smooth disk of K = 2 quads: S's eigenvalues 1, 1/4, 1/4, -1/4, 1/8, ..., so the limit
         exists, with mask 2/7, 2/7, 1/14 on the vertex, its two neighbours and the two opposite corners).
-        (The option changes Catmull-Clark only, as in OpenSubdiv; like the other options it is no feature
+        Loop (and Loop-Warren) evaluate interior vertices of two triangles, a pillow of two faces on the
+        same three vertices, with a disk whose edge between the centre's neighbours exists once per
+        sector (Loop: beta(2) = 39/128, limit mask 8/21, 13/42, 13/42). (The option changes Catmull-Clark only, as in OpenSubdiv; like the other options it is no feature
         for the other schemes.) Non-manifold cages, faces that repeat a vertex included, are evaluated
         through their :meth:`manifold_cover`. Butterfly and Kobbelt's scheme evaluate open cages with
         their own boundary rules (the boundary limit curve is the four-point curve of the boundary
@@ -275,7 +277,7 @@ class Cage:
                 if ring.valence < 3 and not scheme.sharp_features:  # the interpolatory stencils need three faces
                     raise ValueError(f"vertex {v} is an interior vertex of {ring.valence} faces; scheme {scheme.name!r}'s "
                                      "rules need at least 3 there (interior vertices of two faces are evaluated for "
-                                     "catmull-clark)")
+                                     "catmull-clark and loop)")
 
     def _check_boundary_fan(self, v: int) -> None:
         """Refuse a boundary vertex whose faces are not one fan (a bow-tie: two boundaries meet there)."""
