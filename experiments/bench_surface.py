@@ -1,6 +1,7 @@
 """Uniform tessellation throughput of Surface (points + normals, float32) against peers.
 
     python experiments/bench_surface.py [--n 4 8 16 32] [--schemes catmull-clark loop butterfly kobbelt]
+        [--cpu-target native x86-64-v2 x86-64-v3 x86-64-v4]
 
 Cages of about 10k faces built from the shared data: quad schemes use the
 Spot cage split three times at edge midpoints (11712 quads), triangle
@@ -15,6 +16,8 @@ talk's reported 33.5 million triangles/s; and a floor: a jitted function
 that only writes fresh points and normals arrays of the same size (no
 arithmetic), which bounds any JAX evaluation on this machine. Layout (exact
 tables, matching) time is reported separately: it is paid once per topology.
+With several ``--cpu-target``s (``SUBDIV_JAX_CPU_TARGET``) the fused call is
+timed for each on the same surface, one row each, beside peers measured once.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import numpy as np
 import trimesh
 
 from _opensubdiv import opensubdiv_binary
+from subdiv_jax.evaluation import native
 from subdiv_jax.evaluation.surface import Surface, _points_and_normals
 from subdiv_jax.exact.refinement import refine
 from subdiv_jax.topology.cage import Cage, load_cage
@@ -91,15 +95,23 @@ def _opensubdiv(binary: Path, cage: Cage, scheme: str, n: int, folder: Path) -> 
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def _setup(description: str, default_n: list[int]):
-    """Parsed ``--n`` and ``--schemes``, with the command and machine printed, and the benchmark's
-    cage for each scheme (the same for every benchmark script)."""
+_SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512dq", "avx512vl", "asimd", "sve")
+
+
+def _setup(description: str, default_n: list[int], configure=None):
+    """Parsed ``--n`` and ``--schemes`` (and what ``configure(parser)`` adds), with the command, machine,
+    CPU model and SIMD flags printed, and the benchmark's cage for each scheme (the same for every
+    benchmark script)."""
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("--n", type=int, nargs="+", default=default_n)
     parser.add_argument("--schemes", nargs="+", default=["catmull-clark", "loop", "butterfly", "kobbelt"])
+    if configure is not None:
+        configure(parser)
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, jax {jax.__version__} on {jax.devices()[0]}")
+    flags = native._cpu_flags() or frozenset()
+    print(f"cpu: {native.cpu_model()}; SIMD flags: {' '.join(f for f in _SIMD_FLAGS if f in flags) or 'unknown'}")
     quads = _refined(load_cage(SHARED / "cages" / "spot_control_mesh.obj"), "bilinear", 3)
     triangles = _refined(load_cage(SHARED / "targets" / "spot_remeshed_tri_lowres.obj"), "loop", 1)
     print(f"cages: {len(quads.faces)} quads, {len(triangles.faces)} triangles")
@@ -108,26 +120,24 @@ def _setup(description: str, default_n: list[int]):
 
 
 def main() -> int:
-    args, cages = _setup(__doc__.splitlines()[0], [4, 8, 16, 32])
+    def targets(parser):
+        parser.add_argument("--cpu-target", nargs="+", choices=native.TARGETS, default=[native.cpu_target()],
+                            help="fused kernel builds to time (SUBDIV_JAX_CPU_TARGET), each beside the same peers")
+
+    args, cages = _setup(__doc__.splitlines()[0], [4, 8, 16, 32], targets)
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-bench-"))
     osd = opensubdiv_binary("limit_bench", folder)
-    rows = []
     for scheme, cage in cages.items():
         control = jnp.asarray(cage.vertices, dtype=jnp.float32)
         for n in args.n:
+            os.environ["SUBDIV_JAX_CPU_TARGET"] = args.cpu_target[0]
             start = time.perf_counter()
             surface = Surface(cage, scheme, n, progress=True)
             layout_seconds = time.perf_counter() - start
-            seconds = _median(jax.jit(surface.points_and_normals), control)
-            # The same layout's products run by XLA's own dots (what products="xla" gives); the same run when not fused.
-            xla_seconds = _median(jax.jit(partial(_points_and_normals, surface.layout, False)), control) if surface.fused else seconds
-            row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "triangles": int(len(surface.triangles)),
-                   "fused": surface.fused, "threads": os.cpu_count(),
-                   "seconds": seconds, "triangles_per_second": len(surface.triangles) / seconds,
-                   "xla_triangles_per_second": len(surface.triangles) / xla_seconds,
-                   "ratio_vs_xla": xla_seconds / seconds,
-                   "layout_seconds": layout_seconds,
-                   "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+            triangles = len(surface.triangles)
+            # The same layout's products run by XLA's own dots (what products="xla" gives).
+            xla_seconds = _median(jax.jit(partial(_points_and_normals, surface.layout, False)), control)
+            peers = {"xla_triangles_per_second": triangles / xla_seconds}
             level = int(np.log2(n)) if 2 ** int(np.log2(n)) == n else None
             if scheme == "loop" and level is not None:
                 mesh = trimesh.Trimesh(cage.vertices, np.array(cage.faces), process=False)
@@ -135,19 +145,29 @@ def main() -> int:
                 v, f = mesh.vertices, mesh.faces
                 for _ in range(level):
                     v, f = trimesh.remesh.subdivide_loop(v, f)
-                peer = time.perf_counter() - start
-                row["trimesh_loop_triangles_per_second"] = len(f) / peer
-                row["ratio_vs_trimesh"] = row["triangles_per_second"] / row["trimesh_loop_triangles_per_second"]
+                peers["trimesh_loop_triangles_per_second"] = len(f) / (time.perf_counter() - start)
             if osd is not None and scheme in ("catmull-clark", "loop"):
-                peer = _opensubdiv(osd, cage, scheme, n, folder)
-                row["opensubdiv_triangles_per_second"] = peer["triangles_per_second"]
-                row["ratio_vs_opensubdiv"] = row["triangles_per_second"] / peer["triangles_per_second"]
-            row["ratio_vs_talk_33.5M"] = row["triangles_per_second"] / 33.5e6
-            floor = _median(_write_only(surface.layout.num_points), control)
-            row["write_floor_triangles_per_second"] = len(surface.triangles) / floor
-            row["fraction_of_write_floor"] = floor / seconds
-            rows.append(row)
-            print(json.dumps(row), flush=True)
+                peers["opensubdiv_triangles_per_second"] = _opensubdiv(osd, cage, scheme, n, folder)["triangles_per_second"]
+            peers["write_floor_triangles_per_second"] = triangles / _median(_write_only(surface.layout.num_points), control)
+            for target in args.cpu_target if surface.fused else [None]:  # None: XLA's products
+                if target is not None:
+                    os.environ["SUBDIV_JAX_CPU_TARGET"] = target
+                # A new function per target: a traced call names its target's kernel.
+                seconds = _median(jax.jit(lambda p: surface.points_and_normals(p)), control) if target else xla_seconds
+                rate = triangles / seconds
+                row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "triangles": triangles,
+                       "fused": surface.fused, "cpu_target": target,
+                       "vector_bytes": native.vector_bytes() if target else None, "threads": os.cpu_count(),
+                       "seconds": seconds, "triangles_per_second": rate, **peers,
+                       "ratio_vs_xla": rate / peers["xla_triangles_per_second"],
+                       "layout_seconds": layout_seconds,
+                       "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+                for peer in ("trimesh_loop", "opensubdiv"):
+                    if f"{peer}_triangles_per_second" in peers:
+                        row[f"ratio_vs_{peer.split('_')[0]}"] = rate / peers[f"{peer}_triangles_per_second"]
+                row["ratio_vs_talk_33.5M"] = rate / 33.5e6
+                row["fraction_of_write_floor"] = rate / peers["write_floor_triangles_per_second"]
+                print(json.dumps(row), flush=True)
     return 0
 
 

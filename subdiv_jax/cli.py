@@ -233,17 +233,29 @@ def _tessellate(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
+    import contextlib
     import os
+    import resource
     import time
 
     import jax
     import jax.numpy as jnp
     import numpy as np
 
+    from subdiv_jax.evaluation import native
+
+    start = time.perf_counter()
+    if args.products != "xla":  # a first build of the fused call counts as compilation, not layout
+        with contextlib.suppress(native.NativeUnavailable):
+            native.load()
+    build_seconds = time.perf_counter() - start
     cage, surface = _surface(args, float64=False)
+    layout_seconds = time.perf_counter() - start - build_seconds
     control = jnp.asarray(cage.vertices, dtype=jnp.float32)
     run = jax.jit(surface.points_and_normals)
-    jax.block_until_ready(run(control))  # compile
+    start = time.perf_counter()
+    jax.block_until_ready(run(control))  # compile, then one run
+    compile_seconds = build_seconds + time.perf_counter() - start
     times = []
     for _ in range(max(5, args.repeats)):
         start = time.perf_counter()
@@ -258,6 +270,11 @@ def _bench(args: argparse.Namespace) -> int:
         "points_per_second": surface.layout.num_points / median,
         "threads": os.cpu_count(), "device": str(jax.devices()[0]),
         "products": "fused" if surface.fused else "xla",
+        "cpu_target": native.cpu_target() if surface.fused else None,
+        "vector_bytes": native.vector_bytes() if surface.fused else None,
+        "cpu": native.cpu_model(),
+        "layout_seconds": layout_seconds, "compile_seconds": compile_seconds,
+        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,  # KiB on Linux
     }))
     return 0
 

@@ -104,6 +104,11 @@ def test_tessellate_and_bench(tmp_path):
     result = _json.loads(line)
     assert {"triangles_per_second", "points_per_second", "faces", "n", "threads"} <= set(result)
     assert result["faces"] == 25 and result["n"] == 4 and result["triangles_per_second"] > 0
+    if result["products"] == "fused":  # (XLA's where no compiler is)
+        assert result["cpu_target"] in ("native", "x86-64-v2", "x86-64-v3", "x86-64-v4")
+        assert result["vector_bytes"] in (16, 32, 64)
+    assert result["cpu"] and result["layout_seconds"] > 0 and result["compile_seconds"] > 0
+    assert 50 < result["peak_rss_mib"] < 1e5  # a Python process with jax, in MiB (not KiB or bytes)
 
 
 def test_fit_writes_polygon_cage_report_and_surface(tmp_path):

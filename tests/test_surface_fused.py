@@ -32,9 +32,10 @@ def _xla(surface: Surface, control):
     return jax.jit(lambda p: _points_and_normals(surface.layout, False, p))(control)
 
 
-def _assert_same_rows(surface: Surface, control, atol: float):
+def _assert_same_rows(surface: Surface, control, atol: float, xla=None):
+    """The fused points and normals are XLA's (``xla``, computed if not given) to ``atol``."""
     assert surface.fused
-    fused, xla = surface.points_and_normals(control), _xla(surface, control)
+    fused, xla = surface.points_and_normals(control), _xla(surface, control) if xla is None else xla
     for mine, reference in zip(fused, xla):
         assert mine.dtype == reference.dtype == control.dtype
         np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=atol)
@@ -46,14 +47,15 @@ def _assert_same_rows(surface: Surface, control, atol: float):
 # per-face matrices run one face at a time row-wise (few rows) and transposed (many rows), or in SIMD
 # lanes (runs of faces on one matrix; from plain and transposed banks), rows without a derivative,
 # rows with limit tangent masks, pieces gathering refined vertices.
-# Small cages get per-face matrices unless told to share tables (the last field).
+# Small cages get per-face matrices unless told to share tables (the last field). Each claim holds in every
+# build (narrower SIMD runs shorter runs in lanes: the pyramid's lone faces are what run rows one face at a time).
 CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 2,
-          {"face rows", "face dots", "face lanes", "face lanes transposed", "undefined", "tangents"}, False),
+          {"face dots", "face lanes", "face lanes transposed", "undefined", "tangents"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "separable", "undefined", "tangents"}, True),
          (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
-         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined levels"}, False),
+         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "face dots", "undefined", "refined"}, False),
          # Bilinear matches every quad at level 0 (a face sees its corners only): non-quads refine.
@@ -61,8 +63,8 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "fac
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
 
 
-# Runs of at least half the SIMD lanes run in lanes (products.cc: 16 faces in float32, 8 in float64):
-# runs of 16 do in both, runs under 8 in neither.
+# Runs of at least max(2, half the SIMD lanes) run in lanes (products.cc: with AVX-512 16 faces in float32,
+# 8 in float64; fewer in narrower builds): runs of 16 do in every build and dtype, lone faces in none.
 LANE_RUN = 16
 
 
@@ -81,8 +83,9 @@ def _bank_runs(group) -> list[tuple[int, int, bool]]:
     return runs
 
 
-def _paths(surface: Surface) -> set[str]:
+def _paths(surface: Surface, dtype=np.float64) -> set[str]:
     layout, paths = surface.layout, set()
+    least = max(2, native._lane_faces(dtype) // 2)  # the shortest run in lanes (products.cc's face_tasks)
     for group in layout.groups:
         rows = group.values.shape[-2]
         if native._separable(group, np.float64) is not None:
@@ -92,9 +95,9 @@ def _paths(surface: Surface) -> set[str]:
         else:
             transposed = rows >= native._TRANSPOSED_ROWS
             runs = _bank_runs(group)
-            if any(length < LANE_RUN // 2 or not leading for _, length, leading in runs):
+            if any(length < least or not leading for _, length, leading in runs):
                 paths.add("face rows" if transposed else "face dots")
-            if any(length >= LANE_RUN and leading for _, length, leading in runs):
+            if any(length >= least and leading for _, length, leading in runs):
                 paths.add("face lanes transposed" if transposed else "face lanes")
     if len(layout.undefined):
         paths.add("undefined")
@@ -136,10 +139,10 @@ def test_fused_rows_equal_xla_rows_in_float32_and_adaptively():
 
 
 def test_lane_runs_in_float32():
-    """Runs of per-face matrices in float32's 32 lanes (runs from 16 faces), from plain and transposed banks."""
+    """Runs of per-face matrices in float32's lanes (32 with AVX-512, runs from 16 faces), from plain and transposed banks."""
     cage = load_cage(CAGES / "torus_quad_cgal.off")
     surface = Surface(cage, "catmull-clark", 5, progress=False)
-    assert {"face lanes", "face lanes transposed"} <= _paths(surface), _paths(surface)
+    assert {"face lanes", "face lanes transposed"} <= _paths(surface, np.float32), _paths(surface, np.float32)
     _assert_same_rows(surface, jnp.asarray(cage.vertices, jnp.float32), atol=2e-5)
 
 
@@ -154,7 +157,7 @@ def test_separable_rows_equal_xla_rows_in_float32(monkeypatch, path, scheme, n, 
     monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)
     cage = load_cage(path)
     surface = Surface(cage, scheme, n, progress=False)
-    assert covers <= _paths(surface), _paths(surface)
+    assert covers <= _paths(surface, np.float32), _paths(surface, np.float32)
     control = jnp.asarray(cage.vertices, jnp.float32)
     _assert_same_rows(surface, control, atol=5e-5)
 
@@ -317,6 +320,97 @@ def test_the_library_is_built_once_into_the_user_cache(monkeypatch):
 
     monkeypatch.setattr(native, "_build", no_build)
     assert native.load(progress=False) == path  # loaded and registered again, not recompiled
+
+
+# Small cages of every scheme for the named targets (cage, scheme, n, kernel paths it covers, shared tables):
+# together every kernel (separable_chunk runs turned).
+TARGET_CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
+                (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "refined"}, False),
+                (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
+                (SHAPES / "loop_cube.obj", "butterfly", 12, {"face dots", "refined levels"}, False),
+                (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True)]
+
+
+@pytest.fixture(scope="module")
+def target_surfaces():
+    import subdiv_jax.topology.layout as layout_module
+
+    surfaces, previous = [], jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)  # as the x64 fixture, for the module
+    try:
+        for path, scheme, n, covers, share in TARGET_CASES:
+            with pytest.MonkeyPatch.context() as patch:
+                if share:
+                    patch.setattr(layout_module, "_SHARED_ROWS", 0)
+                cage = load_cage(path)
+                surface = Surface(cage, scheme, n, progress=False)
+            offsets = np.random.default_rng(0).normal(scale=0.05, size=cage.vertices.shape)
+            controls = [jnp.asarray(cage.vertices + offsets, dtype) for dtype in (jnp.float64, jnp.float32)]
+            surfaces.append((surface, covers, [(control, _xla(surface, control)) for control in controls]))
+    finally:
+        jax.config.update("jax_enable_x64", previous)
+    return surfaces
+
+
+@pytest.mark.parametrize("target", [t for t in native.TARGETS if t != "native"])
+def test_each_cpu_target_gives_xla_s_rows(x64, monkeypatch, tmp_path, target_surfaces, target):
+    """Each x86-64 level this CPU runs, built once into a fresh cache: its vector width, and on one small
+    cage per scheme the rows of XLA's formulation in float64 and float32 (one surface, every target)."""
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", target)
+    try:
+        native.cpu_target()
+    except native.NativeUnavailable as error:
+        pytest.skip(str(error))
+    monkeypatch.setattr(native, "_state", {})
+    with monkeypatch.context() as cache:  # the build only: the tables stay in the user's cache
+        cache.setenv("SUBDIV_JAX_CACHE", str(tmp_path))
+        path = native.load(progress=False)
+    assert path.parent == tmp_path / "native" and path.name.startswith(f"products-{target}-")
+    assert native.vector_bytes() == {"x86-64-v2": 16, "x86-64-v3": 32, "x86-64-v4": 64}[target]
+    for surface, covers, references in target_surfaces:
+        assert covers <= _paths(surface), _paths(surface)
+        for control, xla in references:
+            _assert_same_rows(surface, control, atol=1e-12 if control.dtype == jnp.float64 else 5e-5, xla=xla)
+    assert list(native._state) == [target]  # every call ran this target's kernel
+
+
+def test_an_unknown_cpu_target_is_an_error_naming_the_targets(monkeypatch):
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v9")
+    with pytest.raises(native.NativeUnavailable, match="'x86-64-v9' is not a target: use one of native, x86-64-v2, "
+                                                       "x86-64-v3, x86-64-v4"):
+        native.load(progress=False)
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v9"):
+        Surface(Cage.from_arrays(*_tetrahedron()), "loop", 2, progress=False, products="fused")
+
+
+def test_a_target_the_cpu_lacks_is_refused(monkeypatch):
+    """Flags of an AVX2 CPU: v4 is refused before any build, v3 accepted; elsewhere than Linux the name is trusted."""
+    import platform
+
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
+    avx2 = frozenset(flag for level in ("x86-64-v2", "x86-64-v3") for flag in native._LEVELS[level]) | {"fpu", "sse2"}
+    monkeypatch.setattr(native, "_cpu_flags", lambda: avx2)
+    monkeypatch.setattr(native, "_build", lambda *args: pytest.fail("built a target the CPU cannot run"))
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v4")
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v4: this CPU cannot run it \\(it lacks avx512f avx512bw "
+                                                       "avx512cd avx512dq avx512vl\\)"):
+        native.load(progress=False)
+    monkeypatch.setattr(native, "_cpu_flags", lambda: avx2 - {"fma"})
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v3: this CPU cannot run it \\(it lacks fma\\)"):
+        monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v3")
+        native.cpu_target()
+    monkeypatch.setattr(native, "_cpu_flags", lambda: avx2)
+    assert native.cpu_target() == "x86-64-v3"
+    monkeypatch.setattr(native, "_cpu_flags", lambda: None)  # no /proc/cpuinfo
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v4")
+    assert native.cpu_target() == "x86-64-v4"
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v4 is an x86-64 level; this machine is aarch64"):
+        native.cpu_target()
+    monkeypatch.delenv("SUBDIV_JAX_CPU_TARGET")
+    assert native.cpu_target() == "native"
 
 
 def test_a_missing_compiler_is_an_error_for_fused_and_a_warning_for_auto(monkeypatch):

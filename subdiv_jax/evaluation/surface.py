@@ -74,16 +74,18 @@ class Surface(eqx.Module):
         self._compiled = _Compiled()
 
     def _jitted(self, body):
-        """``body(layout, fused, control)`` jitted once per surface (jax then caches per shape and dtype).
+        """``body(layout, fused, control)`` jitted once per surface and fused call's CPU target
+        (:func:`~subdiv_jax.evaluation.native.cpu_target`; jax then caches per shape and dtype).
 
         Eager calls would otherwise trace the blockwise products on every call;
         inside a user's ``jax.jit``, ``vmap`` or ``grad`` the inner jit is
         inlined. The jitted function holds the layout, not the surface: no
         reference cycle keeps its compiled code alive.
         """
-        function = self._compiled.functions.get(body.__name__)
+        key = (body.__name__, native.cpu_target() if self.fused else None)  # a trace names its target's kernel
+        function = self._compiled.functions.get(key)
         if function is None:
-            function = self._compiled.functions[body.__name__] = jax.jit(partial(body, self.layout, self.fused))
+            function = self._compiled.functions[key] = jax.jit(partial(body, self.layout, self.fused))
         return function
 
     @property
@@ -345,13 +347,13 @@ def _with_derivatives(rows, native_call, control: Array):
 
 
 class _Compiled:
-    """A surface's jitted method bodies by name; hashed by identity, as a static field must be hashable.
+    """A surface's jitted method bodies by name and CPU target; hashed by identity, as a static field must be hashable.
 
     Copies and pickles start empty: compiled functions are neither picklable nor worth sharing.
     """
 
     def __init__(self):
-        self.functions: dict[str, object] = {}
+        self.functions: dict[tuple[str, str | None], object] = {}
 
     def __reduce__(self):
         return _Compiled, ()

@@ -4,9 +4,17 @@ XLA:CPU runs the blockwise products of :mod:`subdiv_jax.evaluation.surface`
 as separate dots (a contraction of 12-36 control points) and elementwise
 loops; ``products.cc`` does the gather, the three products and the normal of
 a chunk of faces in registers and writes each output row once, on XLA's
-intra-op threads. It is compiled once per machine with the system's C++
-compiler into the user cache (``cache_directory() / "native"``) and
-registered with ``jax.ffi`` when first needed, never on import.
+intra-op threads. It is compiled once per machine and target with the
+system's C++ compiler into the user cache (``cache_directory() / "native"``)
+and registered with ``jax.ffi`` when first needed, never on import.
+
+``SUBDIV_JAX_CPU_TARGET`` names the instruction set it is built for (read
+each time the call is traced): ``native`` (the default, ``-march=native``)
+or one of the x86-64 levels ``x86-64-v2`` (SSE4.2), ``x86-64-v3`` (AVX2,
+FMA) and ``x86-64-v4`` (AVX-512), so that every target can be tested and
+timed on one machine. The kernel's vector width follows the target (16, 32
+or 64 bytes). A level the running CPU lacks (by ``/proc/cpuinfo`` on Linux)
+is refused rather than left to fault.
 
 The call computes the same rows as the XLA formulation, in the same order,
 up to the order of float additions; where it runs faces in SIMD lanes it
@@ -20,9 +28,11 @@ formulation.
 from __future__ import annotations
 
 import ctypes
+import functools
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
 import sys
@@ -37,12 +47,19 @@ from subdiv_jax.tables.cache import cache_directory
 from subdiv_jax.tables.surfaces import tensor_factors
 from subdiv_jax.topology.layout import SurfaceLayout
 
-__all__ = ["NativeUnavailable", "load", "points", "points_and_normals"]
+__all__ = ["TARGETS", "NativeUnavailable", "cpu_model", "cpu_target", "load", "points", "points_and_normals", "vector_bytes"]
 
 _SOURCE = Path(__file__).with_name("products.cc")
-_FLAGS = ("-O3", "-march=native", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC")
-# (XLA target name, exported handler symbol) by whether the call forms normals.
+_FLAGS = ("-O3", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC")
+# (XLA target name, exported handler symbol) by whether the call forms normals; the names get the target's.
 _HANDLERS = {True: ("subdiv_jax_points_and_normals", "SubdivPointsAndNormals"), False: ("subdiv_jax_points", "SubdivPoints")}
+_TARGET_VARIABLE = "SUBDIV_JAX_CPU_TARGET"
+# Per x86-64 level, the /proc/cpuinfo flags it adds to the level below (psABI's micro-architecture levels).
+_LEVELS = {"x86-64-v2": ("cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"),
+           "x86-64-v3": ("abm", "avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "movbe", "xsave"),
+           "x86-64-v4": ("avx512f", "avx512bw", "avx512cd", "avx512dq", "avx512vl")}
+TARGETS = ("native", *_LEVELS)
+"""The values ``SUBDIV_JAX_CPU_TARGET`` takes."""
 _BUILD_SECONDS = 300
 _TRANSPOSED_ROWS = 8  # fewer rows per face fill too few SIMD lanes: one dot product per row instead
 
@@ -58,80 +75,144 @@ def _compiler() -> str:
     return compiler
 
 
+@functools.cache
+def _cpuinfo() -> tuple[str, ...]:
+    """The lines of ``/proc/cpuinfo``; none where there is no such file (not Linux)."""
+    try:
+        return tuple(Path("/proc/cpuinfo").read_text().splitlines())
+    except OSError:
+        return ()
+
+
 def _machine() -> str:
     """What ``-march=native`` depends on: the CPU's model and feature flags, where Linux tells them."""
-    try:
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        return "\n".join(sorted({line for line in lines if line.startswith(("model name", "flags"))}))
-    except OSError:
-        return platform.processor() or platform.machine()
+    lines = sorted({line for line in _cpuinfo() if line.startswith(("model name", "flags"))})
+    return "\n".join(lines) or platform.processor() or platform.machine()
 
 
-def _library_path(compiler: str) -> Path:
+def _cpu_flags() -> frozenset[str] | None:
+    """The running CPU's feature flags (``/proc/cpuinfo``'s first "flags" line); None where it has none."""
+    flags = next((line.partition(":")[2].split() for line in _cpuinfo() if line.startswith("flags")), None)
+    return None if flags is None else frozenset(flags)
+
+
+def cpu_model() -> str:
+    """The CPU's model name (``/proc/cpuinfo``'s "model name"), else what :mod:`platform` tells."""
+    model = next((line.partition(":")[2].strip() for line in _cpuinfo() if line.startswith("model name")), "")
+    return model or platform.processor() or platform.machine()
+
+
+def cpu_target() -> str:
+    """The target ``SUBDIV_JAX_CPU_TARGET`` names (``native`` when unset), checked against the running CPU.
+
+    Raises:
+        NativeUnavailable: an unknown name, an x86-64 level on another architecture, or a level whose
+            flags the CPU lacks (on Linux; elsewhere the name is trusted).
+    """
+    target = os.environ.get(_TARGET_VARIABLE, "").strip() or "native"
+    if target not in TARGETS:
+        raise NativeUnavailable(f"{_TARGET_VARIABLE}={target!r} is not a target: use one of {', '.join(TARGETS)}")
+    if target == "native":
+        return target
+    if platform.machine().lower() not in ("x86_64", "amd64"):
+        raise NativeUnavailable(f"{_TARGET_VARIABLE}={target} is an x86-64 level; this machine is {platform.machine()}")
+    flags = _cpu_flags()
+    if flags is not None:
+        levels = list(_LEVELS)
+        needed = [flag for level in levels[: levels.index(target) + 1] for flag in _LEVELS[level]]
+        missing = [flag for flag in needed if flag not in flags]
+        if missing:
+            raise NativeUnavailable(f"{_TARGET_VARIABLE}={target}: this CPU cannot run it (it lacks {' '.join(missing)})")
+    return target
+
+
+def _library_path(compiler: str, target: str) -> Path:
     import jaxlib
 
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
-    key = hashlib.sha256("\0".join([_SOURCE.read_text(), jaxlib.__version__, version, " ".join(_FLAGS),
-                                    _machine()]).encode()).hexdigest()[:24]
-    return cache_directory() / "native" / f"products-{key}.so"
+    # A named level builds the same on every machine: only native's build depends on the CPU.
+    machine = _machine() if target == "native" else ""
+    key = hashlib.sha256("\0".join([_SOURCE.read_text(), jaxlib.__version__, version, " ".join(_FLAGS), target,
+                                    machine]).encode()).hexdigest()[:24]
+    return cache_directory() / "native" / f"products-{target}-{key}.so"
 
 
-def _build(compiler: str, target: Path, progress: bool) -> None:
-    """Compile ``products.cc`` into ``target`` atomically (concurrent builds never see half a file)."""
+def _build(compiler: str, target: str, library: Path, progress: bool) -> None:
+    """Compile ``products.cc`` for ``target`` into ``library`` atomically (concurrent builds never see half a file)."""
     if progress:
-        print(f"subdiv_jax: compiling the fused CPU products once (a few seconds) into {target}", file=sys.stderr)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=target.parent, prefix=".build-") as folder:
-        partial = Path(folder) / target.name
-        command = [compiler, *_FLAGS, "-isystem", jax.ffi.include_dir(), str(_SOURCE), "-o", str(partial)]
+        print(f"subdiv_jax: compiling the fused CPU products for {target} once (a few seconds) into {library}",
+              file=sys.stderr)
+    library.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as folder:
+        partial = Path(folder) / library.name
+        command = [compiler, *_FLAGS, f"-march={target}", "-isystem", jax.ffi.include_dir(), str(_SOURCE),
+                   "-o", str(partial)]
         try:
             result = subprocess.run(command, capture_output=True, text=True, check=False, timeout=_BUILD_SECONDS)
         except subprocess.TimeoutExpired as error:
             raise NativeUnavailable(f"compiling {_SOURCE.name} took over {_BUILD_SECONDS} s: {' '.join(command)}") from error
         if result.returncode != 0:
             raise NativeUnavailable(f"compiling {_SOURCE.name} failed:\n{' '.join(command)}\n{result.stderr[-4000:]}")
-        os.replace(partial, target)
-    for stale in target.parent.glob("products-*.so"):  # builds of other sources or compilers
-        if stale != target:
+        os.replace(partial, library)
+    for stale in library.parent.glob("products-*.so"):  # this target's builds of other sources or compilers
+        if stale != library and (stale.name.startswith(f"products-{target}-") or _UNNAMED.fullmatch(stale.name)):
             stale.unlink(missing_ok=True)
 
 
-_state: dict = {}  # this process's outcome: "path" (registered) or "error" (a NativeUnavailable)
+_UNNAMED = re.compile(r"products-[0-9a-f]{24}\.so")  # builds from before targets had names
+_state: dict = {}  # per target, this process's outcome: (library path, vector and chunk bytes), or a NativeUnavailable
 
 
 def load(progress: bool = True) -> Path:
-    """Build (once per machine) and register (once per process) the fused call; returns the library's path.
+    """Build (once per machine and target) and register (once per process and target) the fused call for
+    :func:`cpu_target`; returns the library's path.
 
-    A failure is remembered for the process: later calls raise it again without rebuilding.
+    A failure is remembered for the process and target: later calls raise it again without rebuilding.
 
     Raises:
-        NativeUnavailable: no compiler, a failed build or load, an unusable cache directory,
-            or a jax without ``jax.ffi``.
+        NativeUnavailable: a bad or unrunnable target, no compiler, a failed build or load, an unusable
+            cache directory, or a jax without ``jax.ffi``.
     """
-    if "path" not in _state and "error" not in _state:
+    return _loaded(progress)[1][0]
+
+
+def vector_bytes() -> int:
+    """The SIMD width in bytes that the kernel for :func:`cpu_target` was compiled with (building it if need be)."""
+    return _loaded(progress=True)[1][1]
+
+
+def _lane_faces(dtype) -> int:
+    """How many faces the kernel for :func:`cpu_target` runs in SIMD lanes at once in ``dtype``."""
+    return _loaded(progress=True)[1][2] // np.dtype(dtype).itemsize
+
+
+def _loaded(progress: bool) -> tuple[str, tuple[Path, int, int]]:
+    target = cpu_target()
+    if target not in _state:
         try:
-            _state["path"] = _register(progress)
+            _state[target] = _register(target, progress)
         except NativeUnavailable as error:
-            _state["error"] = error
-    if "error" in _state:
-        raise _state["error"]
-    return _state["path"]
+            _state[target] = error
+    if isinstance(_state[target], NativeUnavailable):
+        raise _state[target]
+    return target, _state[target]
 
 
-def _register(progress: bool) -> Path:
+def _register(target: str, progress: bool) -> tuple[Path, int, int]:
     if not hasattr(jax, "ffi"):
         raise NativeUnavailable(f"jax {jax.__version__} has no jax.ffi (needs jax >= 0.4.38)")
     compiler = _compiler()
     try:
-        target = _library_path(compiler)
-        if not target.exists():
-            _build(compiler, target, progress)
-        library = ctypes.cdll.LoadLibrary(str(target))
+        path = _library_path(compiler, target)
+        if not path.exists():
+            _build(compiler, target, path, progress)
+        library = ctypes.cdll.LoadLibrary(str(path))
         for name, symbol in _HANDLERS.values():
-            jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
-    except (OSError, AttributeError, subprocess.SubprocessError) as error:
+            jax.ffi.register_ffi_target(f"{name}_{target}", jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
+        widths = [ctypes.c_int.in_dll(library, f"subdiv_jax_{name}_bytes").value for name in ("vector", "chunk")]
+    except (OSError, AttributeError, ValueError, subprocess.SubprocessError) as error:
         raise NativeUnavailable(f"{type(error).__name__}: {error}") from error
-    return target
+    return path, *widths
 
 
 def points(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> Float[Array, "points 3"]:
@@ -151,7 +232,7 @@ def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> t
 
 
 def _call(layout: SurfaceLayout, control, normals: bool):
-    load()
+    target, _ = _loaded(progress=True)
     refined = layout.refined_gather is not None
     groups, fields, total = _group_buffers(layout.groups, control.dtype, ("values", "du", "dv") if normals else ("values",))
     buffers = [control, _int32(layout.refined_gather if refined else np.zeros((0, 1))),
@@ -163,7 +244,7 @@ def _call(layout: SurfaceLayout, control, normals: bool):
                     _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
                     np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
     out = jax.ShapeDtypeStruct((total, 3), control.dtype)
-    call = jax.ffi.ffi_call(_HANDLERS[normals][0], (out, out) if normals else out, vmap_method="sequential")
+    call = jax.ffi.ffi_call(f"{_HANDLERS[normals][0]}_{target}", (out, out) if normals else out, vmap_method="sequential")
     return call(*buffers, groups=fields)
 
 

@@ -60,13 +60,33 @@ namespace {
 
 constexpr int kFields = 14;
 
-// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): two
-// 64-byte vectors per accumulator (nine accumulators stay in AVX-512's 32 registers); and rows per
-// chunk of a face run on its own: one vector.
+// The SIMD width of the instruction set this is compiled for (-march; -DSUBDIV_JAX_VECTOR_BYTES overrides):
+// vectors wider than the registers are split and spilled to the stack (AVX2 ran 64-byte vectors 15x slower).
+#ifndef SUBDIV_JAX_VECTOR_BYTES
+#if defined(__AVX512F__)
+#define SUBDIV_JAX_VECTOR_BYTES 64
+#elif defined(__AVX__)
+#define SUBDIV_JAX_VECTOR_BYTES 32
+#else  // SSE2 to SSE4.2, NEON
+#define SUBDIV_JAX_VECTOR_BYTES 16
+#endif
+#endif
+constexpr int kVectorBytes = SUBDIV_JAX_VECTOR_BYTES;
+static_assert(kVectorBytes == 16 || kVectorBytes == 32 || kVectorBytes == 64, "vectors of 16, 32 or 64 bytes");
+// Vectors per accumulator: with normals nine accumulators and their operands must stay in registers, so two
+// where there are 32 (AVX-512, AArch64), one where there are 16 (AVX2, SSE).
+#if defined(__AVX512F__) || defined(__aarch64__)
+constexpr int kBlock = 2;
+#else
+constexpr int kBlock = 1;
+#endif
+
+// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): kBlock
+// vectors per accumulator; and rows per chunk of a face run on its own: one vector.
 template <typename T>
-constexpr int kSharedLanes = 2 * 64 / sizeof(T);
+constexpr int kSharedLanes = kBlock * kVectorBytes / sizeof(T);
 template <typename T>
-constexpr int kRowLanes = 64 / sizeof(T);
+constexpr int kRowLanes = kVectorBytes / sizeof(T);
 // A task of faces run one at a time: about this many matrix entries (64 KiB of float32).
 constexpr int64_t kFaceTaskEntries = 16384;
 // Pool threads help only with at least this many tasks per helper.
@@ -140,14 +160,14 @@ inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride)
 }
 
 // acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x (acc[0..2] = w * x when kFirst: zeroing
-// the accumulators in memory first would cost about as much as a column). In explicit 64-byte vectors: as a plain
+// the accumulators in memory first would cost about as much as a column). In explicit vectors: as a plain
 // loop over the lanes, GCC 12 vectorised the points-only kernels across columns instead, with hardware gathers
 // (Loop's points 3x slower than its points and normals).
 template <typename T, int kLanes, bool kFirst = false>
 inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
-  typedef T Vector __attribute__((vector_size(64)));  // (GCC ignores the attribute on a dependent `using`)
-  constexpr int kPerVector = 64 / sizeof(T);
-  static_assert(sizeof(Vector) == 64 && kLanes % kPerVector == 0, "lanes come in whole 64-byte vectors");
+  typedef T Vector __attribute__((vector_size(kVectorBytes)));  // (GCC ignores the attribute on a dependent `using`)
+  constexpr int kPerVector = kVectorBytes / sizeof(T);
+  static_assert(sizeof(Vector) == kVectorBytes && kLanes % kPerVector == 0, "lanes come in whole vectors");
   for (int c = 0; c < 3; ++c)
     for (int h = 0; h < kLanes; h += kPerVector) {
       Vector lanes, sum;
@@ -228,9 +248,10 @@ inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLa
 // column k) at W[r * row_stride + k * column_stride], kind rows `kind_rows` apart, over each row's columns
 // with an entry (count, then columns; see GroupView); each row s to write(s, acc).
 template <typename T, bool kNormals, int kLanes, typename Write>
-inline void lane_products(const GroupView& g, const T* control, const Task& t, const T* W, const int32_t* columns,
-                          int64_t rows, int64_t kind_rows, int64_t row_stride, int64_t column_stride,
-                          std::vector<T>& scratch, Write write) {
+[[gnu::noinline]]  // each kernel its own symbol, for profiles and reading its assembly
+void lane_products(const GroupView& g, const T* control, const Task& t, const T* W, const int32_t* columns,
+                   int64_t rows, int64_t kind_rows, int64_t row_stride, int64_t column_stride,
+                   std::vector<T>& scratch, Write write) {
   const int64_t m = g.support;
   const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
   const int64_t du = kind_rows * row_stride, dv = 2 * du;
@@ -293,6 +314,7 @@ void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, 
 // each j the v-contractions A_a = sum_b Y_b(v_j) P_ab and B_a = sum_b Y_b'(v_j) P_ab, then per row
 // (i, j) point = sum_a X_a(u_i) A_a, d/du' = sum_a X_a'(u_i) A_a, d/dv' = sum_a X_a(u_i) B_a.
 template <typename T, bool kNormals, int kLanes>
+[[gnu::noinline]]
 void separable_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                      std::vector<T>& scratch) {
   const int64_t m = g.support, na = g.u_width, nb = m / na;
@@ -351,6 +373,7 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
 // Faces [first, first + count) of a per-face group: each face's matrix transposed, (m, kinds * rows),
 // so that its rows sit in SIMD lanes; every row is formed, the valid ones written.
 template <typename T, bool kNormals, int kLanes>
+[[gnu::noinline]]
 void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
   constexpr int kAccumulators = kNormals ? 9 : 3, kOutputs = kNormals ? 6 : 3;
   const int64_t m = g.support, rows = g.rows, width = (kNormals ? 3 : 1) * rows;
@@ -404,6 +427,7 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
 // Output rows [first, first + count) of a per-face group with few rows per face: one dot product per
 // row and kind over the face's support (its matrix as stored, (kinds * rows, m)).
 template <typename T, bool kNormals>
+[[gnu::noinline]]
 void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
   const int64_t m = g.support, rows = g.rows, kinds = kNormals ? 3 : 1;
   const T* W = static_cast<const T*>(g.matrix);
@@ -504,9 +528,9 @@ void fallback_normals(const Fallback& f, const T* control, const T* points, T* n
   }
 }
 
-// The tasks of a per-face group. Runs of at least lanes / 2 consecutive faces on one matrix of the bank,
-// each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk), in chunks of equal size; the
-// others one face at a time.
+// The tasks of a per-face group. Runs of at least max(2, lanes / 2) consecutive faces on one matrix of the
+// bank, each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk), in chunks of equal size;
+// the others one face at a time (a lone face too, which would fill one lane of a narrow build's two).
 inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::vector<Task>& tasks) {
   const int64_t step = std::max<int64_t>(1, kFaceTaskEntries / std::max<int64_t>(1, g.support * g.rows));
   const int32_t *valid = g.valid, *valid_end = g.valid + g.valid_count;
@@ -519,7 +543,8 @@ inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::ve
     int64_t end = f + 1;
     while (end < g.faces && g.bank_index[end] == g.bank_index[f]) ++end;
     const int64_t output = first_output(f), lane_rows = first_output(f + 1) - output;
-    bool leading = end - f >= lanes / 2 && lane_rows > 0 && output + (end - f) * lane_rows <= g.valid_count;
+    bool leading = end - f >= std::max<int64_t>(2, lanes / 2) && lane_rows > 0 &&
+                   output + (end - f) * lane_rows <= g.valid_count;
     for (int64_t h = f, at = output; leading && h < end; ++h) {  // each face's rows exactly [0, lane_rows)
       for (int64_t s = 0; leading && s < lane_rows; ++s, ++at) leading = valid[at] == h * g.rows + s;
       leading = leading && (at == g.valid_count || valid[at] >= (h + 1) * g.rows);
@@ -752,6 +777,11 @@ ffi::Error points_only(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<
 }
 
 }  // namespace
+
+// What this build runs (what native resolved to), for reports and tests: its vector width, and the
+// bytes of one lane chunk's faces (kSharedLanes<T> * sizeof(T)).
+extern "C" const int subdiv_jax_vector_bytes = kVectorBytes;
+extern "C" const int subdiv_jax_chunk_bytes = kBlock * kVectorBytes;
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndNormals, points_and_normals,
                               ffi::Ffi::Bind()
