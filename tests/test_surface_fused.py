@@ -47,15 +47,14 @@ def _assert_same_rows(surface: Surface, control, atol: float, xla=None):
 # per-face matrices run one face at a time row-wise (few rows) and transposed (many rows), or in SIMD
 # lanes (runs of faces on one matrix; from plain and transposed banks), rows without a derivative,
 # rows with limit tangent masks, pieces gathering refined vertices.
-# Small cages get per-face matrices unless told to share tables (the last field). Each claim holds in every
-# build (narrower SIMD runs shorter runs in lanes: the pyramid's lone faces are what run rows one face at a time).
+# Small cages get per-face matrices unless told to share tables (the last field).
 CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 2,
-          {"face dots", "face lanes", "face lanes transposed", "undefined", "tangents"}, False),
+          {"face rows", "face dots", "face lanes", "face lanes transposed", "undefined", "tangents"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "separable", "undefined", "tangents"}, True),
          (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
-         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face dots", "undefined", "refined levels"}, False),
+         (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "kobbelt", 2, {"face dots", "undefined", "refined levels"}, False),
          (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "face dots", "undefined", "refined"}, False),
          # Bilinear matches every quad at level 0 (a face sees its corners only): non-quads refine.
@@ -63,8 +62,8 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "fac
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
 
 
-# Runs of at least max(2, half the SIMD lanes) run in lanes (products.cc: with AVX-512 16 faces in float32,
-# 8 in float64; fewer in narrower builds): runs of 16 do in every build and dtype, lone faces in none.
+# Runs of at least half the SIMD lanes run in lanes (products.cc, every build: 16 faces in float32, 8 in
+# float64): runs of 16 do in both, runs under 8 in neither.
 LANE_RUN = 16
 
 
@@ -83,9 +82,8 @@ def _bank_runs(group) -> list[tuple[int, int, bool]]:
     return runs
 
 
-def _paths(surface: Surface, dtype=np.float64) -> set[str]:
+def _paths(surface: Surface) -> set[str]:
     layout, paths = surface.layout, set()
-    least = max(2, native._lane_faces(dtype) // 2)  # the shortest run in lanes (products.cc's face_tasks)
     for group in layout.groups:
         rows = group.values.shape[-2]
         if native._separable(group, np.float64) is not None:
@@ -95,9 +93,9 @@ def _paths(surface: Surface, dtype=np.float64) -> set[str]:
         else:
             transposed = rows >= native._TRANSPOSED_ROWS
             runs = _bank_runs(group)
-            if any(length < least or not leading for _, length, leading in runs):
+            if any(length < LANE_RUN // 2 or not leading for _, length, leading in runs):
                 paths.add("face rows" if transposed else "face dots")
-            if any(length >= least and leading for _, length, leading in runs):
+            if any(length >= LANE_RUN and leading for _, length, leading in runs):
                 paths.add("face lanes transposed" if transposed else "face lanes")
     if len(layout.undefined):
         paths.add("undefined")
@@ -139,10 +137,10 @@ def test_fused_rows_equal_xla_rows_in_float32_and_adaptively():
 
 
 def test_lane_runs_in_float32():
-    """Runs of per-face matrices in float32's lanes (32 with AVX-512, runs from 16 faces), from plain and transposed banks."""
+    """Runs of per-face matrices in float32's 32 lanes (runs from 16 faces), from plain and transposed banks."""
     cage = load_cage(CAGES / "torus_quad_cgal.off")
     surface = Surface(cage, "catmull-clark", 5, progress=False)
-    assert {"face lanes", "face lanes transposed"} <= _paths(surface, np.float32), _paths(surface, np.float32)
+    assert {"face lanes", "face lanes transposed"} <= _paths(surface), _paths(surface)
     _assert_same_rows(surface, jnp.asarray(cage.vertices, jnp.float32), atol=2e-5)
 
 
@@ -157,7 +155,7 @@ def test_separable_rows_equal_xla_rows_in_float32(monkeypatch, path, scheme, n, 
     monkeypatch.setattr(layout_module, "_SHARED_ROWS", 0)
     cage = load_cage(path)
     surface = Surface(cage, scheme, n, progress=False)
-    assert covers <= _paths(surface, np.float32), _paths(surface, np.float32)
+    assert covers <= _paths(surface), _paths(surface)
     control = jnp.asarray(cage.vertices, jnp.float32)
     _assert_same_rows(surface, control, atol=5e-5)
 
@@ -322,12 +320,11 @@ def test_the_library_is_built_once_into_the_user_cache(monkeypatch):
     assert native.load(progress=False) == path  # loaded and registered again, not recompiled
 
 
-# Small cages of every scheme for the named targets (cage, scheme, n, kernel paths it covers, shared tables):
+# One small cage per scheme for the named targets (cage, scheme, n, kernel paths it covers, shared tables):
 # together every kernel (separable_chunk runs turned).
 TARGET_CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
-                (SHAPES / "catmark_pyramid.obj", "catmull-clark", 8, {"face rows", "refined"}, False),
                 (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
-                (SHAPES / "loop_cube.obj", "butterfly", 12, {"face dots", "refined levels"}, False),
+                (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "refined levels"}, False),
                 (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True)]
 
 

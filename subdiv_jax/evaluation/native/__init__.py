@@ -160,7 +160,7 @@ def _build(compiler: str, target: str, library: Path, progress: bool) -> None:
 
 
 _UNNAMED = re.compile(r"products-[0-9a-f]{24}\.so")  # builds from before targets had names
-_state: dict = {}  # per target, this process's outcome: (library path, vector and chunk bytes), or a NativeUnavailable
+_state: dict = {}  # per target, this process's outcome: (library path, vector bytes), or a NativeUnavailable
 
 
 def load(progress: bool = True) -> Path:
@@ -181,12 +181,7 @@ def vector_bytes() -> int:
     return _loaded(progress=True)[1][1]
 
 
-def _lane_faces(dtype) -> int:
-    """How many faces the kernel for :func:`cpu_target` runs in SIMD lanes at once in ``dtype``."""
-    return _loaded(progress=True)[1][2] // np.dtype(dtype).itemsize
-
-
-def _loaded(progress: bool) -> tuple[str, tuple[Path, int, int]]:
+def _loaded(progress: bool) -> tuple[str, tuple[Path, int]]:
     target = cpu_target()
     if target not in _state:
         try:
@@ -198,7 +193,7 @@ def _loaded(progress: bool) -> tuple[str, tuple[Path, int, int]]:
     return target, _state[target]
 
 
-def _register(target: str, progress: bool) -> tuple[Path, int, int]:
+def _register(target: str, progress: bool) -> tuple[Path, int]:
     if not hasattr(jax, "ffi"):
         raise NativeUnavailable(f"jax {jax.__version__} has no jax.ffi (needs jax >= 0.4.38)")
     compiler = _compiler()
@@ -209,10 +204,10 @@ def _register(target: str, progress: bool) -> tuple[Path, int, int]:
         library = ctypes.cdll.LoadLibrary(str(path))
         for name, symbol in _HANDLERS.values():
             jax.ffi.register_ffi_target(f"{name}_{target}", jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
-        widths = [ctypes.c_int.in_dll(library, f"subdiv_jax_{name}_bytes").value for name in ("vector", "chunk")]
+        width = ctypes.c_int.in_dll(library, "subdiv_jax_vector_bytes").value
     except (OSError, AttributeError, ValueError, subprocess.SubprocessError) as error:
         raise NativeUnavailable(f"{type(error).__name__}: {error}") from error
-    return path, *widths
+    return path, width
 
 
 def points(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> Float[Array, "points 3"]:

@@ -81,10 +81,15 @@ constexpr int kBlock = 2;
 constexpr int kBlock = 1;
 #endif
 
-// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): kBlock
-// vectors per accumulator; and rows per chunk of a face run on its own: one vector.
+// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): 128 bytes
+// in every build, formed kBlock vectors at a time (kRegisterLanes) so that the accumulators stay in
+// registers while a chunk's per-row work (indices, prefetches, the normals) is shared by 32 float faces;
+// and rows per chunk of a face run on its own: one vector.
 template <typename T>
-constexpr int kSharedLanes = kBlock * kVectorBytes / sizeof(T);
+constexpr int kSharedLanes = 128 / sizeof(T);
+template <typename T>
+constexpr int kRegisterLanes = kBlock * kVectorBytes / sizeof(T);
+static_assert(128 % (kBlock * kVectorBytes) == 0, "a chunk holds whole register blocks");
 template <typename T>
 constexpr int kRowLanes = kVectorBytes / sizeof(T);
 // A task of faces run one at a time: about this many matrix entries (64 KiB of float32).
@@ -159,11 +164,11 @@ inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride)
   }
 }
 
-// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x (acc[0..2] = w * x when kFirst: zeroing
-// the accumulators in memory first would cost about as much as a column). In explicit vectors: as a plain
-// loop over the lanes, GCC 12 vectorised the points-only kernels across columns instead, with hardware gathers
-// (Loop's points 3x slower than its points and normals).
-template <typename T, int kLanes, bool kFirst = false>
+// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x, kStride apart (acc[0..2] = w * x when
+// kFirst: zeroing the accumulators in memory first would cost about as much as a column). In explicit vectors:
+// as a plain loop over the lanes, GCC 12 vectorised the points-only kernels across columns instead, with
+// hardware gathers (Loop's points 3x slower than its points and normals).
+template <typename T, int kLanes, bool kFirst = false, int kStride = kLanes>
 inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
   typedef T Vector __attribute__((vector_size(kVectorBytes)));  // (GCC ignores the attribute on a dependent `using`)
   constexpr int kPerVector = kVectorBytes / sizeof(T);
@@ -171,7 +176,7 @@ inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
   for (int c = 0; c < 3; ++c)
     for (int h = 0; h < kLanes; h += kPerVector) {
       Vector lanes, sum;
-      __builtin_memcpy(&lanes, x + c * kLanes + h, sizeof(Vector));
+      __builtin_memcpy(&lanes, x + c * kStride + h, sizeof(Vector));
       if constexpr (kFirst) {
         sum = w * lanes;
       } else {
@@ -255,30 +260,35 @@ void lane_products(const GroupView& g, const T* control, const Task& t, const T*
   const int64_t m = g.support;
   const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
   const int64_t du = kind_rows * row_stride, dv = 2 * du;
+  constexpr int kAccumulators = kNormals ? 9 : 3, kBlockLanes = kRegisterLanes<T>;
   for (int64_t s = 0; s < rows; ++s) {
-    alignas(64) T acc[kNormals ? 9 : 3][kLanes];
+    alignas(64) T acc[kAccumulators][kLanes];
     const T* w = W + s * row_stride;
     const int32_t* list = columns + s * (m + 1);
     // Unsigned minima: a bad list gives wrong rows, never a read outside the buffers.
     const int64_t count = std::min<uint32_t>(list[0], m);
     auto column = [&](int64_t j) -> int64_t { return std::min<uint32_t>(list[1 + j], m - 1); };
-    // Column j's terms of every kind; the first sets the accumulators (first: a std::bool_constant).
-    auto add = [&](int64_t j, auto first) {
-      constexpr bool kFirst = decltype(first)::value;
-      const int64_t k = column(j);
-      const T* x = gathered + k * 3 * kLanes;
-      const T* entry = w + k * column_stride;
-      accumulate<T, kLanes, kFirst>(acc, entry[0], x);
-      if constexpr (kNormals) {
-        accumulate<T, kLanes, kFirst>(acc + 3, entry[du], x);
-        accumulate<T, kLanes, kFirst>(acc + 6, entry[dv], x);
-      }
-    };
-    if (count == 0)
-      for (auto& lanes : acc) std::fill(lanes, lanes + kLanes, T(0));
-    else
-      add(0, std::true_type{});
-    for (int64_t j = 1; j < count; ++j) add(j, std::false_type{});
+    for (int h = 0; h < kLanes; h += kBlockLanes) {  // one register block of lanes at a time
+      alignas(64) T block[kAccumulators][kBlockLanes];
+      // Column j's terms of every kind; the first sets the accumulators (first: a std::bool_constant).
+      auto add = [&](int64_t j, auto first) {
+        constexpr bool kFirst = decltype(first)::value;
+        const int64_t k = column(j);
+        const T* x = gathered + k * 3 * kLanes + h;
+        const T* entry = w + k * column_stride;
+        accumulate<T, kBlockLanes, kFirst, kLanes>(block, entry[0], x);
+        if constexpr (kNormals) {
+          accumulate<T, kBlockLanes, kFirst, kLanes>(block + 3, entry[du], x);
+          accumulate<T, kBlockLanes, kFirst, kLanes>(block + 6, entry[dv], x);
+        }
+      };
+      if (count == 0 || h >= t.count)  // (lanes past the chunk's faces are never written)
+        for (auto& lanes : block) std::fill(lanes, lanes + kBlockLanes, T(0));
+      else
+        add(0, std::true_type{});
+      for (int64_t j = 1; j < count && h < t.count; ++j) add(j, std::false_type{});
+      for (int a = 0; a < kAccumulators; ++a) std::copy(block[a], block[a] + kBlockLanes, acc[a] + h);
+    }
     write(s, acc);
   }
 }
@@ -327,6 +337,8 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
   const T* Yv = Y + g.grid * nb;
   const bool turned = !(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1);
   const T j00 = T(g.jacobian[0]), j01 = T(g.jacobian[1]), j10 = T(g.jacobian[2]), j11 = T(g.jacobian[3]);
+  constexpr int kBlockLanes = kRegisterLanes<T>;  // as in lane_products: one register block at a time
+  const int64_t blocks_end = std::min<int64_t>(kLanes, t.count);  // lanes past the chunk's faces: never written
   int64_t current = -1;
   for (int64_t q = 0; q < g.rows; ++q) {
     const int32_t* row = g.separable_rows + 3 * q;
@@ -334,38 +346,48 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
     if (j != current) {
       for (int e = 0; e < kContractions; ++e) {
         const T* y = (e == 0 ? Y : Yv) + j * nb;
-        for (int64_t a = 0; a < na; ++a) {
-          alignas(64) T acc[3][kLanes];
-          accumulate<T, kLanes, true>(acc, y[0], gathered + a * nb * 3 * kLanes);
-          for (int64_t b = 1; b < nb; ++b) accumulate<T, kLanes>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
-          std::copy(&acc[0][0], &acc[0][0] + 3 * kLanes, contracted + (e * na + a) * 3 * kLanes);
-        }
+        for (int64_t a = 0; a < na; ++a)
+          for (int64_t h = 0; h < blocks_end; h += kBlockLanes) {
+            alignas(64) T block[3][kBlockLanes];
+            const T* x = gathered + a * nb * 3 * kLanes + h;
+            accumulate<T, kBlockLanes, true, kLanes>(block, y[0], x);
+            for (int64_t b = 1; b < nb; ++b) accumulate<T, kBlockLanes, false, kLanes>(block, y[b], x + b * 3 * kLanes);
+            for (int c = 0; c < 3; ++c)
+              std::copy(block[c], block[c] + kBlockLanes, contracted + ((e * na + a) * 3 + c) * kLanes + h);
+          }
       }
       current = j;
     }
     alignas(64) T acc[kNormals ? 9 : 3][kLanes];
-    accumulate<T, kLanes, true>(acc, X[i * na], contracted);
-    if constexpr (kNormals) {
-      accumulate<T, kLanes, true>(acc + 3, Xu[i * na], contracted);
-      accumulate<T, kLanes, true>(acc + 6, X[i * na], contracted + na * 3 * kLanes);
-    }
-    for (int64_t a = 1; a < na; ++a) {
-      const T* x = contracted + a * 3 * kLanes;
-      accumulate<T, kLanes>(acc, X[i * na + a], x);
+    int64_t h = 0;
+    for (; h < blocks_end; h += kBlockLanes) {
+      alignas(64) T block[kNormals ? 9 : 3][kBlockLanes];
+      const T* A = contracted + h;
+      accumulate<T, kBlockLanes, true, kLanes>(block, X[i * na], A);
       if constexpr (kNormals) {
-        accumulate<T, kLanes>(acc + 3, Xu[i * na + a], x);
-        accumulate<T, kLanes>(acc + 6, X[i * na + a], contracted + (na + a) * 3 * kLanes);
+        accumulate<T, kBlockLanes, true, kLanes>(block + 3, Xu[i * na], A);
+        accumulate<T, kBlockLanes, true, kLanes>(block + 6, X[i * na], A + na * 3 * kLanes);
       }
+      for (int64_t a = 1; a < na; ++a) {
+        const T* x = A + a * 3 * kLanes;
+        accumulate<T, kBlockLanes, false, kLanes>(block, X[i * na + a], x);
+        if constexpr (kNormals) {
+          accumulate<T, kBlockLanes, false, kLanes>(block + 3, Xu[i * na + a], x);
+          accumulate<T, kBlockLanes, false, kLanes>(block + 6, X[i * na + a], x + na * 3 * kLanes);
+        }
+      }
+      if constexpr (kNormals) {
+        if (turned)
+          for (int c = 0; c < 3; ++c)
+            for (int f = 0; f < kBlockLanes; ++f) {
+              const T du = block[3 + c][f], dv = block[6 + c][f];
+              block[3 + c][f] = j00 * du + j10 * dv;
+              block[6 + c][f] = j01 * du + j11 * dv;
+            }
+      }
+      for (auto& lanes : block) std::copy(lanes, lanes + kBlockLanes, acc[&lanes - block] + h);
     }
-    if constexpr (kNormals) {
-      if (turned)
-        for (int c = 0; c < 3; ++c)
-          for (int f = 0; f < kLanes; ++f) {
-            const T du = acc[3 + c][f], dv = acc[6 + c][f];
-            acc[3 + c][f] = j00 * du + j10 * dv;
-            acc[6 + c][f] = j01 * du + j11 * dv;
-          }
-    }
+    for (auto& lanes : acc) std::fill(lanes + h, lanes + kLanes, T(0));
     write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
   }
 }
@@ -528,9 +550,9 @@ void fallback_normals(const Fallback& f, const T* control, const T* points, T* n
   }
 }
 
-// The tasks of a per-face group. Runs of at least max(2, lanes / 2) consecutive faces on one matrix of the
-// bank, each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk), in chunks of equal size;
-// the others one face at a time (a lone face too, which would fill one lane of a narrow build's two).
+// The tasks of a per-face group. Runs of at least lanes / 2 consecutive faces on one matrix of the bank,
+// each face with the same valid rows [0, r), go in SIMD lanes (bank_chunk), in chunks of equal size; the
+// others one face at a time.
 inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::vector<Task>& tasks) {
   const int64_t step = std::max<int64_t>(1, kFaceTaskEntries / std::max<int64_t>(1, g.support * g.rows));
   const int32_t *valid = g.valid, *valid_end = g.valid + g.valid_count;
@@ -543,8 +565,7 @@ inline void face_tasks(const GroupView& g, int32_t group, int64_t lanes, std::ve
     int64_t end = f + 1;
     while (end < g.faces && g.bank_index[end] == g.bank_index[f]) ++end;
     const int64_t output = first_output(f), lane_rows = first_output(f + 1) - output;
-    bool leading = end - f >= std::max<int64_t>(2, lanes / 2) && lane_rows > 0 &&
-                   output + (end - f) * lane_rows <= g.valid_count;
+    bool leading = end - f >= lanes / 2 && lane_rows > 0 && output + (end - f) * lane_rows <= g.valid_count;
     for (int64_t h = f, at = output; leading && h < end; ++h) {  // each face's rows exactly [0, lane_rows)
       for (int64_t s = 0; leading && s < lane_rows; ++s, ++at) leading = valid[at] == h * g.rows + s;
       leading = leading && (at == g.valid_count || valid[at] >= (h + 1) * g.rows);
@@ -778,10 +799,8 @@ ffi::Error points_only(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<
 
 }  // namespace
 
-// What this build runs (what native resolved to), for reports and tests: its vector width, and the
-// bytes of one lane chunk's faces (kSharedLanes<T> * sizeof(T)).
+// The vector width this build runs (what native resolved to), for reports.
 extern "C" const int subdiv_jax_vector_bytes = kVectorBytes;
-extern "C" const int subdiv_jax_chunk_bytes = kBlock * kVectorBytes;
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndNormals, points_and_normals,
                               ffi::Ffi::Bind()
