@@ -17,7 +17,9 @@ that only writes fresh points and normals arrays of the same size (no
 arithmetic), which bounds any JAX evaluation on this machine. Layout (exact
 tables, matching) time is reported separately: it is paid once per topology.
 With several ``--cpu-target``s (``SUBDIV_JAX_CPU_TARGET``) the fused call is
-timed for each on the same surface, one row each, beside peers measured once.
+timed for each on the same surface, one row each, beside peers measured once;
+``cpu_seconds`` is its process CPU time per call (all threads), which a
+shared machine disturbs less than the wall time.
 """
 
 from __future__ import annotations
@@ -73,6 +75,17 @@ def _median(run, control, repeats=7, warm_up_seconds=1.0) -> float:
         jax.block_until_ready(run(control))
         times.append(time.perf_counter() - start)
     return float(np.median(times))
+
+
+def _cpu_seconds(run, control, calls=10) -> float:
+    """Process CPU seconds (user + system, every thread) per call, over ``calls`` calls after one: on a
+    machine shared with other work this moves far less than the wall time (the A/B of builds)."""
+    jax.block_until_ready(run(control))
+    before = resource.getrusage(resource.RUSAGE_SELF)
+    for _ in range(calls):
+        jax.block_until_ready(run(control))
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    return (after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime) / calls
 
 
 def _write_only(points: int):
@@ -153,12 +166,14 @@ def main() -> int:
                 if target is not None:
                     os.environ["SUBDIV_JAX_CPU_TARGET"] = target
                 # A new function per target: a traced call names its target's kernel.
-                seconds = _median(jax.jit(lambda p: surface.points_and_normals(p)), control) if target else xla_seconds
+                run = jax.jit(lambda p: surface.points_and_normals(p))
+                seconds = _median(run, control) if target else xla_seconds
                 rate = triangles / seconds
                 row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "triangles": triangles,
                        "fused": surface.fused, "cpu_target": target,
                        "vector_bytes": native.vector_bytes() if target else None, "threads": os.cpu_count(),
-                       "seconds": seconds, "triangles_per_second": rate, **peers,
+                       "seconds": seconds, "triangles_per_second": rate,
+                       "cpu_seconds": _cpu_seconds(run, control) if target else None, **peers,
                        "ratio_vs_xla": rate / peers["xla_triangles_per_second"],
                        "layout_seconds": layout_seconds,
                        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
