@@ -160,8 +160,10 @@ def main() -> int:
                     v, f = trimesh.remesh.subdivide_loop(v, f)
                 peers["trimesh_loop_triangles_per_second"] = len(f) / (time.perf_counter() - start)
             if osd is not None and scheme in ("catmull-clark", "loop"):
-                peers["opensubdiv_triangles_per_second"] = _opensubdiv(osd, cage, scheme, n, folder)["triangles_per_second"]
-            peers["write_floor_triangles_per_second"] = triangles / _median(_write_only(surface.layout.num_points), control)
+                peer = _opensubdiv(osd, cage, scheme, n, folder)
+                peers["opensubdiv_triangles_per_second"] = peer["triangles_per_second"]
+            floor = _median(_write_only(surface.layout.num_points), control)
+            peers["write_floor_triangles_per_second"] = triangles / floor
             for target in args.cpu_target if surface.fused else [None]:  # None: XLA's products
                 if target is not None:
                     os.environ["SUBDIV_JAX_CPU_TARGET"] = target

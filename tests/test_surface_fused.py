@@ -322,7 +322,8 @@ def test_the_library_is_built_once_into_the_user_cache(monkeypatch):
 
 # One small cage per scheme for the named targets (cage, scheme, n, kernel paths it covers, shared tables):
 # together every kernel (separable_chunk runs turned).
-TARGET_CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
+TARGET_CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5,
+                 {"face lanes", "face lanes transposed", "face dots"}, False),
                 (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
                 (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "refined levels"}, False),
                 (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True)]

@@ -9,7 +9,8 @@ system's C++ compiler into the user cache (``cache_directory() / "native"``)
 and registered with ``jax.ffi`` when first needed, never on import.
 
 ``SUBDIV_JAX_CPU_TARGET`` names the instruction set it is built for (read
-each time the call is traced): ``native`` (the default, ``-march=native``)
+when a call is traced; a Surface's methods read it on every call): ``native``
+(the default, ``-march=native``)
 or one of the x86-64 levels ``x86-64-v2`` (SSE4.2), ``x86-64-v3`` (AVX2,
 FMA) and ``x86-64-v4`` (AVX-512), so that every target can be tested and
 timed on one machine. The kernel's vector width follows the target (16, 32
@@ -47,7 +48,8 @@ from subdiv_jax.tables.cache import cache_directory
 from subdiv_jax.tables.surfaces import tensor_factors
 from subdiv_jax.topology.layout import SurfaceLayout
 
-__all__ = ["TARGETS", "NativeUnavailable", "cpu_model", "cpu_target", "load", "points", "points_and_normals", "vector_bytes"]
+__all__ = ["TARGETS", "NativeUnavailable", "cpu_model", "cpu_target", "load", "points", "points_and_normals",
+           "vector_bytes"]
 
 _SOURCE = Path(__file__).with_name("products.cc")
 _FLAGS = ("-O3", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC")
@@ -122,7 +124,8 @@ def cpu_target() -> str:
         needed = [flag for level in levels[: levels.index(target) + 1] for flag in _LEVELS[level]]
         missing = [flag for flag in needed if flag not in flags]
         if missing:
-            raise NativeUnavailable(f"{_TARGET_VARIABLE}={target}: this CPU cannot run it (it lacks {' '.join(missing)})")
+            raise NativeUnavailable(f"{_TARGET_VARIABLE}={target}: this CPU cannot run it "
+                                    f"(it lacks {' '.join(missing)})")
     return target
 
 
@@ -239,7 +242,8 @@ def _call(layout: SurfaceLayout, control, normals: bool):
                     _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
                     np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
     out = jax.ShapeDtypeStruct((total, 3), control.dtype)
-    call = jax.ffi.ffi_call(f"{_HANDLERS[normals][0]}_{target}", (out, out) if normals else out, vmap_method="sequential")
+    call = jax.ffi.ffi_call(f"{_HANDLERS[normals][0]}_{target}", (out, out) if normals else out,
+                            vmap_method="sequential")
     return call(*buffers, groups=fields)
 
 
