@@ -74,8 +74,9 @@ constexpr int kFields = 14;
 constexpr int kVectorBytes = SUBDIV_JAX_VECTOR_BYTES;
 static_assert(kVectorBytes == 16 || kVectorBytes == 32 || kVectorBytes == 64, "vectors of 16, 32 or 64 bytes");
 // Vectors per accumulator: with normals nine accumulators and their operands must stay in registers, so two
-// where there are 32 (AVX-512, AArch64), one where there are 16 (AVX2, SSE).
-#if defined(__AVX512F__) || defined(__aarch64__)
+// with AVX-512's 32 registers, one with AVX2's and SSE's 16 (and NEON's 32: with two, GCC 12 for AArch64
+// kept the accumulators on the stack).
+#if defined(__AVX512F__)
 constexpr int kBlock = 2;
 #else
 constexpr int kBlock = 1;
