@@ -32,9 +32,10 @@ def _xla(surface: Surface, control):
     return jax.jit(lambda p: _points_and_normals(surface.layout, False, p))(control)
 
 
-def _assert_same_rows(surface: Surface, control, atol: float):
+def _assert_same_rows(surface: Surface, control, atol: float, xla=None):
+    """The fused points and normals are XLA's (``xla``, computed if not given) to ``atol``."""
     assert surface.fused
-    fused, xla = surface.points_and_normals(control), _xla(surface, control)
+    fused, xla = surface.points_and_normals(control), _xla(surface, control) if xla is None else xla
     for mine, reference in zip(fused, xla):
         assert mine.dtype == reference.dtype == control.dtype
         np.testing.assert_allclose(np.asarray(mine), np.asarray(reference), rtol=0, atol=atol)
@@ -61,8 +62,8 @@ CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "fac
          (CAGES / "torus_tri_odedstein.obj", "loop-warren", 3, {"shared"}, False)]
 
 
-# Runs of at least half the SIMD lanes run in lanes (products.cc: 16 faces in float32, 8 in float64):
-# runs of 16 do in both, runs under 8 in neither.
+# Runs of at least half the SIMD lanes run in lanes (products.cc, every build: 16 faces in float32, 8 in
+# float64): runs of 16 do in both, runs under 8 in neither.
 LANE_RUN = 16
 
 
@@ -317,6 +318,97 @@ def test_the_library_is_built_once_into_the_user_cache(monkeypatch):
 
     monkeypatch.setattr(native, "_build", no_build)
     assert native.load(progress=False) == path  # loaded and registered again, not recompiled
+
+
+# One small cage per scheme for the named targets (cage, scheme, n, kernel paths it covers, shared tables):
+# together every kernel (separable_chunk runs turned).
+TARGET_CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5,
+                 {"face lanes", "face lanes transposed", "face dots"}, False),
+                (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
+                (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "refined levels"}, False),
+                (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True)]
+
+
+@pytest.fixture(scope="module")
+def target_surfaces():
+    import subdiv_jax.topology.layout as layout_module
+
+    surfaces, previous = [], jax.config.jax_enable_x64
+    jax.config.update("jax_enable_x64", True)  # as the x64 fixture, for the module
+    try:
+        for path, scheme, n, covers, share in TARGET_CASES:
+            with pytest.MonkeyPatch.context() as patch:
+                if share:
+                    patch.setattr(layout_module, "_SHARED_ROWS", 0)
+                cage = load_cage(path)
+                surface = Surface(cage, scheme, n, progress=False)
+            offsets = np.random.default_rng(0).normal(scale=0.05, size=cage.vertices.shape)
+            controls = [jnp.asarray(cage.vertices + offsets, dtype) for dtype in (jnp.float64, jnp.float32)]
+            surfaces.append((surface, covers, [(control, _xla(surface, control)) for control in controls]))
+    finally:
+        jax.config.update("jax_enable_x64", previous)
+    return surfaces
+
+
+@pytest.mark.parametrize("target", [t for t in native.TARGETS if t != "native"])
+def test_each_cpu_target_gives_xla_s_rows(x64, monkeypatch, tmp_path, target_surfaces, target):
+    """Each x86-64 level this CPU runs, built once into a fresh cache: its vector width, and on one small
+    cage per scheme the rows of XLA's formulation in float64 and float32 (one surface, every target)."""
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", target)
+    try:
+        native.cpu_target()
+    except native.NativeUnavailable as error:
+        pytest.skip(str(error))
+    monkeypatch.setattr(native, "_state", {})
+    with monkeypatch.context() as cache:  # the build only: the tables stay in the user's cache
+        cache.setenv("SUBDIV_JAX_CACHE", str(tmp_path))
+        path = native.load(progress=False)
+    assert path.parent == tmp_path / "native" and path.name.startswith(f"products-{target}-")
+    assert native.vector_bytes() == {"x86-64-v2": 16, "x86-64-v3": 32, "x86-64-v4": 64}[target]
+    for surface, covers, references in target_surfaces:
+        assert covers <= _paths(surface), _paths(surface)
+        for control, xla in references:
+            _assert_same_rows(surface, control, atol=1e-12 if control.dtype == jnp.float64 else 5e-5, xla=xla)
+    assert list(native._state) == [target]  # every call ran this target's kernel
+
+
+def test_an_unknown_cpu_target_is_an_error_naming_the_targets(monkeypatch):
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v9")
+    with pytest.raises(native.NativeUnavailable, match="'x86-64-v9' is not a target: use one of native, x86-64-v2, "
+                                                       "x86-64-v3, x86-64-v4"):
+        native.load(progress=False)
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v9"):
+        Surface(Cage.from_arrays(*_tetrahedron()), "loop", 2, progress=False, products="fused")
+
+
+def test_a_target_the_cpu_lacks_is_refused(monkeypatch):
+    """Flags of an AVX2 CPU: v4 is refused before any build, v3 accepted; elsewhere than Linux the name is trusted."""
+    import platform
+
+    monkeypatch.setattr(native, "_state", {})
+    monkeypatch.setattr(platform, "machine", lambda: "x86_64")
+    avx2 = frozenset(flag for level in ("x86-64-v2", "x86-64-v3") for flag in native._LEVELS[level]) | {"fpu", "sse2"}
+    monkeypatch.setattr(native, "_cpu_flags", lambda: avx2)
+    monkeypatch.setattr(native, "_build", lambda *args: pytest.fail("built a target the CPU cannot run"))
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v4")
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v4: this CPU cannot run it \\(it lacks avx512f avx512bw "
+                                                       "avx512cd avx512dq avx512vl\\)"):
+        native.load(progress=False)
+    monkeypatch.setattr(native, "_cpu_flags", lambda: avx2 - {"fma"})
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v3: this CPU cannot run it \\(it lacks fma\\)"):
+        monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v3")
+        native.cpu_target()
+    monkeypatch.setattr(native, "_cpu_flags", lambda: avx2)
+    assert native.cpu_target() == "x86-64-v3"
+    monkeypatch.setattr(native, "_cpu_flags", lambda: None)  # no /proc/cpuinfo
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v4")
+    assert native.cpu_target() == "x86-64-v4"
+    monkeypatch.setattr(platform, "machine", lambda: "aarch64")
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v4 is an x86-64 level; this machine is aarch64"):
+        native.cpu_target()
+    monkeypatch.delenv("SUBDIV_JAX_CPU_TARGET")
+    assert native.cpu_target() == "native"
 
 
 def test_a_missing_compiler_is_an_error_for_fused_and_a_warning_for_auto(monkeypatch):

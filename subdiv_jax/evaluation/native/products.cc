@@ -60,13 +60,39 @@ namespace {
 
 constexpr int kFields = 14;
 
-// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): two
-// 64-byte vectors per accumulator (nine accumulators stay in AVX-512's 32 registers); and rows per
-// chunk of a face run on its own: one vector.
+// The SIMD width of the instruction set this is compiled for (-march; -DSUBDIV_JAX_VECTOR_BYTES overrides):
+// vectors wider than the registers are split and spilled to the stack (AVX2 ran 64-byte vectors 15x slower).
+#ifndef SUBDIV_JAX_VECTOR_BYTES
+#if defined(__AVX512F__)
+#define SUBDIV_JAX_VECTOR_BYTES 64
+#elif defined(__AVX__)
+#define SUBDIV_JAX_VECTOR_BYTES 32
+#else  // SSE2 to SSE4.2, NEON
+#define SUBDIV_JAX_VECTOR_BYTES 16
+#endif
+#endif
+constexpr int kVectorBytes = SUBDIV_JAX_VECTOR_BYTES;
+static_assert(kVectorBytes == 16 || kVectorBytes == 32 || kVectorBytes == 64, "vectors of 16, 32 or 64 bytes");
+// Vectors per accumulator: with normals nine accumulators and their operands must stay in registers, so two
+// with AVX-512's 32 registers, one with AVX2's and SSE's 16 (and NEON's 32: with two, GCC 12 for AArch64
+// kept the accumulators on the stack).
+#if defined(__AVX512F__)
+constexpr int kBlock = 2;
+#else
+constexpr int kBlock = 1;
+#endif
+
+// Faces per lane chunk (a shared group's, or a run of a per-face group's faces on one matrix): 128 bytes
+// in every build, formed kBlock vectors at a time (kRegisterLanes) so that the accumulators stay in
+// registers while a chunk's per-row work (indices, prefetches, the normals) is shared by 32 float faces;
+// and rows per chunk of a face run on its own: one vector.
 template <typename T>
-constexpr int kSharedLanes = 2 * 64 / sizeof(T);
+constexpr int kSharedLanes = 128 / sizeof(T);
 template <typename T>
-constexpr int kRowLanes = 64 / sizeof(T);
+constexpr int kRegisterLanes = kBlock * kVectorBytes / sizeof(T);
+static_assert(128 % (kBlock * kVectorBytes) == 0, "a chunk holds whole register blocks");
+template <typename T>
+constexpr int kRowLanes = kVectorBytes / sizeof(T);
 // A task of faces run one at a time: about this many matrix entries (64 KiB of float32).
 constexpr int64_t kFaceTaskEntries = 16384;
 // Pool threads help only with at least this many tasks per helper.
@@ -139,19 +165,19 @@ inline void store(const T (*acc)[kLanes], int64_t count, T* out, int64_t stride)
   }
 }
 
-// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x (acc[0..2] = w * x when kFirst: zeroing
-// the accumulators in memory first would cost about as much as a column). In explicit 64-byte vectors: as a plain
-// loop over the lanes, GCC 12 vectorised the points-only kernels across columns instead, with hardware gathers
-// (Loop's points 3x slower than its points and normals).
-template <typename T, int kLanes, bool kFirst = false>
+// acc[0..2] += w * x for the x, y, z vectors of kLanes lanes each at x, kStride apart (acc[0..2] = w * x when
+// kFirst: zeroing the accumulators in memory first would cost about as much as a column). In explicit vectors:
+// as a plain loop over the lanes, GCC 12 vectorised the points-only kernels across columns instead, with
+// hardware gathers (Loop's points 3x slower than its points and normals).
+template <typename T, int kLanes, bool kFirst = false, int kStride = kLanes>
 inline void accumulate(T (*acc)[kLanes], T w, const T* x) {
-  typedef T Vector __attribute__((vector_size(64)));  // (GCC ignores the attribute on a dependent `using`)
-  constexpr int kPerVector = 64 / sizeof(T);
-  static_assert(sizeof(Vector) == 64 && kLanes % kPerVector == 0, "lanes come in whole 64-byte vectors");
+  typedef T Vector __attribute__((vector_size(kVectorBytes)));  // (GCC ignores the attribute on a dependent `using`)
+  constexpr int kPerVector = kVectorBytes / sizeof(T);
+  static_assert(sizeof(Vector) == kVectorBytes && kLanes % kPerVector == 0, "lanes come in whole vectors");
   for (int c = 0; c < 3; ++c)
     for (int h = 0; h < kLanes; h += kPerVector) {
       Vector lanes, sum;
-      __builtin_memcpy(&lanes, x + c * kLanes + h, sizeof(Vector));
+      __builtin_memcpy(&lanes, x + c * kStride + h, sizeof(Vector));
       if constexpr (kFirst) {
         sum = w * lanes;
       } else {
@@ -228,36 +254,42 @@ inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLa
 // column k) at W[r * row_stride + k * column_stride], kind rows `kind_rows` apart, over each row's columns
 // with an entry (count, then columns; see GroupView); each row s to write(s, acc).
 template <typename T, bool kNormals, int kLanes, typename Write>
-inline void lane_products(const GroupView& g, const T* control, const Task& t, const T* W, const int32_t* columns,
-                          int64_t rows, int64_t kind_rows, int64_t row_stride, int64_t column_stride,
-                          std::vector<T>& scratch, Write write) {
+[[gnu::noinline]]  // each kernel its own symbol, for profiles and reading its assembly
+void lane_products(const GroupView& g, const T* control, const Task& t, const T* W, const int32_t* columns,
+                   int64_t rows, int64_t kind_rows, int64_t row_stride, int64_t column_stride,
+                   std::vector<T>& scratch, Write write) {
   const int64_t m = g.support;
   const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
   const int64_t du = kind_rows * row_stride, dv = 2 * du;
+  constexpr int kAccumulators = kNormals ? 9 : 3, kBlockLanes = kRegisterLanes<T>;
   for (int64_t s = 0; s < rows; ++s) {
-    alignas(64) T acc[kNormals ? 9 : 3][kLanes];
+    alignas(64) T acc[kAccumulators][kLanes];
     const T* w = W + s * row_stride;
     const int32_t* list = columns + s * (m + 1);
     // Unsigned minima: a bad list gives wrong rows, never a read outside the buffers.
     const int64_t count = std::min<uint32_t>(list[0], m);
     auto column = [&](int64_t j) -> int64_t { return std::min<uint32_t>(list[1 + j], m - 1); };
-    // Column j's terms of every kind; the first sets the accumulators (first: a std::bool_constant).
-    auto add = [&](int64_t j, auto first) {
-      constexpr bool kFirst = decltype(first)::value;
-      const int64_t k = column(j);
-      const T* x = gathered + k * 3 * kLanes;
-      const T* entry = w + k * column_stride;
-      accumulate<T, kLanes, kFirst>(acc, entry[0], x);
-      if constexpr (kNormals) {
-        accumulate<T, kLanes, kFirst>(acc + 3, entry[du], x);
-        accumulate<T, kLanes, kFirst>(acc + 6, entry[dv], x);
-      }
-    };
-    if (count == 0)
-      for (auto& lanes : acc) std::fill(lanes, lanes + kLanes, T(0));
-    else
-      add(0, std::true_type{});
-    for (int64_t j = 1; j < count; ++j) add(j, std::false_type{});
+    for (int h = 0; h < kLanes; h += kBlockLanes) {  // one register block of lanes at a time
+      alignas(64) T block[kAccumulators][kBlockLanes];
+      // Column j's terms of every kind; the first sets the accumulators (first: a std::bool_constant).
+      auto add = [&](int64_t j, auto first) {
+        constexpr bool kFirst = decltype(first)::value;
+        const int64_t k = column(j);
+        const T* x = gathered + k * 3 * kLanes + h;
+        const T* entry = w + k * column_stride;
+        accumulate<T, kBlockLanes, kFirst, kLanes>(block, entry[0], x);
+        if constexpr (kNormals) {
+          accumulate<T, kBlockLanes, kFirst, kLanes>(block + 3, entry[du], x);
+          accumulate<T, kBlockLanes, kFirst, kLanes>(block + 6, entry[dv], x);
+        }
+      };
+      if (count == 0 || h >= t.count)  // (lanes past the chunk's faces are never written)
+        for (auto& lanes : block) std::fill(lanes, lanes + kBlockLanes, T(0));
+      else
+        add(0, std::true_type{});
+      for (int64_t j = 1; j < count && h < t.count; ++j) add(j, std::false_type{});
+      for (int a = 0; a < kAccumulators; ++a) std::copy(block[a], block[a] + kBlockLanes, acc[a] + h);
+    }
     write(s, acc);
   }
 }
@@ -293,6 +325,7 @@ void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, 
 // each j the v-contractions A_a = sum_b Y_b(v_j) P_ab and B_a = sum_b Y_b'(v_j) P_ab, then per row
 // (i, j) point = sum_a X_a(u_i) A_a, d/du' = sum_a X_a'(u_i) A_a, d/dv' = sum_a X_a(u_i) B_a.
 template <typename T, bool kNormals, int kLanes>
+[[gnu::noinline]]
 void separable_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                      std::vector<T>& scratch) {
   const int64_t m = g.support, na = g.u_width, nb = m / na;
@@ -305,6 +338,8 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
   const T* Yv = Y + g.grid * nb;
   const bool turned = !(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1);
   const T j00 = T(g.jacobian[0]), j01 = T(g.jacobian[1]), j10 = T(g.jacobian[2]), j11 = T(g.jacobian[3]);
+  constexpr int kBlockLanes = kRegisterLanes<T>;  // as in lane_products: one register block at a time
+  const int64_t blocks_end = std::min<int64_t>(kLanes, t.count);  // lanes past the chunk's faces: never written
   int64_t current = -1;
   for (int64_t q = 0; q < g.rows; ++q) {
     const int32_t* row = g.separable_rows + 3 * q;
@@ -312,38 +347,48 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
     if (j != current) {
       for (int e = 0; e < kContractions; ++e) {
         const T* y = (e == 0 ? Y : Yv) + j * nb;
-        for (int64_t a = 0; a < na; ++a) {
-          alignas(64) T acc[3][kLanes];
-          accumulate<T, kLanes, true>(acc, y[0], gathered + a * nb * 3 * kLanes);
-          for (int64_t b = 1; b < nb; ++b) accumulate<T, kLanes>(acc, y[b], gathered + (a * nb + b) * 3 * kLanes);
-          std::copy(&acc[0][0], &acc[0][0] + 3 * kLanes, contracted + (e * na + a) * 3 * kLanes);
-        }
+        for (int64_t a = 0; a < na; ++a)
+          for (int64_t h = 0; h < blocks_end; h += kBlockLanes) {
+            alignas(64) T block[3][kBlockLanes];
+            const T* x = gathered + a * nb * 3 * kLanes + h;
+            accumulate<T, kBlockLanes, true, kLanes>(block, y[0], x);
+            for (int64_t b = 1; b < nb; ++b) accumulate<T, kBlockLanes, false, kLanes>(block, y[b], x + b * 3 * kLanes);
+            for (int c = 0; c < 3; ++c)
+              std::copy(block[c], block[c] + kBlockLanes, contracted + ((e * na + a) * 3 + c) * kLanes + h);
+          }
       }
       current = j;
     }
     alignas(64) T acc[kNormals ? 9 : 3][kLanes];
-    accumulate<T, kLanes, true>(acc, X[i * na], contracted);
-    if constexpr (kNormals) {
-      accumulate<T, kLanes, true>(acc + 3, Xu[i * na], contracted);
-      accumulate<T, kLanes, true>(acc + 6, X[i * na], contracted + na * 3 * kLanes);
-    }
-    for (int64_t a = 1; a < na; ++a) {
-      const T* x = contracted + a * 3 * kLanes;
-      accumulate<T, kLanes>(acc, X[i * na + a], x);
+    int64_t h = 0;
+    for (; h < blocks_end; h += kBlockLanes) {
+      alignas(64) T block[kNormals ? 9 : 3][kBlockLanes];
+      const T* A = contracted + h;
+      accumulate<T, kBlockLanes, true, kLanes>(block, X[i * na], A);
       if constexpr (kNormals) {
-        accumulate<T, kLanes>(acc + 3, Xu[i * na + a], x);
-        accumulate<T, kLanes>(acc + 6, X[i * na + a], contracted + (na + a) * 3 * kLanes);
+        accumulate<T, kBlockLanes, true, kLanes>(block + 3, Xu[i * na], A);
+        accumulate<T, kBlockLanes, true, kLanes>(block + 6, X[i * na], A + na * 3 * kLanes);
       }
+      for (int64_t a = 1; a < na; ++a) {
+        const T* x = A + a * 3 * kLanes;
+        accumulate<T, kBlockLanes, false, kLanes>(block, X[i * na + a], x);
+        if constexpr (kNormals) {
+          accumulate<T, kBlockLanes, false, kLanes>(block + 3, Xu[i * na + a], x);
+          accumulate<T, kBlockLanes, false, kLanes>(block + 6, X[i * na + a], x + na * 3 * kLanes);
+        }
+      }
+      if constexpr (kNormals) {
+        if (turned)
+          for (int c = 0; c < 3; ++c)
+            for (int f = 0; f < kBlockLanes; ++f) {
+              const T du = block[3 + c][f], dv = block[6 + c][f];
+              block[3 + c][f] = j00 * du + j10 * dv;
+              block[6 + c][f] = j01 * du + j11 * dv;
+            }
+      }
+      for (auto& lanes : block) std::copy(lanes, lanes + kBlockLanes, acc[&lanes - block] + h);
     }
-    if constexpr (kNormals) {
-      if (turned)
-        for (int c = 0; c < 3; ++c)
-          for (int f = 0; f < kLanes; ++f) {
-            const T du = acc[3 + c][f], dv = acc[6 + c][f];
-            acc[3 + c][f] = j00 * du + j10 * dv;
-            acc[6 + c][f] = j01 * du + j11 * dv;
-          }
-    }
+    for (auto& lanes : acc) std::fill(lanes + h, lanes + kLanes, T(0));
     write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
   }
 }
@@ -351,6 +396,7 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
 // Faces [first, first + count) of a per-face group: each face's matrix transposed, (m, kinds * rows),
 // so that its rows sit in SIMD lanes; every row is formed, the valid ones written.
 template <typename T, bool kNormals, int kLanes>
+[[gnu::noinline]]
 void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
   constexpr int kAccumulators = kNormals ? 9 : 3, kOutputs = kNormals ? 6 : 3;
   const int64_t m = g.support, rows = g.rows, width = (kNormals ? 3 : 1) * rows;
@@ -404,6 +450,7 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
 // Output rows [first, first + count) of a per-face group with few rows per face: one dot product per
 // row and kind over the face's support (its matrix as stored, (kinds * rows, m)).
 template <typename T, bool kNormals>
+[[gnu::noinline]]
 void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
   const int64_t m = g.support, rows = g.rows, kinds = kNormals ? 3 : 1;
   const T* W = static_cast<const T*>(g.matrix);
@@ -752,6 +799,9 @@ ffi::Error points_only(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<
 }
 
 }  // namespace
+
+// The vector width this build runs (what native resolved to), for reports.
+extern "C" const int subdiv_jax_vector_bytes = kVectorBytes;
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndNormals, points_and_normals,
                               ffi::Ffi::Bind()
