@@ -16,6 +16,7 @@ normals' JVP differentiates the XLA formulation.
 from __future__ import annotations
 
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from functools import partial
 from typing import Literal
 
@@ -69,8 +70,12 @@ class Surface(eqx.Module):
 
     def __init__(self, cage: Cage, scheme: SchemeLike, n: int | Int[ArrayLike, " faces"], *, progress: bool = True,
                  products: Literal["auto", "fused", "xla"] = "auto"):
-        self.fused = _fused(products, progress)
-        self.layout = surface_layout(cage, scheme, n, progress=progress)
+        if products not in ("auto", "fused", "xla"):
+            raise ValueError(f"products must be 'auto', 'fused' or 'xla', got {products!r}")
+        with ThreadPoolExecutor(1) as pool:  # a first build of the fused call (a compiler process) overlaps the layout
+            fused = pool.submit(_fused_call, products, progress)
+            self.layout = surface_layout(cage, scheme, n, progress=progress)
+        self.fused = _fused(products, fused.result())
         self._compiled = _Compiled()
 
     def _jitted(self, body):
@@ -206,21 +211,26 @@ class Surface(eqx.Module):
         return trimesh.Trimesh(points, self.normal_triangles, vertex_normals=normals, process=False)
 
 
-def _fused(products: str, progress: bool) -> bool:
-    """Whether a new surface runs its primal products in the fused CPU call (see :class:`Surface`)."""
-    if products not in ("auto", "fused", "xla"):
-        raise ValueError(f"products must be 'auto', 'fused' or 'xla', got {products!r}")
+def _fused_call(products: str, progress: bool) -> bool | native.NativeUnavailable:
+    """Whether the fused CPU call is wanted and ready (built and registered), or why it cannot be."""
     if products == "xla" or (products == "auto" and jax.default_backend() != "cpu"):
         return False
     try:
         native.load(progress=progress)
     except native.NativeUnavailable as error:
-        if products == "fused":
-            raise
-        warnings.warn(f"subdiv_jax.Surface runs XLA's products: the fused CPU products are unavailable ({error})",
-                      stacklevel=2)
-        return False
+        return error
     return True
+
+
+def _fused(products: str, ready: bool | native.NativeUnavailable) -> bool:
+    """Whether a new surface runs its primal products in the fused CPU call (see :class:`Surface`)."""
+    if not isinstance(ready, native.NativeUnavailable):
+        return ready
+    if products == "fused":
+        raise ready
+    warnings.warn(f"subdiv_jax.Surface runs XLA's products: the fused CPU products are unavailable ({ready})",
+                  stacklevel=3)
+    return False
 
 
 # The method bodies, functions of the layout, whether to fuse, and the (validated) control points.
