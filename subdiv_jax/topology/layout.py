@@ -48,7 +48,8 @@ from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
-from subdiv_jax.topology.patches import _corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles
+from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
+                                         regular_faces)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -272,51 +273,70 @@ class SurfaceLayout:
         return extension
 
 
-def _edge_key(a: int, b: int, t: Fraction):
-    """The point at parameter t from a towards b on the cage edge (a, b)."""
-    if t == 0:
-        return ("v", a)
-    if t == 1:
-        return ("v", b)
-    return ("e", a, b, t) if a < b else ("e", b, a, 1 - t)
+class _PointCodes:
+    """Integer names of the limit points on patch boundaries, equal exactly where the points are.
+
+    A cage vertex v is v; the point k/d of the way along the cage edge (a, b), a < b, with d the
+    edge's segment count (the same from both faces, see :func:`_patch_sides`), is
+    ``V + (a V + b) M + k``; the point k/r along the spoke from the midpoint of edge c of a split face
+    towards its centre (r: the face's count) is ``spokes + (f K + c) M + k``; the face's centre
+    ``centres + f``. Interior samples get -1: each is a point of its own.
+    """
+
+    def __init__(self, num_vertices: int, num_faces: int, largest_face: int, largest_count: int):
+        self.V, self.K, self.M = num_vertices, largest_face, largest_count + 1
+        self.spokes = self.V + self.V * self.V * self.M
+        self.centres = self.spokes + num_faces * self.K * self.M
+
+    def edge(self, a, b, k, d) -> np.ndarray:
+        """The point k/d of the way from vertex a to vertex b (arrays); the vertices themselves at k = 0, d."""
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        code = self.V + (lo * self.V + hi) * self.M + np.where(a < b, k, d - k)
+        return np.where(k == 0, a, np.where(k == d, b, code))
+
+    def whole(self, lattice: Lattice, corners: np.ndarray, counts: np.ndarray, s, i, j) -> np.ndarray:
+        """(P, N) codes of samples (s, i, j) (N,) of whole faces with ``corners`` (P, k) and side counts (P, k)."""
+        if lattice.triangular:
+            side = np.where(j == 0, 0, np.where(i + j == s, 1, np.where(i == 0, 2, -1)))
+            along = np.choose(np.maximum(side, 0), [i, j, s - j])
+        else:
+            side = np.where(j == 0, 0, np.where(i == s, 1, np.where(j == s, 2, np.where(i == 0, 3, -1))))
+            along = np.choose(np.maximum(side, 0), [i, j, s - i, s - j])
+        at = np.maximum(side, 0)
+        d = counts[:, at]
+        code = self.edge(corners[:, at], corners[:, (at + 1) % corners.shape[1]], _exactly(along * d, s, side >= 0), d)
+        return np.where(side >= 0, code, -1)
+
+    def split(self, here, following, previous, face, c, before, first, last, r, s, i, j) -> np.ndarray:
+        """(P, N) codes of samples (s, i, j) (N,) of corner sub-faces: per patch (P, 1) its corner's vertex, the
+        next and previous ones, the face's name, c and c - 1, the counts of its two cage edges (``first``,
+        ``last``: edges (c, c + 1), (c - 1, c)) and the face's count r (see :func:`_patch_sides`)."""
+        code = np.full(np.broadcast(here, s).shape, -1, dtype=np.int64)
+        low = j == 0  # v_c -> e_c: first half of edge (c, c+1)
+        code = np.where(low, self.edge(here, following, _exactly(i * first, 2 * s, low), first), code)
+        out = ~low & (i == s)  # e_c -> F
+        spoke = self.spokes + (face * self.K + c) * self.M + _exactly(j * r, s, out)
+        code = np.where(out, np.where(j == s, self.centres + face, spoke), code)
+        top = ~low & ~out & (j == s)  # F -> e_{c-1}
+        spoke = self.spokes + (face * self.K + before) * self.M + _exactly(i * r, s, top)
+        code = np.where(top, np.where(i == 0, self.edge(previous, here, last // 2, last), spoke), code)
+        back = ~low & ~out & ~top & (i == 0)  # e_{c-1} -> v_c: second half of edge (c-1, c)
+        return np.where(back, self.edge(previous, here, _exactly((2 * s - j) * last, 2 * s, back), last), code)
+
+    def vertex_and_edge(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per code, its cage vertex (else -1) and its cage edge's two vertices (else -1, -1)."""
+        vertex = np.where(codes < self.V, codes, -1)
+        on_edge = (codes >= self.V) & (codes < self.spokes)
+        a, b = np.divmod(np.where(on_edge, (codes - self.V) // self.M, 0), self.V)
+        return vertex, np.stack([np.where(on_edge, a, -1), np.where(on_edge, b, -1)], axis=-1)
 
 
-def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: Lattice, r: int):
-    """A function (i, j) -> key for samples on the patch boundary, or None inside."""
-    if subface is None:
-        k = len(face)
-
-        def key(i, j):
-            position = lattice.boundary_position(r, i, j)
-            if position is None:
-                return None
-            side, t = position
-            return _edge_key(face[side], face[(side + 1) % k], t)
-
-        return key
-    k, c = len(face), subface
-    f_id = face  # faces are unique tuples; use them as the face's name
-
-    def spoke(edge: int, t: Fraction):
-        """Point at t from the midpoint of edge (v_edge, v_edge+1) towards the face centre."""
-        if t == 0:
-            return _edge_key(face[edge], face[(edge + 1) % k], Fraction(1, 2))
-        if t == 1:
-            return ("c", f_id)
-        return ("s", f_id, edge, t)
-
-    def key(i, j):
-        if j == 0:  # v_c -> e_c: first half of edge (c, c+1)
-            return _edge_key(face[c], face[(c + 1) % k], Fraction(i, 2 * r))
-        if i == r:  # e_c -> F
-            return spoke(c, Fraction(j, r))
-        if j == r:  # F -> e_{c-1}
-            return spoke((c - 1) % k, Fraction(i, r))
-        if i == 0:  # e_{c-1} -> v_c: second half of edge (c-1, c)
-            return _edge_key(face[c - 1], face[c], Fraction(1, 2) + Fraction(r - j, 2 * r))
-        return None
-
-    return key
+def _exactly(numerator, denominator, where):
+    """numerator / denominator, an integer ``where`` it is used (a boundary sample at its edge's common denominator)."""
+    quotient, remainder = np.divmod(numerator, denominator)
+    if np.any(remainder * where):
+        raise AssertionError("internal: a boundary sample is not on its edge's segment grid")
+    return quotient
 
 
 def _grid_triangles(lattice: Lattice, r: int, index, offset: int = 0) -> list[tuple[int, int, int]]:
@@ -504,42 +524,57 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     if not patches:
         raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
     sides = _patch_sides(key_faces, patches)
-    # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
-    two_faced = {v for v in range(len(cage.vertices)) if len(cage.mesh.vertex_faces[v]) == 2
-                 and v not in cage.mesh.boundary_vertices}
-    joined: dict[int, set[int]] = {}  # per such vertex's point, the points its patches' triangles join to it
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
-    samples = _Samples()
-    pieces: dict[tuple[int, int], list] = {}  # (resolution, patch) -> [(owned, sample indices, table rows)]
-    triangles, triangle_patch = [], []
-    for p, (f, c, r) in enumerate(patches):
-        start = samples.count
-        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p])
-        corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
-        if corners:
-            local_triangles = _spread_corners(local_triangles, samples.last_points(),
-                                              {samples.keys[("v", int(origin[v]))] for v in corners}, joined)
-        triangles.append(local_triangles + start)
-        triangle_patch.append(np.full(len(local_triangles), p, dtype=np.int64))
-        for resolution, owned, chosen, rows in samples.last_pieces():
-            pieces.setdefault((resolution, p), []).append((owned, chosen, rows))
+    samples = _layout_samples(cage, lattice, key_faces, patches, sides, num_vertices, origin)
+    # (resolution, patch) of every piece, sorted: resolution by resolution, so that each resolution's
+    # tables stay in the in-memory table cache; a piece's place in this order is its position.
+    order = sorted([(patches[p][2], p) for p in np.flatnonzero(samples.template).tolist()]
+                   + [(s, p) for p in np.flatnonzero(~samples.template).tolist()
+                      for s in np.unique(samples.n[samples.offsets[p]:samples.offsets[p + 1]]).tolist()])
     # One hierarchy for every piece, refining only the faces that hold the pieces' samples.
-    resolutions = frozenset(s for s, _ in pieces)
+    resolutions = frozenset(s for s, _ in order)
     hierarchy = _hierarchy(cage.mesh, scheme, cage.features, resolutions)
     owned_work, repeated_work = _ShareGroups(), _ShareGroups()
     refined = _RefinedVertices(hierarchy, origin, num_vertices)
     rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
-    # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
-    for s, p in tqdm(sorted(pieces), desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
+    batches: dict = {}  # resolution -> [(tile, ranks, patches, columns)] of plain grids on one tile each
+    # Regular faces take the table of the first one, its support carried over by array walks.
+    regular = regular_faces(cage.mesh, scheme, hierarchy.features[0])
+    fast = np.zeros(len(patches), dtype=bool)
+    if len(regular.faces):
+        is_regular = np.zeros(len(cage.faces), dtype=bool)
+        is_regular[regular.faces] = True
+        whole = np.array([c is None for _, c, _ in patches])
+        fast = samples.template & whole & is_regular[[f for f, _, _ in patches]]
+        rank = {piece: k for k, piece in enumerate(order)}
+        patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
+        patch_of_face[[f for f, _, _ in patches]] = np.arange(len(patches))
+        for s in sorted({patches[p][2] for p in np.flatnonzero(fast).tolist()}):
+            tiles, count = face_tiles(cage.mesh, scheme, int(regular.faces[0]), s, None, cage.features, resolutions)
+            if len(tiles) != 1 or tiles[0].level != 0 or tiles[0].jacobian is not None or len(tiles[0].items) != count:
+                raise RuntimeError("internal: a regular face did not match the regular configuration")
+            chosen = patch_of_face[regular.faces]
+            at = fast[chosen] & (samples.n[samples.offsets[chosen]] == s)
+            batches.setdefault(s, []).append((tiles[0], np.array([rank[(s, p)] for p in chosen[at].tolist()]),
+                                              chosen[at], origin[regular.columns(tiles[0])[at]]))
+    for position, (s, p) in enumerate(tqdm(order, desc=f"{scheme.name} patch tables", unit="piece",
+                                           disable=not progress)):
+        if fast[p]:
+            continue
         f, c, _ = patches[p]
         tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features, resolutions)
+        if samples.template[p] and len(tiles) == 1 and tiles[0].jacobian is None and len(tiles[0].items) == count:
+            columns = np.array([refined.columns(tiles[0].level, tiles[0].columns)], dtype=np.int64)
+            batches.setdefault(s, []).append((tiles[0], np.array([position]), np.array([p]), columns))
+            continue
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
+        pieces = [piece for piece in samples.pieces(p) if piece[0] == s]
         for owned, work in ((True, owned_work), (False, repeated_work)):
             if not owned and not derivative:
                 continue  # repeated samples only serve per-patch derivatives
-            classes = [(chosen, rows) for is_owned, chosen, rows in pieces[(s, p)] if is_owned == owned]
-            for tile, lookup in zip(tiles, lookups):
+            classes = [(chosen, rows) for _, is_owned, chosen, rows in pieces if is_owned == owned]
+            for t, (tile, lookup) in enumerate(zip(tiles, lookups)):
                 parts = []
                 for chosen, rows in classes:
                     table_rows = lookup[rows]
@@ -547,18 +582,20 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
                     if inside.any():
                         parts.append((table_rows[inside], chosen[inside]))
                 if parts:
-                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian)
+                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian,
+                                   position * _TILES + t)
+    for s, batch in batches.items():
+        _add_bundles(lattice, samples, s, batch, owned_work, repeated_work if derivative else None, rows_of_table)
     *extension, final_columns = refined.arrays()
     groups, row_sample = owned_work.groups(kinds, final_columns)
     repeat_groups, repeat_sample = repeated_work.groups(kinds, final_columns)
-    arrays = samples.arrays()
-    old_point = arrays["point"]
-    if len(row_sample) != samples.num_points or len(np.unique(old_point[row_sample])) != samples.num_points:
+    old_point = samples.point
+    if len(row_sample) != samples.num_points or np.bincount(old_point[row_sample], minlength=samples.num_points).max(initial=0) > 1:
         raise AssertionError("every limit point must be evaluated exactly once")
     renumber = np.empty(samples.num_points, dtype=np.int64)
     renumber[old_point[row_sample]] = np.arange(len(row_sample))
     sample_point = renumber[old_point]
-    triangles = sample_point[np.concatenate(triangles)]
+    triangles = sample_point[samples.triangles]
     sample_row = np.full(len(sample_point), -1, dtype=np.int64)  # -1: no row (C^0 schemes skip repeats)
     sample_row[row_sample] = np.arange(len(row_sample))
     sample_row[repeat_sample] = len(row_sample) + np.arange(len(repeat_sample))
@@ -567,14 +604,15 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         sample_undefined[row_sample] = _nan_rows(groups)
         sample_undefined[repeat_sample] = _nan_rows(repeat_groups)
     undefined = np.flatnonzero(sample_undefined[row_sample])
-    point_keys = {int(renumber[point]): key for key, point in samples.keys.items() if key[0] in "ve"}
+    point_vertex, point_edge = np.empty_like(samples.point_vertex), np.empty_like(samples.point_edge)
+    point_vertex[renumber], point_edge[renumber] = samples.point_vertex, samples.point_edge
     patch_face = np.array([f for f, _, _ in patches])
     normal_triangles, side_point, side_sample = _sides(
-        cage, hierarchy.features[0], point_keys, patch_face, arrays["patch"], sample_point, row_sample, triangles,
-        np.concatenate(triangle_patch), origin)
+        cage, hierarchy.features[0], point_vertex, point_edge, patch_face, samples.patch, sample_point, row_sample,
+        triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
-    vertex_points = {point: key[1] for point, key in point_keys.items() if key[0] == "v"}
-    side_face = patch_face[arrays["patch"][side_sample]]
+    vertex_points = {int(point): int(point_vertex[point]) for point in np.flatnonzero(point_vertex >= 0)}
+    side_face = patch_face[samples.patch[side_sample]]
     tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], origin,
                             side_face[undefined])
     side_estimates = None
@@ -590,7 +628,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     return SurfaceLayout(
         scheme, nominal, patch_face, np.array([-1 if c is None else c for _, c, _ in patches]),
         np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
-        arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
+        samples.patch, samples.ij, samples.n, sample_point, row_sample, triangles, samples.triangle_patch,
         tuple(groups), tuple(repeat_groups), sample_row, num_vertices, sample_undefined, undefined,
         fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
         side_estimates, tuple(side_groups), side_rows,
@@ -637,10 +675,10 @@ def _side_groups(repeated: "_ShareGroups", samples: np.ndarray, count: int, renu
     wanted = np.zeros(count, dtype=bool)
     wanted[samples] = True
     work = _ShareGroups()
-    for table, parts, patch, columns, jacobian in repeated.pieces:
+    for position, table, parts, patch, columns, jacobian in repeated.members():
         kept = [(rows[wanted[chosen]], chosen[wanted[chosen]]) for rows, chosen in parts if wanted[chosen].any()]
         if kept:
-            work.add_piece(table, kept, patch, columns, jacobian)
+            work.add_piece(table, kept, patch, columns, jacobian, position)
     groups, order = work.groups(("du", "dv"), renumber)
     row = np.full(count, -1, dtype=np.int64)
     row[order] = np.arange(len(order))
@@ -666,82 +704,150 @@ def _grid_template(lattice: Lattice, r: int):
     return np.array(ij, dtype=np.int64).reshape(-1, 2), triangles, classes, members
 
 
-class _Samples:
-    """Output samples, patch by patch: each names a global point; a point's first sample owns it (evaluates it)."""
+@dataclass(frozen=True, eq=False)
+class _LayoutSamples:
+    """Output samples, patch by patch (``offsets``): each names a global point; a point's first sample
+    owns it (evaluates it).
 
-    def __init__(self):
-        self.keys: dict = {}  # boundary key -> point
-        self.num_points = 0
-        self.count = 0
-        self._parts = []  # per patch: (patch, n, ij, point, owned, classes, table rows)
+    Per sample: ``patch``, resolution ``n``, numerators ``ij``, class (see :func:`_sample_class`),
+    ``rows`` (its index in ``lattice.samples(n)``), ``point`` and ``owned``. ``triangles`` (T, 3) over
+    sample indices, patch by patch. Per point: its cage vertex (``point_vertex``, else -1) and the
+    two vertices of its cage edge (``point_edge``, else -1).
+    """
 
-    def _point(self, key) -> tuple[int, bool]:
-        point = self.keys.get(key)
-        if point is not None:
-            return point, False
-        self.keys[key] = self.num_points
-        self.num_points += 1
-        return self.num_points - 1, True
+    patch: np.ndarray
+    n: np.ndarray
+    ij: np.ndarray
+    classes: np.ndarray
+    rows: np.ndarray
+    point: np.ndarray
+    owned: np.ndarray
+    offsets: np.ndarray
+    template: np.ndarray
+    triangles: np.ndarray
+    triangle_patch: np.ndarray
+    point_vertex: np.ndarray
+    point_edge: np.ndarray
 
-    def add_patch(self, patch: int, face, subface, lattice: Lattice, r: int, sides) -> np.ndarray:
-        """Add a patch's samples; its triangles (T, 3) over its own sample indices."""
-        if all(s == r for s in sides):
-            ij, triangles, classes, members = _grid_template(lattice, r)
-            n = np.full(len(ij), r, dtype=np.int64)
-            rows = np.arange(len(ij))
-            owned = classes == 0
-            point = np.empty(len(ij), dtype=np.int64)
-            point[owned] = self.num_points + np.arange(int(owned.sum()))
-            self.num_points += int(owned.sum())
-            key_of = _boundary_keys(face, subface, lattice, r)
-            for indices in members.values():
-                for k in indices:
-                    point[k], owned[k] = self._point(key_of(int(ij[k, 0]), int(ij[k, 1])))
-        else:
-            listed, listed_triangles = _patch_samples(lattice, r, sides)
-            position = {sample: k for k, sample in enumerate(listed)}
-            triangles = np.array([[position[x] for x in t] for t in listed_triangles], dtype=np.int64).reshape(-1, 3)
-            n = np.array([x[0] for x in listed], dtype=np.int64)
-            ij = np.array([x[1:] for x in listed], dtype=np.int64).reshape(-1, 2)
-            classes = np.array([_sample_class(lattice, *x) for x in listed], dtype=np.int64)
-            rows = np.array([_sample_index(lattice, x[0])[x[1:]] for x in listed], dtype=np.int64)
-            point = np.empty(len(listed), dtype=np.int64)
-            owned = np.empty(len(listed), dtype=bool)
-            key_of: dict = {}
-            for k, (s, i, j) in enumerate(listed):
-                if s not in key_of:
-                    key_of[s] = _boundary_keys(face, subface, lattice, s)
-                key = key_of[s](i, j)
-                if key is None:
-                    point[k], owned[k] = self.num_points, True
-                    self.num_points += 1
-                else:
-                    point[k], owned[k] = self._point(key)
-        self._parts.append((patch, n, ij, point, owned, classes, rows))
-        self.count += len(n)
-        return triangles
+    @property
+    def num_points(self) -> int:
+        return len(self.point_vertex)
 
-    def last_points(self) -> np.ndarray:
-        """The last patch's samples' global points."""
-        return self._parts[-1][3]
-
-    def last_pieces(self):
-        """The last patch's samples split by (resolution, class, owned): (resolution, owned, sample indices, table rows)."""
-        _, n, _, _, owned, classes, rows = self._parts[-1]
-        start = self.count - len(n)
-        codes = (n * 16 + classes) * 2 + owned
+    def pieces(self, p: int):
+        """Patch p's samples split by (resolution, class, owned): (resolution, owned, sample indices, table rows)."""
+        start, stop = self.offsets[p], self.offsets[p + 1]
+        n, owned = self.n[start:stop], self.owned[start:stop]
+        codes = (n * 16 + self.classes[start:stop]) * 2 + owned
         for code in np.unique(codes):
             chosen = np.flatnonzero(codes == code)
-            yield int(n[chosen[0]]), bool(owned[chosen[0]]), start + chosen, rows[chosen]
+            yield int(n[chosen[0]]), bool(owned[chosen[0]]), start + chosen, self.rows[start + chosen]
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        parts = self._parts
-        return {
-            "patch": np.concatenate([np.full(len(n), p, dtype=np.int64) for p, n, *_ in parts]),
-            "n": np.concatenate([part[1] for part in parts]),
-            "ij": np.concatenate([part[2] for part in parts]).reshape(-1, 2),
-            "point": np.concatenate([part[3] for part in parts]),
-        }
+
+def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num_vertices: int,
+                    origin: np.ndarray) -> _LayoutSamples:
+    """Every patch's samples and triangles, their global points (by :class:`_PointCodes`) and owners.
+
+    Patches whose sides all carry their own count are plain grids (:func:`_grid_template`), laid out
+    group by group with array arithmetic; the others take :func:`_patch_samples` one by one.
+    """
+    count = len(patches)
+    side_counts = np.array(sides, dtype=np.int64).reshape(count, -1)
+    resolution = np.array([r for _, _, r in patches], dtype=np.int64)
+    template = (side_counts == resolution[:, None]).all(axis=1)
+    listed = {p: _patch_samples(lattice, patches[p][2], sides[p]) for p in np.flatnonzero(~template).tolist()}
+    sizes, triangle_sizes = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    for r in np.unique(resolution[template]).tolist():
+        ij, triangles, _, _ = _grid_template(lattice, r)
+        sizes[template & (resolution == r)], triangle_sizes[template & (resolution == r)] = len(ij), len(triangles)
+    for p, (samples, triangles) in listed.items():
+        sizes[p], triangle_sizes[p] = len(samples), len(triangles)
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    triangle_offsets = np.concatenate([[0], np.cumsum(triangle_sizes)])
+    total = int(offsets[-1])
+    patch = np.repeat(np.arange(count), sizes)
+    n, classes, rows = (np.empty(total, dtype=np.int64) for _ in range(3))
+    ij = np.empty((total, 2), dtype=np.int64)
+    codes = np.full(total, -1, dtype=np.int64)
+    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=np.int64)
+    largest = max(len(face) for face in key_faces)
+    coder = _PointCodes(num_vertices, len(key_faces), largest, 2 * int(max(side_counts.max(), resolution.max())))
+    whole = np.array([c is None for _, c, _ in patches])
+    face_name: dict = {}  # faces are unique tuples: a split face's points are named by its first face
+    split_face = np.array([-1 if c is None else face_name.setdefault(key_faces[f], f) for f, c, _ in patches])
+    corner = np.array([0 if c is None else c for _, c, _ in patches])
+    face_size = np.array([len(key_faces[f]) for f, _, _ in patches])
+
+    def split_columns(members):
+        """Per split patch (P, 1): its corner, next and previous vertices, face, c, c - 1, edge counts, r."""
+        vertex = lambda shift: np.array([key_faces[patches[p][0]][(patches[p][1] + shift) % face_size[p]]
+                                         for p in members])[:, None]
+        c = corner[members]
+        return (vertex(0), vertex(1), vertex(-1), split_face[members][:, None], c[:, None],
+                ((c - 1) % face_size[members])[:, None], 2 * side_counts[members, :1], 2 * side_counts[members, 3:4],
+                resolution[members][:, None])
+
+    for r in np.unique(resolution[template]).tolist():
+        grid, grid_triangles, grid_classes, _ = _grid_template(lattice, r)
+        boundary = np.flatnonzero(grid_classes != 0)
+        i, j = grid[boundary, 0], grid[boundary, 1]
+        for is_whole in (True, False):
+            members = np.flatnonzero(template & (resolution == r) & (whole == is_whole))
+            if not len(members):
+                continue
+            at = offsets[members][:, None] + np.arange(len(grid))
+            n[at], classes[at], rows[at] = r, grid_classes, np.arange(len(grid))
+            ij[at] = grid
+            triangles[triangle_offsets[members][:, None] + np.arange(len(grid_triangles))] = (
+                grid_triangles + offsets[members][:, None, None])
+            if is_whole:
+                faces = np.array([key_faces[patches[p][0]] for p in members], dtype=np.int64)
+                codes[at[:, boundary]] = coder.whole(lattice, faces, side_counts[members], r, i, j)
+            else:
+                codes[at[:, boundary]] = coder.split(*split_columns(members), r, i, j)
+    for p, (samples, patch_triangles) in listed.items():
+        start = offsets[p]
+        position = {sample: k for k, sample in enumerate(samples)}
+        triangles[triangle_offsets[p]:triangle_offsets[p + 1]] = start + np.array(
+            [[position[x] for x in t] for t in patch_triangles], dtype=np.int64).reshape(-1, 3)
+        s, i, j = np.array(samples, dtype=np.int64).reshape(-1, 3).T
+        at = slice(start, offsets[p + 1])
+        n[at], ij[at, 0], ij[at, 1] = s, i, j
+        classes[at] = [_sample_class(lattice, *x) for x in samples]
+        rows[at] = [_sample_index(lattice, x[0])[x[1:]] for x in samples]
+        inside = np.array([lattice.strictly_inside(*x) for x in samples])
+        if whole[p]:
+            found = coder.whole(lattice, np.array([key_faces[patches[p][0]]]), side_counts[p:p + 1], s, i, j)[0]
+        else:
+            found = coder.split(*split_columns([p]), s, i, j)[0]
+        codes[at] = np.where(inside, -1, found)
+    boundary = np.flatnonzero(codes >= 0)
+    names, first, inverse = np.unique(codes[boundary], return_index=True, return_inverse=True)
+    point = np.empty(total, dtype=np.int64)
+    point[boundary] = inverse.reshape(-1)
+    interior = np.flatnonzero(codes < 0)
+    point[interior] = len(names) + np.arange(len(interior))
+    owned = codes < 0
+    owned[boundary[first]] = True
+    vertex, edge = coder.vertex_and_edge(names)
+    point_vertex = np.concatenate([vertex, np.full(len(interior), -1, dtype=np.int64)])
+    point_edge = np.concatenate([edge, np.full((len(interior), 2), -1, dtype=np.int64)])
+    triangle_patch = np.repeat(np.arange(count), triangle_sizes)
+    # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
+    mesh = cage.mesh
+    two_faced = {v for v in range(len(cage.vertices)) if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices}
+    if two_faced:
+        point_of_vertex = np.full(num_vertices, -1, dtype=np.int64)
+        point_of_vertex[vertex[vertex >= 0]] = np.flatnonzero(vertex >= 0)
+        joined: dict[int, set[int]] = {}  # per such vertex's point, the points its patches' triangles join to it
+        for p, (f, c, _) in enumerate(patches):
+            corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
+            if corners:
+                at = slice(triangle_offsets[p], triangle_offsets[p + 1])
+                triangles[at] = offsets[p] + _spread_corners(
+                    triangles[at] - offsets[p], point[offsets[p]:offsets[p + 1]],
+                    {int(point_of_vertex[origin[v]]) for v in corners}, joined)
+    return _LayoutSamples(patch, n, ij, classes, rows, point, owned, offsets, template, triangles, triangle_patch,
+                          point_vertex, point_edge)
 
 
 class _ShareGroups:
@@ -752,74 +858,132 @@ class _ShareGroups:
     patches share it to make a shared group (one gather and one longer product
     for all its rows); otherwise
     its parts are keys of their own, which small cages share more often.
+
+    Pieces come in bundles of patches with the same parts (the same table rows of the same
+    samples in each patch's own numbering): ``(table, parts [(table rows, samples)], jacobian,
+    positions, patches, columns (F, m), offsets)``, member k's samples being ``offsets[k] + samples``.
+    A piece's ``position`` orders keys and members as if the pieces had come one by one.
     """
 
     def __init__(self):
-        self.pieces: list = []  # (table, [(table rows, output samples)], patch, columns, jacobian)
+        self.pieces: list = []
 
-    def add_piece(self, table, parts, patch: int, columns, jacobian=None) -> None:
-        self.pieces.append((table, parts, patch, columns, jacobian))
+    def add_piece(self, table, parts, patch: int, columns, jacobian=None, position: int = 0) -> None:
+        self.add_pieces(table, parts, jacobian, np.array([position]), np.array([patch]),
+                        np.array(columns, dtype=np.int64).reshape(1, -1), np.zeros(1, dtype=np.int64))
 
-    def _keys(self) -> dict:
-        """Per key, its (table, rows, Jacobian, patches, columns, outputs)."""
+    def add_pieces(self, table, parts, jacobian, positions, patches, columns, offsets) -> None:
+        self.pieces.append((table, parts, jacobian, positions, patches, columns, offsets))
+
+    def members(self):
+        """Every piece one by one in order: (position, table, parts over output samples, patch, columns, jacobian)."""
+        out = []
+        for table, parts, jacobian, positions, patches, columns, offsets in self.pieces:
+            for k in range(len(positions)):
+                out.append((int(positions[k]), table, [(order, offsets[k] + chosen) for order, chosen in parts],
+                            int(patches[k]), columns[k], jacobian))
+        return sorted(out, key=lambda piece: piece[0])
+
+    def _keys(self) -> list:
+        """Per key in order, its (table, rows, Jacobian, patches, columns (F, m), outputs (F, rows))."""
         def whole(table, parts, jacobian):
             return id(table), b"".join(order.tobytes() for order, _ in parts), jacobian
 
         sharing: dict = {}
-        for table, parts, _, _, jacobian in self.pieces:
+        for table, parts, jacobian, positions, *_ in self.pieces:
             key = whole(table, parts, jacobian)
-            sharing[key] = sharing.get(key, 0) + 1
+            sharing[key] = sharing.get(key, 0) + len(positions)
         keys: dict = {}
-
-        def add(table, order, patch, columns, outputs, jacobian):
-            key = (id(table), order.tobytes(), jacobian)
-            if key not in keys:
-                keys[key] = (table, [int(x) for x in order], jacobian, [], [], [])
-            entry = keys[key]
-            entry[3].append(patch)
-            entry[4].append(columns)
-            entry[5].append(outputs)
-
-        for table, parts, patch, columns, jacobian in self.pieces:
+        for table, parts, jacobian, positions, patches, columns, offsets in self.pieces:
             members = sharing[whole(table, parts, jacobian)]
             rows = sum(len(order) for order, _ in parts)
             if len(parts) > 1 and members >= _SHARED_MEMBERS and members * rows >= _SHARED_ROWS:
                 parts = [tuple(np.concatenate(arrays) for arrays in zip(*parts))]
-            for order, outputs in parts:
-                add(table, order, patch, columns, outputs, jacobian)
-        return keys
+            for index, (order, chosen) in enumerate(parts):
+                key = (id(table), order.tobytes(), jacobian)
+                if key not in keys:
+                    keys[key] = (table, [int(x) for x in order], jacobian, [])
+                keys[key][3].append((positions, index, patches, columns, offsets[:, None] + chosen))
+        entries = []
+        for table, order, jacobian, chunks in keys.values():
+            first = min(chunks, key=lambda chunk: (int(chunk[0].min()), chunk[1]))
+            positions = np.concatenate([chunk[0] for chunk in chunks])
+            ranked = np.argsort(positions, kind="stable")
+            entries.append(((int(first[0].min()), first[1]), table, order, jacobian,
+                            *(np.concatenate([chunk[k] for chunk in chunks])[ranked] for k in (2, 3, 4))))
+        entries.sort(key=lambda entry: entry[0])
+        return [entry[1:] for entry in entries]
 
     def groups(self, kinds, renumber: np.ndarray | None) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs.
 
         ``renumber`` maps the gathered columns to their final extended indices (None: nothing was refined).
         """
-        def final(columns) -> np.ndarray:
-            columns = np.array(columns, dtype=np.int64)
-            return columns if renumber is None else renumber[columns]
-
         groups = []
         blocks = []  # pieces stacked with others: (patch, outputs, support, {kind: (float64, float32)})
-        for table, order, jacobian, members, columns, outputs in self._keys().values():
+        for table, order, jacobian, members, columns, outputs in self._keys():
+            columns = columns if renumber is None else renumber[columns]
             if len(members) >= _SHARED_MEMBERS and len(members) * len(order) >= _SHARED_ROWS:
                 arrays = [_table_rows(table, order, jacobian, kind, np.float64) if kind in kinds else None
                           for kind in ("values", "du", "dv")]
                 per_block = max(1, _BLOCK_ROWS // len(order))
-                outputs = _block_order(np.stack(outputs), per_block)
-                groups.append(Group(np.array(members), final(columns), *arrays, True,
+                outputs = _block_order(outputs, per_block)
+                groups.append(Group(members, columns, *arrays, True,
                                     np.arange(len(outputs)), outputs, table, tuple(order), faces_per_block=per_block,
                                     jacobian=jacobian))
                 continue
             matrices = {kind: tuple(_table_rows(table, order, jacobian, kind, dtype) for dtype in (np.float64, np.float32))
                         for kind in kinds}
             for p, support, chosen in zip(members, columns, outputs):
-                blocks.append((p, chosen, list(final(support)), matrices))
+                blocks.append((p, chosen, support, matrices))
         buckets: dict = {}
         for block in blocks:
             buckets.setdefault((_padded(len(block[1])), _padded(len(block[2]))), []).append(block)
         for (height, width), members in sorted(buckets.items()):
             groups.append(_stacked_group(members, height, width, kinds))
         return groups, np.concatenate([group.samples for group in groups]) if groups else np.zeros(0, np.int64)
+
+
+# A piece's position in the order of pieces one by one: (resolution, patch) rank * _TILES + its tile.
+_TILES = 1 << 20
+
+
+def _add_bundles(lattice: Lattice, samples: _LayoutSamples, s: int, batches, owned_work: _ShareGroups,
+                 repeated_work: _ShareGroups | None, rows_of_table: dict) -> None:
+    """Plain-grid patches at s on one tile each, added as bundles: patches with the same table and the
+    same owned samples have the same parts.
+
+    ``batches``: (a tile, the ranks of its patches' pieces, the patches, their provisional columns (F, m))
+    for patches on tiles with that tile's table and sample rows.
+    """
+    classes = _grid_template(lattice, s)[2]
+    by_table: dict = {}
+    for batch in batches:
+        by_table.setdefault(id(batch[0].table), []).append(batch)
+    for same in by_table.values():
+        tile = same[0][0]
+        positions, patches, columns = (np.concatenate([batch[k] for batch in same]) for k in (1, 2, 3))
+        positions = positions * _TILES
+        owned = samples.owned[samples.offsets[patches][:, None] + np.arange(len(classes))]
+        _, first, inverse = np.unique(np.packbits(owned, axis=1), axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        members_of = np.argsort(inverse, kind="stable")
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(inverse, minlength=len(first)))])
+        lookup = _sample_rows(tile, len(classes), rows_of_table)
+        for k, example in enumerate(first.tolist()):
+            members = members_of[bounds[k]:bounds[k + 1]]
+            for flag, work in ((True, owned_work), (False, repeated_work)):
+                if work is None:
+                    continue
+                parts = []
+                for chosen in (np.flatnonzero((classes == c) & (owned[example] == flag)) for c in np.unique(classes)):
+                    table_rows = lookup[chosen]
+                    inside = table_rows >= 0
+                    if inside.any():
+                        parts.append((table_rows[inside], chosen[inside]))
+                if parts:
+                    work.add_pieces(tile.table, parts, None, positions[members], patches[members], columns[members],
+                                    samples.offsets[patches[members]])
 
 
 def _sample_rows(tile, count: int, rows_of_table: dict) -> np.ndarray:
@@ -1044,15 +1208,17 @@ def _sector_tangents(cage: Cage, scheme: SurfaceScheme, features, v: int, face) 
     return [mapping[c] for c in coordinates], weights
 
 
-def _sides(cage: Cage, features, point_keys: dict, patch_face: np.ndarray, sample_patch: np.ndarray,
+def _sides(cage: Cage, features, point_vertex: np.ndarray, point_edge: np.ndarray, patch_face: np.ndarray,
+           sample_patch: np.ndarray,
            sample_point: np.ndarray, point_source: np.ndarray, triangles: np.ndarray,
            triangle_patch: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(normal_triangles, side_point, side_sample)`` (see :class:`SurfaceLayout`).
 
     Only points at cage vertices and on cage edges can have several sides: those of an edge are its
     faces when it is infinitely sharp, those of a vertex the faces around it joined across its edges
-    that are not (a face with no samples, a hole, joins nothing). Keys name the original vertices; a
-    cut cage's copies of one (``origin``) are one point, whose fans are sides apart.
+    that are not (a face with no samples, a hole, joins nothing). Per point, ``point_vertex`` and
+    ``point_edge`` name its original vertex or edge (-1 elsewhere); a cut cage's copies of one vertex
+    (``origin``) are one point, whose fans are sides apart.
     """
     num_points = len(point_source)
     sharp = {edge for edge, s in features.edges.items() if is_infinite(s)}
@@ -1065,10 +1231,13 @@ def _sides(cage: Cage, features, point_keys: dict, patch_face: np.ndarray, sampl
         copies.setdefault(vertex, []).append(copy)
     sharp_keys = {(min(origin[a], origin[b]), max(origin[a], origin[b])) for a, b in sharp}
     candidates = {}
-    for point, key in point_keys.items():
-        if key[0] == "v" and any(mesh.edges[e] in sharp for c in copies[key[1]] for e in mesh.vertex_edges[c]):
-            candidates[point] = key
-        elif key[0] == "e" and (key[1], key[2]) in sharp_keys:
+    for point in np.flatnonzero(point_vertex >= 0).tolist():
+        v = int(point_vertex[point])
+        if any(mesh.edges[e] in sharp for c in copies[v] for e in mesh.vertex_edges[c]):
+            candidates[point] = ("v", v)
+    for point in np.flatnonzero(point_edge[:, 0] >= 0).tolist():
+        key = ("e", int(point_edge[point, 0]), int(point_edge[point, 1]))
+        if key[1:] in sharp_keys:
             candidates[point] = key
     first: dict = {}  # (point, face) -> its first sample
     is_candidate = np.zeros(num_points, dtype=bool)

@@ -31,6 +31,8 @@ from fractions import Fraction
 
 import math
 
+import numpy as np
+
 from subdiv_jax.exact.extraordinary import EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part, sharpened_features
@@ -39,7 +41,7 @@ from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, 
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.surfaces import ev_face_table, face_support
 
-__all__ = ["FaceRows", "Tile", "face_tiles", "mesh_face_rows"]
+__all__ = ["FaceRows", "RegularFaces", "Tile", "face_tiles", "mesh_face_rows", "regular_faces"]
 
 Row = dict
 
@@ -840,3 +842,94 @@ def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures
     if key not in mesh._cache:
         mesh._cache[key] = _Hierarchy(mesh, scheme, features, resolutions)
     return mesh._cache[key]
+
+
+class RegularFaces:
+    """The faces of a mesh that match the regular configuration at level 0, found with arrays.
+
+    For the schemes with sharp rules (Catmull-Clark, Loop), :func:`_find_structure` makes a face
+    regular when each of its corners is a smooth interior vertex of one fan of ``regular_valence``
+    faces of the scheme's size, with that many edges, no sharp edge and no vertex sharpness, and the
+    walk over the faces around the corners meets no vertex twice. Those faces' neighbourhoods are
+    all the same, so a walk by ``next`` and ``twin`` half-edges found on one of them (``faces[0]``)
+    reaches the same places on every one: :meth:`columns` maps that face's table support onto the
+    others. ``faces`` is empty where the scheme matches otherwise.
+    """
+
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures):
+        self.faces = np.zeros(0, dtype=np.int64)
+        lattice = scheme.lattice
+        if not scheme.sharp_features or _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
+            return
+        size, valence = lattice.face_size, lattice.regular_valence
+        sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
+        corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        face_of = np.repeat(np.arange(len(sizes)), sizes)
+        following = np.arange(len(corners)) + 1
+        following[first + sizes - 1] = first
+        previous = np.empty_like(following)
+        previous[following] = np.arange(len(corners))
+        V = mesh.num_vertices
+        code = corners * V + corners[following]
+        ranked = np.argsort(code)
+        at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
+        twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
+        # Smooth regular vertices: one closed fan of ``valence`` faces of the scheme's size, no features.
+        good = np.zeros(V, dtype=bool)
+        good[corners] = True
+        good &= np.array([len(f) == valence and len(e) == valence for f, e in zip(mesh.vertex_faces, mesh.vertex_edges)])
+        good[corners[sizes[face_of] != size]] = False
+        good[[v for edge in features.edges for v in edge]] = False
+        good[list(features.vertices)] = False
+        good[list(mesh.boundary_vertices)] = False
+        start = np.zeros(V, dtype=np.int64)
+        start[corners] = np.arange(len(corners))
+        h = start.copy()
+        for step in range(valence):
+            h = np.where(h >= 0, twin[previous[np.maximum(h, 0)]], -1)
+            good &= (h >= 0) & ((h == start) == (step == valence - 1))
+        holes = np.zeros(len(sizes), dtype=bool)
+        holes[list(features.holes)] = True
+        candidates = np.flatnonzero((sizes == size) & ~holes & good[corners[first]])
+        for k in range(1, size):
+            candidates = candidates[good[corners[first[candidates] + k]]]
+        if not len(candidates):
+            return
+        # Half-edge walks from the first candidate's first half-edge over the faces around its corners.
+        template = int(candidates[0])
+        region = {g for v in mesh.faces[template] for g in mesh.vertex_faces[v]}
+        paths: dict[int, tuple] = {}
+        queue, seen = deque([(int(first[template]), ())]), {int(first[template])}
+        while queue:
+            e, path = queue.popleft()
+            paths.setdefault(int(corners[e]), path)
+            for op, target in (("next", int(following[e])), ("twin", int(twin[e]))):
+                if target >= 0 and int(face_of[target]) in region and target not in seen:
+                    seen.add(target)
+                    queue.append((target, path + (op,)))
+        steps = {"next": following, "twin": twin}
+        reached = np.empty((len(candidates), len(paths)), dtype=np.int64)
+        for column, path in enumerate(paths.values()):
+            e = first[candidates]
+            for op in path:
+                e = np.where(e >= 0, steps[op][np.maximum(e, 0)], -1)
+            reached[:, column] = np.where(e >= 0, corners[np.maximum(e, 0)], -1)
+        ordered = np.sort(reached, axis=1)
+        distinct = (ordered[:, 0] >= 0) & (np.diff(ordered, axis=1) != 0).all(axis=1)
+        self.faces, self._reached = candidates[distinct], reached[distinct]
+        self._vertices = list(paths)  # the template's region vertices, in the columns of ``_reached``
+
+    def columns(self, tile: Tile) -> np.ndarray:
+        """(F, m) per regular face, its vertices at ``tile.columns`` of ``faces[0]``'s level-0 tile."""
+        where = {v: k for k, v in enumerate(self._vertices)}
+        return self._reached[:, [where[v] for v in tile.columns]]
+
+
+def regular_faces(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> RegularFaces:
+    """:class:`RegularFaces` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
+    key = ("regular faces", scheme)
+    entry = mesh._cache.get(key)
+    if entry is None or entry[0] is not features:
+        entry = mesh._cache[key] = (features, RegularFaces(mesh, scheme, features))
+    return entry[1]
