@@ -42,14 +42,13 @@ import numpy as np
 from tqdm import tqdm
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
-from subdiv_jax.exact.refinement import sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
 from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
-                                         regular_faces)
+                                         array_matches, sharpened)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -444,35 +443,36 @@ def _patch_samples(lattice: Lattice, r: int, sides: tuple[int, ...]):
     return interior + [sample for side in outer for sample in side[:-1]], triangles
 
 
-def _patch_sides(faces: list[tuple[int, ...]], patches) -> list[tuple[int, ...]]:
-    """Segments on every patch side; a cage edge takes the largest demand of its two faces.
+def _patch_sides(faces: list[tuple[int, ...]], patches, size: int) -> np.ndarray:
+    """Segments on every patch side (P, size); a cage edge takes the largest demand of its two faces.
 
     A whole face at r asks for r segments on each of its edges; a split non-quad
     face at r has two sub-face sides on each edge and asks for 2r, and an edge
     next to a split face gets an even count so that its midpoint is a sample.
     Spokes inside a split face carry the sub-faces' own r.
     """
-    demand: dict = {}
-    split: set = set()
-    for f, c, r in patches:
-        face = faces[f]
-        k = len(face)
-        for e in range(k) if c is None else (c, (c - 1) % k):
-            edge = frozenset((face[e], face[(e + 1) % k]))
-            demand[edge] = max(demand.get(edge, 0), r if c is None else 2 * r)
-            if c is not None:
-                split.add(edge)
-    count = {edge: d + d % 2 if edge in split else d for edge, d in demand.items()}
-    sides = []
-    for f, c, r in patches:
-        face = faces[f]
-        k = len(face)
-        if c is None:
-            sides.append(tuple(count[frozenset((face[e], face[(e + 1) % k]))] for e in range(k)))
-        else:
-            first = count[frozenset((face[c], face[(c + 1) % k]))] // 2
-            last = count[frozenset((face[c - 1], face[c]))] // 2
-            sides.append((first, r, r, last))
+    whole = np.array([c is None for _, c, _ in patches])
+    r = np.array([r for _, _, r in patches], dtype=np.int64)
+    corners = np.array([faces[f] for f, c, _ in patches if c is None], dtype=np.int64).reshape(-1, size)
+    # A split patch's two cage edges: (c, c + 1) and (c - 1, c).
+    split = np.array([(faces[f][c], faces[f][(c + 1) % len(faces[f])], faces[f][c - 1]) for f, c, _ in patches
+                      if c is not None], dtype=np.int64).reshape(-1, 3)
+    a = np.concatenate([corners.ravel(), split[:, 0], split[:, 2]])
+    b = np.concatenate([np.roll(corners, -1, axis=1).ravel(), split[:, 1], split[:, 0]])
+    demand = np.concatenate([np.repeat(r[whole], size), np.tile(2 * r[~whole], 2)])
+    width = int(max(a.max(initial=0), b.max(initial=0))) + 1
+    edges, edge = np.unique(np.minimum(a, b) * width + np.maximum(a, b), return_inverse=True)
+    edge = edge.reshape(-1)
+    largest = np.zeros(len(edges), dtype=np.int64)
+    np.maximum.at(largest, edge, demand)
+    next_to_split = np.zeros(len(edges), dtype=bool)
+    next_to_split[edge[len(corners.ravel()):]] = True
+    count = np.where(next_to_split, largest + largest % 2, largest)
+    sides = np.empty((len(patches), size), dtype=np.int64)
+    sides[whole] = count[edge[: corners.size]].reshape(-1, size)
+    if len(split):
+        halves = count[edge[corners.size:]].reshape(2, -1) // 2
+        sides[~whole] = np.stack([halves[0], r[~whole], r[~whole], halves[1]], axis=1)
     return sides
 
 
@@ -511,7 +511,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     key_faces = [tuple(int(origin[v]) for v in face) for face in cage.faces]
     size = lattice.face_size
     mixed = not lattice.triangular and cage.mesh.has_non_quads
-    holes = sharpened_features(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
+    holes = sharpened(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
     patches = []
     for f, face in enumerate(cage.faces):
         if f in holes:
@@ -523,7 +523,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
             patches += [(f, c, r) for c in range(len(face))]
     if not patches:
         raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
-    sides = _patch_sides(key_faces, patches)
+    sides = _patch_sides(key_faces, patches, size)
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _layout_samples(cage, lattice, key_faces, patches, sides, num_vertices, origin)
@@ -539,29 +539,28 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     refined = _RefinedVertices(hierarchy, origin, num_vertices)
     rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
     batches: dict = {}  # resolution -> [(tile, ranks, patches, columns)] of plain grids on one tile each
-    # Regular faces take the table of the first one, its support carried over by array walks.
-    regular = regular_faces(cage.mesh, scheme, hierarchy.features[0])
+    # Faces matched with arrays take the table of their group's first face, its support carried over by walks.
     fast = np.zeros(len(patches), dtype=bool)
-    if len(regular.faces):
-        is_regular = np.zeros(len(cage.faces), dtype=bool)
-        is_regular[regular.faces] = True
-        whole = np.array([c is None for _, c, _ in patches])
-        fast = samples.template & whole & is_regular[[f for f, _, _ in patches]]
-        rank = {piece: k for k, piece in enumerate(order)}
+    matches = array_matches(cage.mesh, scheme, hierarchy.features[0])
+    if matches.groups:
         patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
-        patch_of_face[[f for f, _, _ in patches]] = np.arange(len(patches))
-        for s in sorted({patches[p][2] for p in np.flatnonzero(fast).tolist()}):
-            tiles, count = face_tiles(cage.mesh, scheme, int(regular.faces[0]), s, None, cage.features, resolutions)
-            if len(tiles) != 1 or tiles[0].level != 0 or tiles[0].jacobian is not None or len(tiles[0].items) != count:
-                raise RuntimeError("internal: a regular face did not match the regular configuration")
-            chosen = patch_of_face[regular.faces]
-            at = fast[chosen] & (samples.n[samples.offsets[chosen]] == s)
-            batches.setdefault(s, []).append((tiles[0], np.array([rank[(s, p)] for p in chosen[at].tolist()]),
-                                              chosen[at], origin[regular.columns(tiles[0])[at]]))
-    for position, (s, p) in enumerate(tqdm(order, desc=f"{scheme.name} patch tables", unit="piece",
-                                           disable=not progress)):
-        if fast[p]:
-            continue
+        patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
+        rank = {piece: k for k, piece in enumerate(order)}
+        for group in matches.groups:
+            members = patch_of_face[group[0]]
+            keep = samples.template[members]  # plain grids: their samples are the table's at their count
+            fast[members[keep]] = True
+            resolution = samples.n[samples.offsets[members]]
+            for s in np.unique(resolution[keep]).tolist():
+                tiles, count = face_tiles(cage.mesh, scheme, int(group[0][0]), s, None, cage.features, resolutions)
+                if len(tiles) != 1 or tiles[0].level != 0 or tiles[0].jacobian is not None or len(tiles[0].items) != count:
+                    raise RuntimeError("internal: a face matched with arrays has no level-0 table")
+                at = keep & (resolution == s)
+                ranks = np.array([rank[(s, p)] for p in members[at].tolist()], dtype=np.int64)
+                batches.setdefault(s, []).append((tiles[0], ranks, members[at], origin[matches.columns(group, tiles[0])[at]]))
+    slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
+    for position in tqdm(slow, desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
+        s, p = order[position]
         f, c, _ = patches[p]
         tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features, resolutions)
         if samples.template[p] and len(tiles) == 1 and tiles[0].jacobian is None and len(tiles[0].items) == count:
@@ -627,7 +626,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
                                           final_columns) if derivative else ((), None)
     return SurfaceLayout(
         scheme, nominal, patch_face, np.array([-1 if c is None else c for _, c, _ in patches]),
-        np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
+        np.array([r for _, _, r in patches]), sides,
         samples.patch, samples.ij, samples.n, sample_point, row_sample, triangles, samples.triangle_patch,
         tuple(groups), tuple(repeat_groups), sample_row, num_vertices, sample_undefined, undefined,
         fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
@@ -751,10 +750,10 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     group by group with array arithmetic; the others take :func:`_patch_samples` one by one.
     """
     count = len(patches)
-    side_counts = np.array(sides, dtype=np.int64).reshape(count, -1)
+    side_counts = sides
     resolution = np.array([r for _, _, r in patches], dtype=np.int64)
     template = (side_counts == resolution[:, None]).all(axis=1)
-    listed = {p: _patch_samples(lattice, patches[p][2], sides[p]) for p in np.flatnonzero(~template).tolist()}
+    listed = {p: _patch_samples(lattice, patches[p][2], tuple(sides[p].tolist())) for p in np.flatnonzero(~template).tolist()}
     sizes, triangle_sizes = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
     for r in np.unique(resolution[template]).tolist():
         ij, triangles, _, _ = _grid_template(lattice, r)
@@ -795,10 +794,17 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
             if not len(members):
                 continue
             at = offsets[members][:, None] + np.arange(len(grid))
-            n[at], classes[at], rows[at] = r, grid_classes, np.arange(len(grid))
-            ij[at] = grid
-            triangles[triangle_offsets[members][:, None] + np.arange(len(grid_triangles))] = (
-                grid_triangles + offsets[members][:, None, None])
+            if len(members) == count:  # every patch: the arrays are (patch, sample) blocks in order
+                n[:] = r
+                classes.reshape(count, -1)[:] = grid_classes
+                rows.reshape(count, -1)[:] = np.arange(len(grid))
+                ij.reshape(count, -1, 2)[:] = grid
+                np.add(grid_triangles, offsets[:-1, None, None], out=triangles.reshape(count, -1, 3))
+            else:
+                n[at], classes[at], rows[at] = r, grid_classes, np.arange(len(grid))
+                ij[at] = grid
+                triangles[triangle_offsets[members][:, None] + np.arange(len(grid_triangles))] = (
+                    grid_triangles + offsets[members][:, None, None])
             if is_whole:
                 faces = np.array([key_faces[patches[p][0]] for p in members], dtype=np.int64)
                 codes[at[:, boundary]] = coder.whole(lattice, faces, side_counts[members], r, i, j)

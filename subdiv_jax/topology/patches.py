@@ -41,7 +41,7 @@ from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, 
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.surfaces import ev_face_table, face_support
 
-__all__ = ["FaceRows", "RegularFaces", "Tile", "face_tiles", "mesh_face_rows", "regular_faces"]
+__all__ = ["ArrayMatches", "FaceRows", "Tile", "array_matches", "face_tiles", "mesh_face_rows"]
 
 Row = dict
 
@@ -154,7 +154,7 @@ class _Hierarchy:
                  resolutions: frozenset[int] | None = None):
         self.scheme = scheme
         self.meshes = [mesh]
-        self.features = [sharpened_features(mesh, scheme, features)]
+        self.features = [sharpened(mesh, scheme, features)]
         self.steps: list[_PartStep] = []
         self._to_base: list[dict[int, Row]] = [{}]
         self._weight_floats: dict = {}
@@ -173,7 +173,10 @@ class _Hierarchy:
             coarse, features = self.meshes[-1], self.features[-1]
             part = None
             if self.sparse:
-                pending = {f for f in self._pending[-1] if _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
+                known = array_matches(coarse, self.scheme, features).matched if len(self.meshes) == 1 else frozenset()
+                pending = {f for f in self._pending[-1]
+                           if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
                 needed = _grow(coarse, pending, 1)
                 part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
                 if len(needed) == len(coarse.faces):  # then part is every face too
@@ -245,6 +248,15 @@ class _Hierarchy:
         if value is None:
             value = self._weight_floats[key] = float(weight.to_float()) if irrational else float(weight)
         return value
+
+
+def sharpened(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> SharpFeatures:
+    """:func:`~subdiv_jax.exact.refinement.sharpened_features`, kept with the mesh for those features (by identity)."""
+    key = ("sharpened", scheme)
+    entry = mesh._cache.get(key)
+    if entry is None or entry[0] is not features:
+        entry = mesh._cache[key] = (features, sharpened_features(mesh, scheme, features))
+    return entry[1]
 
 
 def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face: tuple[int, ...], needed: set[int],
@@ -844,24 +856,26 @@ def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures
     return mesh._cache[key]
 
 
-class RegularFaces:
-    """The faces of a mesh that match the regular configuration at level 0, found with arrays.
+class ArrayMatches:
+    """Faces of a mesh whose level-0 configuration is found with arrays, in groups of one configuration.
 
-    For the schemes with sharp rules (Catmull-Clark, Loop), :func:`_find_structure` makes a face
-    regular when each of its corners is a smooth interior vertex of one fan of ``regular_valence``
-    faces of the scheme's size, with that many edges, no sharp edge and no vertex sharpness, and the
-    walk over the faces around the corners meets no vertex twice. Those faces' neighbourhoods are
-    all the same, so a walk by ``next`` and ``twin`` half-edges found on one of them (``faces[0]``)
-    reaches the same places on every one: :meth:`columns` maps that face's table support onto the
-    others. ``faces`` is empty where the scheme matches otherwise.
+    For the schemes with sharp rules (Catmull-Clark, Loop), :func:`_find_structure` matches a face at
+    level 0 when each of its corners is a smooth interior vertex (one closed fan of faces of the
+    scheme's size, as many edges, no sharp edge, no vertex sharpness), all of them regular but at most
+    one (of valence K >= 3 at corner c), and the walk over the faces around the corners meets no vertex
+    twice. The faces of one (K, c) (or the regular faces) have the same neighbourhood, so a walk by
+    ``next`` and ``twin`` half-edges found on one of them (the group's first face) reaches the same
+    places on every one: :meth:`columns` maps that face's table support onto the others. ``groups``
+    is empty where the scheme matches otherwise: (faces, per face the vertices its walks reach, the
+    first face's vertices there).
     """
 
     def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures):
-        self.faces = np.zeros(0, dtype=np.int64)
+        self.groups: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
         lattice = scheme.lattice
         if not scheme.sharp_features or _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
             return
-        size, valence = lattice.face_size, lattice.regular_valence
+        size, regular = lattice.face_size, lattice.regular_valence
         sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
         corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
         first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
@@ -875,29 +889,41 @@ class RegularFaces:
         ranked = np.argsort(code)
         at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
         twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
-        # Smooth regular vertices: one closed fan of ``valence`` faces of the scheme's size, no features.
-        good = np.zeros(V, dtype=bool)
-        good[corners] = True
-        good &= np.array([len(f) == valence and len(e) == valence for f, e in zip(mesh.vertex_faces, mesh.vertex_edges)])
-        good[corners[sizes[face_of] != size]] = False
-        good[[v for edge in features.edges for v in edge]] = False
-        good[list(features.vertices)] = False
-        good[list(mesh.boundary_vertices)] = False
+        # Smooth vertices: one closed fan of faces of the scheme's size, as many edges, no features.
+        valence = np.array([len(f) for f in mesh.vertex_faces], dtype=np.int64)
+        smooth = np.zeros(V, dtype=bool)
+        smooth[corners] = True
+        smooth &= valence == np.array([len(e) for e in mesh.vertex_edges], dtype=np.int64)
+        smooth[corners[sizes[face_of] != size]] = False
+        smooth[[v for edge in features.edges for v in edge]] = False
+        smooth[list(features.vertices)] = False
+        smooth[list(mesh.boundary_vertices)] = False
         start = np.zeros(V, dtype=np.int64)
         start[corners] = np.arange(len(corners))
-        h = start.copy()
-        for step in range(valence):
+        h, fan = start.copy(), np.zeros(V, dtype=np.int64)
+        for step in range(1, int(valence.max()) + 1):
             h = np.where(h >= 0, twin[previous[np.maximum(h, 0)]], -1)
-            good &= (h >= 0) & ((h == start) == (step == valence - 1))
+            fan[(fan == 0) & (h == start)] = step
+            h[fan > 0] = -1
+        smooth &= fan == valence
+        fewest = SectorKind.SMOOTH.smallest(lattice.triangular)
+        irregular = smooth & (valence != regular) & (valence >= fewest)
+        smooth &= (valence == regular) | irregular
         holes = np.zeros(len(sizes), dtype=bool)
         holes[list(features.holes)] = True
-        candidates = np.flatnonzero((sizes == size) & ~holes & good[corners[first]])
-        for k in range(1, size):
-            candidates = candidates[good[corners[first[candidates] + k]]]
-        if not len(candidates):
-            return
-        # Half-edge walks from the first candidate's first half-edge over the faces around its corners.
-        template = int(candidates[0])
+        faces = np.flatnonzero((sizes == size) & ~holes)
+        at_corners = corners[first[faces][:, None] + np.arange(size)]
+        faces_ok = smooth[at_corners].all(axis=1) & (irregular[at_corners].sum(axis=1) <= 1)
+        faces, at_corners = faces[faces_ok], at_corners[faces_ok]
+        centre = np.argmax(irregular[at_corners], axis=1)  # 0 where every corner is regular
+        configuration = np.where(irregular[at_corners].any(axis=1), valence[at_corners[np.arange(len(faces)), centre]], 0)
+        for key in np.unique(configuration * size + centre).tolist():
+            members = faces[configuration * size + centre == key]
+            self._add_group(mesh, members, corners, first, following, twin, face_of)
+
+    def _add_group(self, mesh, members, corners, first, following, twin, face_of) -> None:
+        """Walks from the first member's first half-edge over the faces around its corners, applied to all."""
+        template = int(members[0])
         region = {g for v in mesh.faces[template] for g in mesh.vertex_faces[v]}
         paths: dict[int, tuple] = {}
         queue, seen = deque([(int(first[template]), ())]), {int(first[template])}
@@ -909,27 +935,34 @@ class RegularFaces:
                     seen.add(target)
                     queue.append((target, path + (op,)))
         steps = {"next": following, "twin": twin}
-        reached = np.empty((len(candidates), len(paths)), dtype=np.int64)
+        reached = np.empty((len(members), len(paths)), dtype=np.int64)
         for column, path in enumerate(paths.values()):
-            e = first[candidates]
+            e = first[members]
             for op in path:
                 e = np.where(e >= 0, steps[op][np.maximum(e, 0)], -1)
             reached[:, column] = np.where(e >= 0, corners[np.maximum(e, 0)], -1)
         ordered = np.sort(reached, axis=1)
         distinct = (ordered[:, 0] >= 0) & (np.diff(ordered, axis=1) != 0).all(axis=1)
-        self.faces, self._reached = candidates[distinct], reached[distinct]
-        self._vertices = list(paths)  # the template's region vertices, in the columns of ``_reached``
+        if distinct[0]:
+            self.groups.append((members[distinct], reached[distinct], list(paths)))
 
-    def columns(self, tile: Tile) -> np.ndarray:
-        """(F, m) per regular face, its vertices at ``tile.columns`` of ``faces[0]``'s level-0 tile."""
-        where = {v: k for k, v in enumerate(self._vertices)}
-        return self._reached[:, [where[v] for v in tile.columns]]
+    @property
+    def matched(self) -> frozenset[int]:
+        """Every face of every group."""
+        return frozenset(int(f) for faces, _, _ in self.groups for f in faces)
+
+    @staticmethod
+    def columns(group, tile: Tile) -> np.ndarray:
+        """(F, m) per face of the group, its vertices at ``tile.columns`` of the group's first face's tile."""
+        _, reached, vertices = group
+        where = {v: k for k, v in enumerate(vertices)}
+        return reached[:, [where[v] for v in tile.columns]]
 
 
-def regular_faces(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> RegularFaces:
-    """:class:`RegularFaces` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
-    key = ("regular faces", scheme)
+def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> ArrayMatches:
+    """:class:`ArrayMatches` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
+    key = ("array matches", scheme)
     entry = mesh._cache.get(key)
     if entry is None or entry[0] is not features:
-        entry = mesh._cache[key] = (features, RegularFaces(mesh, scheme, features))
+        entry = mesh._cache[key] = (features, ArrayMatches(mesh, scheme, features))
     return entry[1]
