@@ -31,7 +31,7 @@ HERE = Path(__file__).resolve().parents[1]
 
 # Run in the child process, with the tree to time first on sys.path.
 _CHILD = r"""
-import dataclasses, hashlib, json, sys, time
+import dataclasses, hashlib, json, resource, sys, time
 import numpy as np
 import subdiv_jax
 from subdiv_jax.topology.layout import surface_layout
@@ -54,23 +54,48 @@ def digest(obj, h):
     else:
         h.update(repr(obj).encode())
 
-path, n = sys.argv[1], int(sys.argv[2])
-cage = subdiv_jax.load_cage(path)
-wall, cpu = time.perf_counter(), time.process_time()
-layout = surface_layout(cage, "catmull-clark", n, progress=False)
-wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+def array_bytes(obj, seen):
+    """Bytes of the arrays reachable from obj, each array once."""
+    if isinstance(obj, np.ndarray):
+        base = obj if obj.base is None else obj.base
+        if id(base) in seen:
+            return 0
+        seen.add(id(base))
+        return base.nbytes if isinstance(base, np.ndarray) else obj.nbytes
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return sum(array_bytes(getattr(obj, f.name), seen) for f in dataclasses.fields(obj) if f.name != "table")
+    if isinstance(obj, dict):
+        return sum(array_bytes(x, seen) for x in obj.values())
+    return sum(array_bytes(x, seen) for x in obj) if isinstance(obj, (tuple, list)) else 0
+
+# argv: cage, n (an integer, or a .npy file of per-face counts), scheme, builds (the later ones in this process)
+path, n, scheme, builds = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+n = int(n) if n.isdigit() else np.load(n)
+times = []
+for _ in range(builds):
+    cage = subdiv_jax.load_cage(path)
+    if not times:
+        with open("/proc/self/statm") as statm:
+            resident = int(statm.read().split()[1]) * resource.getpagesize()
+    wall, cpu = time.perf_counter(), time.process_time()
+    layout = surface_layout(cage, scheme, n, progress=False)
+    times.append((time.perf_counter() - wall, time.process_time() - cpu))
 h = hashlib.sha256()
 digest(layout, h)
-print(json.dumps({"file": subdiv_jax.__file__, "wall": wall, "cpu": cpu, "digest": h.hexdigest()[:16],
-                  "faces": len(cage.faces)}))
+print(json.dumps({"file": subdiv_jax.__file__, "wall": times[0][0], "cpu": times[0][1], "digest": h.hexdigest()[:16],
+                  "faces": len(cage.faces), "again": times[1:], "layout_mib": array_bytes(layout, set()) / 2**20,
+                  "peak_mib": (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 - resident) / 2**20}))
 """
 
 
-def build(tree: Path, path: Path, n: int) -> dict:
-    """One build in a fresh process with ``tree``'s subdiv_jax."""
+def build(tree: Path, path: Path, n, scheme: str = "catmull-clark", builds: int = 1) -> dict:
+    """A fresh process's build with ``tree``'s subdiv_jax (``builds`` > 1: more in the same process, timed in
+    ``again``); ``n`` an integer or the path of a .npy file of per-face counts. Also the layout's array
+    MiB and the build's peak resident MiB above the process's before it (``layout_mib``, ``peak_mib``)."""
     env = dict(os.environ, PYTHONPATH=str(tree))
     # In the tree's folder: ``python -c`` puts the working folder first on sys.path.
-    out = subprocess.run([sys.executable, "-c", _CHILD, str(path), str(n)], env=env, cwd=tree, capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-c", _CHILD, str(path), str(n), scheme, str(builds)], env=env, cwd=tree,
+                         capture_output=True, text=True)
     if out.returncode:
         raise RuntimeError(f"{tree} on {path.name}: {out.stderr.strip().splitlines()[-1]}")
     result = json.loads(out.stdout.strip().splitlines()[-1])

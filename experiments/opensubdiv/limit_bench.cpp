@@ -5,13 +5,17 @@
 // Reads v/f records, builds a Far::TopologyRefiner (adaptive, isolation 4),
 // limit stencils at every ptex face's (i/N, j/N) samples (i + j <= N for
 // triangles), then times applying them (positions and du/dv, double, one
-// thread). Prints one JSON line.
+// thread). Prints one JSON line (with the build's wall and CPU seconds, the stencil table's MiB
+// and the process's peak resident MiB).
 #include <opensubdiv/far/topologyDescriptor.h>
 #include <opensubdiv/far/stencilTableFactory.h>
 #include <opensubdiv/far/ptexIndices.h>
 
+#include <sys/resource.h>
+
 #include <algorithm>
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <fstream>
 #include <sstream>
@@ -56,6 +60,7 @@ int main(int argc, char ** argv) {
     Far::TopologyRefiner * refiner = Factory::Create(desc,
         Factory::Options(loop ? Sdc::SCHEME_LOOP : Sdc::SCHEME_CATMARK, options));
     auto build_start = std::chrono::steady_clock::now();
+    std::clock_t build_clock = std::clock();
     refiner->RefineAdaptive(Far::TopologyRefiner::AdaptiveOptions(4));
     Far::PtexIndices ptex(*refiner);
     int faces = ptex.GetNumFaces();
@@ -72,6 +77,12 @@ int main(int argc, char ** argv) {
     }
     Far::LimitStencilTable const * table = Far::LimitStencilTableFactory::Create(*refiner, locations);
     double build = std::chrono::duration<double>(std::chrono::steady_clock::now() - build_start).count();
+    double build_cpu = double(std::clock() - build_clock) / CLOCKS_PER_SEC;
+    // The stencil table's arrays: sizes, offsets, control indices, and weights for points, du and dv.
+    size_t stencil_bytes = sizeof(int) * (table->GetSizes().size() + table->GetOffsets().size() + table->GetControlIndices().size())
+        + sizeof(float) * (table->GetWeights().size() + table->GetDuWeights().size() + table->GetDvWeights().size());
+    struct rusage usage;
+    getrusage(RUSAGE_SELF, &usage);
     int samples = table->GetNumStencils();
     std::vector<Point> position(samples), du(samples), dv(samples);
     std::vector<double> times;
@@ -85,7 +96,8 @@ int main(int argc, char ** argv) {
     double median = times[times.size() / 2];
     long triangles = (long)faces * (loop ? (long)n * n : 2L * n * n);
     std::printf("{\"peer\": \"opensubdiv-3.5-limit-stencils\", \"faces\": %d, \"n\": %d, \"samples\": %d, "
-                "\"median_seconds\": %.6g, \"triangles_per_second\": %.6g, \"build_seconds\": %.3g}\n",
-                faces, n, samples, median, triangles / median, build);
+                "\"median_seconds\": %.6g, \"triangles_per_second\": %.6g, \"build_seconds\": %.3g, "
+                "\"build_cpu_seconds\": %.3g, \"stencil_mib\": %.6g, \"peak_rss_mib\": %.6g}\n",
+                faces, n, samples, median, triangles / median, build, build_cpu, stencil_bytes / 1048576.0, usage.ru_maxrss / 1024.0);
     return 0;
 }

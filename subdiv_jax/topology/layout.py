@@ -603,14 +603,15 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         sample_undefined[row_sample] = _nan_rows(groups)
         sample_undefined[repeat_sample] = _nan_rows(repeat_groups)
     undefined = np.flatnonzero(sample_undefined[row_sample])
-    point_vertex, point_edge = np.empty_like(samples.point_vertex), np.empty_like(samples.point_edge)
-    point_vertex[renumber], point_edge[renumber] = samples.point_vertex, samples.point_edge
+    at_vertex, at_edge = np.flatnonzero(samples.point_vertex >= 0), np.flatnonzero(samples.point_edge[:, 0] >= 0)
+    vertex_points = (renumber[at_vertex], samples.point_vertex[at_vertex])  # (points, their cage vertices)
+    edge_points = (renumber[at_edge], samples.point_edge[at_edge])  # (points, their cage edges' two vertices)
     patch_face = np.array([f for f, _, _ in patches])
     normal_triangles, side_point, side_sample = _sides(
-        cage, hierarchy.features[0], point_vertex, point_edge, patch_face, samples.patch, sample_point, row_sample,
+        cage, hierarchy.features[0], vertex_points, edge_points, patch_face, samples.patch, sample_point, row_sample,
         triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
-    vertex_points = {int(point): int(point_vertex[point]) for point in np.flatnonzero(point_vertex >= 0)}
+    vertex_points = dict(zip(*(part.tolist() for part in vertex_points)))
     side_face = patch_face[samples.patch[side_sample]]
     tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], origin,
                             side_face[undefined])
@@ -710,8 +711,8 @@ class _LayoutSamples:
 
     Per sample: ``patch``, resolution ``n``, numerators ``ij``, class (see :func:`_sample_class`),
     ``rows`` (its index in ``lattice.samples(n)``), ``point`` and ``owned``. ``triangles`` (T, 3) over
-    sample indices, patch by patch. Per point: its cage vertex (``point_vertex``, else -1) and the
-    two vertices of its cage edge (``point_edge``, else -1).
+    sample indices, patch by patch. Points on patch boundaries come first: per such point, its cage
+    vertex (``point_vertex``, else -1) and the two vertices of its cage edge (``point_edge``, else -1).
     """
 
     patch: np.ndarray
@@ -727,10 +728,7 @@ class _LayoutSamples:
     triangle_patch: np.ndarray
     point_vertex: np.ndarray
     point_edge: np.ndarray
-
-    @property
-    def num_points(self) -> int:
-        return len(self.point_vertex)
+    num_points: int
 
     def pieces(self, p: int):
         """Patch p's samples split by (resolution, class, owned): (resolution, owned, sample indices, table rows)."""
@@ -835,8 +833,6 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     owned = codes < 0
     owned[boundary[first]] = True
     vertex, edge = coder.vertex_and_edge(names)
-    point_vertex = np.concatenate([vertex, np.full(len(interior), -1, dtype=np.int64)])
-    point_edge = np.concatenate([edge, np.full((len(interior), 2), -1, dtype=np.int64)])
     triangle_patch = np.repeat(np.arange(count), triangle_sizes)
     # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
     mesh = cage.mesh
@@ -853,7 +849,7 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
                     triangles[at] - offsets[p], point[offsets[p]:offsets[p + 1]],
                     {int(point_of_vertex[origin[v]]) for v in corners}, joined)
     return _LayoutSamples(patch, n, ij, classes, rows, point, owned, offsets, template, triangles, triangle_patch,
-                          point_vertex, point_edge)
+                          vertex, edge, len(names) + len(interior))
 
 
 class _ShareGroups:
@@ -1105,9 +1101,12 @@ def _nan_rows(groups) -> np.ndarray:
         return np.zeros(0, dtype=bool)
     parts = []
     for group in groups:
-        member, row = group.output_rows()
         nan = np.isnan(group.du).any(axis=-1)
-        parts.append(nan[row] if group.shared else nan[group.bank_index[member], row])
+        if group.shared:  # the same rows for every member
+            parts.append(_block_order(np.broadcast_to(nan, (len(group.gather), len(nan))), group.faces_per_block))
+        else:
+            member, row = group.output_rows()
+            parts.append(nan[group.bank_index[member], row])
     return np.concatenate(parts)
 
 
@@ -1121,9 +1120,11 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     corners = triangles if corners is None else corners
     row_of = np.full(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, -1, dtype=np.int64)
     row_of[undefined] = np.arange(len(undefined))
+    is_row = row_of >= 0
+    found = np.flatnonzero(is_row[corners.ravel()])  # (triangle, corner) pairs at the rows: few
     fallback, owners = [], []
     for corner in range(3):
-        hit = np.flatnonzero(row_of[corners[:, corner]] >= 0)
+        hit = found[found % 3 == corner] // 3
         fallback.append(np.roll(triangles[hit], -corner, axis=1))
         owners.append(row_of[corners[hit, corner]])
     order = np.argsort(np.concatenate(owners), kind="stable")
@@ -1214,7 +1215,7 @@ def _sector_tangents(cage: Cage, scheme: SurfaceScheme, features, v: int, face) 
     return [mapping[c] for c in coordinates], weights
 
 
-def _sides(cage: Cage, features, point_vertex: np.ndarray, point_edge: np.ndarray, patch_face: np.ndarray,
+def _sides(cage: Cage, features, vertex_points, edge_points, patch_face: np.ndarray,
            sample_patch: np.ndarray,
            sample_point: np.ndarray, point_source: np.ndarray, triangles: np.ndarray,
            triangle_patch: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -1222,9 +1223,9 @@ def _sides(cage: Cage, features, point_vertex: np.ndarray, point_edge: np.ndarra
 
     Only points at cage vertices and on cage edges can have several sides: those of an edge are its
     faces when it is infinitely sharp, those of a vertex the faces around it joined across its edges
-    that are not (a face with no samples, a hole, joins nothing). Per point, ``point_vertex`` and
-    ``point_edge`` name its original vertex or edge (-1 elsewhere); a cut cage's copies of one vertex
-    (``origin``) are one point, whose fans are sides apart.
+    that are not (a face with no samples, a hole, joins nothing). ``vertex_points`` and ``edge_points``
+    are the points at cage vertices and on cage edges with those (original) vertices and edges; a cut
+    cage's copies of one vertex (``origin``) are one point, whose fans are sides apart.
     """
     num_points = len(point_source)
     sharp = {edge for edge, s in features.edges.items() if is_infinite(s)}
@@ -1237,14 +1238,12 @@ def _sides(cage: Cage, features, point_vertex: np.ndarray, point_edge: np.ndarra
         copies.setdefault(vertex, []).append(copy)
     sharp_keys = {(min(origin[a], origin[b]), max(origin[a], origin[b])) for a, b in sharp}
     candidates = {}
-    for point in np.flatnonzero(point_vertex >= 0).tolist():
-        v = int(point_vertex[point])
+    for point, v in zip(*(part.tolist() for part in vertex_points)):
         if any(mesh.edges[e] in sharp for c in copies[v] for e in mesh.vertex_edges[c]):
             candidates[point] = ("v", v)
-    for point in np.flatnonzero(point_edge[:, 0] >= 0).tolist():
-        key = ("e", int(point_edge[point, 0]), int(point_edge[point, 1]))
-        if key[1:] in sharp_keys:
-            candidates[point] = key
+    for point, (a, b) in zip(*(part.tolist() for part in edge_points)):
+        if (a, b) in sharp_keys:
+            candidates[point] = ("e", a, b)
     first: dict = {}  # (point, face) -> its first sample
     is_candidate = np.zeros(num_points, dtype=bool)
     is_candidate[list(candidates)] = True
