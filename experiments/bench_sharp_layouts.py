@@ -55,7 +55,7 @@ def digest(obj, h):
         h.update(repr(obj).encode())
 
 def array_bytes(obj, seen):
-    """Bytes of the arrays reachable from obj, each array once."""
+    # Bytes of the arrays reachable from obj, each array once.
     if isinstance(obj, np.ndarray):
         base = obj if obj.base is None else obj.base
         if id(base) in seen:

@@ -377,11 +377,18 @@ def _inner_ring(lattice: Lattice, r: int) -> tuple[list[list[tuple[int, int, int
     return [[(r, i, j) for i, j in side] for side in sides], m
 
 
-def _metric(lattice: Lattice, sample_a, sample_b) -> Fraction:
-    """Squared parameter distance of two samples ``(resolution, i, j)`` (:meth:`Lattice.metric`)."""
-    du = Fraction(sample_a[1], sample_a[0]) - Fraction(sample_b[1], sample_b[0])
-    dv = Fraction(sample_a[2], sample_a[0]) - Fraction(sample_b[2], sample_b[0])
-    return lattice.metric(du, dv)
+def _metric(lattice: Lattice, sample_a, sample_b) -> tuple[int, int]:
+    """Squared parameter distance of two samples ``(resolution, i, j)`` (:meth:`Lattice.metric`), as
+    (numerator, denominator): the metric is a quadratic form, so that of the integer differences over the
+    common denominator ``n_a n_b`` is the numerator over its square."""
+    du = sample_a[1] * sample_b[0] - sample_b[1] * sample_a[0]
+    dv = sample_a[2] * sample_b[0] - sample_b[2] * sample_a[0]
+    return lattice.metric(du, dv), (sample_a[0] * sample_b[0]) ** 2
+
+
+def _shorter(first: tuple[int, int], second: tuple[int, int]) -> bool:
+    """first <= second for two (numerator, denominator) metrics, exactly."""
+    return first[0] * second[1] <= second[0] * first[1]
 
 
 def _strip(lattice: Lattice, outer, inner) -> list[tuple]:
@@ -394,7 +401,7 @@ def _strip(lattice: Lattice, outer, inner) -> list[tuple]:
     out, a, b = [], 0, 0
     while a < len(outer) - 1 or b < len(inner) - 1:
         if b == len(inner) - 1 or (
-            a < len(outer) - 1 and _metric(lattice, outer[a + 1], inner[b]) <= _metric(lattice, outer[a], inner[b + 1])
+            a < len(outer) - 1 and _shorter(_metric(lattice, outer[a + 1], inner[b]), _metric(lattice, outer[a], inner[b + 1]))
         ):
             out.append((outer[a], outer[a + 1], inner[b]))
             a += 1

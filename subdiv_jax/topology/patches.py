@@ -197,15 +197,19 @@ class _Hierarchy:
         lattice, size = self.scheme.lattice, self.scheme.face_size
         held, below = self._samples[level], {}
         coarse = self.meshes[level]
-        every = {n: lattice.samples(n) for n in self.resolutions}
         for f in pending:
             if level == 0 and len(coarse.faces[f]) != size:
                 for c in step.children[f]:
                     below[c] = None
                 continue
-            # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
-            samples = every if held is None or held.get(f) is None else held[f]
-            for n, points in samples.items():
+            if held is None or held.get(f) is None:
+                # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
+                for n in self.resolutions:
+                    for child, points in zip(step.children[f], _split_samples(lattice, n)):
+                        if points:
+                            below.setdefault(child, {}).setdefault(n, set()).update(points)
+                continue
+            for n, points in held[f].items():
                 for a, b in points:
                     child, a2, b2, _ = lattice.child_sample(n, a, b)
                     below.setdefault(step.children[f][child], {}).setdefault(n, set()).add((a2, b2))
@@ -248,6 +252,16 @@ class _Hierarchy:
         if value is None:
             value = self._weight_floats[key] = float(weight.to_float()) if irrational else float(weight)
         return value
+
+
+@lru_cache(maxsize=256)
+def _split_samples(lattice: Lattice, n: int) -> tuple[frozenset, ...]:
+    """Per child of a split face, the numerators there of the face's samples at n (:meth:`Lattice.child_sample`)."""
+    children: dict[int, set] = {}
+    for a, b in lattice.samples(n):
+        child, a2, b2, _ = lattice.child_sample(n, a, b)
+        children.setdefault(child, set()).add((a2, b2))
+    return tuple(frozenset(children.get(child, ())) for child in range(4))
 
 
 def sharpened(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> SharpFeatures:
