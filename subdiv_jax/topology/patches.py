@@ -877,9 +877,10 @@ class ArrayMatches:
     level 0 when each of its corners is a smooth interior vertex (one closed fan of faces of the
     scheme's size, as many edges, no sharp edge, no vertex sharpness), all of them regular but at most
     one (of valence K >= 3 at corner c), and the walk over the faces around the corners meets no vertex
-    twice. The faces of one (K, c) (or the regular faces) have the same neighbourhood, so a walk by
-    ``next`` and ``twin`` half-edges found on one of them (the group's first face) reaches the same
-    places on every one: :meth:`columns` maps that face's table support onto the others. ``groups``
+    twice. The faces of one (K, c) (or the regular faces) have the same neighbourhood, so walks by
+    ``next`` and ``twin`` half-edges found on one of them (one whose own match reaches exactly the
+    vertices they reach) reach the same places on every one that meets as many distinct vertices:
+    :meth:`columns` maps the first face's table support onto the others. ``groups``
     is empty where the scheme matches otherwise: (faces, per face the vertices its walks reach, the
     first face's vertices there).
     """
@@ -933,21 +934,31 @@ class ArrayMatches:
         configuration = np.where(irregular[at_corners].any(axis=1), valence[at_corners[np.arange(len(faces)), centre]], 0)
         for key in np.unique(configuration * size + centre).tolist():
             members = faces[configuration * size + centre == key]
-            self._add_group(mesh, members, corners, first, following, twin, face_of)
+            self._add_group(mesh, scheme, features, members, corners, first, following, twin, face_of)
 
-    def _add_group(self, mesh, members, corners, first, following, twin, face_of) -> None:
-        """Walks from the first member's first half-edge over the faces around its corners, applied to all."""
-        template = int(members[0])
-        region = {g for v in mesh.faces[template] for g in mesh.vertex_faces[v]}
-        paths: dict[int, tuple] = {}
-        queue, seen = deque([(int(first[template]), ())]), {int(first[template])}
-        while queue:
-            e, path = queue.popleft()
-            paths.setdefault(int(corners[e]), path)
-            for op, target in (("next", int(following[e])), ("twin", int(twin[e]))):
-                if target >= 0 and int(face_of[target]) in region and target not in seen:
-                    seen.add(target)
-                    queue.append((target, path + (op,)))
+    def _add_group(self, mesh, scheme, features, members, corners, first, following, twin, face_of) -> None:
+        """Walks from a member's first half-edge over the faces around its corners, applied to all.
+
+        The member walked first is one whose own match (:func:`_structure`) maps the faces around its
+        corners onto exactly the vertices its walks reach, so that the walks' vertex count is the
+        configuration's: a member whose walks reach fewer distinct vertices wraps around the mesh.
+        """
+        for template in members.tolist():
+            region = {g for v in mesh.faces[template] for g in mesh.vertex_faces[v]}
+            paths: dict[int, tuple] = {}
+            queue, seen = deque([(int(first[template]), ())]), {int(first[template])}
+            while queue:
+                e, path = queue.popleft()
+                paths.setdefault(int(corners[e]), path)
+                for op, target in (("next", int(following[e])), ("twin", int(twin[e]))):
+                    if target >= 0 and int(face_of[target]) in region and target not in seen:
+                        seen.add(target)
+                        queue.append((target, path + (op,)))
+            found = _structure(mesh, features, scheme, mesh.faces[template])
+            if found is not None and len(found[3]) == len(paths) and set(found[3].values()) == set(paths):
+                break
+        else:
+            return
         steps = {"next": following, "twin": twin}
         reached = np.empty((len(members), len(paths)), dtype=np.int64)
         for column, path in enumerate(paths.values()):
@@ -957,8 +968,8 @@ class ArrayMatches:
             reached[:, column] = np.where(e >= 0, corners[np.maximum(e, 0)], -1)
         ordered = np.sort(reached, axis=1)
         distinct = (ordered[:, 0] >= 0) & (np.diff(ordered, axis=1) != 0).all(axis=1)
-        if distinct[0]:
-            self.groups.append((members[distinct], reached[distinct], list(paths)))
+        if distinct.any():
+            self.groups.append((members[distinct], reached[distinct], reached[distinct][0].tolist()))
 
     @property
     def matched(self) -> frozenset[int]:

@@ -1,0 +1,141 @@
+"""Layouts built with arrays (plain grids, bundled pieces, faces matched by half-edge walks) against the
+face-by-face path: the same layout, array for array."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from conftest import SHARED
+
+from subdiv_jax.rules.sharpness import SharpFeatures
+from subdiv_jax.rules.surfaces import surface_scheme
+from subdiv_jax.topology import layout, patches
+from subdiv_jax.topology.cage import Cage, load_cage
+from subdiv_jax.topology.patches import array_matches, face_tiles, sharpened
+
+DATA = SHARED / "data"
+
+
+def _torus(rows: int, columns: int) -> Cage:
+    """A regular quad torus of rows x columns faces."""
+    u, v = np.meshgrid(np.arange(rows), np.arange(columns), indexing="ij")
+    a, b = 2 * np.pi * u / rows, 2 * np.pi * v / columns
+    points = np.stack([(2 + np.cos(b)) * np.cos(a), (2 + np.cos(b)) * np.sin(a), np.sin(b)], -1).reshape(-1, 3)
+    at = lambda i, j: (i % rows) * columns + j % columns  # noqa: E731
+    return Cage.from_arrays(points, [(at(i, j), at(i + 1, j), at(i + 1, j + 1), at(i, j + 1))
+                                     for i in range(rows) for j in range(columns)])
+
+
+def _spot(features: bool) -> Cage:
+    cage = load_cage(DATA / "cages" / "spot_control_mesh.obj")
+    if not features:
+        return cage
+    # An infinitely sharp and a semi-sharp edge, and a hole: crease tables, refinement and a face with no samples.
+    edges = [tuple(sorted(e)) for e in cage.mesh.edges[:: len(cage.mesh.edges) // 3][:2]]
+    return Cage.from_arrays(cage.vertices, cage.faces,
+                            features=SharpFeatures({edges[0]: 10, edges[1]: 2}, holes=frozenset({17})))
+
+
+def _book() -> Cage:
+    """Three quads on one edge (non-manifold: built through the manifold cover)."""
+    vertices = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1], [0, 1, 0], [0, 1, 1], [-1, -1, 0], [-1, -1, 1.0]])
+    return Cage.from_arrays(vertices, [(0, 2, 3, 1), (1, 5, 4, 0), (0, 6, 7, 1)])
+
+
+def _same(a, b, where: str = "layout") -> None:
+    """Every field of two layouts equal: arrays in dtype, shape and every bit, tables the same objects."""
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        assert isinstance(a, np.ndarray) and isinstance(b, np.ndarray), where
+        assert a.dtype == b.dtype and a.shape == b.shape, where
+        assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), where
+    elif dataclasses.is_dataclass(a) and not isinstance(a, type):
+        assert type(a) is type(b), where
+        for f in dataclasses.fields(a):
+            if f.name == "_stacked":
+                continue  # a cache filled on use
+            if f.name == "table":
+                assert getattr(a, f.name) is getattr(b, f.name), f"{where}.table"
+            else:
+                _same(getattr(a, f.name), getattr(b, f.name), f"{where}.{f.name}")
+    elif isinstance(a, dict):
+        assert a.keys() == b.keys(), where
+        for key in a:
+            _same(a[key], b[key], f"{where}[{key!r}]")
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b), where
+        for k, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{where}[{k}]")
+    else:
+        assert a == b, where
+
+
+class _NoMatches:
+    groups: list = []
+    matched: frozenset = frozenset()
+
+
+def _one_by_one(lattice, samples, s, batches, owned_work, repeated_work, rows_of_table):
+    """The bundles' pieces added patch by patch, as the face-by-face loop adds the others."""
+    count = len(layout._grid_template(lattice, s)[0])
+    for tile, ranks, members, columns in batches:
+        lookup = layout._sample_rows(tile, count, rows_of_table)
+        for rank, p, support in zip(ranks.tolist(), members.tolist(), columns):
+            pieces = [piece for piece in samples.pieces(p) if piece[0] == s]
+            for owned, work in ((True, owned_work), (False, repeated_work)):
+                if work is None:
+                    continue
+                parts = [(lookup[rows][lookup[rows] >= 0], chosen[lookup[rows] >= 0])
+                         for _, is_owned, chosen, rows in pieces if is_owned == owned and (lookup[rows] >= 0).any()]
+                if parts:
+                    work.add_piece(tile.table, parts, p, support, None, rank * layout._TILES)
+
+
+CASES = [  # name, cage, scheme, n, whether some faces are matched with arrays
+    ("spot with a crease, a semi-sharp edge and a hole", lambda: _spot(True), "catmull-clark", 2, True),
+    ("spot, adaptive", lambda: _spot(False), "catmull-clark", np.random.default_rng(1).integers(1, 4, 180), True),
+    ("cube", lambda: load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop", 3, True),
+    ("book", _book, "catmull-clark", 2, False),
+]
+
+
+@pytest.mark.parametrize("name, make, scheme, n, some", CASES, ids=[case[0] for case in CASES])
+def test_layouts_built_with_arrays_are_those_built_face_by_face(monkeypatch, name, make, scheme, n, some):
+    fast = make()
+    built = layout.surface_layout(fast, scheme, n, progress=False)
+    cover = fast.manifold_cover(scheme)
+    mesh = (fast if cover is None else cover.cage).mesh
+    matches = array_matches(mesh, surface_scheme(scheme), sharpened(mesh, surface_scheme(scheme),
+                                                                    (fast if cover is None else cover.cage).features))
+    assert bool(matches.groups) == some
+    monkeypatch.setattr(layout, "array_matches", lambda *args: _NoMatches())
+    monkeypatch.setattr(patches, "array_matches", lambda *args: _NoMatches())
+    monkeypatch.setattr(layout, "_add_bundles", _one_by_one)
+    _same(built, layout.surface_layout(make(), scheme, n, progress=False))
+
+
+@pytest.mark.parametrize("make, scheme", [(lambda: _spot(False), "catmull-clark"),
+                                          (lambda: load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop"),
+                                          (lambda: load_cage(DATA / "cages" / "torus_quad_cgal.off"), "catmull-clark"),
+                                          (lambda: _torus(3, 6), "catmull-clark")],
+                         ids=["spot", "cube", "5x5 torus", "3x6 torus"])
+def test_array_matches_are_the_faces_level_zero_tables(make, scheme):
+    """Each face matched with arrays has the one level-0 table of its group's first face over the columns
+    its walks reach, and on these smooth cages every face with one level-0 table is matched (the 3x6
+    torus's faces reach around it: refined, and none matched)."""
+    cage = make()
+    scheme = surface_scheme(scheme)
+    matches = array_matches(cage.mesh, scheme, sharpened(cage.mesh, scheme, cage.features))
+    matched = set()
+    for group in matches.groups:
+        first = face_tiles(cage.mesh, scheme, int(group[0][0]), 2)[0][0]
+        for face, columns in zip(group[0].tolist(), matches.columns(group, first)):
+            tiles, count = face_tiles(cage.mesh, scheme, face, 2)
+            assert len(tiles) == 1 and tiles[0].level == 0 and tiles[0].table is first.table
+            assert tiles[0].columns == tuple(columns.tolist()) and len(tiles[0].items) == count
+            matched.add(face)
+    level_zero = {f for f in range(len(cage.faces)) if len(cage.faces[f]) == scheme.face_size
+                  and [t.level for t in face_tiles(cage.mesh, scheme, f, 2)[0]] == [0]}
+    assert matched == level_zero
+    assert bool(matched) == (cage.mesh.num_vertices > 18)
