@@ -1,7 +1,7 @@
 """Layout build time and memory at n = 16 and adaptive, against another tree and OpenSubdiv (same run).
 
     python experiments/bench_layouts.py [--peer /tmp/peer] [--n 16] [--schemes catmull-clark loop butterfly kobbelt]
-        [--adaptive-schemes catmull-clark loop butterfly kobbelt] [--largest 32]
+        [--adaptive-schemes catmull-clark loop butterfly kobbelt] [--largest 32] [--builds 2]
 
 Uniform: ``surface_layout(cage, scheme, n)`` on the cages of experiments/bench_surface.py
 (the Spot cage split three times at edge midpoints, 11712 quads; the
@@ -59,10 +59,11 @@ def _opensubdiv(binary: Path, path: Path, scheme: str, n: int) -> dict:
 
 def _row(label: str, scheme: str, faces: int, n: str, runs: dict, osd: dict | None) -> str:
     mine = runs["this tree"]
-    cells = [label, scheme, str(faces), n, f"{mine['wall']:.2f}, {mine['cpu']:.2f}", f"{mine['again'][0][1]:.2f}"]
+    again = lambda run: f"{run['again'][0][1]:.2f}" if run["again"] else "-"  # noqa: E731
+    cells = [label, scheme, str(faces), n, f"{mine['wall']:.2f}, {mine['cpu']:.2f}", again(mine)]
     if "peer" in runs:
         peer = runs["peer"]
-        cells += [f"{peer['wall']:.2f}, {peer['cpu']:.2f}", f"{peer['again'][0][1]:.2f}", f"{peer['cpu'] / mine['cpu']:.1f}",
+        cells += [f"{peer['wall']:.2f}, {peer['cpu']:.2f}", again(peer), f"{peer['cpu'] / mine['cpu']:.1f}",
                   "yes" if peer["digest"] == mine["digest"] else "NO"]
     cells += [f"{mine['layout_mib']:.0f}", f"{mine['peak_mib']:.0f}"]
     if osd is not None:
@@ -80,6 +81,7 @@ def main() -> int:
     parser.add_argument("--schemes", nargs="*", default=["catmull-clark", "loop", "butterfly", "kobbelt"])
     parser.add_argument("--adaptive-schemes", nargs="*", default=["catmull-clark", "loop", "butterfly", "kobbelt"])
     parser.add_argument("--largest", type=int, default=32, help="adaptive counts are drawn from 1..largest")
+    parser.add_argument("--builds", type=int, default=2, help="builds per process (the later ones: 'again')")
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, {_cpu_model()}")
@@ -111,7 +113,7 @@ def main() -> int:
         else:
             shown = str(n)
         build(HERE, path, n, scheme)  # fills the disk cache with every table this layout needs
-        runs = {name: build(tree, path, n, scheme, builds=2) for name, tree in trees.items()}
+        runs = {name: build(tree, path, n, scheme, builds=args.builds) for name, tree in trees.items()}
         peer = _opensubdiv(osd, path, scheme, int(n)) if osd is not None and label == "uniform" and scheme in ("catmull-clark", "loop") else None
         print(_row(label, scheme, runs["this tree"]["faces"], shown, runs, peer), flush=True)
     return 0

@@ -264,13 +264,18 @@ def _split_samples(lattice: Lattice, n: int) -> tuple[frozenset, ...]:
     return tuple(frozenset(children.get(child, ())) for child in range(4))
 
 
-def sharpened(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> SharpFeatures:
-    """:func:`~subdiv_jax.exact.refinement.sharpened_features`, kept with the mesh for those features (by identity)."""
-    key = ("sharpened", scheme)
+def _kept(mesh: PolygonMesh, name: str, scheme: SurfaceScheme, features: SharpFeatures, build):
+    """``build(mesh, scheme, features)``, kept with the mesh per scheme for those features (compared by identity)."""
+    key = (name, scheme)
     entry = mesh._cache.get(key)
     if entry is None or entry[0] is not features:
-        entry = mesh._cache[key] = (features, sharpened_features(mesh, scheme, features))
+        entry = mesh._cache[key] = (features, build(mesh, scheme, features))
     return entry[1]
+
+
+def sharpened(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> SharpFeatures:
+    """:func:`~subdiv_jax.exact.refinement.sharpened_features`, kept with the mesh."""
+    return _kept(mesh, "sharpened", scheme, features, sharpened_features)
 
 
 def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face: tuple[int, ...], needed: set[int],
@@ -986,8 +991,4 @@ class ArrayMatches:
 
 def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> ArrayMatches:
     """:class:`ArrayMatches` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
-    key = ("array matches", scheme)
-    entry = mesh._cache.get(key)
-    if entry is None or entry[0] is not features:
-        entry = mesh._cache[key] = (features, ArrayMatches(mesh, scheme, features))
-    return entry[1]
+    return _kept(mesh, "array matches", scheme, features, ArrayMatches)
