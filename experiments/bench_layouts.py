@@ -67,7 +67,8 @@ def _row(label: str, scheme: str, faces: int, n: str, runs: dict, osd: dict | No
                   "yes" if peer["digest"] == mine["digest"] else "NO"]
     cells += [f"{mine['layout_mib']:.0f}", f"{mine['peak_mib']:.0f}"]
     if osd is not None:
-        cells += [f"{osd['build_seconds']:.2f}, {osd['build_cpu_seconds']:.2f}", f"{mine['cpu'] / osd['build_cpu_seconds']:.2f}",
+        cells += [f"{osd['build_seconds']:.2f}, {osd['build_cpu_seconds']:.2f}",
+                  f"{mine['cpu'] / osd['build_cpu_seconds']:.2f}",
                   f"{osd['stencil_mib']:.0f}", f"{osd['peak_rss_mib']:.0f}"]
     else:
         cells += ["-"] * 4
@@ -114,7 +115,8 @@ def main() -> int:
             shown = str(n)
         build(HERE, path, n, scheme)  # fills the disk cache with every table this layout needs
         runs = {name: build(tree, path, n, scheme, builds=args.builds) for name, tree in trees.items()}
-        peer = _opensubdiv(osd, path, scheme, int(n)) if osd is not None and label == "uniform" and scheme in ("catmull-clark", "loop") else None
+        peered = osd is not None and label == "uniform" and scheme in ("catmull-clark", "loop")
+        peer = _opensubdiv(osd, path, scheme, int(n)) if peered else None
         print(_row(label, scheme, runs["this tree"]["faces"], shown, runs, peer), flush=True)
     return 0
 

@@ -401,7 +401,8 @@ def _strip(lattice: Lattice, outer, inner) -> list[tuple]:
     out, a, b = [], 0, 0
     while a < len(outer) - 1 or b < len(inner) - 1:
         if b == len(inner) - 1 or (
-            a < len(outer) - 1 and _shorter(_metric(lattice, outer[a + 1], inner[b]), _metric(lattice, outer[a], inner[b + 1]))
+            a < len(outer) - 1
+            and _shorter(_metric(lattice, outer[a + 1], inner[b]), _metric(lattice, outer[a], inner[b + 1]))
         ):
             out.append((outer[a], outer[a + 1], inner[b]))
             a += 1
@@ -560,11 +561,12 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
             resolution = samples.n[samples.offsets[members]]
             for s in np.unique(resolution[keep]).tolist():
                 tiles, count = face_tiles(cage.mesh, scheme, int(group[0][0]), s, None, cage.features, resolutions)
-                if len(tiles) != 1 or tiles[0].level != 0 or tiles[0].jacobian is not None or len(tiles[0].items) != count:
+                tile = tiles[0]
+                if len(tiles) != 1 or tile.level != 0 or tile.jacobian is not None or len(tile.items) != count:
                     raise RuntimeError("internal: a face matched with arrays has no level-0 table")
                 at = keep & (resolution == s)
                 ranks = np.array([rank[(s, p)] for p in members[at].tolist()], dtype=np.int64)
-                batches.setdefault(s, []).append((tiles[0], ranks, members[at], origin[matches.columns(group, tiles[0])[at]]))
+                batches.setdefault(s, []).append((tile, ranks, members[at], origin[matches.columns(group, tile)[at]]))
     slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
     for position in tqdm(slow, desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
         s, p = order[position]
@@ -596,10 +598,11 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     groups, row_sample = owned_work.groups(kinds, final_columns)
     repeat_groups, repeat_sample = repeated_work.groups(kinds, final_columns)
     old_point = samples.point
-    if len(row_sample) != samples.num_points or np.bincount(old_point[row_sample], minlength=samples.num_points).max(initial=0) > 1:
+    owning = old_point[row_sample]  # the points of the owner samples, in output order
+    if len(row_sample) != samples.num_points or np.bincount(owning, minlength=samples.num_points).max(initial=0) > 1:
         raise AssertionError("every limit point must be evaluated exactly once")
     renumber = np.empty(samples.num_points, dtype=np.int64)
-    renumber[old_point[row_sample]] = np.arange(len(row_sample))
+    renumber[owning] = np.arange(len(row_sample))
     sample_point = renumber[old_point]
     triangles = sample_point[samples.triangles]
     sample_row = np.full(len(sample_point), -1, dtype=np.int64)  # -1: no row (C^0 schemes skip repeats)
@@ -758,7 +761,8 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     side_counts = sides
     resolution = np.array([r for _, _, r in patches], dtype=np.int64)
     template = (side_counts == resolution[:, None]).all(axis=1)
-    listed = {p: _patch_samples(lattice, patches[p][2], tuple(sides[p].tolist())) for p in np.flatnonzero(~template).tolist()}
+    listed = {p: _patch_samples(lattice, patches[p][2], tuple(sides[p].tolist()))
+              for p in np.flatnonzero(~template).tolist()}
     sizes, triangle_sizes = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
     for r in np.unique(resolution[template]).tolist():
         ij, triangles, _, _ = _grid_template(lattice, r)
@@ -843,7 +847,8 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     triangle_patch = np.repeat(np.arange(count), triangle_sizes)
     # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
     mesh = cage.mesh
-    two_faced = {v for v in range(len(cage.vertices)) if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices}
+    two_faced = {v for v in range(len(cage.vertices))
+                 if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices}
     if two_faced:
         point_of_vertex = np.full(num_vertices, -1, dtype=np.int64)
         point_of_vertex[vertex[vertex >= 0]] = np.flatnonzero(vertex >= 0)

@@ -936,7 +936,8 @@ class ArrayMatches:
         faces_ok = smooth[at_corners].all(axis=1) & (irregular[at_corners].sum(axis=1) <= 1)
         faces, at_corners = faces[faces_ok], at_corners[faces_ok]
         centre = np.argmax(irregular[at_corners], axis=1)  # 0 where every corner is regular
-        configuration = np.where(irregular[at_corners].any(axis=1), valence[at_corners[np.arange(len(faces)), centre]], 0)
+        centre_valence = valence[at_corners[np.arange(len(faces)), centre]]
+        configuration = np.where(irregular[at_corners].any(axis=1), centre_valence, 0)
         for key in np.unique(configuration * size + centre).tolist():
             members = faces[configuration * size + centre == key]
             self._add_group(mesh, scheme, features, members, corners, first, following, twin, face_of)
