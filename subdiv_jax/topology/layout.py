@@ -15,8 +15,10 @@ several resolutions (its own, and each side's), all exact limit points.
 
 Every boundary sample gets a key that names its limit point exactly (a cage
 vertex, a rational position on a cage edge or on a spoke of an n-gon, the
-centre of an n-gon); samples with equal keys are one global point, and a
-patch's interior samples are points of their own. A point's first sample
+centre of an n-gon), an integer (:class:`_PointCodes`: positions over each
+edge's own segment count) computed with arrays for all plain-grid patches at
+once; samples with equal keys are one global point, and a patch's interior
+samples are points of their own. A point's first sample
 (its owner) evaluates it; the global points are the groups' outputs in
 order, so evaluation needs no permutation.
 
