@@ -15,8 +15,10 @@ several resolutions (its own, and each side's), all exact limit points.
 
 Every boundary sample gets a key that names its limit point exactly (a cage
 vertex, a rational position on a cage edge or on a spoke of an n-gon, the
-centre of an n-gon); samples with equal keys are one global point, and a
-patch's interior samples are points of their own. A point's first sample
+centre of an n-gon), an integer (:class:`_PointCodes`: positions over each
+edge's own segment count) computed with arrays for all plain-grid patches at
+once; samples with equal keys are one global point, and a patch's interior
+samples are points of their own. A point's first sample
 (its owner) evaluates it; the global points are the groups' outputs in
 order, so evaluation needs no permutation.
 
@@ -41,14 +43,15 @@ from functools import lru_cache
 import numpy as np
 from tqdm import tqdm
 
+from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
-from subdiv_jax.exact.refinement import sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
-from subdiv_jax.topology.patches import _corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles
+from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
+                                         array_matches, sharpened)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -273,61 +276,86 @@ class SurfaceLayout:
         return extension
 
 
-def _edge_key(a: int, b: int, t: Fraction):
-    """The point at parameter t from a towards b on the cage edge (a, b)."""
-    if t == 0:
-        return ("v", a)
-    if t == 1:
-        return ("v", b)
-    return ("e", a, b, t) if a < b else ("e", b, a, 1 - t)
+class _PointCodes:
+    """Integer names of the limit points on patch boundaries, equal exactly where the points are.
 
-
-def _boundary_keys(face: tuple[int, ...], subface: int | None, lattice: Lattice, r: int, edges=None):
-    """A function (i, j) -> key for samples on the patch boundary, or None inside.
-
-    ``edges``: per side of the face, the cage edge it lies on (:attr:`~subdiv_jax.topology.cage.ManifoldCover.sides`),
-    where edges are not named by their two vertices alone (a degenerate edge (v, v), an edge twice in
-    one face): its keys then name the edge too; None: they are.
+    A cage vertex v is v; the point k/d of the way along the cage edge (a, b), a < b, with d the
+    edge's segment count (the same from both faces, see :func:`_patch_sides`), is
+    ``V + ((a V + b) I + e) M + k``, e numbering the cage's edges between a and b (OpenSubdiv's edge
+    instances, :attr:`~subdiv_jax.topology.cage.ManifoldCover.sides`; I of them at most, 1 without
+    instances); the point k/r along the spoke from the midpoint of edge c of a split face
+    towards its centre (r: the face's count) is ``spokes + (f K + c) M + k``; the face's centre
+    ``centres + f``. Interior samples get -1: each is a point of its own.
     """
-    k = len(face)
-    f_id = face  # faces are unique tuples; use them as the face's name
 
-    def side_key(side: int, t: Fraction):
-        """The point at t along the face's side from face[side]."""
-        key = _edge_key(face[side], face[(side + 1) % k], t)
-        return key if edges is None or key[0] == "v" else key + (edges[side],)
+    def __init__(self, num_vertices: int, num_faces: int, largest_face: int, largest_count: int, instances: int = 1):
+        self.V, self.K, self.M, self.I = num_vertices, largest_face, largest_count + 1, instances
+        self.spokes = self.V + self.V * self.V * self.I * self.M
+        self.centres = self.spokes + num_faces * self.K * self.M
 
-    if subface is None:
+    def edge(self, a, b, k, d, instance=0) -> np.ndarray:
+        """The point k/d of the way from vertex a to vertex b along their edge ``instance`` (arrays); the
+        vertices themselves at k = 0, d."""
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        code = self.V + ((lo * self.V + hi) * self.I + instance) * self.M + np.where(a < b, k, d - k)
+        return np.where(k == 0, a, np.where(k == d, b, code))
 
-        def key(i, j):
-            position = lattice.boundary_position(r, i, j)
-            if position is None:
-                return None
-            return side_key(*position)
+    def whole(self, lattice: Lattice, corners: np.ndarray, counts: np.ndarray, instances, s, i, j) -> np.ndarray:
+        """(P, N) codes of samples (s, i, j) (N,) of whole faces with ``corners`` (P, k), side counts (P, k)
+        and their sides' edge instances (P, k; or 0 for all)."""
+        if lattice.triangular:
+            side = np.where(j == 0, 0, np.where(i + j == s, 1, np.where(i == 0, 2, -1)))
+            along = np.choose(np.maximum(side, 0), [i, j, s - j])
+        else:
+            side = np.where(j == 0, 0, np.where(i == s, 1, np.where(j == s, 2, np.where(i == 0, 3, -1))))
+            along = np.choose(np.maximum(side, 0), [i, j, s - i, s - j])
+        at = np.maximum(side, 0)
+        d = counts[:, at]
+        code = self.edge(corners[:, at], corners[:, (at + 1) % corners.shape[1]], _exactly(along * d, s, side >= 0), d,
+                         instances if np.isscalar(instances) else instances[:, at])
+        return np.where(side >= 0, code, -1)
 
-        return key
-    c = subface
+    def split(self, here, following, previous, face, c, before, first, last, first_instance, last_instance, r,
+              s, i, j) -> np.ndarray:
+        """(P, N) codes of samples (s, i, j) (N,) of corner sub-faces: per patch (P, 1) its corner's vertex, the
+        next and previous ones, the face's name, c and c - 1, the counts and edge instances of its two cage
+        edges (``first``, ``last``: edges (c, c + 1), (c - 1, c)) and the face's count r (see :func:`_patch_sides`)."""
+        code = np.full(np.broadcast(here, s).shape, -1, dtype=np.int64)
+        low = j == 0  # v_c -> e_c: first half of edge (c, c+1)
+        code = np.where(low, self.edge(here, following, _exactly(i * first, 2 * s, low), first, first_instance), code)
+        out = ~low & (i == s)  # e_c -> F
+        spoke = self.spokes + (face * self.K + c) * self.M + _exactly(j * r, s, out)
+        code = np.where(out, np.where(j == s, self.centres + face, spoke), code)
+        top = ~low & ~out & (j == s)  # F -> e_{c-1}
+        spoke = self.spokes + (face * self.K + before) * self.M + _exactly(i * r, s, top)
+        code = np.where(top, np.where(i == 0, self.edge(previous, here, last // 2, last, last_instance), spoke), code)
+        back = ~low & ~out & ~top & (i == 0)  # e_{c-1} -> v_c: second half of edge (c-1, c)
+        return np.where(back, self.edge(previous, here, _exactly((2 * s - j) * last, 2 * s, back), last, last_instance),
+                        code)
 
-    def spoke(edge: int, t: Fraction):
-        """Point at t from the midpoint of edge (v_edge, v_edge+1) towards the face centre."""
-        if t == 0:
-            return side_key(edge, Fraction(1, 2))
-        if t == 1:
-            return ("c", f_id)
-        return ("s", f_id, edge, t)
+    def vertex_and_edge(self, codes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per code, its cage vertex (else -1) and its cage edge's two vertices (else -1, -1)."""
+        vertex = np.where(codes < self.V, codes, -1)
+        on_edge = (codes >= self.V) & (codes < self.spokes)
+        a, b = np.divmod(np.where(on_edge, (codes - self.V) // (self.M * self.I), 0), self.V)
+        return vertex, np.stack([np.where(on_edge, a, -1), np.where(on_edge, b, -1)], axis=-1)
 
-    def key(i, j):
-        if j == 0:  # v_c -> e_c: first half of edge (c, c+1)
-            return side_key(c, Fraction(i, 2 * r))
-        if i == r:  # e_c -> F
-            return spoke(c, Fraction(j, r))
-        if j == r:  # F -> e_{c-1}
-            return spoke((c - 1) % k, Fraction(i, r))
-        if i == 0:  # e_{c-1} -> v_c: second half of edge (c-1, c)
-            return side_key((c - 1) % k, Fraction(1, 2) + Fraction(r - j, 2 * r))
-        return None
 
-    return key
+def _side_instances(mesh: PolygonMesh, cover) -> list[tuple[int, ...]]:
+    """Per face of the evaluated cage (the cover's, where there is one), per side: which of the cage's
+    edges between its two ends it lies on (0 but for OpenSubdiv's edge instances: a degenerate edge
+    (v, v), an edge twice in one face)."""
+    if cover is None:
+        return [(0,) * len(face) for face in mesh.faces]
+    return [tuple(mesh.edges_between(*mesh.edges[e]).index(e) for e in face) for face in cover.sides]
+
+
+def _exactly(numerator, denominator, where):
+    """numerator / denominator, an integer ``where`` it is used (a boundary sample at its edge's common denominator)."""
+    quotient, remainder = np.divmod(numerator, denominator)
+    if np.any(remainder * where):
+        raise AssertionError("internal: a boundary sample is not on its edge's segment grid")
+    return quotient
 
 
 def _grid_triangles(lattice: Lattice, r: int, index, offset: int = 0) -> list[tuple[int, int, int]]:
@@ -369,11 +397,18 @@ def _inner_ring(lattice: Lattice, r: int) -> tuple[list[list[tuple[int, int, int
     return [[(r, i, j) for i, j in side] for side in sides], m
 
 
-def _metric(lattice: Lattice, sample_a, sample_b) -> Fraction:
-    """Squared parameter distance of two samples ``(resolution, i, j)`` (:meth:`Lattice.metric`)."""
-    du = Fraction(sample_a[1], sample_a[0]) - Fraction(sample_b[1], sample_b[0])
-    dv = Fraction(sample_a[2], sample_a[0]) - Fraction(sample_b[2], sample_b[0])
-    return lattice.metric(du, dv)
+def _metric(lattice: Lattice, sample_a, sample_b) -> tuple[int, int]:
+    """Squared parameter distance of two samples ``(resolution, i, j)`` (:meth:`Lattice.metric`), as
+    (numerator, denominator): the metric is a quadratic form, so that of the integer differences over the
+    common denominator ``n_a n_b`` is the numerator over its square."""
+    du = sample_a[1] * sample_b[0] - sample_b[1] * sample_a[0]
+    dv = sample_a[2] * sample_b[0] - sample_b[2] * sample_a[0]
+    return lattice.metric(du, dv), (sample_a[0] * sample_b[0]) ** 2
+
+
+def _shorter(first: tuple[int, int], second: tuple[int, int]) -> bool:
+    """first <= second for two (numerator, denominator) metrics, exactly."""
+    return first[0] * second[1] <= second[0] * first[1]
 
 
 def _strip(lattice: Lattice, outer, inner) -> list[tuple]:
@@ -386,7 +421,8 @@ def _strip(lattice: Lattice, outer, inner) -> list[tuple]:
     out, a, b = [], 0, 0
     while a < len(outer) - 1 or b < len(inner) - 1:
         if b == len(inner) - 1 or (
-            a < len(outer) - 1 and _metric(lattice, outer[a + 1], inner[b]) <= _metric(lattice, outer[a], inner[b + 1])
+            a < len(outer) - 1
+            and _shorter(_metric(lattice, outer[a + 1], inner[b]), _metric(lattice, outer[a], inner[b + 1]))
         ):
             out.append((outer[a], outer[a + 1], inner[b]))
             a += 1
@@ -435,35 +471,36 @@ def _patch_samples(lattice: Lattice, r: int, sides: tuple[int, ...]):
     return interior + [sample for side in outer for sample in side[:-1]], triangles
 
 
-def _patch_sides(faces: list[tuple[int, ...]], patches) -> list[tuple[int, ...]]:
-    """Segments on every patch side; a cage edge takes the largest demand of its two faces.
+def _patch_sides(faces: list[tuple[int, ...]], patches, size: int) -> np.ndarray:
+    """Segments on every patch side (P, size); a cage edge takes the largest demand of its two faces.
 
     A whole face at r asks for r segments on each of its edges; a split non-quad
     face at r has two sub-face sides on each edge and asks for 2r, and an edge
     next to a split face gets an even count so that its midpoint is a sample.
     Spokes inside a split face carry the sub-faces' own r.
     """
-    demand: dict = {}
-    split: set = set()
-    for f, c, r in patches:
-        face = faces[f]
-        k = len(face)
-        for e in range(k) if c is None else (c, (c - 1) % k):
-            edge = frozenset((face[e], face[(e + 1) % k]))
-            demand[edge] = max(demand.get(edge, 0), r if c is None else 2 * r)
-            if c is not None:
-                split.add(edge)
-    count = {edge: d + d % 2 if edge in split else d for edge, d in demand.items()}
-    sides = []
-    for f, c, r in patches:
-        face = faces[f]
-        k = len(face)
-        if c is None:
-            sides.append(tuple(count[frozenset((face[e], face[(e + 1) % k]))] for e in range(k)))
-        else:
-            first = count[frozenset((face[c], face[(c + 1) % k]))] // 2
-            last = count[frozenset((face[c - 1], face[c]))] // 2
-            sides.append((first, r, r, last))
+    whole = np.array([c is None for _, c, _ in patches])
+    r = np.array([r for _, _, r in patches], dtype=np.int64)
+    corners = np.array([faces[f] for f, c, _ in patches if c is None], dtype=np.int64).reshape(-1, size)
+    # A split patch's two cage edges: (c, c + 1) and (c - 1, c).
+    split = np.array([(faces[f][c], faces[f][(c + 1) % len(faces[f])], faces[f][c - 1]) for f, c, _ in patches
+                      if c is not None], dtype=np.int64).reshape(-1, 3)
+    a = np.concatenate([corners.ravel(), split[:, 0], split[:, 2]])
+    b = np.concatenate([np.roll(corners, -1, axis=1).ravel(), split[:, 1], split[:, 0]])
+    demand = np.concatenate([np.repeat(r[whole], size), np.tile(2 * r[~whole], 2)])
+    width = int(max(a.max(initial=0), b.max(initial=0))) + 1
+    edges, edge = np.unique(np.minimum(a, b) * width + np.maximum(a, b), return_inverse=True)
+    edge = edge.reshape(-1)
+    largest = np.zeros(len(edges), dtype=np.int64)
+    np.maximum.at(largest, edge, demand)
+    next_to_split = np.zeros(len(edges), dtype=bool)
+    next_to_split[edge[len(corners.ravel()):]] = True
+    count = np.where(next_to_split, largest + largest % 2, largest)
+    sides = np.empty((len(patches), size), dtype=np.int64)
+    sides[whole] = count[edge[: corners.size]].reshape(-1, size)
+    if len(split):
+        halves = count[edge[corners.size:]].reshape(2, -1) // 2
+        sides[~whole] = np.stack([halves[0], r[~whole], r[~whole], halves[1]], axis=1)
     return sides
 
 
@@ -496,13 +533,14 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     cage.check(scheme)
     cover = cage.manifold_cover(scheme)
     num_vertices = len(cage.vertices)
+    side_instances = _side_instances(cage.mesh, cover)
     if cover is not None:  # evaluated on the cut cage; keys and gathers name the original vertices
         cage = cover.cage
     origin = np.arange(len(cage.vertices)) if cover is None else cover.origin
     key_faces = [tuple(int(origin[v]) for v in face) for face in cage.faces]
     size = lattice.face_size
     mixed = not lattice.triangular and cage.mesh.has_non_quads
-    holes = sharpened_features(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
+    holes = sharpened(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
     patches = []
     for f, face in enumerate(cage.faces):
         if f in holes:
@@ -514,44 +552,58 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
             patches += [(f, c, r) for c in range(len(face))]
     if not patches:
         raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
-    sides = _patch_sides(key_faces, patches)
-    # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
-    two_faced = {v for v in range(len(cage.vertices)) if len(cage.mesh.vertex_faces[v]) == 2
-                 and v not in cage.mesh.boundary_vertices}
-    joined: dict[int, set[int]] = {}  # per such vertex's point, the points its patches' triangles join to it
+    sides = _patch_sides(key_faces, patches, size)
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
-    samples = _Samples()
-    pieces: dict[tuple[int, int], list] = {}  # (resolution, patch) -> [(owned, sample indices, table rows)]
-    triangles, triangle_patch = [], []
-    for p, (f, c, r) in enumerate(patches):
-        start = samples.count
-        edges = None if cover is None else cover.sides[f]
-        local_triangles = samples.add_patch(p, key_faces[f], c, lattice, r, sides[p], edges)
-        corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
-        if corners:
-            local_triangles = _spread_corners(local_triangles, samples.last_points(),
-                                              {samples.keys[("v", int(origin[v]))] for v in corners}, joined)
-        triangles.append(local_triangles + start)
-        triangle_patch.append(np.full(len(local_triangles), p, dtype=np.int64))
-        for resolution, owned, chosen, rows in samples.last_pieces():
-            pieces.setdefault((resolution, p), []).append((owned, chosen, rows))
+    samples = _layout_samples(cage, lattice, key_faces, patches, sides, num_vertices, origin, side_instances)
+    # (resolution, patch) of every piece, sorted: resolution by resolution, so that each resolution's
+    # tables stay in the in-memory table cache; a piece's place in this order is its position.
+    order = sorted([(patches[p][2], p) for p in np.flatnonzero(samples.template).tolist()]
+                   + [(s, p) for p in np.flatnonzero(~samples.template).tolist()
+                      for s in np.unique(samples.n[samples.offsets[p]:samples.offsets[p + 1]]).tolist()])
     # One hierarchy for every piece, refining only the faces that hold the pieces' samples.
-    resolutions = frozenset(s for s, _ in pieces)
+    resolutions = frozenset(s for s, _ in order)
     hierarchy = _hierarchy(cage.mesh, scheme, cage.features, resolutions)
     owned_work, repeated_work = _ShareGroups(), _ShareGroups()
     refined = _RefinedVertices(hierarchy, origin, num_vertices)
     rows_of_table: dict = {}  # level-0 tables: the table row of each face sample
-    # Resolution by resolution, so that each resolution's tables stay in the in-memory table cache.
-    for s, p in tqdm(sorted(pieces), desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
+    batches: dict = {}  # resolution -> [(tile, ranks, patches, columns)] of plain grids on one tile each
+    # Faces matched with arrays take the table of their group's first face, its support carried over by walks.
+    fast = np.zeros(len(patches), dtype=bool)
+    matches = array_matches(cage.mesh, scheme, hierarchy.features[0])
+    if matches.groups:
+        patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
+        patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
+        rank = {piece: k for k, piece in enumerate(order)}
+        for group in matches.groups:
+            members = patch_of_face[group[0]]
+            keep = samples.template[members]  # plain grids: their samples are the table's at their count
+            fast[members[keep]] = True
+            resolution = samples.n[samples.offsets[members]]
+            for s in np.unique(resolution[keep]).tolist():
+                tiles, count = face_tiles(cage.mesh, scheme, int(group[0][0]), s, None, cage.features, resolutions)
+                tile = tiles[0]
+                if len(tiles) != 1 or tile.level != 0 or tile.jacobian is not None or len(tile.items) != count:
+                    raise RuntimeError("internal: a face matched with arrays has no level-0 table")
+                at = keep & (resolution == s)
+                ranks = np.array([rank[(s, p)] for p in members[at].tolist()], dtype=np.int64)
+                batches.setdefault(s, []).append((tile, ranks, members[at], origin[matches.columns(group, tile)[at]]))
+    slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
+    for position in tqdm(slow, desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
+        s, p = order[position]
         f, c, _ = patches[p]
         tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features, resolutions)
+        if samples.template[p] and len(tiles) == 1 and tiles[0].jacobian is None and len(tiles[0].items) == count:
+            columns = np.array([refined.columns(tiles[0].level, tiles[0].columns)], dtype=np.int64)
+            batches.setdefault(s, []).append((tiles[0], np.array([position]), np.array([p]), columns))
+            continue
         lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
+        pieces = [piece for piece in samples.pieces(p) if piece[0] == s]
         for owned, work in ((True, owned_work), (False, repeated_work)):
             if not owned and not derivative:
                 continue  # repeated samples only serve per-patch derivatives
-            classes = [(chosen, rows) for is_owned, chosen, rows in pieces[(s, p)] if is_owned == owned]
-            for tile, lookup in zip(tiles, lookups):
+            classes = [(chosen, rows) for _, is_owned, chosen, rows in pieces if is_owned == owned]
+            for t, (tile, lookup) in enumerate(zip(tiles, lookups)):
                 parts = []
                 for chosen, rows in classes:
                     table_rows = lookup[rows]
@@ -559,18 +611,21 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
                     if inside.any():
                         parts.append((table_rows[inside], chosen[inside]))
                 if parts:
-                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian)
+                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian,
+                                   position * _TILES + t)
+    for s, batch in batches.items():
+        _add_bundles(lattice, samples, s, batch, owned_work, repeated_work if derivative else None, rows_of_table)
     *extension, final_columns = refined.arrays()
     groups, row_sample = owned_work.groups(kinds, final_columns)
     repeat_groups, repeat_sample = repeated_work.groups(kinds, final_columns)
-    arrays = samples.arrays()
-    old_point = arrays["point"]
-    if len(row_sample) != samples.num_points or len(np.unique(old_point[row_sample])) != samples.num_points:
+    old_point = samples.point
+    owning = old_point[row_sample]  # the points of the owner samples, in output order
+    if len(row_sample) != samples.num_points or np.bincount(owning, minlength=samples.num_points).max(initial=0) > 1:
         raise AssertionError("every limit point must be evaluated exactly once")
     renumber = np.empty(samples.num_points, dtype=np.int64)
-    renumber[old_point[row_sample]] = np.arange(len(row_sample))
+    renumber[owning] = np.arange(len(row_sample))
     sample_point = renumber[old_point]
-    triangles = sample_point[np.concatenate(triangles)]
+    triangles = sample_point[samples.triangles]
     sample_row = np.full(len(sample_point), -1, dtype=np.int64)  # -1: no row (C^0 schemes skip repeats)
     sample_row[row_sample] = np.arange(len(row_sample))
     sample_row[repeat_sample] = len(row_sample) + np.arange(len(repeat_sample))
@@ -579,17 +634,19 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
         sample_undefined[row_sample] = _nan_rows(groups)
         sample_undefined[repeat_sample] = _nan_rows(repeat_groups)
     undefined = np.flatnonzero(sample_undefined[row_sample])
-    point_keys = {int(renumber[point]): key for key, point in samples.keys.items() if key[0] in "ve"}
+    at_vertex, at_edge = np.flatnonzero(samples.point_vertex >= 0), np.flatnonzero(samples.point_edge[:, 0] >= 0)
     # Along a degenerate edge (v, v) the limit is the point v: du x dv vanishes there, so estimate.
-    undefined = np.union1d(undefined, [p for p, key in point_keys.items() if key[0] == "e" and key[1] == key[2]])
-    undefined = undefined.astype(np.int64)
+    degenerate = at_edge[samples.point_edge[at_edge, 0] == samples.point_edge[at_edge, 1]]
+    undefined = np.union1d(undefined, renumber[degenerate]).astype(np.int64)
+    vertex_points = (renumber[at_vertex], samples.point_vertex[at_vertex])  # (points, their cage vertices)
+    edge_points = (renumber[at_edge], samples.point_edge[at_edge])  # (points, their cage edges' two vertices)
     patch_face = np.array([f for f, _, _ in patches])
     normal_triangles, side_point, side_sample = _sides(
-        cage, hierarchy.features[0], point_keys, patch_face, arrays["patch"], sample_point, row_sample, triangles,
-        np.concatenate(triangle_patch), origin)
+        cage, hierarchy.features[0], vertex_points, edge_points, patch_face, samples.patch, sample_point, row_sample,
+        triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
-    vertex_points = {point: key[1] for point, key in point_keys.items() if key[0] == "v"}
-    side_face = patch_face[arrays["patch"][side_sample]]
+    vertex_points = dict(zip(*(part.tolist() for part in vertex_points)))
+    side_face = patch_face[samples.patch[side_sample]]
     tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], origin,
                             side_face[undefined])
     side_estimates = None
@@ -604,8 +661,8 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
                                           final_columns) if derivative else ((), None)
     return SurfaceLayout(
         scheme, nominal, patch_face, np.array([-1 if c is None else c for _, c, _ in patches]),
-        np.array([r for _, _, r in patches]), np.array(sides, dtype=np.int64).reshape(len(patches), -1),
-        arrays["patch"], arrays["ij"], arrays["n"], sample_point, row_sample, triangles, np.concatenate(triangle_patch),
+        np.array([r for _, _, r in patches]), sides,
+        samples.patch, samples.ij, samples.n, sample_point, row_sample, triangles, samples.triangle_patch,
         tuple(groups), tuple(repeat_groups), sample_row, num_vertices, sample_undefined, undefined,
         fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
         side_estimates, tuple(side_groups), side_rows,
@@ -652,10 +709,10 @@ def _side_groups(repeated: "_ShareGroups", samples: np.ndarray, count: int, renu
     wanted = np.zeros(count, dtype=bool)
     wanted[samples] = True
     work = _ShareGroups()
-    for table, parts, patch, columns, jacobian in repeated.pieces:
+    for position, table, parts, patch, columns, jacobian in repeated.members():
         kept = [(rows[wanted[chosen]], chosen[wanted[chosen]]) for rows, chosen in parts if wanted[chosen].any()]
         if kept:
-            work.add_piece(table, kept, patch, columns, jacobian)
+            work.add_piece(table, kept, patch, columns, jacobian, position)
     groups, order = work.groups(("du", "dv"), renumber)
     row = np.full(count, -1, dtype=np.int64)
     row[order] = np.arange(len(order))
@@ -681,83 +738,162 @@ def _grid_template(lattice: Lattice, r: int):
     return np.array(ij, dtype=np.int64).reshape(-1, 2), triangles, classes, members
 
 
-class _Samples:
-    """Output samples, patch by patch: each names a global point; a point's first sample owns it (evaluates it)."""
+@dataclass(frozen=True, eq=False)
+class _LayoutSamples:
+    """Output samples, patch by patch (``offsets``): each names a global point; a point's first sample
+    owns it (evaluates it).
 
-    def __init__(self):
-        self.keys: dict = {}  # boundary key -> point
-        self.num_points = 0
-        self.count = 0
-        self._parts = []  # per patch: (patch, n, ij, point, owned, classes, table rows)
+    Per sample: ``patch``, resolution ``n``, numerators ``ij``, class (see :func:`_sample_class`),
+    ``rows`` (its index in ``lattice.samples(n)``), ``point`` and ``owned``. ``triangles`` (T, 3) over
+    sample indices, patch by patch. Points on patch boundaries come first: per such point, its cage
+    vertex (``point_vertex``, else -1) and the two vertices of its cage edge (``point_edge``, else -1).
+    """
 
-    def _point(self, key) -> tuple[int, bool]:
-        point = self.keys.get(key)
-        if point is not None:
-            return point, False
-        self.keys[key] = self.num_points
-        self.num_points += 1
-        return self.num_points - 1, True
+    patch: np.ndarray
+    n: np.ndarray
+    ij: np.ndarray
+    classes: np.ndarray
+    rows: np.ndarray
+    point: np.ndarray
+    owned: np.ndarray
+    offsets: np.ndarray
+    template: np.ndarray
+    triangles: np.ndarray
+    triangle_patch: np.ndarray
+    point_vertex: np.ndarray
+    point_edge: np.ndarray
+    num_points: int
 
-    def add_patch(self, patch: int, face, subface, lattice: Lattice, r: int, sides, edges=None) -> np.ndarray:
-        """Add a patch's samples; its triangles (T, 3) over its own sample indices (``edges`` as for
-        :func:`_boundary_keys`)."""
-        if all(s == r for s in sides):
-            ij, triangles, classes, members = _grid_template(lattice, r)
-            n = np.full(len(ij), r, dtype=np.int64)
-            rows = np.arange(len(ij))
-            owned = classes == 0
-            point = np.empty(len(ij), dtype=np.int64)
-            point[owned] = self.num_points + np.arange(int(owned.sum()))
-            self.num_points += int(owned.sum())
-            key_of = _boundary_keys(face, subface, lattice, r, edges)
-            for indices in members.values():
-                for k in indices:
-                    point[k], owned[k] = self._point(key_of(int(ij[k, 0]), int(ij[k, 1])))
-        else:
-            listed, listed_triangles = _patch_samples(lattice, r, sides)
-            position = {sample: k for k, sample in enumerate(listed)}
-            triangles = np.array([[position[x] for x in t] for t in listed_triangles], dtype=np.int64).reshape(-1, 3)
-            n = np.array([x[0] for x in listed], dtype=np.int64)
-            ij = np.array([x[1:] for x in listed], dtype=np.int64).reshape(-1, 2)
-            classes = np.array([_sample_class(lattice, *x) for x in listed], dtype=np.int64)
-            rows = np.array([_sample_index(lattice, x[0])[x[1:]] for x in listed], dtype=np.int64)
-            point = np.empty(len(listed), dtype=np.int64)
-            owned = np.empty(len(listed), dtype=bool)
-            key_of: dict = {}
-            for k, (s, i, j) in enumerate(listed):
-                if s not in key_of:
-                    key_of[s] = _boundary_keys(face, subface, lattice, s, edges)
-                key = key_of[s](i, j)
-                if key is None:
-                    point[k], owned[k] = self.num_points, True
-                    self.num_points += 1
-                else:
-                    point[k], owned[k] = self._point(key)
-        self._parts.append((patch, n, ij, point, owned, classes, rows))
-        self.count += len(n)
-        return triangles
-
-    def last_points(self) -> np.ndarray:
-        """The last patch's samples' global points."""
-        return self._parts[-1][3]
-
-    def last_pieces(self):
-        """The last patch's samples split by (resolution, class, owned): (resolution, owned, sample indices, table rows)."""
-        _, n, _, _, owned, classes, rows = self._parts[-1]
-        start = self.count - len(n)
-        codes = (n * 16 + classes) * 2 + owned
+    def pieces(self, p: int):
+        """Patch p's samples split by (resolution, class, owned): (resolution, owned, sample indices, table rows)."""
+        start, stop = self.offsets[p], self.offsets[p + 1]
+        n, owned = self.n[start:stop], self.owned[start:stop]
+        codes = (n * 16 + self.classes[start:stop]) * 2 + owned
         for code in np.unique(codes):
             chosen = np.flatnonzero(codes == code)
-            yield int(n[chosen[0]]), bool(owned[chosen[0]]), start + chosen, rows[chosen]
+            yield int(n[chosen[0]]), bool(owned[chosen[0]]), start + chosen, self.rows[start + chosen]
 
-    def arrays(self) -> dict[str, np.ndarray]:
-        parts = self._parts
-        return {
-            "patch": np.concatenate([np.full(len(n), p, dtype=np.int64) for p, n, *_ in parts]),
-            "n": np.concatenate([part[1] for part in parts]),
-            "ij": np.concatenate([part[2] for part in parts]).reshape(-1, 2),
-            "point": np.concatenate([part[3] for part in parts]),
-        }
+
+def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num_vertices: int,
+                    origin: np.ndarray, side_instances) -> _LayoutSamples:
+    """Every patch's samples and triangles, their global points (by :class:`_PointCodes`) and owners.
+
+    Patches whose sides all carry their own count are plain grids (:func:`_grid_template`), laid out
+    group by group with array arithmetic; the others take :func:`_patch_samples` one by one.
+    """
+    count = len(patches)
+    side_counts = sides
+    resolution = np.array([r for _, _, r in patches], dtype=np.int64)
+    template = (side_counts == resolution[:, None]).all(axis=1)
+    listed = {p: _patch_samples(lattice, patches[p][2], tuple(sides[p].tolist()))
+              for p in np.flatnonzero(~template).tolist()}
+    sizes, triangle_sizes = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    for r in np.unique(resolution[template]).tolist():
+        ij, triangles, _, _ = _grid_template(lattice, r)
+        sizes[template & (resolution == r)], triangle_sizes[template & (resolution == r)] = len(ij), len(triangles)
+    for p, (samples, triangles) in listed.items():
+        sizes[p], triangle_sizes[p] = len(samples), len(triangles)
+    offsets = np.concatenate([[0], np.cumsum(sizes)])
+    triangle_offsets = np.concatenate([[0], np.cumsum(triangle_sizes)])
+    total = int(offsets[-1])
+    patch = np.repeat(np.arange(count), sizes)
+    n, classes, rows = (np.empty(total, dtype=np.int64) for _ in range(3))
+    ij = np.empty((total, 2), dtype=np.int64)
+    codes = np.full(total, -1, dtype=np.int64)
+    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=np.int64)
+    largest = max(len(face) for face in key_faces)
+    coder = _PointCodes(num_vertices, len(key_faces), largest, 2 * int(max(side_counts.max(), resolution.max())),
+                        1 + max(max(face) for face in side_instances))
+    whole = np.array([c is None for _, c, _ in patches])
+    face_name: dict = {}  # faces are unique tuples: a split face's points are named by its first face
+    split_face = np.array([-1 if c is None else face_name.setdefault(key_faces[f], f) for f, c, _ in patches])
+    corner = np.array([0 if c is None else c for _, c, _ in patches])
+    face_size = np.array([len(key_faces[f]) for f, _, _ in patches])
+
+    def instances_of(members):
+        """Per whole patch, its sides' edge instances (P, k), or 0 where no pair has several edges."""
+        return 0 if coder.I == 1 else np.array([side_instances[patches[p][0]] for p in members], dtype=np.int64)
+
+    def split_columns(members):
+        """Per split patch (P, 1): its corner, next and previous vertices, face, c, c - 1, edge counts, r."""
+        vertex = lambda shift: np.array([key_faces[patches[p][0]][(patches[p][1] + shift) % face_size[p]]
+                                         for p in members])[:, None]
+        c = corner[members]
+        instance = lambda shift: 0 if coder.I == 1 else np.array(
+            [side_instances[patches[p][0]][(patches[p][1] + shift) % face_size[p]] for p in members])[:, None]
+        return (vertex(0), vertex(1), vertex(-1), split_face[members][:, None], c[:, None],
+                ((c - 1) % face_size[members])[:, None], 2 * side_counts[members, :1], 2 * side_counts[members, 3:4],
+                instance(0), instance(-1), resolution[members][:, None])
+
+    for r in np.unique(resolution[template]).tolist():
+        grid, grid_triangles, grid_classes, _ = _grid_template(lattice, r)
+        boundary = np.flatnonzero(grid_classes != 0)
+        i, j = grid[boundary, 0], grid[boundary, 1]
+        for is_whole in (True, False):
+            members = np.flatnonzero(template & (resolution == r) & (whole == is_whole))
+            if not len(members):
+                continue
+            at = offsets[members][:, None] + np.arange(len(grid))
+            if len(members) == count:  # every patch: the arrays are (patch, sample) blocks in order
+                n[:] = r
+                classes.reshape(count, -1)[:] = grid_classes
+                rows.reshape(count, -1)[:] = np.arange(len(grid))
+                ij.reshape(count, -1, 2)[:] = grid
+                np.add(grid_triangles, offsets[:-1, None, None], out=triangles.reshape(count, -1, 3))
+            else:
+                n[at], classes[at], rows[at] = r, grid_classes, np.arange(len(grid))
+                ij[at] = grid
+                triangles[triangle_offsets[members][:, None] + np.arange(len(grid_triangles))] = (
+                    grid_triangles + offsets[members][:, None, None])
+            if is_whole:
+                faces = np.array([key_faces[patches[p][0]] for p in members], dtype=np.int64)
+                codes[at[:, boundary]] = coder.whole(lattice, faces, side_counts[members], instances_of(members), r, i, j)
+            else:
+                codes[at[:, boundary]] = coder.split(*split_columns(members), r, i, j)
+    for p, (samples, patch_triangles) in listed.items():
+        start = offsets[p]
+        position = {sample: k for k, sample in enumerate(samples)}
+        triangles[triangle_offsets[p]:triangle_offsets[p + 1]] = start + np.array(
+            [[position[x] for x in t] for t in patch_triangles], dtype=np.int64).reshape(-1, 3)
+        s, i, j = np.array(samples, dtype=np.int64).reshape(-1, 3).T
+        at = slice(start, offsets[p + 1])
+        n[at], ij[at, 0], ij[at, 1] = s, i, j
+        classes[at] = [_sample_class(lattice, *x) for x in samples]
+        rows[at] = [_sample_index(lattice, x[0])[x[1:]] for x in samples]
+        inside = np.array([lattice.strictly_inside(*x) for x in samples])
+        if whole[p]:
+            found = coder.whole(lattice, np.array([key_faces[patches[p][0]]]), side_counts[p:p + 1], instances_of([p]),
+                                s, i, j)[0]
+        else:
+            found = coder.split(*split_columns([p]), s, i, j)[0]
+        codes[at] = np.where(inside, -1, found)
+    boundary = np.flatnonzero(codes >= 0)
+    names, first, inverse = np.unique(codes[boundary], return_index=True, return_inverse=True)
+    point = np.empty(total, dtype=np.int64)
+    point[boundary] = inverse.reshape(-1)
+    interior = np.flatnonzero(codes < 0)
+    point[interior] = len(names) + np.arange(len(interior))
+    owned = codes < 0
+    owned[boundary[first]] = True
+    vertex, edge = coder.vertex_and_edge(names)
+    triangle_patch = np.repeat(np.arange(count), triangle_sizes)
+    # Interior vertices of two faces, whose corner cells must not both be cut along the same two side samples.
+    mesh = cage.mesh
+    two_faced = {v for v in range(len(cage.vertices))
+                 if len(mesh.vertex_faces[v]) == 2 and v not in mesh.boundary_vertices}
+    if two_faced:
+        point_of_vertex = np.full(num_vertices, -1, dtype=np.int64)
+        point_of_vertex[vertex[vertex >= 0]] = np.flatnonzero(vertex >= 0)
+        joined: dict[int, set[int]] = {}  # per such vertex's point, the points its patches' triangles join to it
+        for p, (f, c, _) in enumerate(patches):
+            corners = [v for v in (cage.faces[f] if c is None else cage.faces[f][c:c + 1]) if v in two_faced]
+            if corners:
+                at = slice(triangle_offsets[p], triangle_offsets[p + 1])
+                triangles[at] = offsets[p] + _spread_corners(
+                    triangles[at] - offsets[p], point[offsets[p]:offsets[p + 1]],
+                    {int(point_of_vertex[origin[v]]) for v in corners}, joined)
+    return _LayoutSamples(patch, n, ij, classes, rows, point, owned, offsets, template, triangles, triangle_patch,
+                          vertex, edge, len(names) + len(interior))
 
 
 class _ShareGroups:
@@ -768,74 +904,132 @@ class _ShareGroups:
     patches share it to make a shared group (one gather and one longer product
     for all its rows); otherwise
     its parts are keys of their own, which small cages share more often.
+
+    Pieces come in bundles of patches with the same parts (the same table rows of the same
+    samples in each patch's own numbering): ``(table, parts [(table rows, samples)], jacobian,
+    positions, patches, columns (F, m), offsets)``, member k's samples being ``offsets[k] + samples``.
+    A piece's ``position`` orders keys and members as if the pieces had come one by one.
     """
 
     def __init__(self):
-        self.pieces: list = []  # (table, [(table rows, output samples)], patch, columns, jacobian)
+        self.pieces: list = []
 
-    def add_piece(self, table, parts, patch: int, columns, jacobian=None) -> None:
-        self.pieces.append((table, parts, patch, columns, jacobian))
+    def add_piece(self, table, parts, patch: int, columns, jacobian=None, position: int = 0) -> None:
+        self.add_pieces(table, parts, jacobian, np.array([position]), np.array([patch]),
+                        np.array(columns, dtype=np.int64).reshape(1, -1), np.zeros(1, dtype=np.int64))
 
-    def _keys(self) -> dict:
-        """Per key, its (table, rows, Jacobian, patches, columns, outputs)."""
+    def add_pieces(self, table, parts, jacobian, positions, patches, columns, offsets) -> None:
+        self.pieces.append((table, parts, jacobian, positions, patches, columns, offsets))
+
+    def members(self):
+        """Every piece one by one in order: (position, table, parts over output samples, patch, columns, jacobian)."""
+        out = []
+        for table, parts, jacobian, positions, patches, columns, offsets in self.pieces:
+            for k in range(len(positions)):
+                out.append((int(positions[k]), table, [(order, offsets[k] + chosen) for order, chosen in parts],
+                            int(patches[k]), columns[k], jacobian))
+        return sorted(out, key=lambda piece: piece[0])
+
+    def _keys(self) -> list:
+        """Per key in order, its (table, rows, Jacobian, patches, columns (F, m), outputs (F, rows))."""
         def whole(table, parts, jacobian):
             return id(table), b"".join(order.tobytes() for order, _ in parts), jacobian
 
         sharing: dict = {}
-        for table, parts, _, _, jacobian in self.pieces:
+        for table, parts, jacobian, positions, *_ in self.pieces:
             key = whole(table, parts, jacobian)
-            sharing[key] = sharing.get(key, 0) + 1
+            sharing[key] = sharing.get(key, 0) + len(positions)
         keys: dict = {}
-
-        def add(table, order, patch, columns, outputs, jacobian):
-            key = (id(table), order.tobytes(), jacobian)
-            if key not in keys:
-                keys[key] = (table, [int(x) for x in order], jacobian, [], [], [])
-            entry = keys[key]
-            entry[3].append(patch)
-            entry[4].append(columns)
-            entry[5].append(outputs)
-
-        for table, parts, patch, columns, jacobian in self.pieces:
+        for table, parts, jacobian, positions, patches, columns, offsets in self.pieces:
             members = sharing[whole(table, parts, jacobian)]
             rows = sum(len(order) for order, _ in parts)
             if len(parts) > 1 and members >= _SHARED_MEMBERS and members * rows >= _SHARED_ROWS:
                 parts = [tuple(np.concatenate(arrays) for arrays in zip(*parts))]
-            for order, outputs in parts:
-                add(table, order, patch, columns, outputs, jacobian)
-        return keys
+            for index, (order, chosen) in enumerate(parts):
+                key = (id(table), order.tobytes(), jacobian)
+                if key not in keys:
+                    keys[key] = (table, [int(x) for x in order], jacobian, [])
+                keys[key][3].append((positions, index, patches, columns, offsets[:, None] + chosen))
+        entries = []
+        for table, order, jacobian, chunks in keys.values():
+            first = min(chunks, key=lambda chunk: (int(chunk[0].min()), chunk[1]))
+            positions = np.concatenate([chunk[0] for chunk in chunks])
+            ranked = np.argsort(positions, kind="stable")
+            entries.append(((int(first[0].min()), first[1]), table, order, jacobian,
+                            *(np.concatenate([chunk[k] for chunk in chunks])[ranked] for k in (2, 3, 4))))
+        entries.sort(key=lambda entry: entry[0])
+        return [entry[1:] for entry in entries]
 
     def groups(self, kinds, renumber: np.ndarray | None) -> tuple[list, np.ndarray]:
         """The groups, and the output sample of each row of their concatenated (valid) outputs.
 
         ``renumber`` maps the gathered columns to their final extended indices (None: nothing was refined).
         """
-        def final(columns) -> np.ndarray:
-            columns = np.array(columns, dtype=np.int64)
-            return columns if renumber is None else renumber[columns]
-
         groups = []
         blocks = []  # pieces stacked with others: (patch, outputs, support, {kind: (float64, float32)})
-        for table, order, jacobian, members, columns, outputs in self._keys().values():
+        for table, order, jacobian, members, columns, outputs in self._keys():
+            columns = columns if renumber is None else renumber[columns]
             if len(members) >= _SHARED_MEMBERS and len(members) * len(order) >= _SHARED_ROWS:
                 arrays = [_table_rows(table, order, jacobian, kind, np.float64) if kind in kinds else None
                           for kind in ("values", "du", "dv")]
                 per_block = max(1, _BLOCK_ROWS // len(order))
-                outputs = _block_order(np.stack(outputs), per_block)
-                groups.append(Group(np.array(members), final(columns), *arrays, True,
+                outputs = _block_order(outputs, per_block)
+                groups.append(Group(members, columns, *arrays, True,
                                     np.arange(len(outputs)), outputs, table, tuple(order), faces_per_block=per_block,
                                     jacobian=jacobian))
                 continue
             matrices = {kind: tuple(_table_rows(table, order, jacobian, kind, dtype) for dtype in (np.float64, np.float32))
                         for kind in kinds}
             for p, support, chosen in zip(members, columns, outputs):
-                blocks.append((p, chosen, list(final(support)), matrices))
+                blocks.append((p, chosen, support, matrices))
         buckets: dict = {}
         for block in blocks:
             buckets.setdefault((_padded(len(block[1])), _padded(len(block[2]))), []).append(block)
         for (height, width), members in sorted(buckets.items()):
             groups.append(_stacked_group(members, height, width, kinds))
         return groups, np.concatenate([group.samples for group in groups]) if groups else np.zeros(0, np.int64)
+
+
+# A piece's position in the order of pieces one by one: (resolution, patch) rank * _TILES + its tile.
+_TILES = 1 << 20
+
+
+def _add_bundles(lattice: Lattice, samples: _LayoutSamples, s: int, batches, owned_work: _ShareGroups,
+                 repeated_work: _ShareGroups | None, rows_of_table: dict) -> None:
+    """Plain-grid patches at s on one tile each, added as bundles: patches with the same table and the
+    same owned samples have the same parts.
+
+    ``batches``: (a tile, the ranks of its patches' pieces, the patches, their provisional columns (F, m))
+    for patches on tiles with that tile's table and sample rows.
+    """
+    classes = _grid_template(lattice, s)[2]
+    by_table: dict = {}
+    for batch in batches:
+        by_table.setdefault(id(batch[0].table), []).append(batch)
+    for same in by_table.values():
+        tile = same[0][0]
+        positions, patches, columns = (np.concatenate([batch[k] for batch in same]) for k in (1, 2, 3))
+        positions = positions * _TILES
+        owned = samples.owned[samples.offsets[patches][:, None] + np.arange(len(classes))]
+        _, first, inverse = np.unique(np.packbits(owned, axis=1), axis=0, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        members_of = np.argsort(inverse, kind="stable")
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(inverse, minlength=len(first)))])
+        lookup = _sample_rows(tile, len(classes), rows_of_table)
+        for k, example in enumerate(first.tolist()):
+            members = members_of[bounds[k]:bounds[k + 1]]
+            for flag, work in ((True, owned_work), (False, repeated_work)):
+                if work is None:
+                    continue
+                parts = []
+                for chosen in (np.flatnonzero((classes == c) & (owned[example] == flag)) for c in np.unique(classes)):
+                    table_rows = lookup[chosen]
+                    inside = table_rows >= 0
+                    if inside.any():
+                        parts.append((table_rows[inside], chosen[inside]))
+                if parts:
+                    work.add_pieces(tile.table, parts, None, positions[members], patches[members], columns[members],
+                                    samples.offsets[patches[members]])
 
 
 def _sample_rows(tile, count: int, rows_of_table: dict) -> np.ndarray:
@@ -951,9 +1145,12 @@ def _nan_rows(groups) -> np.ndarray:
         return np.zeros(0, dtype=bool)
     parts = []
     for group in groups:
-        member, row = group.output_rows()
         nan = np.isnan(group.du).any(axis=-1)
-        parts.append(nan[row] if group.shared else nan[group.bank_index[member], row])
+        if group.shared:  # the same rows for every member
+            parts.append(_block_order(np.broadcast_to(nan, (len(group.gather), len(nan))), group.faces_per_block))
+        else:
+            member, row = group.output_rows()
+            parts.append(nan[group.bank_index[member], row])
     return np.concatenate(parts)
 
 
@@ -967,9 +1164,11 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     corners = triangles if corners is None else corners
     row_of = np.full(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, -1, dtype=np.int64)
     row_of[undefined] = np.arange(len(undefined))
+    is_row = row_of >= 0
+    found = np.flatnonzero(is_row[corners.ravel()])  # (triangle, corner) pairs at the rows: few
     fallback, owners = [], []
     for corner in range(3):
-        hit = np.flatnonzero(row_of[corners[:, corner]] >= 0)
+        hit = found[found % 3 == corner] // 3
         fallback.append(np.roll(triangles[hit], -corner, axis=1))
         owners.append(row_of[corners[hit, corner]])
     order = np.argsort(np.concatenate(owners), kind="stable")
@@ -1060,15 +1259,17 @@ def _sector_tangents(cage: Cage, scheme: SurfaceScheme, features, v: int, face) 
     return [mapping[c] for c in coordinates], weights
 
 
-def _sides(cage: Cage, features, point_keys: dict, patch_face: np.ndarray, sample_patch: np.ndarray,
+def _sides(cage: Cage, features, vertex_points, edge_points, patch_face: np.ndarray,
+           sample_patch: np.ndarray,
            sample_point: np.ndarray, point_source: np.ndarray, triangles: np.ndarray,
            triangle_patch: np.ndarray, origin: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(normal_triangles, side_point, side_sample)`` (see :class:`SurfaceLayout`).
 
     Only points at cage vertices and on cage edges can have several sides: those of an edge are its
     faces when it is infinitely sharp, those of a vertex the faces around it joined across its edges
-    that are not (a face with no samples, a hole, joins nothing). Keys name the original vertices; a
-    cut cage's copies of one (``origin``) are one point, whose fans are sides apart.
+    that are not (a face with no samples, a hole, joins nothing). ``vertex_points`` and ``edge_points``
+    are the points at cage vertices and on cage edges with those (original) vertices and edges; a cut
+    cage's copies of one vertex (``origin``) are one point, whose fans are sides apart.
     """
     num_points = len(point_source)
     sharp = {edge for edge, s in features.edges.items() if is_infinite(s)}
@@ -1081,11 +1282,12 @@ def _sides(cage: Cage, features, point_keys: dict, patch_face: np.ndarray, sampl
         copies.setdefault(vertex, []).append(copy)
     sharp_keys = {(min(origin[a], origin[b]), max(origin[a], origin[b])) for a, b in sharp}
     candidates = {}
-    for point, key in point_keys.items():
-        if key[0] == "v" and any(mesh.edges[e] in sharp for c in copies[key[1]] for e in mesh.vertex_edges[c]):
-            candidates[point] = key
-        elif key[0] == "e" and (key[1], key[2]) in sharp_keys:
-            candidates[point] = key
+    for point, v in zip(*(part.tolist() for part in vertex_points)):
+        if any(mesh.edges[e] in sharp for c in copies[v] for e in mesh.vertex_edges[c]):
+            candidates[point] = ("v", v)
+    for point, (a, b) in zip(*(part.tolist() for part in edge_points)):
+        if (a, b) in sharp_keys:
+            candidates[point] = ("e", a, b)
     first: dict = {}  # (point, face) -> its first sample
     is_candidate = np.zeros(num_points, dtype=bool)
     is_candidate[list(candidates)] = True

@@ -31,6 +31,8 @@ from fractions import Fraction
 
 import math
 
+import numpy as np
+
 from subdiv_jax.exact.extraordinary import EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part, sharpened_features
@@ -39,7 +41,7 @@ from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, 
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.surfaces import ev_face_table, face_support
 
-__all__ = ["FaceRows", "Tile", "face_tiles", "mesh_face_rows"]
+__all__ = ["ArrayMatches", "FaceRows", "Tile", "array_matches", "face_tiles", "mesh_face_rows"]
 
 Row = dict
 
@@ -152,7 +154,7 @@ class _Hierarchy:
                  resolutions: frozenset[int] | None = None):
         self.scheme = scheme
         self.meshes = [mesh]
-        self.features = [sharpened_features(mesh, scheme, features)]
+        self.features = [sharpened(mesh, scheme, features)]
         self.steps: list[_PartStep] = []
         self._to_base: list[dict[int, Row]] = [{}]
         self._weight_floats: dict = {}
@@ -171,7 +173,10 @@ class _Hierarchy:
             coarse, features = self.meshes[-1], self.features[-1]
             part = None
             if self.sparse:
-                pending = {f for f in self._pending[-1] if _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
+                known = array_matches(coarse, self.scheme, features).matched if len(self.meshes) == 1 else frozenset()
+                pending = {f for f in self._pending[-1]
+                           if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
                 needed = _grow(coarse, pending, 1)
                 part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
                 if len(needed) == len(coarse.faces):  # then part is every face too
@@ -192,15 +197,19 @@ class _Hierarchy:
         lattice, size = self.scheme.lattice, self.scheme.face_size
         held, below = self._samples[level], {}
         coarse = self.meshes[level]
-        every = {n: lattice.samples(n) for n in self.resolutions}
         for f in pending:
             if level == 0 and len(coarse.faces[f]) != size:
                 for c in step.children[f]:
                     below[c] = None
                 continue
-            # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
-            samples = every if held is None or held.get(f) is None else held[f]
-            for n, points in samples.items():
+            if held is None or held.get(f) is None:
+                # Level 0, or a non-quad's corner sub-faces (each takes every sample): every sample.
+                for n in self.resolutions:
+                    for child, points in zip(step.children[f], _split_samples(lattice, n)):
+                        if points:
+                            below.setdefault(child, {}).setdefault(n, set()).update(points)
+                continue
+            for n, points in held[f].items():
                 for a, b in points:
                     child, a2, b2, _ = lattice.child_sample(n, a, b)
                     below.setdefault(step.children[f][child], {}).setdefault(n, set()).add((a2, b2))
@@ -243,6 +252,30 @@ class _Hierarchy:
         if value is None:
             value = self._weight_floats[key] = float(weight.to_float()) if irrational else float(weight)
         return value
+
+
+@lru_cache(maxsize=256)
+def _split_samples(lattice: Lattice, n: int) -> tuple[frozenset, ...]:
+    """Per child of a split face, the numerators there of the face's samples at n (:meth:`Lattice.child_sample`)."""
+    children: dict[int, set] = {}
+    for a, b in lattice.samples(n):
+        child, a2, b2, _ = lattice.child_sample(n, a, b)
+        children.setdefault(child, set()).add((a2, b2))
+    return tuple(frozenset(children.get(child, ())) for child in range(4))
+
+
+def _kept(mesh: PolygonMesh, name: str, scheme: SurfaceScheme, features: SharpFeatures, build):
+    """``build(mesh, scheme, features)``, kept with the mesh per scheme for those features (compared by identity)."""
+    key = (name, scheme)
+    entry = mesh._cache.get(key)
+    if entry is None or entry[0] is not features:
+        entry = mesh._cache[key] = (features, build(mesh, scheme, features))
+    return entry[1]
+
+
+def sharpened(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> SharpFeatures:
+    """:func:`~subdiv_jax.exact.refinement.sharpened_features`, kept with the mesh."""
+    return _kept(mesh, "sharpened", scheme, features, sharpened_features)
 
 
 def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face: tuple[int, ...], needed: set[int],
@@ -868,3 +901,123 @@ def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures
     if key not in mesh._cache:
         mesh._cache[key] = _Hierarchy(mesh, scheme, features, resolutions)
     return mesh._cache[key]
+
+
+class ArrayMatches:
+    """Faces of a mesh whose level-0 configuration is found with arrays, in groups of one configuration.
+
+    For the schemes with sharp rules (Catmull-Clark, Loop), :func:`_find_structure` matches a face at
+    level 0 when each of its corners is a smooth interior vertex (one closed fan of faces of the
+    scheme's size, as many edges, no sharp edge, no vertex sharpness), all of them regular but at most
+    one (of valence K >= 3 at corner c), and the walk over the faces around the corners meets no vertex
+    twice. The faces of one (K, c) (or the regular faces) have the same neighbourhood, so walks by
+    ``next`` and ``twin`` half-edges found on one of them (one whose own match reaches exactly the
+    vertices they reach) reach the same places on every one that meets as many distinct vertices:
+    :meth:`columns` maps the first face's table support onto the others. ``groups``
+    is empty where the scheme matches otherwise: (faces, per face the vertices its walks reach, the
+    first face's vertices there).
+    """
+
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures):
+        self.groups: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
+        lattice = scheme.lattice
+        if not scheme.sharp_features or _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
+            return
+        size, regular = lattice.face_size, lattice.regular_valence
+        sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
+        corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        face_of = np.repeat(np.arange(len(sizes)), sizes)
+        following = np.arange(len(corners)) + 1
+        following[first + sizes - 1] = first
+        previous = np.empty_like(following)
+        previous[following] = np.arange(len(corners))
+        V = mesh.num_vertices
+        code = corners * V + corners[following]
+        ranked = np.argsort(code)
+        at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
+        twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
+        # Smooth vertices: one closed fan of faces of the scheme's size, as many edges, no features.
+        valence = np.array([len(f) for f in mesh.vertex_faces], dtype=np.int64)
+        smooth = np.zeros(V, dtype=bool)
+        smooth[corners] = True
+        smooth &= valence == np.array([len(e) for e in mesh.vertex_edges], dtype=np.int64)
+        smooth[corners[sizes[face_of] != size]] = False
+        smooth[[v for edge in features.edges for v in edge]] = False
+        smooth[list(features.vertices)] = False
+        smooth[list(mesh.boundary_vertices)] = False
+        start = np.zeros(V, dtype=np.int64)
+        start[corners] = np.arange(len(corners))
+        h, fan = start.copy(), np.zeros(V, dtype=np.int64)
+        for step in range(1, int(valence.max()) + 1):
+            h = np.where(h >= 0, twin[previous[np.maximum(h, 0)]], -1)
+            fan[(fan == 0) & (h == start)] = step
+            h[fan > 0] = -1
+        smooth &= fan == valence
+        fewest = SectorKind.SMOOTH.smallest(lattice.triangular)
+        irregular = smooth & (valence != regular) & (valence >= fewest)
+        smooth &= (valence == regular) | irregular
+        holes = np.zeros(len(sizes), dtype=bool)
+        holes[list(features.holes)] = True
+        faces = np.flatnonzero((sizes == size) & ~holes)
+        at_corners = corners[first[faces][:, None] + np.arange(size)]
+        faces_ok = smooth[at_corners].all(axis=1) & (irregular[at_corners].sum(axis=1) <= 1)
+        faces, at_corners = faces[faces_ok], at_corners[faces_ok]
+        centre = np.argmax(irregular[at_corners], axis=1)  # 0 where every corner is regular
+        centre_valence = valence[at_corners[np.arange(len(faces)), centre]]
+        configuration = np.where(irregular[at_corners].any(axis=1), centre_valence, 0)
+        for key in np.unique(configuration * size + centre).tolist():
+            members = faces[configuration * size + centre == key]
+            self._add_group(mesh, scheme, features, members, corners, first, following, twin, face_of)
+
+    def _add_group(self, mesh, scheme, features, members, corners, first, following, twin, face_of) -> None:
+        """Walks from a member's first half-edge over the faces around its corners, applied to all.
+
+        The member walked first is one whose own match (:func:`_structure`) maps the faces around its
+        corners onto exactly the vertices its walks reach, so that the walks' vertex count is the
+        configuration's: a member whose walks reach fewer distinct vertices wraps around the mesh.
+        """
+        for template in members.tolist():
+            region = {g for v in mesh.faces[template] for g in mesh.vertex_faces[v]}
+            paths: dict[int, tuple] = {}
+            queue, seen = deque([(int(first[template]), ())]), {int(first[template])}
+            while queue:
+                e, path = queue.popleft()
+                paths.setdefault(int(corners[e]), path)
+                for op, target in (("next", int(following[e])), ("twin", int(twin[e]))):
+                    if target >= 0 and int(face_of[target]) in region and target not in seen:
+                        seen.add(target)
+                        queue.append((target, path + (op,)))
+            found = _structure(mesh, features, scheme, mesh.faces[template])
+            if found is not None and len(found[3]) == len(paths) and set(found[3].values()) == set(paths):
+                break
+        else:
+            return
+        steps = {"next": following, "twin": twin}
+        reached = np.empty((len(members), len(paths)), dtype=np.int64)
+        for column, path in enumerate(paths.values()):
+            e = first[members]
+            for op in path:
+                e = np.where(e >= 0, steps[op][np.maximum(e, 0)], -1)
+            reached[:, column] = np.where(e >= 0, corners[np.maximum(e, 0)], -1)
+        ordered = np.sort(reached, axis=1)
+        distinct = (ordered[:, 0] >= 0) & (np.diff(ordered, axis=1) != 0).all(axis=1)
+        if distinct.any():
+            self.groups.append((members[distinct], reached[distinct], reached[distinct][0].tolist()))
+
+    @property
+    def matched(self) -> frozenset[int]:
+        """Every face of every group."""
+        return frozenset(int(f) for faces, _, _ in self.groups for f in faces)
+
+    @staticmethod
+    def columns(group, tile: Tile) -> np.ndarray:
+        """(F, m) per face of the group, its vertices at ``tile.columns`` of the group's first face's tile."""
+        _, reached, vertices = group
+        where = {v: k for k, v in enumerate(vertices)}
+        return reached[:, [where[v] for v in tile.columns]]
+
+
+def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> ArrayMatches:
+    """:class:`ArrayMatches` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
+    return _kept(mesh, "array matches", scheme, features, ArrayMatches)
