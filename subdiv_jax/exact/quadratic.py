@@ -43,7 +43,7 @@ class QuadraticField:
 
     __slots__ = ("base", "d")
 
-    def __init__(self, base: CosineField, d) -> None:
+    def __init__(self, base: CosineField, d: FieldElement | Fraction | int) -> None:
         d = _in_base(base, d)
         if d.sign() <= 0:
             raise ValueError(f"the radicand must be positive, got {d!r}")
