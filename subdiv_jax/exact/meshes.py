@@ -240,7 +240,7 @@ class PolygonMesh:
         face = self.faces[f]
         size = len(face)
         c = next(c for c in range(size) if face[c] == a and face[(c + 1) % size] == b)
-        sides = self._edge_sides[self.face_edges[f][c]]
+        sides = self.edge_sides[self.face_edges[f][c]]
         if len(sides) != 2:
             return None
         (g, d), = [side for side in sides if side != (f, c)]
@@ -267,15 +267,6 @@ class PolygonMesh:
         return cycles
 
     @cached_property
-    def _edge_sides(self) -> tuple[tuple[tuple[int, int], ...], ...]:
-        """Per edge, its face sides (face, side index)."""
-        sides: list[list[tuple[int, int]]] = [[] for _ in self.edges]
-        for f, ids in enumerate(self.face_edges):
-            for c, e in enumerate(ids):
-                sides[e].append((f, c))
-        return tuple(map(tuple, sides))
-
-    @cached_property
     def vertex_faces(self) -> tuple[tuple[int, ...], ...]:
         lists: list[list[int]] = [[] for _ in range(self.num_vertices)]
         for f, face in enumerate(self.faces):
@@ -296,7 +287,7 @@ class PolygonMesh:
     def boundary_vertices(self) -> frozenset[int]:
         """The ends of edges of one face side (with edge instances, by ``face_edges``)."""
         if self._instances is not None:
-            return frozenset(v for e, sides in enumerate(self._edge_sides) if len(sides) == 1 for v in self.edges[e])
+            return frozenset(v for e, sides in enumerate(self.edge_sides) if len(sides) == 1 for v in self.edges[e])
         return frozenset(a for (a, b) in self.halfedges if (b, a) not in self.halfedges) | frozenset(
             b for (a, b) in self.halfedges if (b, a) not in self.halfedges
         )
