@@ -114,7 +114,11 @@ def _load(args: argparse.Namespace):
     """The cage of ``args.cage``, without its sharp features when ``--drop-features`` says so."""
     from subdiv_jax.topology.cage import load_cage
 
-    cage = load_cage(args.cage)
+    try:
+        cage = load_cage(args.cage)
+    except UnicodeDecodeError as error:  # the text readers' message names neither the file nor the cause
+        raise ValueError(f"{args.cage} is not a text cage file (byte {error.object[error.start]:#04x} at offset "
+                         f"{error.start} is not UTF-8)") from None
     return cage.without_features() if args.drop_features else cage
 
 
@@ -321,14 +325,39 @@ def _fit(args: argparse.Namespace) -> int:
     return 0
 
 
+DEBUG_HELP = "show the Python traceback of an error instead of its one-line message"
 DROP_HELP = ("drop the cage's sharp features (creases, corners, holes, options), which only catmull-clark, "
              "loop, loop-warren and bilinear evaluate, and use the smooth surface")
 
 
+EXIT_CODES = (
+    "Errors are one line on stderr, 'subdiv-jax: error: ...' (--debug, before or after the command, shows the "
+    "traceback instead). Exit status: 0 done; 1 the work failed (a file could not be read or written, the native "
+    "library is unavailable, out of memory, an internal error); 2 bad usage or bad input (an option the parser "
+    "refuses, or a cage or option the library refuses); 130 interrupted (Ctrl-C)."
+)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse's parser with its usage errors on one line, like every other error of the command."""
+
+    def error(self, message: str):
+        command = self.prog.removeprefix("subdiv-jax").strip()
+        where = f"{command}: " if command else ""
+        self.exit(2, f"subdiv-jax: error: {where}{_one_line(message)} (see {self.prog} --help)\n")
+
+
+def _one_line(text: str) -> str:
+    """A message folded to one line: its non-blank lines joined by '; '."""
+    return "; ".join(line.strip() for line in str(text).splitlines() if line.strip())
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="subdiv-jax", description="Exact, differentiable evaluation of subdivision curves and surfaces."
+    parser = _Parser(
+        prog="subdiv-jax", description="Exact, differentiable evaluation of subdivision curves and surfaces.",
+        epilog=EXIT_CODES,
     )
+    parser.add_argument("--debug", action="store_true", help=DEBUG_HELP)
     commands = parser.add_subparsers(dest="command", required=True)
 
     curve = commands.add_parser("curve", help="print the exact basis table of a curve scheme at k/n")
@@ -418,6 +447,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("-o", "--output", default=None, help="PNG path (default: a file in the temp folder)")
     demo.add_argument("--n", type=int, default=3, help="exact samples per edge to mark (default 3)")
     demo.set_defaults(handler=_demo)
+    for command in commands.choices.values():
+        # SUPPRESS: a command without --debug leaves the global flag's value alone
+        command.add_argument("--debug", action="store_true", default=argparse.SUPPRESS, help=DEBUG_HELP)
     return parser
 
 
@@ -430,13 +462,31 @@ def _scheme_argument(name: str) -> SurfaceScheme:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    """Run one command; its errors end as one line on stderr and the exit status of :data:`EXIT_CODES`."""
+    args = build_parser().parse_args(argv)
     try:
         return args.handler(args)
-    except ValueError as error:
-        print(f"subdiv-jax {args.command}: error: {error}", file=sys.stderr)
-        return 2
+    except KeyboardInterrupt:
+        if args.debug:
+            raise
+        return 130
+    except Exception as error:
+        if args.debug:
+            raise
+        print(f"subdiv-jax: error: {_error_message(error)}", file=sys.stderr)
+        return 2 if isinstance(error, ValueError) else 1
+
+
+def _error_message(error: Exception) -> str:
+    """One line for ``error``: the library's own message for the errors it raises on purpose, else its type too."""
+    from subdiv_jax.evaluation.native import NativeUnavailable
+
+    text = _one_line(error)
+    if isinstance(error, MemoryError):
+        return f"out of memory{': ' + text if text else ''}"
+    if isinstance(error, (ValueError, OSError, OverflowError, NativeUnavailable)) and text:
+        return text
+    return f"internal error ({type(error).__name__}{': ' + text if text else ''}); --debug shows the traceback"
 
 
 if __name__ == "__main__":  # pragma: no cover

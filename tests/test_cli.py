@@ -151,7 +151,7 @@ def test_fit_refusals_and_scale_warning(tmp_path):
     empty.write_text("OFF\n0 0 0\n")
     result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", "fit", cage, str(empty), "--scheme", "catmull-clark",
                              "-o", str(tmp_path / "out.obj")], capture_output=True, text=True)
-    assert result.returncode == 2 and "subdiv-jax fit: error: the target has no points" in result.stderr
+    assert result.returncode == 2 and "subdiv-jax: error: the target has no points" in result.stderr
     kitten = SHARED / "data" / "targets" / "kitten_points_cgal.off"  # a point set (no faces)
     result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", "fit", cage, str(kitten), "--scheme", "loop",
                              "-o", str(tmp_path / "out.obj")], capture_output=True, text=True)

@@ -254,14 +254,16 @@ class Cage:
             if bad:
                 raise ValueError(
                     f"scheme {scheme.name!r} needs a triangle mesh; face {bad[0]} has {len(self.faces[bad[0]])} "
-                    f"vertices ({len(bad)} such faces)"
+                    f"vertices ({len(bad)} such faces): use catmull-clark (or kobbelt, bilinear), which take any "
+                    "polygons, or triangulate the cage first, e.g. trimesh.load(path).export('triangles.obj')"
                 )
         if self.mesh.boundary_vertices and not sharp and not scheme.boundary_rules:
             v = min(self.mesh.boundary_vertices)
             raise ValueError(
                 f"the cage has a boundary (vertex {v} and {len(self.mesh.boundary_vertices) - 1} others); "
                 f"scheme {scheme.name!r} has no boundary rules evaluated (boundaries are evaluated for "
-                f"{', '.join(SHARP_SCHEMES)}), so only closed cages are supported"
+                f"{', '.join(SHARP_SCHEMES)}), so only closed cages are supported: use one of those schemes, or close "
+                "the cage's holes first"
             )
         if self.mesh.boundary_vertices and not sharp and self.features.options.boundary is BoundaryInterpolation.NONE:
             raise ValueError(
