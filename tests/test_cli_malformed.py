@@ -101,20 +101,22 @@ def test_exit_codes_are_usage_2_and_failure_1(tmp_path, capsys):
     assert err.endswith("\n") and err.splitlines()[-1].startswith("subdiv-jax: error: [Errno 2] No such file")
 
 
-def test_multi_line_messages_fold_to_one_line(monkeypatch, capsys):
+def _demo_raises(monkeypatch, error):
+    """``subdiv-jax demo`` raising ``error`` from its handler."""
     def fail(args):
-        raise ValueError("first line\n\n   second line\n")
+        raise error
 
     monkeypatch.setattr(cli, "_demo", fail)
+
+
+def test_multi_line_messages_fold_to_one_line(monkeypatch, capsys):
+    _demo_raises(monkeypatch, ValueError("first line\n\n   second line\n"))
     code, err = _main(["demo"], capsys)
     assert code == 2 and err == "subdiv-jax: error: first line; second line\n"
 
 
 def test_unexpected_errors_are_one_line_and_debug_shows_the_traceback(monkeypatch, capsys):
-    def fail(args):
-        raise KeyError("boom")
-
-    monkeypatch.setattr(cli, "_demo", fail)
+    _demo_raises(monkeypatch, KeyError("boom"))
     code, err = _main(["demo"], capsys)
     assert code == 1 and err == "subdiv-jax: error: internal error (KeyError: 'boom'); --debug shows the traceback\n"
     for argv in (["--debug", "demo"], ["demo", "--debug"]):  # global, before or after the command
@@ -123,10 +125,7 @@ def test_unexpected_errors_are_one_line_and_debug_shows_the_traceback(monkeypatc
 
 
 def test_interrupt_exits_130_quietly(monkeypatch, capsys):
-    def interrupt(args):
-        raise KeyboardInterrupt
-
-    monkeypatch.setattr(cli, "_demo", interrupt)
+    _demo_raises(monkeypatch, KeyboardInterrupt())
     assert _main(["demo"], capsys) == (130, "")
 
 
