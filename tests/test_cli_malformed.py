@@ -73,7 +73,7 @@ def _assert_one_line_refusal(code, err, names):
 
 
 @pytest.mark.parametrize("case", CASES, ids=list(CASES))
-def test_malformed_cage_or_option(case, tmp_path, capsys):
+def test_malformed_cage_or_option(case, tmp_path, capsys, x64):  # x64: the CLI enables float64; restore it
     cage, scheme, n, outcome, names = CASES[case]
     output = tmp_path / "out.npz"
     code, err = _main(["evaluate", str(DATA / cage), "--scheme", scheme, "--n", n, "-o", str(output)], capsys)
@@ -88,7 +88,7 @@ def test_malformed_cage_or_option(case, tmp_path, capsys):
         assert np.isfinite(data["normals"]).all()
 
 
-def test_exit_codes_are_usage_2_and_failure_1(tmp_path, capsys):
+def test_exit_codes_are_usage_2_and_failure_1(tmp_path, capsys, x64):
     """2 for what the user must change (argparse's code); 1 for a failure of the work itself."""
     cage = str(DATA / "tetrahedron.obj")
     assert _main(["evaluate", cage, "--scheme", "loop", "--n", "0", "-o", str(tmp_path / "a.npz")], capsys)[0] == 2
