@@ -1,7 +1,9 @@
 """Control cages: loading with polygon faces and sharp features intact, and topology checks.
 
-``load_cage(path)`` reads OBJ (``v``/``f`` records; texture and normal
-indices are ignored, so vertices are never split at seams; ``t`` tag lines
+``load_cage(path)`` reads OBJ (``v``/``f`` records, negative indices
+counting back; texture and normal indices are ignored, so vertices are never
+split at seams; comments, ``\\`` continuations and records without cage data
+are skipped, unknown records warn once; ``t`` tag lines
 give the sharp features, see :mod:`subdiv_jax.topology.features`), OFF and
 PLY (via plyfile; no features), and USD (``.usda``/``.usdc``/``.usd``, a
 UsdGeomMesh with its creases, corners, holes and boundary interpolation; needs
@@ -19,6 +21,7 @@ non-manifold cut that would change a rule, or faces the scheme cannot take.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
@@ -307,27 +310,59 @@ class ManifoldCover:
     sides: tuple[tuple[int, ...], ...]
 
 
+# Records with no cage data: texture, normal and parameter vertices, lines, grouping, smoothing, materials.
+_OBJ_IGNORED = frozenset({"vt", "vn", "vp", "l", "p", "o", "g", "s", "usemtl", "mtllib"})
+
+
+def _obj_records(handle):
+    """``(first line number, words)`` per record: ``#`` starts a comment, a trailing ``\\`` continues the line."""
+    words, first = [], None
+    for number, line in enumerate(handle, 1):
+        line = line.split("#", 1)[0].rstrip()
+        continued = line.endswith("\\")
+        words.extend((line[:-1] if continued else line).split())
+        first = number if first is None else first
+        if not continued:
+            if words:
+                yield first, words
+            words, first = [], None
+    if words:
+        yield first, words
+
+
+def _obj_index(token: str, count: int) -> int:
+    """The 0-based vertex of a face token ``v``, ``v/vt``, ``v//vn`` or ``v/vt/vn``; negative ``v`` counts back."""
+    index = int(token.split("/")[0])
+    if index == 0:
+        raise ValueError("OBJ indices start at 1")
+    return index - 1 if index > 0 else count + index
+
+
 def _read_obj(path: Path) -> tuple[list, list, list]:
-    """Vertices, faces and the tag lines ``(line number, words after 't')``; other records are skipped."""
-    vertices, faces, tags = [], [], []
+    """Vertices, faces and the tag lines ``(line number, words after 't')``.
+
+    Records without cage data (:data:`_OBJ_IGNORED`) are skipped; an unknown record type warns once,
+    naming the line of its first use.
+    """
+    vertices, faces, tags, unknown = [], [], [], {}
     with open(path) as handle:
-        for number, line in enumerate(handle, 1):
-            parts = line.split()
-            if not parts or parts[0].startswith("#"):
-                continue
+        for number, parts in _obj_records(handle):
+            kind = parts[0]
             try:
-                if parts[0] == "v":
+                if kind == "v":
+                    if len(parts) < 4:
+                        raise ValueError("a vertex needs three coordinates")
                     vertices.append([float(x) for x in parts[1:4]])
-                elif parts[0] == "f":
-                    face = []
-                    for token in parts[1:]:
-                        index = int(token.split("/")[0])
-                        face.append(index - 1 if index > 0 else len(vertices) + index)
-                    faces.append(face)
-                elif parts[0] == "t":
+                elif kind == "f":
+                    faces.append([_obj_index(token, len(vertices)) for token in parts[1:]])
+                elif kind == "t":
                     tags.append((number, parts[1:]))
+                elif kind not in _OBJ_IGNORED:
+                    unknown.setdefault(kind, number)
             except ValueError as error:
-                raise ValueError(f"{path}:{number}: cannot read {line.strip()!r}") from error
+                raise ValueError(f"{path}:{number}: cannot read {' '.join(parts)!r} ({error})") from error
+    for kind, number in unknown.items():
+        warnings.warn(f"{path}:{number}: unknown OBJ record type {kind!r} ignored", stacklevel=3)
     return vertices, faces, tags
 
 
