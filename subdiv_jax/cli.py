@@ -107,7 +107,8 @@ def _surface(args: argparse.Namespace, float64: bool = True, resolution=None):
     from subdiv_jax.evaluation.surface import Surface
 
     cage = _load(args)
-    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage), products=args.products)
+    return cage, Surface(cage, args.scheme, args.n if resolution is None else resolution(cage), products=args.products,
+                         memory_limit=args.memory_limit)
 
 
 def _load(args: argparse.Namespace):
@@ -174,6 +175,19 @@ def _tolerance_argument(text: str) -> tuple[float, bool]:
     if not value > 0:
         raise argparse.ArgumentTypeError(f"tolerance must be positive, got {text!r}")
     return value, relative
+
+
+def _memory_limit_argument(text: str) -> float | str | None:
+    """``--memory-limit``: GiB (to bytes), ``none`` for no limit, or ``auto``."""
+    if text.strip().lower() in ("auto", "none"):
+        return None if text.strip().lower() == "none" else "auto"
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a positive number of GiB, 'none' or 'auto', got {text!r}")
+    return value * 2**30
 
 
 def _adaptive_counts(args: argparse.Namespace):
@@ -361,6 +375,9 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("--n", type=int, required=n_required, help="samples per face edge (uniform)")
         command.add_argument("--products", choices=("auto", "fused", "xla"), default="auto",
                              help="what runs the products: the fused CPU call, XLA's dots, or auto (default)")
+        command.add_argument("--memory-limit", type=_memory_limit_argument, default="auto", metavar="GIB",
+                             help="refuse layouts estimated above this many GiB ('none': no limit; default: "
+                                  "$SUBDIV_JAX_MEMORY_LIMIT, else half the available memory)")
         return command
 
     evaluate = cage_command("evaluate", "sample the exact limit surface of a cage into an .npz")

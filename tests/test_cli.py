@@ -216,3 +216,21 @@ def test_tables_precomputes_sector_kinds():
     # The crease sector of 2 faces at its centre sample: the crease limit mask, centre 2/3.
     table = ev_face_table("catmull-clark", 2, 2, kind="crease")
     assert max(table.values[0]) == Fraction(2, 3)
+
+
+def test_evaluate_and_tessellate_refuse_what_cannot_fit(tmp_path):
+    from conftest import SHARED
+
+    cube = str(SHARED / "data" / "opensubdiv" / "shapes" / "catmark_cube.obj")
+    for command in ("evaluate", "tessellate"):
+        out = tmp_path / ("samples.npz" if command == "evaluate" else "mesh.ply")
+        for extra in ([], ["--memory-limit", "1e-4"]):
+            n = "100000000" if not extra else "40"
+            result = subprocess.run([sys.executable, "-m", "subdiv_jax.cli", command, cube, "--scheme", "catmull-clark",
+                                     "--n", n, "-o", str(out), *extra], capture_output=True, text=True)
+            assert result.returncode != 0 and not out.exists()
+            lines = [line for line in result.stderr.splitlines() if "refused" in line]
+            assert len(lines) == 1 and "GiB" in lines[0] and "Traceback" not in result.stderr
+        # 6 * 41^2 = 10086 samples need about 7.4 MiB: a raised limit lets them through
+        _run(command, cube, "--scheme", "catmull-clark", "--n", "40", "-o", str(out), "--memory-limit", "0.01")
+        assert out.exists()

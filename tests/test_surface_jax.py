@@ -429,3 +429,84 @@ def test_catmull_clark_normals_at_evs_are_the_limit_of_nearby_normals(x64):
             for q in coarse.layout.undefined]
         gaps.append(max(np.arccos(np.clip(at_ev[k] @ normals[corner[v]], -1, 1)) for k, v in enumerate(vertex_of)))
     assert gaps[1] < gaps[0] / 2 and gaps[1] < 0.05
+
+
+def _memory_words(message: str) -> tuple[str, str]:
+    """The estimate's samples and the limit's GiB, as the refusal names them."""
+    import re
+
+    found = re.search(r"refused: (\S+) samples would need about (\S+) GiB .* memory limit of (\S+) GiB", message)
+    assert found, message
+    return found.group(1), found.group(3)
+
+
+def test_huge_n_is_refused_up_front_naming_the_estimate(monkeypatch):
+    import time
+
+    monkeypatch.delenv("SUBDIV_JAX_MEMORY_LIMIT", raising=False)
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    for n, samples in [(10**8, "6.00e16"), (10**400, "6.00e800")]:  # 6 (n+1)^2, past float and int64 range
+        start = time.perf_counter()
+        with pytest.raises(ValueError, match="refused") as caught:
+            Surface(cage, "catmull-clark", n, progress=False)
+        assert time.perf_counter() - start < 1.0
+        assert _memory_words(str(caught.value))[0] == samples
+
+
+def test_memory_limit_refuses_and_a_raised_limit_lets_through(monkeypatch):
+    from subdiv_jax.topology.memory import BYTES_PER_SAMPLE
+
+    monkeypatch.delenv("SUBDIV_JAX_MEMORY_LIMIT", raising=False)
+    cage = load_cage(SHAPES / "catmark_pyramid.obj")
+    needed = (4 * 3 * 9 * 9 + 17 * 17) * BYTES_PER_SAMPLE  # n = 8: the triangles' 12 sub-quads, the quad at 16
+    with pytest.raises(ValueError, match="refused: 1261 samples") as caught:
+        Surface(cage, "catmull-clark", 8, progress=False, memory_limit=needed - 1)
+    assert float(_memory_words(str(caught.value))[1]) == pytest.approx((needed - 1) / 2**30, rel=1e-2)
+    for limit in (needed, None):
+        assert Surface(cage, "catmull-clark", 8, progress=False, memory_limit=limit).layout.sample_patch.size == 1261
+    monkeypatch.setenv("SUBDIV_JAX_MEMORY_LIMIT", str(needed - 1))
+    with pytest.raises(ValueError, match="refused: 1261 samples"):
+        Surface(cage, "catmull-clark", 8, progress=False)
+    monkeypatch.setenv("SUBDIV_JAX_MEMORY_LIMIT", "none")
+    assert Surface(cage, "catmull-clark", 8, progress=False).layout.sample_patch.size == 1261
+
+
+@pytest.mark.parametrize("value", ["0", "-1", "lots", "1 TB"])
+def test_bad_memory_limits_are_refused(monkeypatch, value):
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    monkeypatch.setenv("SUBDIV_JAX_MEMORY_LIMIT", value)
+    with pytest.raises(ValueError, match="SUBDIV_JAX_MEMORY_LIMIT"):
+        Surface(cage, "catmull-clark", 2, progress=False)
+    with pytest.raises(ValueError, match="memory_limit must be"):
+        Surface(cage, "catmull-clark", 2, progress=False, memory_limit=float(value) if value in ("0", "-1") else value)
+
+
+def test_refuse_limit_units_and_the_machine_default(monkeypatch):
+    from subdiv_jax.topology import memory
+
+    for text, expected in [("2GiB", 2 * 2**30), ("1.5 MiB", 3 * 2**19), ("4096", 4096), ("NONE", None)]:
+        monkeypatch.setenv("SUBDIV_JAX_MEMORY_LIMIT", text)
+        assert memory.memory_limit() == expected
+    monkeypatch.delenv("SUBDIV_JAX_MEMORY_LIMIT")
+    with open("/proc/meminfo") as handle:
+        available = next(int(line.split()[1]) * 1024 for line in handle if line.startswith("MemAvailable:"))
+    assert memory.memory_limit() == pytest.approx(available / 2, rel=0.2)  # the machine is shared: it moves
+    monkeypatch.setattr(memory, "available_memory", lambda: None)
+    assert memory.memory_limit() == 8 * 2**30
+
+
+@pytest.mark.parametrize("shape, scheme", [("catmark_cube.obj", "catmull-clark"), ("catmark_pyramid.obj", "catmull-clark"),
+                                           ("loop_cube.obj", "loop"), ("catmark_torus.obj", "catmull-clark")])
+def test_refuse_estimates_adaptive_counts_from_above(shape, scheme):
+    from subdiv_jax.topology.layout import layout_samples, surface_layout
+
+    cage = load_cage(SHAPES / shape)
+    assert layout_samples(cage, scheme, 5) == surface_layout(cage, scheme, 5, progress=False).sample_patch.size
+    levels = np.random.default_rng(3).integers(1, 12, len(cage.faces))
+    estimate = layout_samples(cage, scheme, levels)
+    actual = surface_layout(cage, scheme, levels, progress=False).sample_patch.size
+    assert actual <= estimate <= 1.25 * actual
+    huge = levels.copy()
+    huge[0] = 10**9
+    with pytest.raises(ValueError, match="refused"):
+        Surface(cage, scheme, huge, progress=False, memory_limit=2**40)

@@ -30,7 +30,8 @@ from subdiv_jax.evaluation import native
 from subdiv_jax.evaluation.linear_map import linear_map
 from subdiv_jax.rules.surfaces import SchemeLike
 from subdiv_jax.topology.cage import Cage
-from subdiv_jax.topology.layout import NormalEstimates, SurfaceLayout, surface_layout
+from subdiv_jax.topology.layout import NormalEstimates, SurfaceLayout, layout_samples, surface_layout
+from subdiv_jax.topology.memory import check_memory
 
 __all__ = ["Surface"]
 
@@ -55,6 +56,9 @@ class Surface(eqx.Module):
     ``"auto"`` (default): fused when JAX's default backend is the CPU and the
     build works (else XLA's, with a warning when the build fails). Other
     backends always run XLA's. Both give the same rows up to float rounding.
+    ``memory_limit`` (bytes; None for none; ``"auto"``: ``SUBDIV_JAX_MEMORY_LIMIT`` or half the
+    available memory, see :mod:`subdiv_jax.topology.memory`) refuses, before any work, with a
+    ValueError naming the estimate, a request whose layout and outputs would not fit.
     Points and derivatives are linear maps: their tangents run the same
     products, their transposes (``grad``, ``jax.linear_transpose``) XLA's;
     JVPs of normals come from the XLA formulation, primal included.
@@ -69,12 +73,13 @@ class Surface(eqx.Module):
     _compiled: "_Compiled" = eqx.field(static=True, repr=False)
 
     def __init__(self, cage: Cage, scheme: SchemeLike, n: int | Int[ArrayLike, " faces"], *, progress: bool = True,
-                 products: Literal["auto", "fused", "xla"] = "auto"):
+                 products: Literal["auto", "fused", "xla"] = "auto", memory_limit: int | float | str | None = "auto"):
         if products not in ("auto", "fused", "xla"):
             raise ValueError(f"products must be 'auto', 'fused' or 'xla', got {products!r}")
+        check_memory(layout_samples(cage, scheme, n), memory_limit)  # before the fused build starts
         with ThreadPoolExecutor(1) as pool:  # a first build of the fused call (a compiler process) overlaps the layout
             fused = pool.submit(_fused_call, products, progress)
-            self.layout = surface_layout(cage, scheme, n, progress=progress)
+            self.layout = surface_layout(cage, scheme, n, progress=progress, memory_limit=None)
         self.fused = _fused(products, fused.result())
         self._compiled = _Compiled()
 

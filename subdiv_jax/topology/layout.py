@@ -49,6 +49,7 @@ from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
+from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
 from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
 from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
                                          array_matches, sharpened)
@@ -521,11 +522,58 @@ def _face_levels(cage: Cage, n) -> tuple[int, np.ndarray | None]:
     return int(levels.max()), levels.astype(np.int64)
 
 
-def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> SurfaceLayout:
+def _patches(cage: Cage, scheme: SurfaceScheme, nominal: int, levels) -> list[tuple[int, int | None, int]]:
+    """``(face, sub-face or None, interior count)`` per patch of a (manifold) cage; holes have none."""
+    size = scheme.lattice.face_size
+    mixed = not scheme.lattice.triangular and cage.mesh.has_non_quads
+    holes = sharpened(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
+    patches = []
+    for f, face in enumerate(cage.faces):
+        if f in holes:
+            continue  # no surface: no samples (its vertices still support the faces around it)
+        r = nominal if levels is None else int(levels[f])
+        if len(face) == size:
+            patches.append((f, None, 2 * r if mixed and levels is None else r))
+        else:
+            patches += [(f, c, r) for c in range(len(face))]
+    if not patches:
+        raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
+    return patches
+
+
+def _sample_count(patches, lattice: Lattice, sides: np.ndarray | None = None) -> int:
+    """Samples of the patches: exact when uniform; adaptive, a patch's sides beyond its count add theirs."""
+    count = sum(patch_samples(r, lattice.triangular) for _, _, r in patches)
+    if sides is not None:  # a finer side adds at most its extra samples and a strip's worth of points
+        r = np.array([r for _, _, r in patches], dtype=np.int64)
+        count += 2 * int(np.maximum(sides - r[:, None], 0).sum())
+    return count
+
+
+def layout_samples(cage: Cage, scheme: SchemeLike, n) -> int:
+    """The number of output samples :func:`surface_layout` would lay out (a Python int, any ``n``)."""
+    scheme = surface_scheme(scheme)
+    nominal, levels = _face_levels(cage, n)
+    cage.check(scheme)
+    cover = cage.manifold_cover(scheme)
+    cut = cage if cover is None else cover.cage
+    patches = _patches(cut, scheme, nominal, levels)
+    if levels is None:
+        return _sample_count(patches, scheme.lattice)
+    origin = np.arange(len(cut.vertices)) if cover is None else cover.origin
+    key_faces = [tuple(int(origin[v]) for v in face) for face in cut.faces]
+    return _sample_count(patches, scheme.lattice, _patch_sides(key_faces, patches, scheme.lattice.face_size))
+
+
+def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
+                   memory_limit=AUTO) -> SurfaceLayout:
     """Build the layout of a cage's limit surface (exact tables, then floats).
 
     ``n`` is an integer (uniform resolution) or one integer per face (adaptive:
     each face's patches at their own count, edges shared as in :func:`_patch_sides`).
+    Before any work, the samples and their memory are estimated and a ValueError raised
+    when they exceed ``memory_limit`` (bytes, None for none, or ``"auto"``: see
+    :mod:`subdiv_jax.topology.memory`).
     """
     scheme = surface_scheme(scheme)
     lattice = scheme.lattice
@@ -539,20 +587,9 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True) -> 
     origin = np.arange(len(cage.vertices)) if cover is None else cover.origin
     key_faces = [tuple(int(origin[v]) for v in face) for face in cage.faces]
     size = lattice.face_size
-    mixed = not lattice.triangular and cage.mesh.has_non_quads
-    holes = sharpened(cage.mesh, scheme, cage.features).holes  # given, and made by the boundary options
-    patches = []
-    for f, face in enumerate(cage.faces):
-        if f in holes:
-            continue  # no surface: no samples (its vertices still support the faces around it)
-        r = nominal if levels is None else int(levels[f])
-        if len(face) == size:
-            patches.append((f, None, 2 * r if mixed and levels is None else r))
-        else:
-            patches += [(f, c, r) for c in range(len(face))]
-    if not patches:
-        raise ValueError("every face of the cage is a hole: there is no surface to evaluate")
+    patches = _patches(cage, scheme, nominal, levels)
     sides = _patch_sides(key_faces, patches, size)
+    check_memory(_sample_count(patches, lattice, None if levels is None else sides), memory_limit)
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _layout_samples(cage, lattice, key_faces, patches, sides, num_vertices, origin, side_instances)
