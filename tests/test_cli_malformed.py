@@ -19,7 +19,7 @@ REFUSE, EVALUATE = "refuse", "evaluate"
 # (cage, scheme, n, outcome, what the refusal must name)
 CASES = {
     # no vertices: nothing to evaluate
-    "empty": ("empty.obj", "loop", "1", REFUSE, "V >= 1"),
+    "empty": ("empty.obj", "loop", "1", REFUSE, "empty.obj: vertices must have shape (V, 3) with V >= 1"),
     # not text: the reader cannot decode it, and the message names the file
     "binary": ("binary.obj", "loop", "1", REFUSE, "binary.obj is not a text cage file"),
     # the last face line is cut after two indices: a face needs three

@@ -430,11 +430,14 @@ def load_cage(path: str | Path, *, prim: str | None = None) -> Cage:
         from subdiv_jax.topology.usd import read_usd
 
         return read_usd(path, prim)
-    if suffix == ".obj":
-        vertices, faces, tags = _read_obj(path)
-        cage = Cage.from_arrays(vertices, faces)
-        return replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags), cage.mesh))
-    readers = {".off": _read_off, ".ply": _read_ply}  # no place for features in either
+    readers = {".obj": _read_obj, ".off": _read_off, ".ply": _read_ply}
     if suffix not in readers:
         raise ValueError(f"unsupported cage format {path.suffix!r}; use .obj, .off, .ply, .usda, .usdc or .usd")
-    return Cage.from_arrays(*readers[suffix](path))
+    vertices, faces, *tags = readers[suffix](path)
+    try:
+        cage = Cage.from_arrays(vertices, faces)
+    except ValueError as error:  # the file's contents, not the caller's arrays: name the file
+        raise ValueError(f"{path}: {error}") from None
+    if not tags:  # OFF and PLY have no place for features
+        return cage
+    return replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags[0]), cage.mesh))
