@@ -45,8 +45,8 @@ from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 __all__ = ["ev_tangent_masks", "exact_crease_tangent_masks", "exact_ev_tangent_masks", "sector_tangent_masks"]
 
 
-def _closed_neighbourhood(step, start=frozenset({0})) -> list[int]:
-    """The smallest set of disk vertices containing ``start`` (the EV) that S maps into itself."""
+def _closed_neighbourhood(step, start) -> list[int]:
+    """The smallest set of disk vertices containing ``start`` that S maps into itself."""
     closed = set(start)
     while True:
         grown = closed | {u for v in closed for u in step[v]}
@@ -97,9 +97,7 @@ def exact_ev_tangent_masks(scheme: SchemeLike, valence: int):
 def _ev_neighbourhood(scheme: SurfaceScheme, valence: int):
     """(disk, members, float S on them, float subdominant eigenvalue) where that is a double real one, else None."""
     disk = ev_disk(scheme, valence)
-    # From the centre's ring, not the centre: an interpolatory scheme's centre row reads only itself.
-    ring = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
-    members = _closed_neighbourhood(disk.step, frozenset(ring))
+    members = _sector_members(disk)  # from the ring, not the centre: an interpolatory centre's row reads only itself
     matrix = _float_step(disk, members)
     eigenvalues = np.linalg.eigvals(matrix)
     order = np.argsort(-np.abs(eigenvalues))

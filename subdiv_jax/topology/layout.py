@@ -550,19 +550,26 @@ def _sample_count(patches, lattice: Lattice, sides: np.ndarray | None = None) ->
     return count
 
 
-def layout_samples(cage: Cage, scheme: SchemeLike, n) -> int:
-    """The number of output samples :func:`surface_layout` would lay out (a Python int, any ``n``)."""
-    scheme = surface_scheme(scheme)
+def _plan(cage: Cage, scheme: SurfaceScheme, n):
+    """What both :func:`layout_samples` and :func:`surface_layout` start from: the checked cage's
+    ``(nominal, levels, cover, evaluated cage, origin, key faces, patches, sides)``; the sides only for
+    adaptive counts (uniform ones may be too large for arrays until the memory check refuses them)."""
     nominal, levels = _face_levels(cage, n)
     cage.check(scheme)
     cover = cage.manifold_cover(scheme)
-    cut = cage if cover is None else cover.cage
-    patches = _patches(cut, scheme, nominal, levels)
-    if levels is None:
-        return _sample_count(patches, scheme.lattice)
+    cut = cage if cover is None else cover.cage  # evaluated on the cut cage; keys and gathers name the original vertices
     origin = np.arange(len(cut.vertices)) if cover is None else cover.origin
     key_faces = [tuple(int(origin[v]) for v in face) for face in cut.faces]
-    return _sample_count(patches, scheme.lattice, _patch_sides(key_faces, patches, scheme.lattice.face_size))
+    patches = _patches(cut, scheme, nominal, levels)
+    sides = None if levels is None else _patch_sides(key_faces, patches, scheme.lattice.face_size)
+    return nominal, levels, cover, cut, origin, key_faces, patches, sides
+
+
+def layout_samples(cage: Cage, scheme: SchemeLike, n) -> int:
+    """The number of output samples :func:`surface_layout` would lay out (a Python int, any ``n``)."""
+    scheme = surface_scheme(scheme)
+    _, levels, _, _, _, _, patches, sides = _plan(cage, scheme, n)
+    return _sample_count(patches, scheme.lattice, sides)
 
 
 def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
@@ -577,19 +584,13 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     """
     scheme = surface_scheme(scheme)
     lattice = scheme.lattice
-    nominal, levels = _face_levels(cage, n)
-    cage.check(scheme)
-    cover = cage.manifold_cover(scheme)
     num_vertices = len(cage.vertices)
+    nominal, levels, cover, cut, origin, key_faces, patches, sides = _plan(cage, scheme, n)
     side_instances = _side_instances(cage.mesh, cover)
-    if cover is not None:  # evaluated on the cut cage; keys and gathers name the original vertices
-        cage = cover.cage
-    origin = np.arange(len(cage.vertices)) if cover is None else cover.origin
-    key_faces = [tuple(int(origin[v]) for v in face) for face in cage.faces]
-    size = lattice.face_size
-    patches = _patches(cage, scheme, nominal, levels)
-    sides = _patch_sides(key_faces, patches, size)
-    check_memory(_sample_count(patches, lattice, None if levels is None else sides), memory_limit)
+    cage = cut
+    check_memory(_sample_count(patches, lattice, sides), memory_limit)
+    if sides is None:
+        sides = _patch_sides(key_faces, patches, lattice.face_size)
     derivative = scheme.regular_smoothness >= 1
     kinds = ("values", "du", "dv") if derivative else ("values",)
     samples = _layout_samples(cage, lattice, key_faces, patches, sides, num_vertices, origin, side_instances)
