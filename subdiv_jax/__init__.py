@@ -8,6 +8,7 @@ of a name that needs it. Importing this package changes no global JAX state.
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
 
+from subdiv_jax.data import example_path
 from subdiv_jax.exact import PolygonMesh, certified_smoothness, curve_basis, dense_curve_basis, refine
 from subdiv_jax.rules import CurveScheme, SurfaceScheme, curve_scheme, surface_scheme
 from subdiv_jax.tables import CurveTable, curve_table, ev_face_table, face_table, regular_face_table
@@ -61,6 +62,7 @@ __all__ = [
     "SurfaceScheme",
     "surface_scheme",
     "sharp_features",
+    "example_path",
 ]
 
 

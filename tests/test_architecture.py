@@ -11,9 +11,9 @@ import pytest
 
 PACKAGE = Path(__file__).resolve().parents[1] / "subdiv_jax"
 # Data flows left to right; a module may import its own layer and those before it.
-LAYERS = ["rules", "exact", "tables", "topology", "evaluation", "tessellation", "fitting", "cli"]
+LAYERS = ["data", "rules", "exact", "tables", "topology", "evaluation", "tessellation", "fitting", "cli"]
 TOP_LEVEL_MODULES = {"cli": "cli", "demo": "cli"}
-NO_JAX = {"rules", "exact", "tables", "topology"}
+NO_JAX = {"data", "rules", "exact", "tables", "topology"}
 
 
 def _layer_of(module_path: Path) -> str:
@@ -58,3 +58,12 @@ def test_exact_layers_do_not_load_jax_and_import_changes_no_global_state():
     )
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert result.returncode == 0 and result.stdout.strip() == "ok", result.stderr
+
+
+def test_shipped_examples_load_and_unknown_names_are_refused():
+    import subdiv_jax as sj
+
+    cage = sj.load_cage(sj.example_path("spot"))
+    assert (len(cage.vertices), len(cage.faces)) == (188, 180)
+    with pytest.raises(ValueError, match="shipped examples"):
+        sj.example_path("teapot")
