@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import sharpened_edge_instances, sharpened_features
@@ -168,29 +170,24 @@ class Cage:
         """:meth:`manifold_cover`, computed."""
         mesh, faces = self.mesh, self.mesh.faces
         size = [len(face) for face in faces]
-        parent = {(f, c): (f, c) for f, face in enumerate(faces) for c in range(len(face))}
-
-        def root(corner):
-            while parent[corner] != corner:
-                parent[corner] = parent[parent[corner]]
-                corner = parent[corner]
-            return corner
-
+        first_corner = np.concatenate([[0], np.cumsum(size)])
+        joined = []  # corner pairs one vertex's fan shares across a manifold edge a -> b of f, b -> a of g
         for e, x in enumerate(mesh.edge_sides):
-            if len(x) == 2 and e not in mesh.non_manifold_edges:  # a manifold edge a -> b of f, b -> a of g
+            if len(x) == 2 and e not in mesh.non_manifold_edges:
                 (f, c), (g, d) = x
-                parent[root((f, c))] = root((g, (d + 1) % size[g]))  # the corners at a
-                parent[root((f, (c + 1) % size[f]))] = root((g, d))  # at b
+                joined.append((first_corner[f] + c, first_corner[g] + (d + 1) % size[g]))  # the corners at a
+                joined.append((first_corner[f] + (c + 1) % size[f], first_corner[g] + d))  # at b
+        fan_of_corner = connected_groups(int(first_corner[-1]), joined)
         fans: dict[tuple[int, int], int] = {}  # (face, corner) -> fan number at its vertex
         count = np.zeros(len(self.vertices), dtype=np.int64)
-        roots: dict[tuple[int, int], int] = {}
+        numbers: dict[int, int] = {}
         for f, face in enumerate(faces):
             for c, v in enumerate(face):
-                r = root((f, c))
-                if r not in roots:
-                    roots[r] = int(count[v])
+                r = int(fan_of_corner[first_corner[f] + c])
+                if r not in numbers:
+                    numbers[r] = int(count[v])
                     count[v] += 1
-                fans[(f, c)] = roots[r]
+                fans[(f, c)] = numbers[r]
         if (count == 1).all():
             return None
         copies = np.concatenate([[0], np.cumsum(count)])
@@ -441,3 +438,10 @@ def load_cage(path: str | Path, *, prim: str | None = None) -> Cage:
     if not tags:  # OFF and PLY have no place for features
         return cage
     return replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags[0]), cage.mesh))
+
+
+def connected_groups(count: int, pairs) -> np.ndarray:
+    """The connected component of each of ``count`` nodes joined by the index ``pairs``."""
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(count, count))
+    return connected_components(graph, directed=False)[1]

@@ -48,7 +48,7 @@ from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
-from subdiv_jax.topology.cage import Cage
+from subdiv_jax.topology.cage import Cage, connected_groups
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
 from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
 from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
@@ -1334,29 +1334,26 @@ def _sides(cage: Cage, features, vertex_points, edge_points, patch_face: np.ndar
     faces_of: dict = {}
     for point, face in first:
         faces_of.setdefault(point, []).append(face)
-    side_of: dict = {}  # (point, face) -> side row
-    side_point, side_sample = [], []
+    node = {pair: k for k, pair in enumerate(first)}  # (point, face) -> graph node
+    joined = []  # a vertex point's faces meet across each of its edges that is not sharp
     for point, faces in faces_of.items():
-        parent = {f: f for f in faces}
-
-        def root(f):
-            while parent[f] != f:
-                f = parent[f]
-            return f
-
         key = candidates[point]
         if key[0] == "v":
             for e in (e for c in copies[key[1]] for e in mesh.vertex_edges[c]):
                 a, b = mesh.edges[e]
                 ends = [mesh.halfedges.get(pair, (None,))[0] for pair in ((a, b), (b, a))]
-                if (a, b) not in sharp and all(f in parent for f in ends):
-                    parent[root(ends[0])] = root(ends[1])
+                if (a, b) not in sharp and all((point, f) in node for f in ends):
+                    joined.append((node[point, ends[0]], node[point, ends[1]]))
+    side = connected_groups(len(node), joined)
+    side_of: dict = {}  # (point, face) -> side row
+    side_point, side_sample = [], []
+    for point, faces in faces_of.items():
         owner = int(patch_face[sample_patch[point_source[point]]])
         components: dict = {}
         for f in sorted(faces, key=lambda f: first[(point, f)]):
-            components.setdefault(root(f), []).append(f)
+            components.setdefault(int(side[node[point, f]]), []).append(f)
         for members in components.values():
-            if root(owner) == root(members[0]):
+            if side[node[point, owner]] == side[node[point, members[0]]]:
                 row = point
             else:
                 row = num_points + len(side_point)
