@@ -139,3 +139,29 @@ def test_array_matches_are_the_faces_level_zero_tables(make, scheme):
                   and [t.level for t in face_tiles(cage.mesh, scheme, f, 2)[0]] == [0]}
     assert matched == level_zero
     assert bool(matched) == (cage.mesh.num_vertices > 18)
+
+
+def test_a_surface_checks_and_plans_its_cage_once(monkeypatch):
+    """The sample count (for the memory check) and the layout share one plan: one check, one patch list."""
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology import layout as layout_module
+    from subdiv_jax.topology.cage import Cage, load_cage
+
+    calls = {"check": 0, "patches": 0}
+    check, patches = Cage.check, layout_module._patches
+
+    def counted_check(self, scheme):
+        calls["check"] += 1
+        return check(self, scheme)
+
+    def counted_patches(*args):
+        calls["patches"] += 1
+        return patches(*args)
+
+    monkeypatch.setattr(Cage, "check", counted_check)
+    monkeypatch.setattr(layout_module, "_patches", counted_patches)
+    cage = load_cage(DATA / "cages" / "torus_quad_cgal.off")
+    Surface(cage, "catmull-clark", 2, progress=False)
+    assert calls == {"check": 1, "patches": 1}
+    Surface(cage, "catmull-clark", 3, progress=False)  # another count plans again
+    assert calls == {"check": 2, "patches": 2}

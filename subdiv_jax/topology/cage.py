@@ -58,6 +58,7 @@ class Cage:
     features: SharpFeatures = NO_FEATURES
     scheme_hint: str | None = None
     _covers: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # scheme name -> cover
+    _plans: dict = field(default_factory=dict, init=False, repr=False, compare=False)  # the last layout plan
 
     @property
     def faces(self) -> tuple[tuple[int, ...], ...]:

@@ -555,6 +555,15 @@ def _plan(cage: Cage, scheme: SurfaceScheme, n):
     ``(nominal, levels, cover, evaluated cage, origin, key faces, patches, sides)``; the sides only for
     adaptive counts (uniform ones may be too large for arrays until the memory check refuses them)."""
     nominal, levels = _face_levels(cage, n)
+    key = (scheme.name, nominal, None if levels is None else levels.tobytes())
+    if key not in cage._plans:  # a Surface counts its samples, then lays them out: one plan for both
+        cage._plans.clear()
+        cage._plans[key] = _checked_plan(cage, scheme, nominal, levels)
+    return cage._plans[key]
+
+
+def _checked_plan(cage: Cage, scheme: SurfaceScheme, nominal: int, levels):
+    """:func:`_plan`, computed."""
     cage.check(scheme)
     cover = cage.manifold_cover(scheme)
     cut = cage if cover is None else cover.cage  # evaluated on the cut cage; keys and gathers name the original vertices
