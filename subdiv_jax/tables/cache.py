@@ -12,9 +12,13 @@ Design:
 * A file is trusted only if its format, version, kind, key and payload digest
   all match; anything else is reported with a ``RuntimeWarning`` and treated as
   missing, so ``get_or_compute`` recomputes and overwrites it.
-* Writes are atomic (temporary file in the same directory, fsync, ``os.replace``).
-  The cache is an optimisation: if it cannot be written, ``get_or_compute``
-  warns once and still returns the computed payload.
+* Writes are atomic (temporary file in the same directory, fsync, ``os.replace``;
+  see ``write_atomically``), so processes filling one cache at once never see
+  half a file, and since a payload's file is a function of (kind, key, payload)
+  they write the same bytes. An empty directory in an entry's place is removed.
+* The cache is an optimisation: if it cannot be written (or read), ``try_store``
+  and ``get_or_compute`` warn once per directory and process and the computed
+  payload is still returned.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from typing import Any, Callable, Mapping, Union
 
 from subdiv_jax.exact import coprime_fraction
 
-__all__ = ["FORMAT", "FORMAT_VERSION", "Payload", "TableCache", "cache_directory"]
+__all__ = ["FORMAT", "FORMAT_VERSION", "Payload", "TableCache", "cache_directory", "write_atomically"]
 
 FORMAT = "subdiv-jax-table"
 """Value of the ``"format"`` field of every cache file."""
@@ -51,6 +55,57 @@ _KIND = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*")
 _ENTRY = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]*-[0-9a-f]{32}\.json")
 _TEMPORARY_SUFFIX = ".tmp"
 _PACKAGE_ROOT = Path(__file__).resolve().parents[1]
+_UNUSABLE: set[Path] = set()  # directories already warned about in this process: one warning each
+
+
+def write_atomically(path: Path, data: bytes) -> None:
+    """Replace ``path`` by a file holding ``data``; readers see the old file or the new one, never a part.
+
+    The bytes go to a temporary file in the same directory (created with its
+    parents), are fsynced and renamed onto ``path``; an empty directory in
+    ``path``'s place is removed first.
+
+    Raises:
+        OSError: if the directory or file cannot be written; no temporary file
+            is left behind and a previous file is kept intact.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = tempfile.NamedTemporaryFile(delete=False, dir=path.parent, prefix=f".{path.name}.",
+                                            suffix=_TEMPORARY_SUFFIX)
+    try:
+        with temporary:
+            temporary.write(data)
+            temporary.flush()
+            os.fsync(temporary.fileno())
+        if path.is_dir() and not path.is_symlink():
+            try:
+                os.rmdir(path)  # a full directory raises: it is not ours to delete
+            except FileNotFoundError:  # another process removed it first
+                pass
+        os.replace(temporary.name, path)
+    except BaseException:
+        try:
+            os.unlink(temporary.name)
+        except OSError:
+            pass
+        raise
+    _sync_directory(path.parent)
+
+
+def _sync_directory(directory: Path) -> None:
+    """Best effort: make a rename in ``directory`` durable (POSIX only)."""
+    if os.name != "posix":
+        return
+    try:
+        descriptor = os.open(directory, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(descriptor)
+    except OSError:
+        pass
+    finally:
+        os.close(descriptor)
 
 
 def cache_directory() -> Path:
@@ -186,7 +241,6 @@ class TableCache:
         resolved = self.directory.resolve()
         if resolved == _PACKAGE_ROOT or _PACKAGE_ROOT in resolved.parents:
             raise ValueError(f"refusing to cache tables inside the source tree: {self.directory}")
-        self._warned_unwritable = False
 
     def __repr__(self) -> str:
         return f"TableCache({str(self.directory)!r})"
@@ -217,6 +271,9 @@ class TableCache:
         try:
             data = path.read_bytes()
         except (FileNotFoundError, NotADirectoryError):  # missing: not worth a warning
+            return None
+        except PermissionError as error:  # the directory's (or file's) permissions: a warning per directory
+            self._unusable("readable", error)
             return None
         except OSError as error:
             return self._reject(path, f"unreadable: {error}")
@@ -272,25 +329,22 @@ class TableCache:
             }
         )
         text = f'{header[:-1]},"payload":{payload_text}}}'
-        self.directory.mkdir(parents=True, exist_ok=True)
-        temporary = tempfile.NamedTemporaryFile(
-            mode="w", encoding="ascii", delete=False, dir=self.directory, prefix=f".{path.name}.",
-            suffix=_TEMPORARY_SUFFIX,
-        )
-        try:
-            with temporary:
-                temporary.write(text)
-                temporary.flush()
-                os.fsync(temporary.fileno())
-            os.replace(temporary.name, path)
-        except BaseException:
-            try:
-                os.unlink(temporary.name)
-            except OSError:
-                pass
-            raise
-        self._sync_directory()
+        write_atomically(path, text.encode("ascii"))
         return path
+
+    def try_store(self, kind: str, key: Mapping[str, Any], payload: Payload) -> bool:
+        """:meth:`store`, except that a cache that cannot be written gives False and a ``RuntimeWarning``
+        (once per directory and process) instead of an ``OSError``.
+
+        Raises:
+            TypeError: if the payload holds a float or another inexact value.
+        """
+        try:
+            self.store(kind, key, payload)
+        except OSError as error:
+            self._unusable("writable", error)
+            return False
+        return True
 
     def get_or_compute(self, kind: str, key: Mapping[str, Any], compute: Callable[[], Payload]) -> Payload:
         """The cached payload of (kind, key), computing and storing it if needed.
@@ -303,23 +357,14 @@ class TableCache:
         Returns:
             The payload: ``compute()``'s own object when it was just computed,
             otherwise the decoded file (tuples come back as lists). If the cache
-            cannot be written, a ``RuntimeWarning`` is issued (once per cache)
-            and the computed payload is still returned.
+            cannot be written, a ``RuntimeWarning`` is issued (once per directory
+            and process, see :meth:`try_store`) and the computed payload is still returned.
         """
         cached = self.load(kind, key)
         if cached is not None:
             return cached
         payload = compute()
-        try:
-            self.store(kind, key, payload)
-        except OSError as error:
-            if not self._warned_unwritable:
-                self._warned_unwritable = True
-                warnings.warn(
-                    f"subdiv-jax table cache {self.directory} is not writable ({error}); continuing without caching",
-                    RuntimeWarning,
-                    stacklevel=2,
-                )
+        self.try_store(kind, key, payload)
         return payload
 
     def clear(self) -> int:
@@ -357,17 +402,12 @@ class TableCache:
         )
         return None
 
-    def _sync_directory(self) -> None:
-        """Best effort: make the rename durable (POSIX only)."""
-        if os.name != "posix":
+    def _unusable(self, what: str, error: OSError) -> None:
+        if self.directory in _UNUSABLE:
             return
-        try:
-            descriptor = os.open(self.directory, os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(descriptor)
-        except OSError:
-            pass
-        finally:
-            os.close(descriptor)
+        _UNUSABLE.add(self.directory)
+        warnings.warn(
+            f"subdiv-jax table cache {self.directory} is not {what} ({error}); continuing without caching",
+            RuntimeWarning,
+            stacklevel=4,
+        )

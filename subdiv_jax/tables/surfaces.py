@@ -430,10 +430,7 @@ def _ev_array(table: "EVFaceTable", kind: str, dtype_name: str) -> np.ndarray:
             out = _decode_array(payload, dtype_name, (len(table.samples), len(table.support)))
         if out is None:
             out = compute()
-            try:
-                cache.store("face-array", key, _encode_array(out))
-            except OSError:
-                pass  # a read-only cache still gives correct (recomputed) arrays
+            cache.try_store("face-array", key, _encode_array(out))  # a read-only cache: recomputed, one warning
     else:
         out = compute()
     out.setflags(write=False)
@@ -548,11 +545,8 @@ def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool,
         header = None
     if header is None:
         table = load()
-        try:
-            cache.store("face-header", key, {"samples": [list(s) for s in table.samples],
+        cache.try_store("face-header", key, {"samples": [list(s) for s in table.samples],
                                              "support": [list(c) for c in table.support]})
-        except OSError:
-            pass  # a read-only cache: the next call decodes the whole table again
         return table
 
     def rows() -> tuple:

@@ -6,7 +6,11 @@ loops; ``products.cc`` does the gather, the three products and the normal of
 a chunk of faces in registers and writes each output row once, on XLA's
 intra-op threads. It is compiled once per machine and target with the
 system's C++ compiler into the user cache (``cache_directory() / "native"``)
-and registered with ``jax.ffi`` when first needed, never on import.
+and registered with ``jax.ffi`` when first needed, never on import. Next to
+each build a record holds its SHA-256 and name (``<library>.sha256``): a
+truncated, corrupted or foreign library is rebuilt, with a warning, before
+anything maps it, and one lock (``.lock``) makes processes that build at once
+take turns checking, building and loading.
 
 ``SUBDIV_JAX_CPU_TARGET`` names the instruction set it is built for (read
 when a call is traced; a Surface's methods read it on every call): ``native``
@@ -28,6 +32,7 @@ formulation.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import functools
 import hashlib
@@ -38,13 +43,14 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import warnings
 from pathlib import Path
 
 import jax
 import numpy as np
 from jaxtyping import Array, Float
 
-from subdiv_jax.tables.cache import cache_directory
+from subdiv_jax.tables.cache import cache_directory, write_atomically
 from subdiv_jax.tables.surfaces import tensor_factors
 from subdiv_jax.topology.layout import SurfaceLayout
 
@@ -140,8 +146,65 @@ def _library_path(compiler: str, target: str) -> Path:
     return cache_directory() / "native" / f"products-{target}-{key}.so"
 
 
+def _record(library: Path, data: bytes) -> str:
+    """The text of ``library``'s record: its SHA-256 and name (as ``sha256sum`` writes them)."""
+    return f"{hashlib.sha256(data).hexdigest()}  {library.name}\n"
+
+
+def _record_path(library: Path) -> Path:
+    return library.with_name(f"{library.name}.sha256")
+
+
+def _intact(library: Path) -> bool:
+    """Whether ``library`` holds the bytes its record names (mapping a truncated or foreign file could crash).
+
+    A missing library or record (never built, or built before records) is
+    False silently; anything else that does not match is False with a ``RuntimeWarning``.
+    """
+    try:
+        expected = _record_path(library).read_text(encoding="ascii")
+        data = library.read_bytes()
+    except FileNotFoundError:
+        return False
+    except (OSError, UnicodeDecodeError) as error:
+        reason = f"unreadable: {error}"
+    else:
+        if expected == _record(library, data):
+            return True
+        reason = "its SHA-256 or name does not match its record"
+    warnings.warn(f"subdiv-jax compiled kernel {library} is corrupt or foreign ({reason}); it is rebuilt",
+                  RuntimeWarning, stacklevel=2)
+    return False
+
+
+@contextlib.contextmanager
+def _locked(directory: Path):
+    """Hold the native cache's lock: one process at a time checks, builds and loads (POSIX ``flock``)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    try:
+        import fcntl
+        handle = os.open(directory / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):  # not POSIX, or a read-only cache: its files are only read
+        yield
+        return
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(handle)  # releases the lock
+
+
+def _open(compiler: str, target: str, progress: bool) -> tuple[Path, ctypes.CDLL]:
+    """The library for ``target``, built first where it is missing or not intact, and mapped under the lock."""
+    path = _library_path(compiler, target)
+    with _locked(path.parent):
+        if not _intact(path):
+            _build(compiler, target, path, progress)
+        return path, ctypes.cdll.LoadLibrary(str(path))
+
+
 def _build(compiler: str, target: str, library: Path, progress: bool) -> None:
-    """Compile ``products.cc`` for ``target`` into ``library`` atomically (concurrent builds never see half a file)."""
+    """Compile ``products.cc`` for ``target`` into ``library`` and its record, each written atomically."""
     if progress:
         print(f"subdiv_jax: compiling the fused CPU products for {target} once (a few seconds) into {library}",
               file=sys.stderr)
@@ -156,10 +219,13 @@ def _build(compiler: str, target: str, library: Path, progress: bool) -> None:
             raise NativeUnavailable(f"compiling {_SOURCE.name} took over {_BUILD_SECONDS} s: {' '.join(command)}") from error
         if result.returncode != 0:
             raise NativeUnavailable(f"compiling {_SOURCE.name} failed:\n{' '.join(command)}\n{result.stderr[-4000:]}")
-        os.replace(partial, library)
+        data = partial.read_bytes()
+    write_atomically(library, data)
+    write_atomically(_record_path(library), _record(library, data).encode("ascii"))
     for stale in library.parent.glob("products-*.so"):  # this target's builds of other sources or compilers
         if stale != library and (stale.name.startswith(f"products-{target}-") or _UNNAMED.fullmatch(stale.name)):
             stale.unlink(missing_ok=True)
+            _record_path(stale).unlink(missing_ok=True)
 
 
 _UNNAMED = re.compile(r"products-[0-9a-f]{24}\.so")  # builds from before targets had names
@@ -201,10 +267,7 @@ def _register(target: str, progress: bool) -> tuple[Path, int]:
         raise NativeUnavailable(f"jax {jax.__version__} has no jax.ffi (needs jax >= 0.4.38)")
     compiler = _compiler()
     try:
-        path = _library_path(compiler, target)
-        if not path.exists():
-            _build(compiler, target, path, progress)
-        library = ctypes.cdll.LoadLibrary(str(path))
+        path, library = _open(compiler, target, progress)
         for name, symbol in _HANDLERS.values():
             jax.ffi.register_ffi_target(f"{name}_{target}", jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
         width = ctypes.c_int.in_dll(library, "subdiv_jax_vector_bytes").value
