@@ -230,7 +230,7 @@ def test_evaluate_and_tessellate_refuse_what_cannot_fit(tmp_path):
                                      "--n", n, "-o", str(out), *extra], capture_output=True, text=True)
             assert result.returncode != 0 and not out.exists()
             lines = [line for line in result.stderr.splitlines() if "refused" in line]
-            assert len(lines) == 1 and "GiB" in lines[0] and "Traceback" not in result.stderr
+            assert len(lines) == 1 and "GiB" in lines[0] and "to lay out" in lines[0] and "Traceback" not in result.stderr
         # 6 * 41^2 = 10086 samples need about 7.4 MiB: a raised limit lets them through
         _run(command, cube, "--scheme", "catmull-clark", "--n", "40", "-o", str(out), "--memory-limit", "0.01")
         assert out.exists()

@@ -440,8 +440,27 @@ def _memory_words(message: str) -> tuple[str, str]:
     return found.group(1), found.group(3)
 
 
+_UNIT_SECONDS = {"s": 1, "min": 60, "h": 3600, "days": 86400, "years": 31557600}
+
+
+def _layout_time(message: str) -> tuple[str, str]:
+    """The expected layout time, as the refusal names it: (figure, unit)."""
+    import re
+
+    found = re.search(r"and take about (\S+) (s|min|h|days|years) to lay out \(with the exact tables cached\)", message)
+    assert found, message
+    return found.group(1), found.group(2)
+
+
+def _layout_seconds(message: str) -> float:
+    figure, unit = _layout_time(message)
+    return float(figure) * _UNIT_SECONDS[unit]
+
+
 def test_huge_n_is_refused_up_front_naming_the_estimate(monkeypatch):
     import time
+
+    from subdiv_jax.topology.memory import NANOSECONDS_PER_SAMPLE
 
     monkeypatch.delenv("SUBDIV_JAX_MEMORY_LIMIT", raising=False)
     cage = load_cage(SHAPES / "catmark_cube.obj")
@@ -451,6 +470,42 @@ def test_huge_n_is_refused_up_front_naming_the_estimate(monkeypatch):
             Surface(cage, "catmull-clark", n, progress=False)
         assert time.perf_counter() - start < 1.0
         assert _memory_words(str(caught.value))[0] == samples
+        figure, unit = _layout_time(str(caught.value))
+        years = 6 * (n + 1) ** 2 * NANOSECONDS_PER_SAMPLE["catmull-clark"] // (_UNIT_SECONDS["years"] * 10**9)
+        assert unit == "years" and (figure == str(years) if years < 10**7 else figure.endswith(f"e{len(str(years)) - 1}"))
+
+
+def test_the_expected_layout_time_grows_as_the_samples_and_per_scheme():
+    cage = load_cage(SHAPES / "catmark_cube.obj")
+    rates = {}
+    for scheme in ("catmull-clark", "kobbelt"):
+        for n in (10**3, 10**4, 10**5):  # the samples grow 100-fold per step
+            with pytest.raises(ValueError, match="refused") as caught:
+                Surface(cage, scheme, n, progress=False, memory_limit=2**20)
+            samples = int(float(_memory_words(str(caught.value))[0]))
+            rates.setdefault(scheme, []).append(_layout_seconds(str(caught.value)) / samples)
+        assert rates[scheme] == pytest.approx([rates[scheme][0]] * 3, rel=1e-2)  # not constant, not growing with n
+    assert rates["kobbelt"][0] > 5 * rates["catmull-clark"][0]  # the interpolatory scheme's tiles cost more
+
+
+@pytest.mark.parametrize("shape, scheme, n", [("catmark_cube.obj", "catmull-clark", 48), ("loop_cube.obj", "loop", 32),
+                                              ("loop_cube.obj", "butterfly", 16)])
+def test_the_expected_layout_time_is_that_of_a_real_layout(monkeypatch, shape, scheme, n):
+    """Within a factor of 10 either way of timing the layout with its tables cached (the machine may be shared)."""
+    import time
+
+    from subdiv_jax.tables.surfaces import clear_memory_caches
+    from subdiv_jax.topology.layout import surface_layout
+
+    cage = load_cage(SHAPES / shape)
+    surface_layout(cage, scheme, n, progress=False)  # fills the table cache
+    clear_memory_caches()
+    start = time.perf_counter()
+    surface_layout(cage, scheme, n, progress=False)
+    elapsed = time.perf_counter() - start
+    with pytest.raises(ValueError, match="refused") as caught:
+        surface_layout(cage, scheme, n, progress=False, memory_limit=1)
+    assert elapsed / 10 < _layout_seconds(str(caught.value)) < elapsed * 10, (elapsed, str(caught.value))
 
 
 def test_memory_limit_refuses_and_a_raised_limit_lets_through(monkeypatch):

@@ -76,7 +76,7 @@ class Surface(eqx.Module):
                  products: Literal["auto", "fused", "xla"] = "auto", memory_limit: int | float | str | None = "auto"):
         if products not in ("auto", "fused", "xla"):
             raise ValueError(f"products must be 'auto', 'fused' or 'xla', got {products!r}")
-        check_memory(layout_samples(cage, scheme, n), memory_limit)  # before the fused build starts
+        check_memory(layout_samples(cage, scheme, n), memory_limit, scheme)  # before the fused build starts
         with ThreadPoolExecutor(1) as pool:  # a first build of the fused call (a compiler process) overlaps the layout
             fused = pool.submit(_fused_call, products, progress)
             self.layout = surface_layout(cage, scheme, n, progress=progress, memory_limit=None)

@@ -588,7 +588,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     nominal, levels, cover, cut, origin, key_faces, patches, sides = _plan(cage, scheme, n)
     side_instances = _side_instances(cage.mesh, cover)
     cage = cut
-    check_memory(_sample_count(patches, lattice, sides), memory_limit)
+    check_memory(_sample_count(patches, lattice, sides), memory_limit, scheme)
     if sides is None:
         sides = _patch_sides(key_faces, patches, lattice.face_size)
     derivative = scheme.regular_smoothness >= 1
