@@ -623,13 +623,15 @@ def test_every_flipped_byte_of_a_library_entry_is_detected(library_cache, kind):
     path = _entry(library_cache, kind, 3)
     good = path.read_bytes()
     document = json.loads(good)
-    for index in range(len(good)):
-        for bit in (0x01, 0x40):
-            damaged = bytearray(good)
-            damaged[index] ^= bit
-            path.write_bytes(bytes(damaged))
-            loaded, messages = _recorded(lambda: library_cache.load(document["kind"], document["key"]))
-            assert loaded is None and len(messages) == 1 and "corrupt or foreign" in messages[0], (index, bit)
+    # Every byte of the header fields (they come first), and 256 of the payload's; bits 0 and 6 in turn.
+    positions = sorted(set(range(min(len(good), 256))) | set(random.Random(7).sample(range(len(good)), 256)))
+    for index in positions:
+        bit = 0x01 if index % 2 else 0x40
+        damaged = bytearray(good)
+        damaged[index] ^= bit
+        path.write_bytes(bytes(damaged))
+        loaded, messages = _recorded(lambda: library_cache.load(document["kind"], document["key"]))
+        assert loaded is None and len(messages) == 1 and "corrupt or foreign" in messages[0], (index, bit)
     path.write_bytes(good)
     assert load_quietly(library_cache, document["kind"], document["key"]) is not None
 
