@@ -876,3 +876,20 @@ def test_two_processes_building_the_kernel_at_once_agree(stand_in_kernel, tmp_pa
     assert results[0]["sha256"] == results[1]["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
     assert _recorded(lambda: native._intact(path)) == (True, [])
     assert sorted(p.name for p in path.parent.iterdir()) == sorted([".lock", path.name, native._record_path(path).name])
+
+
+def test_a_kernel_in_a_cache_that_cannot_take_the_lock_is_still_loaded(stand_in_kernel, monkeypatch):
+    native, compiler, target, path = stand_in_kernel
+    native._build(compiler, target, path, False)
+    opened = os.open
+
+    def no_lock(name, *args, **kwargs):
+        if str(name).endswith(".lock"):
+            raise PermissionError(13, "read-only cache", str(name))
+        return opened(name, *args, **kwargs)
+
+    monkeypatch.setattr(os, "open", no_lock)
+    monkeypatch.setattr(native, "_build", lambda *args: pytest.fail("rebuilt an intact kernel"))
+    (found, library), messages = _recorded(lambda: native._open(compiler, target, False))
+    assert found == path and messages == [] and _vector_bytes(library) == 8
+    assert not (path.parent / ".lock").exists()

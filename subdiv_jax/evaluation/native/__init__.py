@@ -185,6 +185,8 @@ def _locked(directory: Path):
         import fcntl
         handle = os.open(directory / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
     except (ImportError, OSError):  # not POSIX, or a read-only cache: its files are only read
+        handle = None
+    if handle is None:
         yield
         return
     try:
