@@ -53,12 +53,17 @@ def _curve(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from subdiv_jax.demo import demo_summary, run_demo
+    from subdiv_jax.demo import DemoOptions, run_demo
 
-    for line in demo_summary(args.n):
-        print(line)
-    path = run_demo(args.output, args.n)
-    print(f"wrote {path}")
+    given = {"output": args.output, "n": args.n, "fit_iterations": args.iterations}  # None: DemoOptions' default
+    options = DemoOptions(**{name: value for name, value in given.items() if value is not None})
+    import jax
+
+    jax.config.update("jax_enable_x64", True)  # the demo fits in float64, as `fit` does; the library never flips this
+    result = run_demo(options)
+    for path in result.figures.values():
+        print(f"wrote {path}")
+    print(result.summary)
     return 0
 
 
@@ -460,9 +465,14 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--quiet", action="store_true", help="no per-iteration lines, only the summary")
     fit.set_defaults(handler=_fit)
 
-    demo = commands.add_parser("demo", help="plot exact limit curves of five schemes to a PNG")
-    demo.add_argument("-o", "--output", default=None, help="PNG path (default: a file in the temp folder)")
-    demo.add_argument("--n", type=int, default=3, help="exact samples per edge to mark (default 3)")
+    demo = commands.add_parser("demo", help="Spot's exact limit surfaces under four schemes, a fit and exact curves, "
+                                            "as PNGs")
+    demo.add_argument("-o", "--output", default=None,
+                      help="folder for the PNGs (default: subdiv-jax-demo in the temp folder)")
+    demo.add_argument("--n", type=int, default=None,
+                      help="samples per quad edge (catmull-clark, kobbelt, the fit); loop, butterfly and the fit's "
+                           "target take 2n (default 2)")
+    demo.add_argument("--iterations", type=int, default=None, help="the fit's outer iterations (default 8)")
     demo.set_defaults(handler=_demo)
     for command in commands.choices.values():
         # SUPPRESS: a command without --debug leaves the global flag's value alone

@@ -1,4 +1,4 @@
-"""The command line: exact tables as text and JSON, refusals, the demo."""
+"""The command line: exact tables as text and JSON, refusals, evaluate, tessellate, fit (the demo: test_demo.py)."""
 
 from __future__ import annotations
 
@@ -34,15 +34,6 @@ def test_curve_explicit_mask(capsys):
 def test_curve_refusal_is_a_clear_error(capsys):
     assert main(["curve", "--mask", "four-point", "--n", "3", "--derivative", "2"]) == 2
     assert "highest certified order is 1" in capsys.readouterr().err
-
-
-def test_console_script_and_demo(tmp_path):
-    output = tmp_path / "demo.png"
-    result = subprocess.run(
-        [sys.executable, "-m", "subdiv_jax.cli", "demo", "-o", str(output)], capture_output=True, text=True, check=True
-    )
-    assert "four-point: N(1/3) = 4240/5589" in result.stdout
-    assert output.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and output.stat().st_size > 20_000
 
 
 def _run(*args):
