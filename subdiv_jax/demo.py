@@ -348,7 +348,9 @@ def _summary(paths: dict[str, Path], surfaces: list[Tessellation], target: Tesse
     return (
         f"{paths['surfaces'].name}: Spot's cage ({len(quads.vertices)} vertices, {len(quads.faces)} faces; for loop "
         f"and butterfly split into {len(triangles.faces)} triangles) above its exact limit surfaces: {shown}; "
-        f"kobbelt and butterfly interpolate the cage's vertices. {paths['fit'].name}: the cage scaled by "
+        f"butterfly interpolates the cage's vertices, kobbelt those of the cage's midpoint split (Kobbelt's rules "
+        f"take quads only: edge midpoints and face centroids too), hence its faceted look. "
+        f"{paths['fit'].name}: the cage scaled by "
         f"{tuple(options.scale)} about its centre plus {100 * options.noise:g}% noise (seed {options.seed}), fitted "
         f"({report.solver}, n = {report.levels[-1]}) to the {len(target.points)} points of the original's "
         f"catmull-clark limit surface at n = {target.n}, coloured by distance to it: RMS {first.rms_percent:.3f}% -> "

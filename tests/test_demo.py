@@ -68,6 +68,7 @@ def test_the_figures_are_valid_pngs_of_their_size_with_something_drawn(run):
 
 def test_the_surfaces_are_closed_limit_surfaces_of_spot_and_its_triangulation(run):
     import trimesh
+    from scipy.spatial import cKDTree
 
     result = run[4]
     spot = load_cage(demo.example_path("spot"))
@@ -82,12 +83,17 @@ def test_the_surfaces_are_closed_limit_surfaces_of_spot_and_its_triangulation(ru
         mesh = trimesh.Trimesh(surface.points, surface.triangles, process=False)
         assert mesh.is_watertight and mesh.euler_number == 2  # Spot is a sphere
         assert np.allclose(np.linalg.norm(surface.normals, axis=1), 1)
-        # Interpolating schemes pass through every cage vertex; approximating ones do not.
-        nearest = np.min(np.linalg.norm(surface.points[:, None] - spot.vertices[None], axis=2), axis=0)
-        if surface.scheme in ("kobbelt", "butterfly"):
-            assert nearest.max() < 1e-5
+        # Interpolating schemes pass through every cage vertex, Kobbelt's through its midpoint split's
+        # (edge midpoints and face centroids too: its rules take quads only); approximating ones do not.
+        V = spot.vertices
+        split = [V, [(V[a] + V[b]) / 2 for a, b in spot.mesh.edges], [V[list(f)].mean(axis=0) for f in spot.faces]]
+        nearest = [cKDTree(surface.points).query(np.asarray(points))[0] for points in split]
+        if surface.scheme == "kobbelt":
+            assert max(d.max() for d in nearest) < 1e-9
+        elif surface.scheme == "butterfly":
+            assert nearest[0].max() < 1e-9 and np.median(nearest[1]) > 1e-3
         else:
-            assert np.median(nearest) > 1e-3
+            assert np.median(nearest[0]) > 1e-3
 
 
 def test_the_fit_brings_the_perturbed_cage_closer_to_the_target(run):
