@@ -2,8 +2,13 @@ site_name: subdiv_jax
 site_description: Exact, differentiable evaluation of subdivision curves and surfaces in JAX
 docs_dir: src
 strict: true
+hooks:
+  - hooks/maths.py
+extra_css:
+  - stylesheets/extra.css
 theme:
   name: material
+  font: false  # system fonts: the site loads nothing from the network
   features:
     - content.code.copy
 markdown_extensions:
@@ -35,3 +40,4 @@ nav:
   - Fitting cages to scans: fitting.md
   - Conventions: conventions.md
   - Benchmarks: benchmarks.md
+  - API reference: api.md
