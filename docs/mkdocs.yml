@@ -4,6 +4,7 @@ docs_dir: src
 strict: true
 hooks:
   - hooks/maths.py
+  - hooks/roles.py
 extra_css:
   - stylesheets/extra.css
 theme:
@@ -11,6 +12,7 @@ theme:
   font: false  # system fonts: the site loads nothing from the network
   features:
     - content.code.copy
+    - toc.integrate  # the contents in the left column: room for code lines
 markdown_extensions:
   - admonition
   - pymdownx.arithmatex:

@@ -124,3 +124,12 @@ def test_api_page_lists_every_public_name(site):
         assert f'id="{paths[0]}"' in page, f"the API page renders no entry for {paths[0]}"
         shown = html.unescape(re.sub(r"<[^>]+>", "", page))
         assert f"subdiv_jax.{name}" in shown, f"the API page does not show the name subdiv_jax.{name}"
+
+
+def test_docstring_roles_show_as_code(site):
+    """Sphinx roles of the docstrings (:class:`~a.B`) become the code they name, not text with a role prefix."""
+    for name, page in _pages(site).items():
+        shown = html.unescape(re.sub(r"<[^>]+>", "", page))
+        role = re.search(r":(class|func|meth|mod|attr|data|exc|obj):\S", shown)
+        assert role is None, f"{name}: {shown[role.start() - 40:role.end() + 40]!r}"
+    assert "<code>CurveScheme</code>" in (site / "curves" / "index.html").read_text(encoding="utf-8")
