@@ -57,14 +57,10 @@ def test_few_blocks_are_exempt():
 
 
 def test_every_page_opens_with_a_runnable_example():
-    """A docs page's first block, before its first section, is Python that runs (the README starts with prose)."""
+    """A docs page's first block is Python that runs, within its first lines (the README starts with prose)."""
     for page in PAGES[1:]:
-        text = page.read_text(encoding="utf-8")
-        intro = text.split("\n## ", 1)[0]
         blocks = python_blocks(page)
-        assert blocks and blocks[0].run and text.index(blocks[0].code) < len(intro), (
-            f"{page.name} does not open with a runnable python example"
-        )
+        assert blocks and blocks[0].run and blocks[0].line <= 12, f"{page.name} does not open with a runnable example"
 
 
 @pytest.mark.parametrize("page", PAGES, ids=[str(p.relative_to(ROOT)) for p in PAGES])
