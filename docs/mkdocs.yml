@@ -2,10 +2,17 @@ site_name: subdiv_jax
 site_description: Exact, differentiable evaluation of subdivision curves and surfaces in JAX
 docs_dir: src
 strict: true
+hooks:
+  - hooks/maths.py
+  - hooks/roles.py
+extra_css:
+  - stylesheets/extra.css
 theme:
   name: material
+  font: false  # system fonts: the site loads nothing from the network
   features:
     - content.code.copy
+    - toc.integrate  # the contents in the left column: room for code lines
 markdown_extensions:
   - admonition
   - pymdownx.arithmatex:
@@ -35,3 +42,4 @@ nav:
   - Fitting cages to scans: fitting.md
   - Conventions: conventions.md
   - Benchmarks: benchmarks.md
+  - API reference: api.md
