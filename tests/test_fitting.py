@@ -451,15 +451,18 @@ def test_target_points_past_an_open_surface_s_rim_pull_it_out(x64):
 def test_past_rim_is_outside_the_rim_only():
     """A unit square of 2 triangles, normal +z: points beyond an edge are past the rim, points above
     the square and points whose nearest point is the inner diagonal's end are not; closed: none."""
-    from subdiv_jax.fitting import past_rim, rim_conormals
+    from subdiv_jax.fitting import boundary_edges, past_rim, rim_conormals
 
     points = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=float)
     triangles = np.array([[0, 1, 2], [0, 2, 3]])
     normals = np.tile([0.0, 0.0, 1.0], (4, 1))
     target = np.array([[1.3, 0.1, 0], [-0.2, 1.1, 0], [0.9, 0.9, 0.5], [0.8, 0.2, 0.0], [0.2, -0.4, 0]])
     nearest = np.array([1, 3, 2, 1, 0])
-    outward = rim_conormals(points, normals, triangles)
+    edges = boundary_edges(triangles)
+    assert sorted(map(tuple, edges.tolist())) == [(0, 1), (1, 2), (2, 3), (3, 0)]  # as in their triangles
+    outward = rim_conormals(points, normals, edges)
     assert np.array_equal(outward, [[-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 0]])
     assert past_rim(target, nearest, points, outward).tolist() == [True, True, False, False, True]
     tetrahedron = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
-    assert not rim_conormals(points + [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0.3, 0.3, 1]], normals, tetrahedron).any()
+    assert boundary_edges(tetrahedron).shape == (0, 2)
+    assert not rim_conormals(points, normals, boundary_edges(tetrahedron)).any()

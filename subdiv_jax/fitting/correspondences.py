@@ -41,8 +41,8 @@ import numpy as np
 from jaxtyping import Bool, Float, Int
 from scipy.spatial import cKDTree
 
-__all__ = ["Correspondences", "boundary_points", "nearest_correspondences", "past_rim", "point_mesh_distance",
-           "rim_conormals"]
+__all__ = ["Correspondences", "boundary_edges", "boundary_points", "folded_fraction", "nearest_correspondences", "past_rim",
+           "point_mesh_distance", "rim_conormals"]
 
 DIRECTIONS = ("target-to-surface", "surface-to-target")
 
@@ -66,29 +66,33 @@ class Correspondences:
     surface_kept: Bool[np.ndarray, " points"] | None = None
 
 
+def boundary_edges(triangles: Int[np.ndarray, "T 3"]) -> Int[np.ndarray, "E 2"]:
+    """The edges of exactly one triangle, each directed as in its triangle (its outside on its right when
+    the triangle is counter-clockwise)."""
+    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+    directed = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    _, index, uses = np.unique(np.sort(directed, axis=1), axis=0, return_index=True, return_counts=True)
+    return directed[np.sort(index[uses == 1])]
+
+
 def boundary_points(triangles: Int[np.ndarray, "T 3"], count: int) -> Bool[np.ndarray, " count"]:
     """Which of ``count`` points lie on a boundary edge of the triangles (an edge of exactly one triangle)."""
-    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    edges = np.sort(triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1)
-    unique, uses = np.unique(edges, axis=0, return_counts=True)
     out = np.zeros(count, dtype=bool)
-    out[unique[uses == 1].ravel()] = True
+    out[boundary_edges(triangles).ravel()] = True
     return out
 
 
 def rim_conormals(
-    points: Float[np.ndarray, "points 3"], normals: Float[np.ndarray, "points 3"], triangles: Int[np.ndarray, "T 3"],
+    points: Float[np.ndarray, "points 3"], normals: Float[np.ndarray, "points 3"], edges: Int[np.ndarray, "E 2"],
 ) -> Float[np.ndarray, "points 3"]:
     """Outward conormals at the boundary points of a triangulated surface, zero elsewhere.
 
-    At a point b: the sum of ``d x n_b`` over the boundary edges at b, ``d`` the edge's direction
-    in its (counter-clockwise) triangle, whose outside lies on its right.
+    At a point b: the sum of ``d x n_b`` over the boundary edges at b (``edges``, from
+    :func:`boundary_edges`: they depend on the topology alone, so a fit finds them once),
+    ``d`` the edge's direction in its (counter-clockwise) triangle, whose outside lies on its right.
     """
     points, normals = np.asarray(points, dtype=np.float64), np.asarray(normals, dtype=np.float64)
-    triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
-    directed = triangles[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    key, reverse = (directed[:, k] * len(points) + directed[:, 1 - k] for k in (0, 1))
-    edges = directed[~np.isin(key, reverse)]
+    edges = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
     outward = np.zeros_like(points)
     direction = points[edges[:, 1]] - points[edges[:, 0]]
     for end in (0, 1):
@@ -139,6 +143,27 @@ def nearest_correspondences(
         if target_boundary is not None and target_boundary.any():
             kept_s = ~np.asarray(target_boundary, dtype=bool)[t_of_s]
     return Correspondences(s_of_t, t_of_s, d_t, d_s, kept_s)
+
+
+def folded_fraction(
+    surface_points: Float[np.ndarray, "points 3"], surface_normals: Float[np.ndarray, "points 3"],
+    target: Float[np.ndarray, "targets 3"], target_normals: Float[np.ndarray, "targets 3"],
+    target_tree: cKDTree | None = None,
+) -> float:
+    """The fraction of nearest pairs, both directions pooled, whose normals oppose: ``n_i . m_t(i) < 0``
+    for samples ``x_i`` and their nearest target points, ``m_j . n_s(j) < 0`` for target points and theirs.
+
+    Zero for a surface on its target; where the surface folds over (or its patches face away from the
+    target), whole regions pair against the target's orientation.
+    """
+    points, normals = np.asarray(surface_points, np.float64), np.asarray(surface_normals, np.float64)
+    target, target_normals = np.asarray(target, np.float64), np.asarray(target_normals, np.float64)
+    tree = target_tree if target_tree is not None else cKDTree(target)
+    t_of_s = tree.query(points)[1]
+    s_of_t = cKDTree(points).query(target)[1]
+    opposed = np.concatenate([np.einsum("ij,ij->i", normals, target_normals[t_of_s]) < 0,
+                              np.einsum("ij,ij->i", target_normals, normals[s_of_t]) < 0])
+    return float(opposed.mean())
 
 
 def _closest_on_triangles(p, a, b, c):

@@ -214,6 +214,22 @@ class FitEnergy(eqx.Module):
         terms = jnp.asarray(weights, displacement.dtype)[:, None] * displacement[cols]
         return jax.ops.segment_sum(terms, jnp.asarray(rows), num_segments=displacement.shape[0])
 
+    def rim_terms(self, args: FitArgs) -> list[tuple[str, float, Array, Array | None, Array | None]]:
+        """The rim terms in use: ``(name, weight, mask, surface rows, target rows)``, rows None for all.
+
+        Residual k is ``sqrt(weight) rho(mask_k (x_{surface row k} - t_{target row k}) / s)`` (the
+        module docstring's ``w_r`` terms; ``weight`` includes the direction's ``w / N``).
+        """
+        w = self.weights
+        terms = []
+        if args.target_past_rim is not None and w.rim_weight > 0 and w.target_to_surface > 0:
+            terms.append(("target_past_rim", w.rim_weight * w.target_to_surface / args.target.shape[0],
+                          args.target_past_rim, args.surface_of_target, None))
+        if args.surface_past_rim is not None and w.rim_weight > 0 and w.surface_to_target > 0:
+            terms.append(("surface_past_rim", w.rim_weight * w.surface_to_target / args.target_of_surface.shape[0],
+                          args.surface_past_rim, None, args.target_of_surface))
+        return terms
+
     def residuals(self, control: Float[Array, "V 3"], args: FitArgs) -> dict[str, Float[Array, "..."]]:
         """The residual pytree ``r`` with ``E = |r|^2 / 2`` (terms with weight 0 are left out)."""
         w = self.weights
@@ -245,12 +261,10 @@ class FitEnergy(eqx.Module):
         plane = jnp.where(args.has_target_normals, args.target_normals.astype(dtype)[t_of_s], normals)
         data("surface_to_target", points - target[t_of_s], plane, w.surface_to_target, points.shape[0],
              args.surface_kept)
-        if args.target_past_rim is not None and w.rim_weight > 0 and w.target_to_surface > 0:
-            past = (points[s_of_t] - target) / scale * args.target_past_rim.astype(dtype)[:, None]
-            out["target_past_rim"] = jnp.sqrt(w.rim_weight * w.target_to_surface / target.shape[0]) * huber(past, w.huber)
-        if args.surface_past_rim is not None and w.rim_weight > 0 and w.surface_to_target > 0:
-            past = (points - target[t_of_s]) / scale * args.surface_past_rim.astype(dtype)[:, None]
-            out["surface_past_rim"] = jnp.sqrt(w.rim_weight * w.surface_to_target / points.shape[0]) * huber(past, w.huber)
+        for name, weight, mask, surface_rows, target_rows in self.rim_terms(args):
+            moved = points if surface_rows is None else points[surface_rows]
+            past = (moved - (target if target_rows is None else target[target_rows])) / scale
+            out[name] = jnp.sqrt(weight) * huber(past * mask.astype(dtype)[:, None], w.huber)
         if w.smoothness > 0:
             displacement = (control - args.reference.astype(dtype)) / scale
             out["smoothness"] = jnp.sqrt(w.smoothness / control.shape[0]) * self._laplacian(displacement)

@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 from subdiv_jax.evaluation.surface import Surface
 from subdiv_jax.fitting.correspondences import (
     DIRECTIONS,
+    boundary_edges,
     boundary_points,
     nearest_correspondences,
     past_rim,
@@ -218,7 +219,8 @@ def _target_boundary(target: np.ndarray, vertices: np.ndarray, triangles: np.nda
     distance, vertex = cKDTree(vertices).query(target)
     on_rim = (distance == 0) & on_boundary[vertex]
     normals = trimesh.Trimesh(vertices, triangles, process=False).vertex_normals
-    return on_rim, np.where(on_rim[:, None], rim_conormals(vertices, normals, triangles)[vertex], 0.0)
+    outward = rim_conormals(vertices, normals, boundary_edges(triangles))
+    return on_rim, np.where(on_rim[:, None], outward[vertex], 0.0)
 
 
 def _check_scales(cage: Cage, target: np.ndarray, ratio: float = 5.0) -> None:
@@ -338,15 +340,9 @@ def _gauss_newton_matrix(energy: FitEnergy, matrix, args: FitArgs) -> np.ndarray
                 H[:, i, :, j] += block
                 if j != i:
                     H[:, j, :, i] += block
-    if args.target_past_rim is not None and w.rim_weight > 0 and w.target_to_surface > 0:
-        A = matrix[np.asarray(args.surface_of_target)]
-        d = V * w.rim_weight * w.target_to_surface / A.shape[0] * np.asarray(args.target_past_rim, np.float64)
-        block = (A.T @ sparse.diags(d) @ A).toarray()
-        for i in range(3):
-            H[:, i, :, i] += block
-    if args.surface_past_rim is not None and w.rim_weight > 0 and w.surface_to_target > 0:
-        d = V * w.rim_weight * w.surface_to_target / matrix.shape[0] * np.asarray(args.surface_past_rim, np.float64)
-        block = (matrix.T @ sparse.diags(d) @ matrix).toarray()
+    for _, weight, mask, surface_rows, _ in energy.rim_terms(args):
+        A = matrix if surface_rows is None else matrix[np.asarray(surface_rows)]
+        block = (A.T @ sparse.diags(V * weight * np.asarray(mask, np.float64)) @ A).toarray()
         for i in range(3):
             H[:, i, :, i] += block
     membrane = float(args.stiffness) if w.stiffness else 0.0
@@ -530,12 +526,14 @@ def fit(
     scale = jnp.asarray(diagonal, dtype)
     surface = None
 
-    rims: dict[int, np.ndarray | None] = {}  # per surface: its boundary points; None when closed or unweighted
+    # Per surface, once: its boundary points and edges (topology alone); None when closed or unweighted.
+    rims: dict[int, tuple[np.ndarray, np.ndarray] | None] = {}
 
-    def surface_rim(surface: Surface) -> np.ndarray | None:
+    def surface_rim(surface: Surface) -> tuple[np.ndarray, np.ndarray] | None:
         if id(surface) not in rims:
-            rim = boundary_points(surface.triangles, surface.layout.num_points) if weights.rim_weight > 0 else None
-            rims[id(surface)] = rim if rim is not None and rim.any() else None
+            edges = boundary_edges(surface.triangles) if weights.rim_weight > 0 else np.zeros((0, 2), np.int64)
+            on_rim = boundary_points(surface.triangles, surface.layout.num_points) if len(edges) else None
+            rims[id(surface)] = None if on_rim is None else (on_rim, edges)
         return rims[id(surface)]
 
     def measure(energy, control, mu=0.0):
@@ -546,11 +544,12 @@ def fit(
         target_past = surface_past = None
         rim = surface_rim(energy.surface)
         if rim is not None:
-            outward = rim_conormals(points, np.nan_to_num(normals), energy.surface.triangles)
+            on_rim, edges = rim
+            outward = rim_conormals(points, np.nan_to_num(normals), edges)
             if corr.surface_of_target is not None:
                 target_past = past_rim(target, corr.surface_of_target, points, outward)
             if corr.target_of_surface is not None and target_outward is not None:
-                surface_past = rim & past_rim(points, corr.target_of_surface, target, target_outward)
+                surface_past = on_rim & past_rim(points, corr.target_of_surface, target, target_outward)
         args = FitArgs(
             target=target_j, target_normals=normals_j, has_target_normals=has_normals,
             surface_of_target=jnp.asarray(corr.surface_of_target if corr.surface_of_target is not None
