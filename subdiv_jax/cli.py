@@ -312,6 +312,9 @@ def _fit(args: argparse.Namespace) -> int:
     print(f"fitting {len(cage.vertices)} control points ({len(cage.faces)} faces, {args.scheme}) to "
           f"{len(target.points)} target points ({kind}{', with normals' if target.normals is not None else ''})",
           file=sys.stderr)
+    stiffness = args.stiffness
+    if stiffness != "auto":
+        stiffness = stiffness_schedule(stiffness) if stiffness > 0 else ()
     with warnings.catch_warnings():
         warnings.simplefilter("always")
         warnings.showwarning = lambda message, *rest: print(f"warning: {message}", file=sys.stderr)
@@ -320,7 +323,7 @@ def _fit(args: argparse.Namespace) -> int:
             levels=args.n, iterations=args.iterations, solver=args.solver, huber=args.huber,
             point_weight=args.point_weight, plane_weight=args.plane_weight, smoothness=args.smoothness,
             directions=args.directions.split(","), progress=not args.quiet,
-            stiffness=stiffness_schedule(args.stiffness) if args.stiffness else (),
+            stiffness=stiffness,
             target_mesh=None if target.triangles is None else (target.vertices, target.triangles),
             rim_weight=args.rim_weight,
         )
@@ -452,9 +455,10 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument("--rim-weight", type=float, default=1.0,
                      help="open surface or target: pull of the rim to the other's rim where they disagree (default 1)")
     fit.add_argument("--huber", type=float, default=None, help="Huber delta as a fraction of the diagonal (robust)")
-    fit.add_argument("--stiffness", type=float, default=0.0,
+    fit.add_argument("--stiffness", type=_stiffness_argument, default="auto",
                      help="anneal a membrane term from this weight, halved over the first 12 iterations of the "
-                          "first resolution (untangles a badly perturbed cage; 1 is a good start; default 0: off)")
+                          "first resolution (untangles a badly perturbed cage); 0: never; default auto: from 1 "
+                          "when the first correspondences show folds (needs target normals)")
     fit.add_argument("--samples", type=int, default=0, help="extra target points sampled on a mesh target's area")
     fit.add_argument("--no-normals", action="store_true", help="ignore the target's normals")
     fit.add_argument("--quiet", action="store_true", help="no per-iteration lines, only the summary")
@@ -476,6 +480,19 @@ def _scheme_argument(name: str) -> SurfaceScheme:
         return surface_scheme(name)
     except ValueError as error:
         raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _stiffness_argument(text: str) -> str | float:
+    """``fit --stiffness``: ``auto`` or a weight >= 0 (0: never anneal)."""
+    if text == "auto":
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"expected auto or a weight >= 0, got {text!r}")
+    return value
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -80,16 +80,21 @@ def test_recovers_a_known_cage_exactly(x64, torus):
                  iterations=20, tol=0.0, progress=False)
     assert np.abs(result.control - truth).max() < 1e-6 * diagonal
     assert result.report.max_percent < 1e-5 and result.report.history[0].rms_percent > 0.1
+    # Noise of 1%: the first correspondences show no folds, so the default stiffness="auto" does not anneal.
+    assert result.report.folded is not None and result.report.folded < 1e-3 and not result.report.annealed
+    assert all(r.stiffness == 0 for r in result.report.history) and result.report.weights["stiffness"] == []
     assert result.report.final.result in ("iteration limit", "converged", "best iterate")
 
 
 def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
     """Noise of 10% of the diagonal: plain ICP ends in a tangle; the annealed membrane term recovers the cage.
 
-    The annealing iterations carry their weight in the history and are not taken as the best iterate.
+    The default stiffness="auto" sees the folds in the first correspondences and anneals; an explicit
+    schedule (``()`` included) is used as given, without the fold test. The annealing iterations carry
+    their weight in the history and are not taken as the best iterate.
     """
     from subdiv_jax.evaluation.surface import Surface
-    from subdiv_jax.fitting import fit, stiffness_schedule
+    from subdiv_jax.fitting import FOLD_THRESHOLD, fit, stiffness_schedule
     from subdiv_jax.topology.cage import Cage
 
     cage, surface = torus
@@ -100,25 +105,36 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
     assert schedule == [0.5**k for k in range(12)]
     for seed in (1, 2):
         start = Cage(truth + np.random.default_rng(seed).normal(scale=0.1 * diagonal, size=truth.shape), cage.mesh)
-        plain = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False)
-        annealed = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False,
-                       stiffness=schedule)
+        plain = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False,
+                    stiffness=())
+        annealed = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False)
         assert np.abs(plain.control - truth).max() > 0.05 * diagonal and plain.report.max_percent > 1
+        assert plain.report.folded is None and not plain.report.annealed
+        assert all(r.stiffness == 0 for r in plain.report.history) and "not annealed" in plain.report.summary()
         assert np.abs(annealed.control - truth).max() < 1e-6 * diagonal
+        assert annealed.report.annealed and annealed.report.folded > FOLD_THRESHOLD
+        assert f"annealed, {100 * annealed.report.folded:.2f}% of the first pairs folded" in annealed.report.summary()
         history = annealed.report.history
         assert [r.stiffness for r in history[: len(schedule)]] == schedule
         assert all(r.stiffness == 0 for r in history[len(schedule):]) and len(history) > len(schedule)
         assert annealed.report.weights["stiffness"] == schedule
+    # Above the measured fraction the trigger stays off.
+    held = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=2, progress=False,
+               fold_threshold=annealed.report.folded)
+    assert held.report.folded == annealed.report.folded and not held.report.annealed
     # Two levels: the schedule runs on the first only.
     coarse = Surface(cage, "catmull-clark", 1, progress=False)
     two = fit(start, "catmull-clark", target, normals, levels=(1, 2), surfaces={1: coarse, 2: surface}, iterations=20,
               progress=False, stiffness=stiffness_schedule(steps=4))
     assert [r.stiffness for r in two.report.history if r.level == 1][:4] == stiffness_schedule(steps=4)
     assert all(r.stiffness == 0 for r in two.report.history if r.level == 2)
-    for bad, message in (([1.0, -1.0], "finite and >= 0"), (1.0, "sequence of weights"),
+    assert two.report.folded is None and two.report.annealed and two.report.weights["stiffness"] == stiffness_schedule(steps=4)
+    for bad, message in (([1.0, -1.0], "finite and >= 0"), (1.0, "sequence of weights"), ("on", "'auto' or a sequence"),
                          (stiffness_schedule(steps=20), "shorter than iterations")):
         with pytest.raises(ValueError, match=message):
             fit(start, "catmull-clark", target, surfaces={2: surface}, stiffness=bad, iterations=20, progress=False)
+    with pytest.raises(ValueError, match="fold_threshold"):
+        fit(start, "catmull-clark", target, surfaces={2: surface}, fold_threshold=2.0, progress=False)
     with pytest.raises(ValueError, match="factor"):
         stiffness_schedule(factor=1.5)
 
@@ -256,6 +272,35 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
         jacobian = jax.jacfwd(_Scaled(energy).residuals)(y, (args, None))
         J = np.concatenate([np.asarray(j).reshape(-1, y.size) for j in jax.tree_util.tree_leaves(jacobian)])
         assert np.abs(H - J.T @ J).max() < 1e-9 * np.abs(H).max()
+
+
+def test_folded_fraction_counts_pairs_with_opposing_normals():
+    """A grid of samples on its own target: no pair opposed; a flipped patch of samples (a fold) is opposed
+    in both directions, so the pooled fraction is the patch's share of the samples."""
+    from subdiv_jax.fitting import folded_fraction
+
+    u, v = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11))
+    points = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    target = points + [0.0, 0.0, 1e-3]  # each sample's nearest target point is its own, and back
+    assert folded_fraction(points, normals, target, normals) == 0.0
+    fold = (points[:, 0] < 0.35) & (points[:, 1] < 0.55)
+    flipped = np.where(fold[:, None], -normals, normals)
+    assert folded_fraction(points, flipped, target, normals) == fold.mean() > 0
+    tilted = np.where(fold[:, None], [0.0, 0.99, 0.141], normals)  # steep but not opposed: not a fold
+    assert folded_fraction(points, tilted, target, normals) == 0.0
+
+
+def test_cli_stiffness_option():
+    from subdiv_jax.cli import build_parser
+
+    parse = build_parser().parse_args
+    args = ["fit", "cage.obj", "target.obj", "--scheme", "catmull-clark", "-o", "out.obj"]
+    assert parse(args).stiffness == "auto"
+    assert parse([*args, "--stiffness", "0"]).stiffness == 0.0 and parse([*args, "--stiffness", "1.5"]).stiffness == 1.5
+    for bad in ("-1", "inf", "nan", "on"):
+        with pytest.raises(SystemExit):
+            parse([*args, "--stiffness", bad])
 
 
 def test_huber_is_quadratic_then_linear(x64):

@@ -17,10 +17,22 @@ from subdiv_jax.fitting.correspondences import (
     rim_conormals,
 )
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
-from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit, stiffness_schedule
+from subdiv_jax.fitting.solve import (
+    AUTO,
+    FOLD_THRESHOLD,
+    SOLVERS,
+    FitReport,
+    FitResult,
+    IterationRecord,
+    check_target,
+    fit,
+    stiffness_schedule,
+)
 from subdiv_jax.fitting.targets import Target, check_cage_path, load_target, write_cage
 
 __all__ = [
+    "AUTO",
+    "FOLD_THRESHOLD",
     "Correspondences",
     "EnergyWeights",
     "FitArgs",

@@ -43,6 +43,7 @@ from subdiv_jax.fitting.correspondences import (
     DIRECTIONS,
     boundary_edges,
     boundary_points,
+    folded_fraction,
     nearest_correspondences,
     past_rim,
     point_mesh_distance,
@@ -52,10 +53,15 @@ from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy
 from subdiv_jax.rules.surfaces import SchemeLike, surface_scheme
 from subdiv_jax.topology.cage import Cage
 
-__all__ = ["FitReport", "FitResult", "IterationRecord", "SOLVERS", "check_target", "fit", "stiffness_schedule"]
+__all__ = ["AUTO", "FOLD_THRESHOLD", "FitReport", "FitResult", "IterationRecord", "SOLVERS", "check_target", "fit",
+           "stiffness_schedule"]
 
 SOLVERS = ("levenberg-marquardt", "gauss-newton", "bfgs")
 _ALIASES = {"lm": "levenberg-marquardt", "gn": "gauss-newton"}
+AUTO = "auto"  # fit's default stiffness: anneal when the first correspondences show folds
+# Spot's cage at n = 1 against its dense limit mesh: 0.16% of pairs opposed as published, at most 0.16%
+# after noise of 0.2% of the diagonal, at least 1.15% after the rough perturbations of fit_defaults.py.
+FOLD_THRESHOLD = 0.005
 
 
 def stiffness_schedule(start: float = 1.0, steps: int = 12, factor: float = 0.5) -> list[float]:
@@ -113,6 +119,9 @@ class FitReport:
         total_seconds: wall time of the whole call.
         rms, max, rms_percent, max_percent: final, as in the last record.
         iterations: outer iterations in all; inner_steps: their inner steps in all.
+        folded: with ``stiffness="auto"`` and target normals, the fraction of the first correspondences
+            whose normals oppose (:func:`~subdiv_jax.fitting.correspondences.folded_fraction`); else None.
+        annealed: whether the first level annealed the membrane term (the schedule is ``weights["stiffness"]``).
     """
 
     scheme: str
@@ -124,6 +133,8 @@ class FitReport:
     solve_seconds: float = 0.0
     total_seconds: float = 0.0
     weights: dict[str, Any] = field(default_factory=dict)
+    folded: float | None = None
+    annealed: bool = False
 
     @property
     def final(self) -> IterationRecord:
@@ -155,10 +166,12 @@ class FitReport:
 
     def summary(self) -> str:
         build = sum(self.construction_seconds.values())
+        folded = "" if self.folded is None else f", {100 * self.folded:.2f}% of the first pairs folded"
         return (
             f"fit {self.scheme} ({self.solver}, n = {', '.join(map(str, self.levels))}): "
             f"RMS {self.rms:.4g} ({self.rms_percent:.4f}% of diagonal), max {self.max:.4g} "
             f"({self.max_percent:.4f}%), {self.iterations} outer iterations, {self.inner_steps} inner steps, "
+            f"{'annealed' if self.annealed else 'not annealed'}{folded}, "
             f"solve {self.solve_seconds:.1f} s, surfaces built in {build:.1f} s, total {self.total_seconds:.1f} s"
         )
 
@@ -394,7 +407,7 @@ def fit(
     huber: float | None = None,
     smoothness: float = 1e-4,
     smoothness_reference: str = "previous",
-    stiffness: Sequence[float] = (),
+    stiffness: Sequence[float] | str = AUTO,
     differentiate_normals: bool = False,
     inner_steps: int = 20,
     rtol: float = 1e-6,
@@ -405,6 +418,7 @@ def fit(
     precondition: bool = True,
     target_mesh: tuple[ArrayLike, ArrayLike] | None = None,
     rim_weight: float = 1.0,
+    fold_threshold: float = FOLD_THRESHOLD,
     surfaces: dict[int, Surface] | None = None,
     dtype: Any = None,
     progress: bool | Callable[[IterationRecord], None] = True,
@@ -436,7 +450,12 @@ def fit(
             iteration, then 0 (see :mod:`subdiv_jax.fitting.energy`); e.g. :func:`stiffness_schedule`
             untangles a badly perturbed cage. It must be shorter than ``iterations``, so that the level
             ends with solves at mu = 0. Those iterations count neither towards ``patience`` nor as the
-            best iterate (their energy holds the membrane term).
+            best iterate (their energy holds the membrane term). ``"auto"`` (default): with target
+            normals, :func:`stiffness_schedule` (at most ``iterations - 1`` weights) when more than
+            ``fold_threshold`` of the first correspondences (the input cage at the first level) have
+            opposing normals (:func:`~subdiv_jax.fitting.correspondences.folded_fraction`), else
+            none; without target normals, none. A sequence (``()``: never) is used as given.
+        fold_threshold: the folded fraction above which ``stiffness="auto"`` anneals.
         differentiate_normals: differentiate the limit normals in the plane terms (else frozen per solve).
         inner_steps: the most solver steps per inner solve.
         rtol: the optimistix solver's relative tolerance.
@@ -474,10 +493,13 @@ def fit(
         raise ValueError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)} (or lm, gn)")
     if smoothness_reference not in ("previous", "initial"):
         raise ValueError(f"smoothness_reference must be 'previous' or 'initial', got {smoothness_reference!r}")
-    if np.ndim(stiffness) != 1:
-        raise ValueError(f"stiffness must be a sequence of weights, one per outer iteration (e.g. stiffness_schedule()), "
-                         f"got {stiffness!r}")
-    schedule = [float(mu) for mu in stiffness]
+    automatic = isinstance(stiffness, str) and stiffness == AUTO
+    if not automatic and (isinstance(stiffness, str) or np.ndim(stiffness) != 1):
+        raise ValueError(f"stiffness must be 'auto' or a sequence of weights, one per outer iteration "
+                         f"(e.g. stiffness_schedule()), got {stiffness!r}")
+    if not (np.isfinite(fold_threshold) and 0 <= fold_threshold <= 1):
+        raise ValueError(f"fold_threshold must be a fraction in [0, 1], got {fold_threshold}")
+    schedule = [] if automatic else [float(mu) for mu in stiffness]
     if not all(np.isfinite(mu) and mu >= 0 for mu in schedule):
         raise ValueError(f"stiffness weights must be finite and >= 0, got {schedule}")
     if schedule and len(schedule) >= iterations:
@@ -499,7 +521,7 @@ def fit(
         point_weight=point_weight, plane_weight=plane_weight,
         target_to_surface=1.0 if "target-to-surface" in directions else 0.0,
         surface_to_target=1.0 if "surface-to-target" in directions else 0.0,
-        smoothness=smoothness, huber=huber, stiffness=any(mu > 0 for mu in schedule), rim_weight=rim_weight,
+        smoothness=smoothness, huber=huber, rim_weight=rim_weight,
     )
     report_progress = _print_progress if progress is True else (progress or None)
     dtype = jnp.dtype(dtype if dtype is not None else jnp.result_type(float))
@@ -591,9 +613,20 @@ def fit(
             surface = Surface(cage, scheme, n, progress=bool(progress))
             report.construction_seconds[n] = time.perf_counter() - build
         solve_start = time.perf_counter()
+        if automatic and level_index == 0 and target_normals is not None:
+            points, normals = (np.asarray(x, np.float64) for x in surface.points_and_normals(control))
+            report.folded = folded_fraction(points, np.nan_to_num(normals), target, target_normals, tree)
+            if report.folded > fold_threshold:
+                schedule = stiffness_schedule(steps=min(12, iterations - 1))
+            if progress is True:
+                print(f"  {100 * report.folded:.2f}% of the first pairs folded (threshold "
+                      f"{100 * fold_threshold:.2f}%): {'annealing' if schedule else 'no annealing'}",
+                      file=sys.stderr, flush=True)
+        report.weights["stiffness"] = schedule  # as decided for the first level
         # The membrane term anneals within the first level only: later levels leave its rows out.
         level_schedule = schedule if level_index == 0 else []
-        level_weights = weights if level_schedule else replace(weights, stiffness=False)
+        report.annealed = report.annealed or any(mu > 0 for mu in level_schedule)
+        level_weights = replace(weights, stiffness=any(mu > 0 for mu in level_schedule))
         energy = FitEnergy(surface, level_weights, differentiate_normals, cage.faces)
         matrix = _points_matrix(surface) if precondition else None
         best, best_control, stalled = np.inf, control, 0
