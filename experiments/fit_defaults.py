@@ -104,12 +104,18 @@ def main() -> None:
     parser.add_argument("--amplitude", type=float, default=0.02, help="rough noise, fraction of the diagonal")
     parser.add_argument("--about", default="centre", choices=("centre", "origin"))
     parser.add_argument("--output", default=str(RESULTS / "fit_defaults.jsonl"))
+    parser.add_argument("--warmup", action="store_true", help="one untimed fit first (compilation), for timings")
+    parser.add_argument("--repeat", type=int, default=1, help="run each setting this many times, interleaved")
     args = parser.parse_args()
 
     cage = load_cage(DATA / "cages" / "spot_control_mesh.obj")
     surfaces = {n: Surface(cage, "catmull-clark", n, progress=False) for n in (1, 2)}
     all_targets = targets(cage, args.targets.split(","))
     settings = {"default": {}, "stiffness1": {"stiffness": stiffness_schedule(1.0)}, "off": {"stiffness": ()}}
+    if args.warmup:
+        points, normals, mesh = next(iter(all_targets.values()))
+        fit(cage, "catmull-clark", points, normals, levels=(1, 2), iterations=2, target_mesh=mesh, surfaces=surfaces,
+            progress=False)
     Path(args.output).parent.mkdir(parents=True, exist_ok=True)
     cases = []
     for kind in args.cages.split(","):
@@ -125,7 +131,7 @@ def main() -> None:
                 start = start_cage(cage, kind, model, seed, diagonal, args.amplitude, args.about)
                 first = np.asarray(surfaces[1].points_and_normals(start.vertices)[1], np.float64)
                 folded = folded_fraction(np.asarray(surfaces[1].points(start.vertices)), first, points, normals)
-                for setting in args.settings.split(","):
+                for setting in args.settings.split(",") * args.repeat:
                     tick = time.perf_counter()
                     result = fit(start, "catmull-clark", points, normals, levels=(1, 2), iterations=30,
                                  target_mesh=mesh, surfaces=surfaces, progress=False, **settings[setting])

@@ -16,6 +16,12 @@ exact limit surface), coarse to fine in the sampling resolution n:
    ``patience`` outer iterations in a row; the level ends at its best
    iterate (point-to-plane terms make the energy non-monotone).
 
+The first level's first outer iterations may anneal a membrane term
+(``stiffness``); by default (``"auto"``) they do when the first
+correspondences show folds (more than ``fold_threshold`` of the nearest
+pairs with opposing normals), so a rough cage is untangled and a close one
+keeps the fast path.
+
 The least-squares solvers use a matrix-free normal-equations CG
 (``lineax.Normal(lineax.CG)``) by default, so no Jacobian is ever formed;
 ``linear_solver="qr"`` materialises it (small cages only).
