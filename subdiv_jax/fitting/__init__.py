@@ -8,17 +8,31 @@
 
 from subdiv_jax.fitting.correspondences import (
     Correspondences,
+    boundary_edges,
     boundary_points,
+    folded_fraction,
     nearest_correspondences,
     past_rim,
     point_mesh_distance,
     rim_conormals,
 )
 from subdiv_jax.fitting.energy import EnergyWeights, FitArgs, FitEnergy, huber, uniform_laplacian
-from subdiv_jax.fitting.solve import SOLVERS, FitReport, FitResult, IterationRecord, check_target, fit, stiffness_schedule
+from subdiv_jax.fitting.solve import (
+    AUTO,
+    FOLD_THRESHOLD,
+    SOLVERS,
+    FitReport,
+    FitResult,
+    IterationRecord,
+    check_target,
+    fit,
+    stiffness_schedule,
+)
 from subdiv_jax.fitting.targets import Target, check_cage_path, load_target, write_cage
 
 __all__ = [
+    "AUTO",
+    "FOLD_THRESHOLD",
     "Correspondences",
     "EnergyWeights",
     "FitArgs",
@@ -28,12 +42,14 @@ __all__ = [
     "IterationRecord",
     "SOLVERS",
     "Target",
+    "boundary_edges",
     "boundary_points",
     "past_rim",
     "rim_conormals",
     "check_cage_path",
     "check_target",
     "fit",
+    "folded_fraction",
     "huber",
     "load_target",
     "nearest_correspondences",
