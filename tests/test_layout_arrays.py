@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from conftest import SHARED
 
+from subdiv_jax.exact.refinement import refine
 from subdiv_jax.rules.sharpness import SharpFeatures
 from subdiv_jax.rules.surfaces import surface_scheme
 from subdiv_jax.topology import layout, patches
@@ -36,6 +37,24 @@ def _spot(features: bool) -> Cage:
     edges = [tuple(sorted(e)) for e in cage.mesh.edges[:: len(cage.mesh.edges) // 3][:2]]
     return Cage.from_arrays(cage.vertices, cage.faces,
                             features=SharpFeatures({edges[0]: 10, edges[1]: 2}, holes=frozenset({17})))
+
+
+def _split(cage: Cage, scheme: str = "bilinear") -> Cage:
+    """The cage refined once (bilinear: split at edge midpoints, quads everywhere)."""
+    step = refine(cage.mesh, scheme)
+    points = np.array([sum(float(w.to_float() if hasattr(w, "to_float") else w) * cage.vertices[v]
+                           for v, w in row.items()) for row in step.rows])
+    return Cage.from_arrays(points, step.mesh.faces)
+
+
+def _opened(cage: Cage, faces: list[int]) -> Cage:
+    """The cage without some faces: holes with boundaries."""
+    return Cage.from_arrays(cage.vertices, [face for f, face in enumerate(cage.faces) if f not in faces])
+
+
+def _remesh() -> Cage:
+    """The low-resolution Spot remesh: closed triangles, valences 3 to 8."""
+    return load_cage(DATA / "targets" / "spot_remeshed_tri_lowres.obj")
 
 
 def _book() -> Cage:
@@ -97,6 +116,12 @@ CASES = [  # name, cage, scheme, n, whether some faces are matched with arrays
     ("spot, adaptive", lambda: _spot(False), "catmull-clark", np.random.default_rng(1).integers(1, 4, 180), True),
     ("cube", lambda: load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop", 3, True),
     ("book", _book, "catmull-clark", 2, False),
+    ("spot remesh", _remesh, "butterfly", 2, True),
+    ("spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_control_mesh.obj")), "kobbelt", 2, True),
+    ("open cube", lambda: _opened(_split(load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop"), [0, 50, 51]),
+     "butterfly", 2, True),
+    ("open spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_open_control_mesh.obj")), "kobbelt", 2,
+     True),
 ]
 
 
@@ -165,3 +190,42 @@ def test_a_surface_checks_and_plans_its_cage_once(monkeypatch):
     assert calls == {"check": 1, "patches": 1}
     Surface(cage, "catmull-clark", 3, progress=False)  # another count plans again
     assert calls == {"check": 2, "patches": 2}
+
+
+@pytest.mark.parametrize("make, scheme, n", [(_remesh, "butterfly", 2), (_remesh, "butterfly", 1),
+                                             (lambda: _opened(_split(load_cage(DATA / "cages" / "cube_tri_odedstein.obj"),
+                                                                     "loop"), [0, 50, 51]), "butterfly", 2),
+                                             (lambda: _split(load_cage(DATA / "cages" / "spot_control_mesh.obj")),
+                                              "kobbelt", 2),
+                                             (lambda: _split(load_cage(DATA / "cages" / "spot_open_control_mesh.obj")),
+                                              "kobbelt", 1)],
+                         ids=["remesh", "remesh n=1", "open cube", "spot split once", "open spot split once"])
+def test_interpolatory_array_matches_decide_as_each_face_does(make, scheme, n):
+    """Butterfly and Kobbelt: the faces that :meth:`ArrayMatches.at` matches at n are exactly those without a
+    boundary corner that the face's own match (:func:`patches._match`) gives a level-0 table, the table of the
+    group's first face over the columns the group's walks reach (n = 1: supports smaller than at larger n)."""
+    cage = make()
+    scheme = surface_scheme(scheme)
+    mesh = cage.mesh
+    matches = array_matches(mesh, scheme, sharpened(mesh, scheme, cage.features))
+    found = {}
+    for group in matches.groups:
+        ok, matched = matches.at(group, n)
+        assert len(ok) == len(group[0]) and len(matched[0]) == ok.sum()
+        if not ok.any():
+            continue
+        table, mapping = patches._match(mesh, cage.features, scheme, mesh.faces[int(matched[0][0])], n)
+        tile = patches.Tile(0, table, tuple(mapping[c] for c in table.support), None, ())
+        for face, columns in zip(matched[0].tolist(), matches.columns(matched, tile)):
+            assert face not in found
+            found[face] = (table, tuple(columns.tolist()))
+    expected = {}
+    for f, face in enumerate(mesh.faces):
+        if mesh.boundary_vertices & set(face):
+            continue
+        own = patches._match(mesh, cage.features, scheme, face, n)
+        if own is not None:
+            expected[f] = (own[0], tuple(own[1][c] for c in own[0].support))
+    assert found.keys() == expected.keys()
+    assert all(found[f][0] is expected[f][0] and found[f][1] == expected[f][1] for f in found)
+    assert 0 < len(found) < len(mesh.faces)

@@ -625,16 +625,20 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         for group in matches.groups:
             members = patch_of_face[group[0]]
             keep = samples.template[members]  # plain grids: their samples are the table's at their count
-            fast[members[keep]] = True
             resolution = samples.n[samples.offsets[members]]
             for s in np.unique(resolution[keep]).tolist():
-                tiles, count = face_tiles(cage.mesh, scheme, int(group[0][0]), s, None, cage.features, resolutions)
+                matching, matched = matches.at(group, s)
+                at = (keep & (resolution == s))[matching]
+                if not at.any():
+                    continue
+                fast[members[matching][at]] = True
+                tiles, count = face_tiles(cage.mesh, scheme, int(matched[0][0]), s, None, cage.features, resolutions)
                 tile = tiles[0]
                 if len(tiles) != 1 or tile.level != 0 or tile.jacobian is not None or len(tile.items) != count:
                     raise RuntimeError("internal: a face matched with arrays has no level-0 table")
-                at = keep & (resolution == s)
-                ranks = np.array([rank[(s, p)] for p in members[at].tolist()], dtype=np.int64)
-                batches.setdefault(s, []).append((tile, ranks, members[at], origin[matches.columns(group, tile)[at]]))
+                ranks = np.array([rank[(s, p)] for p in members[matching][at].tolist()], dtype=np.int64)
+                batches.setdefault(s, []).append((tile, ranks, members[matching][at],
+                                                  origin[matches.columns(matched, tile)[at]]))
     slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
     for position in tqdm(slow, desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
         s, p = order[position]

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 from functools import lru_cache
 from fractions import Fraction
 
@@ -903,6 +904,18 @@ def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures
     return mesh._cache[key]
 
 
+class _Located(NamedTuple):
+    """Faces of an interpolatory scheme located in one EV disk, before a table's support is walked (see
+    :meth:`ArrayMatches.at`): the faces, per face its first half-edge, the disk's valence, the face in
+    the disk and its corners' disk coordinates (None: the disk's corner face, which the table names so)."""
+
+    faces: np.ndarray
+    starts: np.ndarray
+    valence: int
+    disk_face: tuple[int, ...]
+    corners: tuple[tuple[int, int, int], ...] | None
+
+
 class ArrayMatches:
     """Faces of a mesh whose level-0 configuration is found with arrays, in groups of one configuration.
 
@@ -913,30 +926,33 @@ class ArrayMatches:
     twice. The faces of one (K, c) (or the regular faces) have the same neighbourhood, so walks by
     ``next`` and ``twin`` half-edges found on one of them (one whose own match reaches exactly the
     vertices they reach) reach the same places on every one that meets as many distinct vertices:
-    :meth:`columns` maps the first face's table support onto the others. ``groups``
-    is empty where the scheme matches otherwise: (faces, per face the vertices its walks reach, the
-    first face's vertices there).
+    :meth:`columns` maps the first face's table support onto the others. Such a group is
+    (faces, per face the vertices its walks reach, the first face's vertices there).
+
+    For Butterfly and Kobbelt (interpolatory: every valence in a support matters), on a mesh of the
+    scheme's faces only, :func:`_match_smooth` takes a face with no boundary corner and at most one
+    irregular one as the regular face (centre its corner 0) or the face at corner c of an EV of valence
+    K; off corner 0 its first walk locates it in the EV's disk (sector s). Here the same walks are
+    followed on every face at once (:func:`_walk_steps`: which faces a walk visits depends on the disk
+    alone until it fails), one group per (K, c, s): a :class:`_Located`, whose faces :meth:`at`
+    checks over the support of a resolution's table (the support walk), as the face's own match does.
+    ``groups`` is empty where the scheme matches otherwise.
     """
 
     def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures):
-        self.groups: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
+        self.groups: list = []
         lattice = scheme.lattice
-        if not scheme.sharp_features or _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
+        if _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
+            return
+        if not scheme.sharp_features:
+            if not scheme.valence_only_in_vertex_rule and len(mesh.faces) and not mesh.has_edge_instances:
+                self._locate(mesh, scheme, features)
             return
         size, regular = lattice.face_size, lattice.regular_valence
-        sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
-        corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
-        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        face_of = np.repeat(np.arange(len(sizes)), sizes)
-        following = np.arange(len(corners)) + 1
-        following[first + sizes - 1] = first
+        corners, sizes, first, following, twin, face_of = _half_edges(mesh)
         previous = np.empty_like(following)
         previous[following] = np.arange(len(corners))
         V = mesh.num_vertices
-        code = corners * V + corners[following]
-        ranked = np.argsort(code)
-        at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
-        twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
         # Smooth vertices: one closed fan of faces of the scheme's size, as many edges, no features.
         valence = np.array([len(f) for f in mesh.vertex_faces], dtype=np.int64)
         smooth = np.zeros(V, dtype=bool)
@@ -1005,17 +1021,174 @@ class ArrayMatches:
         if distinct.any():
             self.groups.append((members[distinct], reached[distinct], reached[distinct][0].tolist()))
 
+    def _locate(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> None:
+        """The interpolatory groups (:class:`_Located`), as :func:`_match_smooth` and :func:`_match_centre` decide."""
+        lattice = scheme.lattice
+        size, regular = lattice.face_size, lattice.regular_valence
+        corners, sizes, first, following, twin, _ = _half_edges(mesh)
+        if (sizes != size).any():
+            return
+        self._scheme, self._arrays = scheme, (corners, following, twin)
+        self._valence = np.bincount(corners, minlength=mesh.num_vertices)
+        self._boundary = np.zeros(mesh.num_vertices, dtype=bool)
+        self._boundary[list(mesh.boundary_vertices)] = True
+        # The half-edge of each vertex in its first face (vertex_faces' order): where a first walk starts.
+        _, first_corner = np.unique(corners, return_index=True)
+        own = np.full(mesh.num_vertices, -1, dtype=np.int64)
+        own[corners[first_corner]] = first_corner
+        holes = np.zeros(len(sizes), dtype=bool)
+        holes[list(features.holes)] = True
+        at_corners = corners[first[:, None] + np.arange(size)]
+        irregular = self._valence[at_corners] != regular
+        faces = np.flatnonzero(~self._boundary[at_corners].any(axis=1) & (irregular.sum(axis=1) <= 1) & ~holes)
+        centre = np.argmax(irregular[faces], axis=1)  # 0 where every corner is regular: the regular face
+        centre_vertex = at_corners[faces, centre]
+        valence = self._valence[centre_vertex]
+        fewest = SectorKind.SMOOTH.smallest(lattice.triangular)
+        for k, c in np.unique(np.stack([valence, centre], axis=1), axis=0).tolist():
+            if k < fewest:
+                continue  # the face's own match refuses the disk
+            chosen = (valence == k) & (centre == c)
+            members = faces[chosen]
+            disk = ev_disk(scheme, k)
+            if c == 0:  # the face is the disk's corner face
+                self.groups.append(_Located(members, first[members], k, disk.corner_face, None))
+                continue
+            near = _disk_within(scheme, k, scheme.support_rings + 1)
+            starts = own[centre_vertex[chosen]]
+            for f in disk.mesh.vertex_faces[0]:
+                cycle = _cycle_from(disk.mesh.faces[f], 0)
+                disk_face = tuple(cycle[(i - c) % size] for i in range(size))
+                steps = _walk_steps(scheme, k, disk.corner_face, near, disk_face)
+                visited, images, ok = self._follow(disk.corner_face, steps, starts)
+                if not set(disk_face) <= set(visited):
+                    continue
+                ok &= (images[:, [visited.index(d) for d in disk_face]] == at_corners[members]).all(axis=1)
+                if ok.any():
+                    corners_at = tuple(disk.coordinates[d] for d in disk_face)
+                    self.groups.append(_Located(members[ok], first[members[ok]], k, disk_face, corners_at))
+
+    def _follow(self, disk_face: tuple[int, ...], steps: tuple, starts: np.ndarray) -> tuple[list[int], np.ndarray, np.ndarray]:
+        """:func:`_walk`'s steps from each start half-edge (mesh face = ``disk_face``): the disk vertices in
+        the order found, their mesh vertices (F, visited) and whether the walk holds (no boundary
+        crossed, every disk vertex met on one mesh vertex, no mesh vertex twice)."""
+        corners, following, twin = self._arrays
+        where: dict[int, int] = {}
+        images: list[np.ndarray] = []
+        ok = np.ones(len(starts), dtype=bool)
+        here = [starts]
+
+        def see(cycle, e):
+            for d in cycle:
+                if d in where:
+                    ok[images[where[d]] != corners[e]] = False
+                else:
+                    where[d] = len(images)
+                    images.append(corners[e])
+                e = following[e]
+
+        see(disk_face, starts)
+        for parent, side, cycle in steps:
+            e = here[parent]
+            for _ in range(side):
+                e = following[e]
+            e = twin[e]
+            ok[e < 0] = False
+            e = np.maximum(e, 0)
+            here.append(e)
+            see(cycle, e)
+        images = np.stack(images, axis=1)
+        ok &= (np.diff(np.sort(images, axis=1), axis=1) != 0).all(axis=1)
+        return list(where), images, ok
+
+    def at(self, group, n: int):
+        """(which of the group's faces match at resolution n, (those faces, their vertices, the first one's)).
+
+        A group of the schemes with sharp rules matches whatever n. A :class:`_Located` group's faces
+        match where the walk over the disk out to the farthest ring of its table's support holds and
+        maps the support onto interior vertices of the disk's valences (the centre K, the others
+        regular), as in :func:`_match_centre`; none match where the support leaves the walk's faces.
+        """
+        if not isinstance(group, _Located):
+            return np.ones(len(group[0]), dtype=bool), group
+        scheme, k = self._scheme, group.valence
+        table = ev_face_table(scheme, k, n, corners=group.corners)
+        disk = ev_disk(scheme, k)
+        support = [disk.index[c] for c in table.support]
+        ring = max(scheme.lattice.ring(i, j) for _, i, j in table.support)
+        region = _disk_within(scheme, k, ring) | set(group.disk_face)
+        visited, images, ok = self._follow(group.disk_face, _walk_steps(scheme, k, group.disk_face, region, None),
+                                           group.starts)
+        if not set(support) <= set(visited):
+            ok[:] = False
+        else:
+            for d in support:
+                m = images[:, visited.index(d)]
+                ok &= ~self._boundary[m] & (self._valence[m] == (k if d == 0 else scheme.lattice.regular_valence))
+        return ok, (group.faces[ok], images[ok], images[ok][0].tolist() if ok.any() else [])
+
     @property
     def matched(self) -> frozenset[int]:
-        """Every face of every group."""
-        return frozenset(int(f) for faces, _, _ in self.groups for f in faces)
+        """Every face of every group of the schemes with sharp rules (whatever the resolution)."""
+        return frozenset(int(f) for group in self.groups if not isinstance(group, _Located) for f in group[0])
 
     @staticmethod
     def columns(group, tile: Tile) -> np.ndarray:
-        """(F, m) per face of the group, its vertices at ``tile.columns`` of the group's first face's tile."""
+        """(F, m) per face of the group (as :meth:`at` gives it), its vertices at ``tile.columns`` of the
+        group's first face's tile."""
         _, reached, vertices = group
         where = {v: k for k, v in enumerate(vertices)}
         return reached[:, [where[v] for v in tile.columns]]
+
+
+def _half_edges(mesh: PolygonMesh):
+    """The mesh's half-edges as arrays: per half-edge (a face's corner, in face order) its vertex, the
+    face sizes, each face's first half-edge, the next half-edge in the face, the twin (-1 on a boundary)
+    and the face."""
+    sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
+    corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    face_of = np.repeat(np.arange(len(sizes)), sizes)
+    following = np.arange(len(corners)) + 1
+    following[first + sizes - 1] = first
+    V = mesh.num_vertices
+    code = corners * V + corners[following]
+    ranked = np.argsort(code)
+    at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
+    twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
+    return corners, sizes, first, following, twin, face_of
+
+
+@lru_cache(maxsize=1024)
+def _walk_steps(scheme: SurfaceScheme, valence: int, disk_face: tuple[int, ...], needed: frozenset[int],
+                until: tuple[int, ...] | None) -> tuple[tuple[int, int, tuple[int, ...]], ...]:
+    """The faces that :func:`_walk` visits in the disk of that valence from ``disk_face`` while every check
+    on the mesh holds (until then its course depends on the disk alone), stopping as it does once the
+    disk vertices ``until`` are mapped: per face after the first, (the visited face it is reached from,
+    0 the first, the side of that face it is reached across, its cycle from that side's far end)."""
+    disk = ev_disk(scheme, valence)
+    mapped = set(disk_face)
+    start = disk.mesh.face_of(disk_face)
+    queue = deque([(disk_face, start, 0)])
+    take = queue.pop if until is None else queue.popleft
+    seen, steps = {start}, []
+    while queue:
+        if until is not None and mapped.issuperset(until):
+            break
+        d_face, here, slot = take()
+        for c in range(len(d_face)):
+            a, b = d_face[c], d_face[(c + 1) % len(d_face)]
+            other = disk.mesh.face_beyond(here, a, b)
+            if other is None:
+                continue
+            cycle = _cycle_from(disk.mesh.faces[other], b)
+            if not set(cycle) <= needed or other in seen:
+                continue
+            seen.add(other)
+            mapped.update(cycle)
+            steps.append((slot, c, cycle))
+            queue.append((cycle, other, len(steps)))
+    return tuple(steps)
 
 
 def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> ArrayMatches:
