@@ -94,6 +94,10 @@ class _NoMatches:
     groups: list = []
     matched: frozenset = frozenset()
 
+    @staticmethod
+    def match(f, n):
+        return False  # every face by its own match
+
 
 def _one_by_one(lattice, samples, s, batches, owned_work, repeated_work, rows_of_table):
     """The bundles' pieces added patch by patch, as the face-by-face loop adds the others."""
@@ -202,7 +206,7 @@ def test_a_surface_checks_and_plans_its_cage_once(monkeypatch):
                          ids=["remesh", "remesh n=1", "open cube", "spot split once", "open spot split once"])
 def test_interpolatory_array_matches_decide_as_each_face_does(make, scheme, n):
     """Butterfly and Kobbelt: the faces that :meth:`ArrayMatches.at` matches at n are exactly those without a
-    boundary corner that the face's own match (:func:`patches._match`) gives a level-0 table, the table of the
+    boundary corner that the face's own match (:func:`patches._match_smooth`) gives a level-0 table, the table of the
     group's first face over the columns the group's walks reach (n = 1: supports smaller than at larger n)."""
     cage = make()
     scheme = surface_scheme(scheme)
@@ -214,7 +218,7 @@ def test_interpolatory_array_matches_decide_as_each_face_does(make, scheme, n):
         assert len(ok) == len(group[0]) and len(matched[0]) == ok.sum()
         if not ok.any():
             continue
-        table, mapping = patches._match(mesh, cage.features, scheme, mesh.faces[int(matched[0][0])], n)
+        table, mapping = patches._match_smooth(mesh, scheme, mesh.faces[int(matched[0][0])], n)
         tile = patches.Tile(0, table, tuple(mapping[c] for c in table.support), None, ())
         for face, columns in zip(matched[0].tolist(), matches.columns(matched, tile)):
             assert face not in found
@@ -223,9 +227,28 @@ def test_interpolatory_array_matches_decide_as_each_face_does(make, scheme, n):
     for f, face in enumerate(mesh.faces):
         if mesh.boundary_vertices & set(face):
             continue
-        own = patches._match(mesh, cage.features, scheme, face, n)
+        own = patches._match_smooth(mesh, scheme, face, n)
         if own is not None:
             expected[f] = (own[0], tuple(own[1][c] for c in own[0].support))
     assert found.keys() == expected.keys()
     assert all(found[f][0] is expected[f][0] and found[f][1] == expected[f][1] for f in found)
     assert 0 < len(found) < len(mesh.faces)
+
+
+def test_refined_levels_match_faces_near_irregular_vertices_with_arrays():
+    """A refined level's faces near its irregular vertices (where refinement asks) are decided with arrays as
+    each face's own match decides them; faces farther out are left to it."""
+    scheme = surface_scheme("butterfly")
+    mesh = refine(_remesh().mesh, scheme).mesh
+    matches = array_matches(mesh, scheme, sharpened(mesh, scheme, SharpFeatures()), patches._ARRAY_RINGS)
+    decided = 0
+    for f, face in enumerate(mesh.faces):
+        found = matches.match(f, 2)
+        if found is False:
+            continue
+        decided += 1
+        own = patches._match_smooth(mesh, scheme, face, 2)
+        assert (found is None) == (own is None)
+        if own is not None:
+            assert found[0] is own[0] and found[1] == {c: own[1][c] for c in own[0].support}
+    assert len(mesh.faces) > decided > len(mesh.faces) // 2

@@ -373,7 +373,11 @@ def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, fa
     if not scheme.sharp_features:
         if scheme.boundary_rules and any(v in mesh.boundary_vertices for v in face):
             return _match_boundary(mesh, scheme, face, n)
-        return _match_smooth(mesh, scheme, face, n)
+        # Faces near irregular vertices, where refinement asks, are matched with arrays level by level
+        # (in the mesh's rotation: corner 0 is the regular face's centre).
+        f = mesh.face_of(face)
+        matched = array_matches(mesh, scheme, features, _ARRAY_RINGS).match(f, n) if mesh.faces[f] == tuple(face) else False
+        return _match_smooth(mesh, scheme, face, n) if matched is False else matched
     found = _structure(mesh, features, scheme, face)
     if found is None:
         return None
@@ -939,14 +943,16 @@ class ArrayMatches:
     ``groups`` is empty where the scheme matches otherwise.
     """
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, within: int | None = None):
         self.groups: list = []
+        self._group_of = None  # interpolatory: per face its group (-1: none) and its row there
+        self._checked: dict = {}
         lattice = scheme.lattice
         if _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
             return
         if not scheme.sharp_features:
             if not scheme.valence_only_in_vertex_rule and len(mesh.faces) and not mesh.has_edge_instances:
-                self._locate(mesh, scheme, features)
+                self._locate(mesh, scheme, features, within)
             return
         size, regular = lattice.face_size, lattice.regular_valence
         corners, sizes, first, following, twin, face_of = _half_edges(mesh)
@@ -1021,8 +1027,9 @@ class ArrayMatches:
         if distinct.any():
             self.groups.append((members[distinct], reached[distinct], reached[distinct][0].tolist()))
 
-    def _locate(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> None:
-        """The interpolatory groups (:class:`_Located`), as :func:`_match_smooth` and :func:`_match_centre` decide."""
+    def _locate(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, within: int | None) -> None:
+        """The interpolatory groups (:class:`_Located`), as :func:`_match_smooth` and :func:`_match_centre` decide;
+        with ``within``, of the faces within that many rings of an irregular or boundary vertex only."""
         lattice = scheme.lattice
         size, regular = lattice.face_size, lattice.regular_valence
         corners, sizes, first, following, twin, _ = _half_edges(mesh)
@@ -1040,7 +1047,15 @@ class ArrayMatches:
         holes[list(features.holes)] = True
         at_corners = corners[first[:, None] + np.arange(size)]
         irregular = self._valence[at_corners] != regular
-        faces = np.flatnonzero(~self._boundary[at_corners].any(axis=1) & (irregular.sum(axis=1) <= 1) & ~holes)
+        candidate = ~self._boundary[at_corners].any(axis=1) & (irregular.sum(axis=1) <= 1) & ~holes
+        if within is not None:
+            near = self._boundary | (self._valence != regular)
+            for _ in range(within):  # a ring of faces around the vertices so far, and their corners
+                touching = near[at_corners].any(axis=1)
+                near[at_corners[touching]] = True
+            candidate &= near[at_corners].any(axis=1)
+        faces = np.flatnonzero(candidate)
+        self._group_of = np.full((len(sizes), 2), -1, dtype=np.int64)
         centre = np.argmax(irregular[faces], axis=1)  # 0 where every corner is regular: the regular face
         centre_vertex = at_corners[faces, centre]
         valence = self._valence[centre_vertex]
@@ -1052,7 +1067,7 @@ class ArrayMatches:
             members = faces[chosen]
             disk = ev_disk(scheme, k)
             if c == 0:  # the face is the disk's corner face
-                self.groups.append(_Located(members, first[members], k, disk.corner_face, None))
+                self._add_located(_Located(members, first[members], k, disk.corner_face, None))
                 continue
             near = _disk_within(scheme, k, scheme.support_rings + 1)
             starts = own[centre_vertex[chosen]]
@@ -1066,7 +1081,12 @@ class ArrayMatches:
                 ok &= (images[:, [visited.index(d) for d in disk_face]] == at_corners[members]).all(axis=1)
                 if ok.any():
                     corners_at = tuple(disk.coordinates[d] for d in disk_face)
-                    self.groups.append(_Located(members[ok], first[members[ok]], k, disk_face, corners_at))
+                    self._add_located(_Located(members[ok], first[members[ok]], k, disk_face, corners_at))
+
+    def _add_located(self, group: _Located) -> None:
+        self._group_of[group.faces] = np.stack([np.full(len(group.faces), len(self.groups)),
+                                                np.arange(len(group.faces))], axis=1)
+        self.groups.append(group)
 
     def _follow(self, disk_face: tuple[int, ...], steps: tuple, starts: np.ndarray) -> tuple[list[int], np.ndarray, np.ndarray]:
         """:func:`_walk`'s steps from each start half-edge (mesh face = ``disk_face``): the disk vertices in
@@ -1111,21 +1131,41 @@ class ArrayMatches:
         """
         if not isinstance(group, _Located):
             return np.ones(len(group[0]), dtype=bool), group
-        scheme, k = self._scheme, group.valence
-        table = ev_face_table(scheme, k, n, corners=group.corners)
-        disk = ev_disk(scheme, k)
-        support = [disk.index[c] for c in table.support]
-        ring = max(scheme.lattice.ring(i, j) for _, i, j in table.support)
-        region = _disk_within(scheme, k, ring) | set(group.disk_face)
-        visited, images, ok = self._follow(group.disk_face, _walk_steps(scheme, k, group.disk_face, region, None),
-                                           group.starts)
-        if not set(support) <= set(visited):
-            ok[:] = False
-        else:
-            for d in support:
-                m = images[:, visited.index(d)]
-                ok &= ~self._boundary[m] & (self._valence[m] == (k if d == 0 else scheme.lattice.regular_valence))
+        _, ok, images = self._check(group, n)
         return ok, (group.faces[ok], images[ok], images[ok][0].tolist() if ok.any() else [])
+
+    def _check(self, group: _Located, n: int) -> tuple:
+        """(the table, which faces match, per face the mesh vertices of the table's support), kept per group and n."""
+        key = (id(group), n)
+        if key not in self._checked:
+            scheme, k = self._scheme, group.valence
+            table = ev_face_table(scheme, k, n, corners=group.corners)
+            disk = ev_disk(scheme, k)
+            support = [disk.index[c] for c in table.support]
+            ring = max(scheme.lattice.ring(i, j) for _, i, j in table.support)
+            region = _disk_within(scheme, k, ring) | set(group.disk_face)
+            visited, images, ok = self._follow(group.disk_face, _walk_steps(scheme, k, group.disk_face, region, None),
+                                               group.starts)
+            if not set(support) <= set(visited):
+                ok[:] = False
+                images = images[:, :0]
+            else:
+                images = images[:, [visited.index(d) for d in support]]
+                for d, m in zip(support, images.T):
+                    ok &= ~self._boundary[m] & (self._valence[m] == (k if d == 0 else scheme.lattice.regular_valence))
+            self._checked[key] = (table, ok, images)
+        return self._checked[key]
+
+    def match(self, f: int, n: int):
+        """:func:`_match_smooth` of face f at n where the groups decide it: (table, support -> mesh vertex) or None;
+        else ``False`` (a face of no group: the face's own match decides)."""
+        if self._group_of is None or self._group_of[f, 0] < 0:
+            return False
+        g, row = self._group_of[f].tolist()
+        table, ok, images = self._check(self.groups[g], n)
+        if not ok[row]:
+            return None
+        return table, dict(zip(table.support, images[row].tolist()))
 
     @property
     def matched(self) -> frozenset[int]:
@@ -1139,6 +1179,11 @@ class ArrayMatches:
         _, reached, vertices = group
         where = {v: k for k, v in enumerate(vertices)}
         return reached[:, [where[v] for v in tile.columns]]
+
+
+# Rings around the irregular vertices within which a refined level's faces are matched with arrays: the faces
+# refined on the level above see such a vertex within their support (3 rings), their children within 8.
+_ARRAY_RINGS = 8
 
 
 def _half_edges(mesh: PolygonMesh):
@@ -1191,6 +1236,10 @@ def _walk_steps(scheme: SurfaceScheme, valence: int, disk_face: tuple[int, ...],
     return tuple(steps)
 
 
-def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> ArrayMatches:
+def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures,
+                  within: int | None = None) -> ArrayMatches:
     """:class:`ArrayMatches` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
-    return _kept(mesh, "array matches", scheme, features, ArrayMatches)
+    if within is None:
+        return _kept(mesh, "array matches", scheme, features, ArrayMatches)
+    return _kept(mesh, ("array matches", within), scheme, features,
+                 lambda mesh, scheme, features: ArrayMatches(mesh, scheme, features, within))
