@@ -163,3 +163,22 @@ def test_bad_faces_are_refused():
         mesh_face_rows(mesh, "catmull-clark", quad, 2, subface=0)
     with pytest.raises(ValueError, match="needs a triangle mesh"):
         mesh_face_rows(mesh, "loop", triangle, 2)
+
+
+@pytest.mark.parametrize("shape, scheme, steps", [("loop_icosahedron", "butterfly", 2), ("catmark_cube", "kobbelt", 2)])
+def test_interpolatory_layout_refinement_covers_the_pending_faces_only(shape, scheme, steps):
+    """Butterfly and Kobbelt on a closed mesh, for a layout's resolutions: each level refines the faces that
+    match no table at their resolutions and a few rings around them, and the rows are those of refining
+    every face."""
+    from subdiv_jax.topology.patches import _hierarchy, face_tiles
+
+    mesh = _mesh(shape)
+    for _ in range(steps):  # EVs a few rings apart: faces that see one off their corners
+        mesh = refine(mesh, scheme).mesh
+    resolutions = frozenset({3})
+    hierarchy = _hierarchy(mesh, surface_scheme(scheme), resolutions=resolutions)
+    refined = [f for f in range(len(mesh.faces)) if min(t.level for t in face_tiles(mesh, scheme, f, 3, resolutions=resolutions)[0]) > 0]
+    assert refined and hierarchy.sparse
+    assert any(step.vertices is not None for step in hierarchy.steps)  # a level refined in part
+    for f in refined[:: max(1, len(refined) // 4)]:
+        assert mesh_face_rows(mesh, scheme, f, 3, resolutions=resolutions) == mesh_face_rows(mesh, scheme, f, 3)

@@ -147,6 +147,9 @@ class _Hierarchy:
     For the schemes with sharp rules a level refines only the faces that match no configuration
     (``pending``: at level 0 the cage's faces, then the children of pending faces) and a few rings
     around them, so that a semi-sharp feature costs its neighbourhood's refinement, not the cage's.
+    So do Butterfly and Kobbelt on a closed mesh of their faces for a layout's ``resolutions`` (a face is
+    pending where its match fails at one of the resolutions it holds samples of; a boundary would be
+    the part's cut), so that an EV costs its neighbourhood's refinement.
     """
 
     RINGS = 3  # rings of faces refined around the pending ones: their children's supports and stencils
@@ -163,6 +166,10 @@ class _Hierarchy:
         # Each level decays finite sharpness by at least 1 (Chaikin may average up to the largest value).
         self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
         self.sparse = scheme.sharp_features and not scheme.quad_net_first
+        self.rings = self.RINGS
+        if (not scheme.sharp_features and resolutions is not None and not mesh.boundary_vertices
+                and all(len(face) == scheme.face_size for face in mesh.faces)):
+            self.sparse, self.rings = True, scheme.support_rings  # wider stencils and supports
         self._pending = [frozenset(f for f in range(len(mesh.faces)) if f not in self.features[0].holes)]
         # With ``resolutions`` (a layout's), only faces that hold samples of them are refined further:
         # per pending face, its samples {n: {(i, j)}} (None: every sample of every resolution).
@@ -175,11 +182,17 @@ class _Hierarchy:
             part = None
             if self.sparse:
                 # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
-                known = array_matches(coarse, self.scheme, features).matched if len(self.meshes) == 1 else frozenset()
-                pending = {f for f in self._pending[-1]
-                           if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                if self.scheme.sharp_features:
+                    known = array_matches(coarse, self.scheme, features).matched if len(self.meshes) == 1 else frozenset()
+                    pending = {f for f in self._pending[-1]
+                               if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                else:
+                    held = self._samples[-1]
+                    pending = {f for f in self._pending[-1]
+                               if any(_match(coarse, features, self.scheme, coarse.faces[f], n) is None
+                                      for n in (self.resolutions if held is None or held.get(f) is None else held[f]))}
                 needed = _grow(coarse, pending, 1)
-                part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
+                part = sorted(_grow(coarse, needed, self.rings - 1))  # rings grow one by one from pending
                 if len(needed) == len(coarse.faces):  # then part is every face too
                     part = None
             step = _PartStep(coarse, self.scheme, features, part, needed if part is not None else None)
@@ -851,17 +864,17 @@ def _by_child(lattice: Lattice, n: int, jacobian, items) -> dict[int, tuple[tupl
 
 def mesh_face_rows(
     mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None,
-    features: SharpFeatures = NO_FEATURES,
+    features: SharpFeatures = NO_FEATURES, resolutions: frozenset[int] | None = None,
 ) -> FaceRows:
     """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`).
 
     ``only`` (a set of sample numerators (i, j)) restricts the work to those
     samples; the others get ``{}`` rows (values) and None (derivatives).
-    ``features``: the mesh's sharp features (e.g. ``cage.features``).
+    ``features``: the mesh's sharp features (e.g. ``cage.features``); ``resolutions`` as for :func:`face_tiles`.
     """
     scheme = surface_scheme(scheme)
-    tiles, count = face_tiles(mesh, scheme, f, n, subface, features)
-    hierarchy = _hierarchy(mesh, scheme, features)
+    tiles, count = face_tiles(mesh, scheme, f, n, subface, features, resolutions)
+    hierarchy = _hierarchy(mesh, scheme, features, resolutions)
     samples = scheme.lattice.samples(n)
     values: list = [{}] * count
     du: list = [None] * count
