@@ -57,6 +57,11 @@ def _remesh() -> Cage:
     return load_cage(DATA / "targets" / "spot_remeshed_tri_lowres.obj")
 
 
+def _open_cube() -> Cage:
+    """The triangle cube refined once with Loop, three faces taken out: boundaries, valences 4 to 6."""
+    return _opened(_split(load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop"), [0, 50, 51])
+
+
 def _book() -> Cage:
     """Three quads on one edge (non-manifold: built through the manifold cover)."""
     vertices = np.array([[0, 0, 0], [0, 0, 1], [1, 0, 0], [1, 0, 1], [0, 1, 0], [0, 1, 1], [-1, -1, 0], [-1, -1, 1.0]])
@@ -122,8 +127,7 @@ CASES = [  # name, cage, scheme, n, whether some faces are matched with arrays
     ("book", _book, "catmull-clark", 2, False),
     ("spot remesh", _remesh, "butterfly", 2, True),
     ("spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_control_mesh.obj")), "kobbelt", 2, True),
-    ("open cube", lambda: _opened(_split(load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop"), [0, 50, 51]),
-     "butterfly", 2, True),
+    ("open cube", _open_cube, "butterfly", 2, True),
     ("open spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_open_control_mesh.obj")), "kobbelt", 2,
      True),
 ]
@@ -197,8 +201,7 @@ def test_a_surface_checks_and_plans_its_cage_once(monkeypatch):
 
 
 @pytest.mark.parametrize("make, scheme, n", [(_remesh, "butterfly", 2), (_remesh, "butterfly", 1),
-                                             (lambda: _opened(_split(load_cage(DATA / "cages" / "cube_tri_odedstein.obj"),
-                                                                     "loop"), [0, 50, 51]), "butterfly", 2),
+                                             (_open_cube, "butterfly", 2),
                                              (lambda: _split(load_cage(DATA / "cages" / "spot_control_mesh.obj")),
                                               "kobbelt", 2),
                                              (lambda: _split(load_cage(DATA / "cages" / "spot_open_control_mesh.obj")),

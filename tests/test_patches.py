@@ -177,7 +177,8 @@ def test_interpolatory_layout_refinement_covers_the_pending_faces_only(shape, sc
         mesh = refine(mesh, scheme).mesh
     resolutions = frozenset({3})
     hierarchy = _hierarchy(mesh, surface_scheme(scheme), resolutions=resolutions)
-    refined = [f for f in range(len(mesh.faces)) if min(t.level for t in face_tiles(mesh, scheme, f, 3, resolutions=resolutions)[0]) > 0]
+    refined = [f for f in range(len(mesh.faces))
+               if min(tile.level for tile in face_tiles(mesh, scheme, f, 3, resolutions=resolutions)[0]) > 0]
     assert refined and hierarchy.sparse
     assert any(step.vertices is not None for step in hierarchy.steps)  # a level refined in part
     for f in refined[:: max(1, len(refined) // 4)]:

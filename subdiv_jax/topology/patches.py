@@ -183,7 +183,8 @@ class _Hierarchy:
             if self.sparse:
                 # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
                 if self.scheme.sharp_features:
-                    known = array_matches(coarse, self.scheme, features).matched if len(self.meshes) == 1 else frozenset()
+                    first = len(self.meshes) == 1
+                    known = array_matches(coarse, self.scheme, features).matched if first else frozenset()
                     pending = {f for f in self._pending[-1]
                                if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
                 else:
@@ -310,38 +311,56 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
         return None
     # Faces are followed by id, across their own sides (face_beyond): two faces may join the same
     # vertices (a disk of two triangles), and parallel edges the same two ends.
-    d_start = disk.mesh.face_of(disk_face)
-    queue = deque([(disk_face, mesh_face, d_start, mesh.face_of(mesh_face))])
-    take = queue.pop if until is None else queue.popleft
-    seen = {d_start}
-    while queue:
-        if until is not None and all(v in back for v in until):
-            return pairs
-        d_face, m_face, d_here, m_here = take()
-        size = len(d_face)
-        for c in range(size):
-            a, b = d_face[c], d_face[(c + 1) % size]
-            d_other = disk.mesh.face_beyond(d_here, a, b)
-            if d_other is None:
-                continue
-            d_cycle = _cycle_from(disk.mesh.faces[d_other], b)
-            if not set(d_cycle) <= needed or d_other in seen:
-                continue
-            m_other = mesh.face_beyond(m_here, pairs[a], pairs[b])
-            if m_other is None:
+    d_faces, m_faces = [disk_face], [mesh.face_of(mesh_face)]
+    for step in _disk_walk(disk, disk_face, needed, until is not None):
+        if step is None:  # the walk takes its next face
+            if until is not None and all(v in back for v in until):
+                return pairs
+            continue
+        slot, c, d_cycle = step
+        d_face, m_here = d_faces[slot], m_faces[slot]
+        a, b = d_face[c], d_face[(c + 1) % len(d_face)]
+        m_other = mesh.face_beyond(m_here, pairs[a], pairs[b])
+        if m_other is None:
+            return None
+        m_cycle = _cycle_from(mesh.faces[m_other], pairs[b])
+        if len(m_cycle) != len(d_cycle):
+            return None
+        for dv, mv in zip(d_cycle, m_cycle):
+            new = dv not in pairs
+            if pairs.setdefault(dv, mv) != mv or back.setdefault(mv, dv) != dv:
                 return None
-            m_cycle = _cycle_from(mesh.faces[m_other], pairs[b])
-            if len(m_cycle) != len(d_cycle):
+            if new and admit is not None and not admit(dv, mv):
                 return None
-            for dv, mv in zip(d_cycle, m_cycle):
-                new = dv not in pairs
-                if pairs.setdefault(dv, mv) != mv or back.setdefault(mv, dv) != dv:
-                    return None
-                if new and admit is not None and not admit(dv, mv):
-                    return None
-            seen.add(d_other)
-            queue.append((d_cycle, m_cycle, d_other, m_other))
+        d_faces.append(d_cycle)
+        m_faces.append(m_other)
     return pairs
+
+
+def _disk_walk(disk: EVDisk, disk_face: tuple[int, ...], needed, breadth_first: bool):
+    """The course of :func:`_walk` over the disk's faces whose corners are all ``needed``, from ``disk_face``
+    (it depends on the disk alone while the walk holds): per face reached, (the face it is reached from,
+    by place in this order with ``disk_face`` 0, the side of that face it crosses, its cycle from that
+    side's far end); None before the walk takes its next face (where a walk ``until`` may stop).
+    Depth first, or breadth first."""
+    start = disk.mesh.face_of(disk_face)
+    queue = deque([(disk_face, start, 0)])
+    take = queue.popleft if breadth_first else queue.pop
+    seen, reached = {start}, 0
+    while queue:
+        yield None
+        d_face, here, slot = take()
+        for c in range(len(d_face)):
+            other = disk.mesh.face_beyond(here, d_face[c], d_face[(c + 1) % len(d_face)])
+            if other is None:
+                continue
+            cycle = _cycle_from(disk.mesh.faces[other], d_face[(c + 1) % len(d_face)])
+            if not set(cycle) <= needed or other in seen:
+                continue
+            seen.add(other)
+            reached += 1
+            yield slot, c, cycle
+            queue.append((cycle, other, reached))
 
 
 def ev_neighbourhood(mesh: PolygonMesh, scheme: SchemeLike, vertex: int) -> dict[tuple[int, int, int], int] | None:
@@ -389,7 +408,8 @@ def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, fa
         # Faces near irregular vertices, where refinement asks, are matched with arrays level by level
         # (in the mesh's rotation: corner 0 is the regular face's centre).
         f = mesh.face_of(face)
-        matched = array_matches(mesh, scheme, features, _ARRAY_RINGS).match(f, n) if mesh.faces[f] == tuple(face) else False
+        near = array_matches(mesh, scheme, features, _ARRAY_RINGS)
+        matched = near.match(f, n) if mesh.faces[f] == tuple(face) else False
         return _match_smooth(mesh, scheme, face, n) if matched is False else matched
     found = _structure(mesh, features, scheme, face)
     if found is None:
@@ -1101,7 +1121,7 @@ class ArrayMatches:
                                                 np.arange(len(group.faces))], axis=1)
         self.groups.append(group)
 
-    def _follow(self, disk_face: tuple[int, ...], steps: tuple, starts: np.ndarray) -> tuple[list[int], np.ndarray, np.ndarray]:
+    def _follow(self, disk_face: tuple[int, ...], steps: tuple, starts: np.ndarray) -> tuple[list, np.ndarray, np.ndarray]:
         """:func:`_walk`'s steps from each start half-edge (mesh face = ``disk_face``): the disk vertices in
         the order found, their mesh vertices (F, visited) and whether the walk holds (no boundary
         crossed, every disk vertex met on one mesh vertex, no mesh vertex twice)."""
@@ -1220,32 +1240,17 @@ def _half_edges(mesh: PolygonMesh):
 @lru_cache(maxsize=1024)
 def _walk_steps(scheme: SurfaceScheme, valence: int, disk_face: tuple[int, ...], needed: frozenset[int],
                 until: tuple[int, ...] | None) -> tuple[tuple[int, int, tuple[int, ...]], ...]:
-    """The faces that :func:`_walk` visits in the disk of that valence from ``disk_face`` while every check
-    on the mesh holds (until then its course depends on the disk alone), stopping as it does once the
-    disk vertices ``until`` are mapped: per face after the first, (the visited face it is reached from,
-    0 the first, the side of that face it is reached across, its cycle from that side's far end)."""
-    disk = ev_disk(scheme, valence)
-    mapped = set(disk_face)
-    start = disk.mesh.face_of(disk_face)
-    queue = deque([(disk_face, start, 0)])
-    take = queue.pop if until is None else queue.popleft
-    seen, steps = {start}, []
-    while queue:
-        if until is not None and mapped.issuperset(until):
-            break
-        d_face, here, slot = take()
-        for c in range(len(d_face)):
-            a, b = d_face[c], d_face[(c + 1) % len(d_face)]
-            other = disk.mesh.face_beyond(here, a, b)
-            if other is None:
-                continue
-            cycle = _cycle_from(disk.mesh.faces[other], b)
-            if not set(cycle) <= needed or other in seen:
-                continue
-            seen.add(other)
-            mapped.update(cycle)
-            steps.append((slot, c, cycle))
-            queue.append((cycle, other, len(steps)))
+    """:func:`_disk_walk`'s faces in the smooth disk of that valence while every check on the mesh holds,
+    stopping where :func:`_walk` does once the disk vertices ``until`` are mapped (breadth first; else
+    depth first, to the end)."""
+    mapped, steps = set(disk_face), []
+    for step in _disk_walk(ev_disk(scheme, valence), disk_face, needed, until is not None):
+        if step is None:
+            if until is not None and mapped.issuperset(until):
+                break
+            continue
+        mapped.update(step[2])
+        steps.append(step)
     return tuple(steps)
 
 
