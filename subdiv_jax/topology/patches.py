@@ -181,8 +181,8 @@ class _Hierarchy:
             coarse, features = self.meshes[-1], self.features[-1]
             part = None
             if self.sparse:
-                # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
                 if self.scheme.sharp_features:
+                    # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
                     first = len(self.meshes) == 1
                     known = array_matches(coarse, self.scheme, features).matched if first else frozenset()
                     pending = {f for f in self._pending[-1]
