@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import NamedTuple
 from functools import lru_cache
 from fractions import Fraction
 
@@ -146,6 +147,9 @@ class _Hierarchy:
     For the schemes with sharp rules a level refines only the faces that match no configuration
     (``pending``: at level 0 the cage's faces, then the children of pending faces) and a few rings
     around them, so that a semi-sharp feature costs its neighbourhood's refinement, not the cage's.
+    So do Butterfly and Kobbelt on a closed mesh of their faces for a layout's ``resolutions`` (a face is
+    pending where its match fails at one of the resolutions it holds samples of; a boundary would be
+    the part's cut), so that an EV costs its neighbourhood's refinement.
     """
 
     RINGS = 3  # rings of faces refined around the pending ones: their children's supports and stencils
@@ -162,6 +166,10 @@ class _Hierarchy:
         # Each level decays finite sharpness by at least 1 (Chaikin may average up to the largest value).
         self.semi_sharp_levels = math.ceil(max(semi)) if semi else 0
         self.sparse = scheme.sharp_features and not scheme.quad_net_first
+        self.rings = self.RINGS
+        if (not scheme.sharp_features and resolutions is not None and not mesh.boundary_vertices
+                and all(len(face) == scheme.face_size for face in mesh.faces)):
+            self.sparse, self.rings = True, scheme.support_rings  # wider stencils and supports
         self._pending = [frozenset(f for f in range(len(mesh.faces)) if f not in self.features[0].holes)]
         # With ``resolutions`` (a layout's), only faces that hold samples of them are refined further:
         # per pending face, its samples {n: {(i, j)}} (None: every sample of every resolution).
@@ -173,12 +181,19 @@ class _Hierarchy:
             coarse, features = self.meshes[-1], self.features[-1]
             part = None
             if self.sparse:
-                # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
-                known = array_matches(coarse, self.scheme, features).matched if len(self.meshes) == 1 else frozenset()
-                pending = {f for f in self._pending[-1]
-                           if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                if self.scheme.sharp_features:
+                    # Faces matched with arrays at level 0 have a configuration: no per-face search for them.
+                    first = len(self.meshes) == 1
+                    known = array_matches(coarse, self.scheme, features).matched if first else frozenset()
+                    pending = {f for f in self._pending[-1]
+                               if f not in known and _structure(coarse, features, self.scheme, coarse.faces[f]) is None}
+                else:
+                    held = self._samples[-1]
+                    pending = {f for f in self._pending[-1]
+                               if any(_match(coarse, features, self.scheme, coarse.faces[f], n) is None
+                                      for n in (self.resolutions if held is None or held.get(f) is None else held[f]))}
                 needed = _grow(coarse, pending, 1)
-                part = sorted(_grow(coarse, needed, self.RINGS - 1))  # rings grow one by one from pending
+                part = sorted(_grow(coarse, needed, self.rings - 1))  # rings grow one by one from pending
                 if len(needed) == len(coarse.faces):  # then part is every face too
                     part = None
             step = _PartStep(coarse, self.scheme, features, part, needed if part is not None else None)
@@ -296,38 +311,56 @@ def _walk(disk: EVDisk, disk_face: tuple[int, ...], mesh: PolygonMesh, mesh_face
         return None
     # Faces are followed by id, across their own sides (face_beyond): two faces may join the same
     # vertices (a disk of two triangles), and parallel edges the same two ends.
-    d_start = disk.mesh.face_of(disk_face)
-    queue = deque([(disk_face, mesh_face, d_start, mesh.face_of(mesh_face))])
-    take = queue.pop if until is None else queue.popleft
-    seen = {d_start}
-    while queue:
-        if until is not None and all(v in back for v in until):
-            return pairs
-        d_face, m_face, d_here, m_here = take()
-        size = len(d_face)
-        for c in range(size):
-            a, b = d_face[c], d_face[(c + 1) % size]
-            d_other = disk.mesh.face_beyond(d_here, a, b)
-            if d_other is None:
-                continue
-            d_cycle = _cycle_from(disk.mesh.faces[d_other], b)
-            if not set(d_cycle) <= needed or d_other in seen:
-                continue
-            m_other = mesh.face_beyond(m_here, pairs[a], pairs[b])
-            if m_other is None:
+    d_faces, m_faces = [disk_face], [mesh.face_of(mesh_face)]
+    for step in _disk_walk(disk, disk_face, needed, until is not None):
+        if step is None:  # the walk takes its next face
+            if until is not None and all(v in back for v in until):
+                return pairs
+            continue
+        slot, c, d_cycle = step
+        d_face, m_here = d_faces[slot], m_faces[slot]
+        a, b = d_face[c], d_face[(c + 1) % len(d_face)]
+        m_other = mesh.face_beyond(m_here, pairs[a], pairs[b])
+        if m_other is None:
+            return None
+        m_cycle = _cycle_from(mesh.faces[m_other], pairs[b])
+        if len(m_cycle) != len(d_cycle):
+            return None
+        for dv, mv in zip(d_cycle, m_cycle):
+            new = dv not in pairs
+            if pairs.setdefault(dv, mv) != mv or back.setdefault(mv, dv) != dv:
                 return None
-            m_cycle = _cycle_from(mesh.faces[m_other], pairs[b])
-            if len(m_cycle) != len(d_cycle):
+            if new and admit is not None and not admit(dv, mv):
                 return None
-            for dv, mv in zip(d_cycle, m_cycle):
-                new = dv not in pairs
-                if pairs.setdefault(dv, mv) != mv or back.setdefault(mv, dv) != dv:
-                    return None
-                if new and admit is not None and not admit(dv, mv):
-                    return None
-            seen.add(d_other)
-            queue.append((d_cycle, m_cycle, d_other, m_other))
+        d_faces.append(d_cycle)
+        m_faces.append(m_other)
     return pairs
+
+
+def _disk_walk(disk: EVDisk, disk_face: tuple[int, ...], needed, breadth_first: bool):
+    """The course of :func:`_walk` over the disk's faces whose corners are all ``needed``, from ``disk_face``
+    (it depends on the disk alone while the walk holds): per face reached, (the face it is reached from,
+    by place in this order with ``disk_face`` 0, the side of that face it crosses, its cycle from that
+    side's far end); None before the walk takes its next face (where a walk ``until`` may stop).
+    Depth first, or breadth first."""
+    start = disk.mesh.face_of(disk_face)
+    queue = deque([(disk_face, start, 0)])
+    take = queue.popleft if breadth_first else queue.pop
+    seen, reached = {start}, 0
+    while queue:
+        yield None
+        d_face, here, slot = take()
+        for c in range(len(d_face)):
+            other = disk.mesh.face_beyond(here, d_face[c], d_face[(c + 1) % len(d_face)])
+            if other is None:
+                continue
+            cycle = _cycle_from(disk.mesh.faces[other], d_face[(c + 1) % len(d_face)])
+            if not set(cycle) <= needed or other in seen:
+                continue
+            seen.add(other)
+            reached += 1
+            yield slot, c, cycle
+            queue.append((cycle, other, reached))
 
 
 def ev_neighbourhood(mesh: PolygonMesh, scheme: SchemeLike, vertex: int) -> dict[tuple[int, int, int], int] | None:
@@ -372,7 +405,12 @@ def _match(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, fa
     if not scheme.sharp_features:
         if scheme.boundary_rules and any(v in mesh.boundary_vertices for v in face):
             return _match_boundary(mesh, scheme, face, n)
-        return _match_smooth(mesh, scheme, face, n)
+        # Faces near irregular vertices, where refinement asks, are matched with arrays level by level
+        # (in the mesh's rotation: corner 0 is the regular face's centre).
+        f = mesh.face_of(face)
+        near = array_matches(mesh, scheme, features, _ARRAY_RINGS)
+        matched = near.match(f, n) if mesh.faces[f] == tuple(face) else False
+        return _match_smooth(mesh, scheme, face, n) if matched is False else matched
     found = _structure(mesh, features, scheme, face)
     if found is None:
         return None
@@ -846,17 +884,17 @@ def _by_child(lattice: Lattice, n: int, jacobian, items) -> dict[int, tuple[tupl
 
 def mesh_face_rows(
     mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None, only: set | None = None,
-    features: SharpFeatures = NO_FEATURES,
+    features: SharpFeatures = NO_FEATURES, resolutions: frozenset[int] | None = None,
 ) -> FaceRows:
     """Exact rows of face f's samples at resolution n over the mesh's vertices (see :func:`face_tiles`).
 
     ``only`` (a set of sample numerators (i, j)) restricts the work to those
     samples; the others get ``{}`` rows (values) and None (derivatives).
-    ``features``: the mesh's sharp features (e.g. ``cage.features``).
+    ``features``: the mesh's sharp features (e.g. ``cage.features``); ``resolutions`` as for :func:`face_tiles`.
     """
     scheme = surface_scheme(scheme)
-    tiles, count = face_tiles(mesh, scheme, f, n, subface, features)
-    hierarchy = _hierarchy(mesh, scheme, features)
+    tiles, count = face_tiles(mesh, scheme, f, n, subface, features, resolutions)
+    hierarchy = _hierarchy(mesh, scheme, features, resolutions)
     samples = scheme.lattice.samples(n)
     values: list = [{}] * count
     du: list = [None] * count
@@ -903,6 +941,18 @@ def _hierarchy(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures
     return mesh._cache[key]
 
 
+class _Located(NamedTuple):
+    """Faces of an interpolatory scheme located in one EV disk, before a table's support is walked (see
+    :meth:`ArrayMatches.at`): the faces, per face its first half-edge, the disk's valence, the face in
+    the disk and its corners' disk coordinates (None: the disk's corner face, which the table names so)."""
+
+    faces: np.ndarray
+    starts: np.ndarray
+    valence: int
+    disk_face: tuple[int, ...]
+    corners: tuple[tuple[int, int, int], ...] | None
+
+
 class ArrayMatches:
     """Faces of a mesh whose level-0 configuration is found with arrays, in groups of one configuration.
 
@@ -913,30 +963,35 @@ class ArrayMatches:
     twice. The faces of one (K, c) (or the regular faces) have the same neighbourhood, so walks by
     ``next`` and ``twin`` half-edges found on one of them (one whose own match reaches exactly the
     vertices they reach) reach the same places on every one that meets as many distinct vertices:
-    :meth:`columns` maps the first face's table support onto the others. ``groups``
-    is empty where the scheme matches otherwise: (faces, per face the vertices its walks reach, the
-    first face's vertices there).
+    :meth:`columns` maps the first face's table support onto the others. Such a group is
+    (faces, per face the vertices its walks reach, the first face's vertices there).
+
+    For Butterfly and Kobbelt (interpolatory: every valence in a support matters), on a mesh of the
+    scheme's faces only, :func:`_match_smooth` takes a face with no boundary corner and at most one
+    irregular one as the regular face (centre its corner 0) or the face at corner c of an EV of valence
+    K; off corner 0 its first walk locates it in the EV's disk (sector s). Here the same walks are
+    followed on every face at once (:func:`_walk_steps`: which faces a walk visits depends on the disk
+    alone until it fails), one group per (K, c, s): a :class:`_Located`, whose faces :meth:`at`
+    checks over the support of a resolution's table (the support walk), as the face's own match does.
+    ``groups`` is empty where the scheme matches otherwise.
     """
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures):
-        self.groups: list[tuple[np.ndarray, np.ndarray, list[int]]] = []
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, within: int | None = None):
+        self.groups: list = []
+        self._group_of = None  # interpolatory: per face its group (-1: none) and its row there
+        self._checked: dict = {}
         lattice = scheme.lattice
-        if not scheme.sharp_features or _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
+        if _corners_only(scheme) or (scheme.quad_net_first and mesh.has_non_quads):
+            return
+        if not scheme.sharp_features:
+            if not scheme.valence_only_in_vertex_rule and len(mesh.faces) and not mesh.has_edge_instances:
+                self._locate(mesh, scheme, features, within)
             return
         size, regular = lattice.face_size, lattice.regular_valence
-        sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
-        corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
-        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        face_of = np.repeat(np.arange(len(sizes)), sizes)
-        following = np.arange(len(corners)) + 1
-        following[first + sizes - 1] = first
+        corners, sizes, first, following, twin, face_of = _half_edges(mesh)
         previous = np.empty_like(following)
         previous[following] = np.arange(len(corners))
         V = mesh.num_vertices
-        code = corners * V + corners[following]
-        ranked = np.argsort(code)
-        at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
-        twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
         # Smooth vertices: one closed fan of faces of the scheme's size, as many edges, no features.
         valence = np.array([len(f) for f in mesh.vertex_faces], dtype=np.int64)
         smooth = np.zeros(V, dtype=bool)
@@ -1005,19 +1060,204 @@ class ArrayMatches:
         if distinct.any():
             self.groups.append((members[distinct], reached[distinct], reached[distinct][0].tolist()))
 
+    def _locate(self, mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures, within: int | None) -> None:
+        """The interpolatory groups (:class:`_Located`), as :func:`_match_smooth` and :func:`_match_centre` decide;
+        with ``within``, of the faces within that many rings of an irregular or boundary vertex only."""
+        lattice = scheme.lattice
+        size, regular = lattice.face_size, lattice.regular_valence
+        corners, sizes, first, following, twin, _ = _half_edges(mesh)
+        if (sizes != size).any():
+            return
+        self._scheme, self._arrays = scheme, (corners, following, twin)
+        self._valence = np.bincount(corners, minlength=mesh.num_vertices)
+        self._boundary = np.zeros(mesh.num_vertices, dtype=bool)
+        self._boundary[list(mesh.boundary_vertices)] = True
+        # The half-edge of each vertex in its first face (vertex_faces' order): where a first walk starts.
+        _, first_corner = np.unique(corners, return_index=True)
+        own = np.full(mesh.num_vertices, -1, dtype=np.int64)
+        own[corners[first_corner]] = first_corner
+        holes = np.zeros(len(sizes), dtype=bool)
+        holes[list(features.holes)] = True
+        at_corners = corners[first[:, None] + np.arange(size)]
+        irregular = self._valence[at_corners] != regular
+        candidate = ~self._boundary[at_corners].any(axis=1) & (irregular.sum(axis=1) <= 1) & ~holes
+        if within is not None:
+            near = self._boundary | (self._valence != regular)
+            for _ in range(within):  # a ring of faces around the vertices so far, and their corners
+                touching = near[at_corners].any(axis=1)
+                near[at_corners[touching]] = True
+            candidate &= near[at_corners].any(axis=1)
+        faces = np.flatnonzero(candidate)
+        self._group_of = np.full((len(sizes), 2), -1, dtype=np.int64)
+        centre = np.argmax(irregular[faces], axis=1)  # 0 where every corner is regular: the regular face
+        centre_vertex = at_corners[faces, centre]
+        valence = self._valence[centre_vertex]
+        fewest = SectorKind.SMOOTH.smallest(lattice.triangular)
+        for k, c in np.unique(np.stack([valence, centre], axis=1), axis=0).tolist():
+            if k < fewest:
+                continue  # the face's own match refuses the disk
+            chosen = (valence == k) & (centre == c)
+            members = faces[chosen]
+            disk = ev_disk(scheme, k)
+            if c == 0:  # the face is the disk's corner face
+                self._add_located(_Located(members, first[members], k, disk.corner_face, None))
+                continue
+            near = _disk_within(scheme, k, scheme.support_rings + 1)
+            starts = own[centre_vertex[chosen]]
+            for f in disk.mesh.vertex_faces[0]:
+                cycle = _cycle_from(disk.mesh.faces[f], 0)
+                disk_face = tuple(cycle[(i - c) % size] for i in range(size))
+                steps = _walk_steps(scheme, k, disk.corner_face, near, disk_face)
+                visited, images, ok = self._follow(disk.corner_face, steps, starts)
+                if not set(disk_face) <= set(visited):
+                    continue
+                ok &= (images[:, [visited.index(d) for d in disk_face]] == at_corners[members]).all(axis=1)
+                if ok.any():
+                    corners_at = tuple(disk.coordinates[d] for d in disk_face)
+                    self._add_located(_Located(members[ok], first[members[ok]], k, disk_face, corners_at))
+
+    def _add_located(self, group: _Located) -> None:
+        self._group_of[group.faces] = np.stack([np.full(len(group.faces), len(self.groups)),
+                                                np.arange(len(group.faces))], axis=1)
+        self.groups.append(group)
+
+    def _follow(self, disk_face: tuple[int, ...], steps: tuple, starts: np.ndarray) -> tuple[list, np.ndarray, np.ndarray]:
+        """:func:`_walk`'s steps from each start half-edge (mesh face = ``disk_face``): the disk vertices in
+        the order found, their mesh vertices (F, visited) and whether the walk holds (no boundary
+        crossed, every disk vertex met on one mesh vertex, no mesh vertex twice)."""
+        corners, following, twin = self._arrays
+        where: dict[int, int] = {}
+        images: list[np.ndarray] = []
+        ok = np.ones(len(starts), dtype=bool)
+        here = [starts]
+
+        def see(cycle, e):
+            for d in cycle:
+                if d in where:
+                    ok[images[where[d]] != corners[e]] = False
+                else:
+                    where[d] = len(images)
+                    images.append(corners[e])
+                e = following[e]
+
+        see(disk_face, starts)
+        for parent, side, cycle in steps:
+            e = here[parent]
+            for _ in range(side):
+                e = following[e]
+            e = twin[e]
+            ok[e < 0] = False
+            e = np.maximum(e, 0)
+            here.append(e)
+            see(cycle, e)
+        images = np.stack(images, axis=1)
+        ok &= (np.diff(np.sort(images, axis=1), axis=1) != 0).all(axis=1)
+        return list(where), images, ok
+
+    def at(self, group, n: int):
+        """(which of the group's faces match at resolution n, (those faces, their vertices, the first one's)).
+
+        A group of the schemes with sharp rules matches whatever n. A :class:`_Located` group's faces
+        match where the walk over the disk out to the farthest ring of its table's support holds and
+        maps the support onto interior vertices of the disk's valences (the centre K, the others
+        regular), as in :func:`_match_centre`; none match where the support leaves the walk's faces.
+        """
+        if not isinstance(group, _Located):
+            return np.ones(len(group[0]), dtype=bool), group
+        _, ok, images = self._check(group, n)
+        return ok, (group.faces[ok], images[ok], images[ok][0].tolist() if ok.any() else [])
+
+    def _check(self, group: _Located, n: int) -> tuple:
+        """(the table, which faces match, per face the mesh vertices of the table's support), kept per group and n."""
+        key = (id(group), n)
+        if key not in self._checked:
+            scheme, k = self._scheme, group.valence
+            table = ev_face_table(scheme, k, n, corners=group.corners)
+            disk = ev_disk(scheme, k)
+            support = [disk.index[c] for c in table.support]
+            ring = max(scheme.lattice.ring(i, j) for _, i, j in table.support)
+            region = _disk_within(scheme, k, ring) | set(group.disk_face)
+            visited, images, ok = self._follow(group.disk_face, _walk_steps(scheme, k, group.disk_face, region, None),
+                                               group.starts)
+            if not set(support) <= set(visited):
+                ok[:] = False
+                images = images[:, :0]
+            else:
+                images = images[:, [visited.index(d) for d in support]]
+                for d, m in zip(support, images.T):
+                    ok &= ~self._boundary[m] & (self._valence[m] == (k if d == 0 else scheme.lattice.regular_valence))
+            self._checked[key] = (table, ok, images)
+        return self._checked[key]
+
+    def match(self, f: int, n: int):
+        """:func:`_match_smooth` of face f at n where the groups decide it: (table, support -> mesh vertex) or None;
+        else ``False`` (a face of no group: the face's own match decides)."""
+        if self._group_of is None or self._group_of[f, 0] < 0:
+            return False
+        g, row = self._group_of[f].tolist()
+        table, ok, images = self._check(self.groups[g], n)
+        if not ok[row]:
+            return None
+        return table, dict(zip(table.support, images[row].tolist()))
+
     @property
     def matched(self) -> frozenset[int]:
-        """Every face of every group."""
-        return frozenset(int(f) for faces, _, _ in self.groups for f in faces)
+        """Every face of every group of the schemes with sharp rules (whatever the resolution)."""
+        return frozenset(int(f) for group in self.groups if not isinstance(group, _Located) for f in group[0])
 
     @staticmethod
     def columns(group, tile: Tile) -> np.ndarray:
-        """(F, m) per face of the group, its vertices at ``tile.columns`` of the group's first face's tile."""
+        """(F, m) per face of the group (as :meth:`at` gives it), its vertices at ``tile.columns`` of the
+        group's first face's tile."""
         _, reached, vertices = group
         where = {v: k for k, v in enumerate(vertices)}
         return reached[:, [where[v] for v in tile.columns]]
 
 
-def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> ArrayMatches:
+# Rings around the irregular vertices within which a refined level's faces are matched with arrays: the faces
+# refined on the level above see such a vertex within their support (3 rings), their children within 8.
+_ARRAY_RINGS = 8
+
+
+def _half_edges(mesh: PolygonMesh):
+    """The mesh's half-edges as arrays: per half-edge (a face's corner, in face order) its vertex, the
+    face sizes, each face's first half-edge, the next half-edge in the face, the twin (-1 on a boundary)
+    and the face."""
+    sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
+    corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
+    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    face_of = np.repeat(np.arange(len(sizes)), sizes)
+    following = np.arange(len(corners)) + 1
+    following[first + sizes - 1] = first
+    V = mesh.num_vertices
+    code = corners * V + corners[following]
+    ranked = np.argsort(code)
+    at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
+    twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
+    return corners, sizes, first, following, twin, face_of
+
+
+@lru_cache(maxsize=1024)
+def _walk_steps(scheme: SurfaceScheme, valence: int, disk_face: tuple[int, ...], needed: frozenset[int],
+                until: tuple[int, ...] | None) -> tuple[tuple[int, int, tuple[int, ...]], ...]:
+    """:func:`_disk_walk`'s faces in the smooth disk of that valence while every check on the mesh holds,
+    stopping where :func:`_walk` does once the disk vertices ``until`` are mapped (breadth first; else
+    depth first, to the end)."""
+    mapped, steps = set(disk_face), []
+    for step in _disk_walk(ev_disk(scheme, valence), disk_face, needed, until is not None):
+        if step is None:
+            if until is not None and mapped.issuperset(until):
+                break
+            continue
+        mapped.update(step[2])
+        steps.append(step)
+    return tuple(steps)
+
+
+def array_matches(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures,
+                  within: int | None = None) -> ArrayMatches:
     """:class:`ArrayMatches` of a mesh for a scheme and its (sharpened) features, kept with the mesh."""
-    return _kept(mesh, "array matches", scheme, features, ArrayMatches)
+    if within is None:
+        return _kept(mesh, "array matches", scheme, features, ArrayMatches)
+    return _kept(mesh, ("array matches", within), scheme, features,
+                 lambda mesh, scheme, features: ArrayMatches(mesh, scheme, features, within))
