@@ -14,6 +14,8 @@ from __future__ import annotations
 import base64
 import json
 import weakref
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from fractions import Fraction
 from functools import lru_cache
@@ -34,13 +36,17 @@ from subdiv_jax.tables.rounding import round_array, round_to_float
 
 __all__ = [
     "EVFaceTable",
+    "MissingTable",
     "RegularFaceTable",
+    "TableRequest",
     "TensorFactors",
+    "compute_table",
     "ev_face_table",
     "face_support",
     "face_table",
     "regular_face_table",
     "regular_lattice_mask",
+    "tables_on_disk",
     "tensor_factors",
 ]
 
@@ -547,6 +553,11 @@ def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool,
     except (KeyError, TypeError, ValueError):
         header = None
     if header is None:
+        exempt = _ON_DISK.get()
+        if exempt is not None:
+            request = TableRequest(scheme, valence, n, corners, kind)
+            if request not in exempt and not cache.path_for("face-table", key).exists():
+                raise MissingTable(request)
         table = load()
         try:
             cache.store("face-header", key, {"samples": [list(s) for s in table.samples],
@@ -562,6 +573,56 @@ def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool,
         return table.exact_rows
 
     return EVFaceTable(scheme, valence, n, samples, support, rows, name, kind)
+
+
+@dataclass(frozen=True)
+class TableRequest:
+    """The arguments of one :func:`ev_face_table` (``corners`` and ``kind`` normalised as it does)."""
+
+    scheme: SurfaceScheme
+    valence: int
+    n: int
+    corners: tuple[tuple[int, int, int], ...] | None = None
+    kind: SectorKind = SectorKind.SMOOTH
+
+
+class MissingTable(LookupError):
+    """Raised within :func:`tables_on_disk` for a table neither in memory nor in the disk cache."""
+
+    def __init__(self, request: TableRequest):
+        super().__init__(f"exact table {request} is not in the disk cache")
+        self.request = request
+
+
+# Within tables_on_disk: the requests that may still be computed here (else None: compute any).
+_ON_DISK: ContextVar[frozenset | None] = ContextVar("subdiv_jax_tables_on_disk", default=None)
+
+
+@contextmanager
+def tables_on_disk(exempt=frozenset()):
+    """Within: :func:`ev_face_table` of a table neither in memory nor on disk raises :class:`MissingTable`
+    (for :mod:`subdiv_jax.tables.parallel` to compute it), except for the requests in ``exempt``."""
+    token = _ON_DISK.set(frozenset(exempt))
+    try:
+        yield
+    finally:
+        _ON_DISK.reset(token)
+
+
+def compute_table(request: TableRequest) -> EVFaceTable:
+    """The request's table, computed where missing and stored with its float64 and float32 matrices in the disk cache.
+
+    What a worker of :mod:`subdiv_jax.tables.parallel` does; outside :func:`tables_on_disk` whatever the caller's mode.
+    """
+    token = _ON_DISK.set(None)
+    try:
+        table = _ev_face_table(request.scheme, request.valence, request.n, True, request.corners, request.kind)
+        for kind in ("values", "du", "dv") if request.scheme.regular_smoothness >= 1 else ("values",):
+            for dtype in (np.float64, np.float32):  # what layouts read
+                table.array(kind, dtype)
+    finally:
+        _ON_DISK.reset(token)
+    return table
 
 
 def _disk_face(disk, corners) -> tuple[int, ...]:

@@ -50,6 +50,8 @@ from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
+from subdiv_jax.tables.parallel import TablePool
+from subdiv_jax.tables.surfaces import MissingTable, tables_on_disk
 from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
 from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
                                          array_matches, sharpened)
@@ -572,6 +574,64 @@ def layout_samples(cage: Cage, scheme: SchemeLike, n) -> int:
     return _sample_count(patches, scheme.lattice, sides)
 
 
+# Samples of the tiles a look-ahead keeps for their calls' turn (a tile's items: about 64 B each).
+_KEPT_ITEMS = 1 << 20
+
+
+class _FaceTiles:
+    """:func:`face_tiles` of a layout's calls ``(face, resolution, sub-face)``, asked for in their order by index.
+
+    The first call that meets an exact table missing from the disk cache looks ahead over itself and
+    every later call (within :func:`~subdiv_jax.tables.surfaces.tables_on_disk`: each stops at its first
+    missing table), and the pool computes what they miss in parallel; then the call is made again.
+    Rounds repeat where a face's later tables become known only with its first (a match that fails
+    refines the face). The tiles of calls that a look-ahead completes are kept for their turn (up to
+    ``_KEPT_ITEMS`` samples), so their walks are not made twice. A request computed once is computed
+    in this process if asked for again (a cache the workers could not write).
+    """
+
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features, resolutions, calls: list, pool: TablePool):
+        self.mesh, self.scheme, self.features, self.resolutions = mesh, scheme, features, resolutions
+        self.calls, self.pool = calls, pool
+        self.kept: dict = {}
+        self.kept_items = 0
+        self.computed: set = set()
+
+    def _tiles(self, k: int):
+        f, s, c = self.calls[k]
+        return face_tiles(self.mesh, self.scheme, f, s, c, self.features, self.resolutions)
+
+    def __call__(self, k: int):
+        found = self.kept.pop(k, None)
+        if found is not None:
+            self.kept_items -= sum(len(tile.items) for tile in found[0])
+            return found
+        while True:
+            try:
+                with tables_on_disk(self.computed):
+                    return self._tiles(k)
+            except MissingTable:
+                self._look_ahead(k)
+
+    def _look_ahead(self, k: int) -> None:
+        missing: dict = {}
+        with tables_on_disk(self.computed):
+            for j in range(k, len(self.calls)):
+                if j in self.kept:
+                    continue
+                try:
+                    found = self._tiles(j)
+                except MissingTable as error:
+                    missing[error.request] = None
+                    continue
+                items = sum(len(tile.items) for tile in found[0])
+                if j > k and self.kept_items + items <= _KEPT_ITEMS:
+                    self.kept[j] = found
+                    self.kept_items += items
+        self.computed.update(missing)
+        self.pool.compute(missing)
+
+
 def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
                    memory_limit=AUTO) -> SurfaceLayout:
     """Build the layout of a cage's limit surface (exact tables, then floats).
@@ -609,6 +669,7 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     # Faces matched with arrays take the table of their group's first face, its support carried over by walks.
     fast = np.zeros(len(patches), dtype=bool)
     matches = array_matches(cage.mesh, scheme, hierarchy.features[0])
+    grouped = []  # (group, its patches, which of them are plain grids, their resolutions, one resolution)
     if matches.groups:
         patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
         patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
@@ -618,39 +679,44 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
             keep = samples.template[members]  # plain grids: their samples are the table's at their count
             fast[members[keep]] = True
             resolution = samples.n[samples.offsets[members]]
-            for s in np.unique(resolution[keep]).tolist():
-                tiles, count = face_tiles(cage.mesh, scheme, int(group[0][0]), s, None, cage.features, resolutions)
-                tile = tiles[0]
-                if len(tiles) != 1 or tile.level != 0 or tile.jacobian is not None or len(tile.items) != count:
-                    raise RuntimeError("internal: a face matched with arrays has no level-0 table")
-                at = keep & (resolution == s)
-                ranks = np.array([rank[(s, p)] for p in members[at].tolist()], dtype=np.int64)
-                batches.setdefault(s, []).append((tile, ranks, members[at], origin[matches.columns(group, tile)[at]]))
+            grouped += [(group, members, keep, resolution, s) for s in np.unique(resolution[keep]).tolist()]
     slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
-    for position in tqdm(slow, desc=f"{scheme.name} patch tables", unit="piece", disable=not progress):
-        s, p = order[position]
-        f, c, _ = patches[p]
-        tiles, count = face_tiles(cage.mesh, scheme, f, s, c, cage.features, resolutions)
-        if samples.template[p] and len(tiles) == 1 and tiles[0].jacobian is None and len(tiles[0].items) == count:
-            columns = np.array([refined.columns(tiles[0].level, tiles[0].columns)], dtype=np.int64)
-            batches.setdefault(s, []).append((tiles[0], np.array([position]), np.array([p]), columns))
-            continue
-        lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
-        pieces = [piece for piece in samples.pieces(p) if piece[0] == s]
-        for owned, work in ((True, owned_work), (False, repeated_work)):
-            if not owned and not derivative:
-                continue  # repeated samples only serve per-patch derivatives
-            classes = [(chosen, rows) for _, is_owned, chosen, rows in pieces if is_owned == owned]
-            for t, (tile, lookup) in enumerate(zip(tiles, lookups)):
-                parts = []
-                for chosen, rows in classes:
-                    table_rows = lookup[rows]
-                    inside = table_rows >= 0
-                    if inside.any():
-                        parts.append((table_rows[inside], chosen[inside]))
-                if parts:
-                    work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian,
-                                   position * _TILES + t)
+    # Every face_tiles call in order, so that the tables they miss in the disk cache are computed ahead, in parallel.
+    calls = [(int(group[0][0]), s, None) for group, _, _, _, s in grouped]
+    calls += [(patches[p][0], s, patches[p][1]) for s, p in (order[position] for position in slow)]
+    with TablePool(progress) as pool:
+        tiles_of = _FaceTiles(cage.mesh, scheme, cage.features, resolutions, calls, pool)
+        for k, (group, members, keep, resolution, s) in enumerate(grouped):
+            tiles, count = tiles_of(k)
+            tile = tiles[0]
+            if len(tiles) != 1 or tile.level != 0 or tile.jacobian is not None or len(tile.items) != count:
+                raise RuntimeError("internal: a face matched with arrays has no level-0 table")
+            at = keep & (resolution == s)
+            ranks = np.array([rank[(s, p)] for p in members[at].tolist()], dtype=np.int64)
+            batches.setdefault(s, []).append((tile, ranks, members[at], origin[matches.columns(group, tile)[at]]))
+        for k, position in enumerate(tqdm(slow, desc=f"{scheme.name} patch tables", unit="piece", disable=not progress)):
+            s, p = order[position]
+            tiles, count = tiles_of(len(grouped) + k)
+            if samples.template[p] and len(tiles) == 1 and tiles[0].jacobian is None and len(tiles[0].items) == count:
+                columns = np.array([refined.columns(tiles[0].level, tiles[0].columns)], dtype=np.int64)
+                batches.setdefault(s, []).append((tiles[0], np.array([position]), np.array([p]), columns))
+                continue
+            lookups = [_sample_rows(tile, count, rows_of_table) for tile in tiles]
+            pieces = [piece for piece in samples.pieces(p) if piece[0] == s]
+            for owned, work in ((True, owned_work), (False, repeated_work)):
+                if not owned and not derivative:
+                    continue  # repeated samples only serve per-patch derivatives
+                classes = [(chosen, rows) for _, is_owned, chosen, rows in pieces if is_owned == owned]
+                for t, (tile, lookup) in enumerate(zip(tiles, lookups)):
+                    parts = []
+                    for chosen, rows in classes:
+                        table_rows = lookup[rows]
+                        inside = table_rows >= 0
+                        if inside.any():
+                            parts.append((table_rows[inside], chosen[inside]))
+                    if parts:
+                        work.add_piece(tile.table, parts, p, refined.columns(tile.level, tile.columns), tile.jacobian,
+                                       position * _TILES + t)
     for s, batch in batches.items():
         _add_bundles(lattice, samples, s, batch, owned_work, repeated_work if derivative else None, rows_of_table)
     *extension, final_columns = refined.arrays()

@@ -1,0 +1,113 @@
+"""A new user's first ``Surface`` on the Spot cage, each scheme in a fresh process with an empty cache.
+
+    python experiments/bench_cold_start.py [--n 8] [--schemes catmull-clark loop butterfly kobbelt]
+        [--workers N] [--profile SCHEME] [--top 30]
+
+Each scheme's ``Surface(cage, scheme, n)`` runs in a new process whose
+``SUBDIV_JAX_CACHE`` is a new empty folder, so that every exact table and the
+native kernel are built from scratch, as on a first install. The cage is
+``load_cage(example_path("spot"))`` (quads, 16 pentagons and 4 triangles):
+as it is for Catmull-Clark and Kobbelt (whose net of a mixed cage is its
+midpoint split), fan-triangulated for Loop and Butterfly. Printed per scheme:
+the import time, and the ``Surface`` call's wall seconds and CPU seconds of
+the process and its children (pool workers, the compiler), the CPU model
+from :func:`subdiv_jax.evaluation.native.cpu_model`. ``--workers`` sets
+``SUBDIV_JAX_WORKERS`` in the children (1: the serial tables);
+``--profile SCHEME`` runs that scheme once more under cProfile (again with an
+empty cache) and prints the ``--top`` functions by cumulative time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parents[1]
+TRIANGLE_SCHEMES = ("loop", "loop-warren", "butterfly")
+
+# Run in the child: argv is scheme, n, triangulate (0/1), profile (0/1), top.
+_CHILD = r"""
+import json, resource, sys, time
+wall = time.perf_counter()
+import subdiv_jax
+from subdiv_jax import Surface, load_cage
+from subdiv_jax.data import example_path
+from subdiv_jax.topology.cage import Cage
+imported = time.perf_counter() - wall
+scheme, n, triangulate, profile, top = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "1", sys.argv[4] == "1", int(sys.argv[5])
+cage = load_cage(example_path("spot"))
+if triangulate:
+    cage = Cage.from_arrays(cage.vertices, [(f[0], f[k], f[k + 1]) for f in cage.faces for k in range(1, len(f) - 1)])
+
+def cpu():
+    return sum(resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
+               for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+
+if profile:
+    import cProfile, io, pstats
+    profiler = cProfile.Profile()
+    profiler.enable()
+start, start_cpu = time.perf_counter(), cpu()
+surface = Surface(cage, scheme, n, progress=False)
+seconds, cpu_seconds = time.perf_counter() - start, cpu() - start_cpu
+if profile:
+    profiler.disable()
+    text = io.StringIO()
+    pstats.Stats(profiler, stream=text).sort_stats("cumulative").print_stats(top)
+    print(text.getvalue(), file=sys.stderr)
+print(json.dumps({"file": subdiv_jax.__file__, "faces": len(cage.faces), "import": imported, "wall": seconds,
+                  "cpu": cpu_seconds, "points": int(surface.layout.num_points)}))
+"""
+
+
+def cold_start(scheme: str, n: int, workers: int | None = None, profile: bool = False, top: int = 30) -> dict:
+    """One fresh process's first ``Surface`` with an empty cache (removed afterwards)."""
+    with tempfile.TemporaryDirectory(prefix="subdiv-jax-cold-") as cache:
+        env = dict(os.environ, PYTHONPATH=str(HERE), SUBDIV_JAX_CACHE=cache)
+        if workers is not None:
+            env["SUBDIV_JAX_WORKERS"] = str(workers)
+        arguments = [scheme, str(n), "1" if scheme in TRIANGLE_SCHEMES else "0", "1" if profile else "0", str(top)]
+        out = subprocess.run([sys.executable, "-c", _CHILD, *arguments], env=env, cwd=HERE, capture_output=True,
+                             text=True)
+    if out.returncode:
+        raise RuntimeError(f"{scheme}: {out.stderr.strip()}")
+    result = json.loads(out.stdout.strip().splitlines()[-1])
+    if not result["file"].startswith(str(HERE)):
+        raise RuntimeError(f"imported {result['file']} instead of this tree's subdiv_jax")
+    if profile:
+        print(out.stderr)
+    return result
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=8)
+    parser.add_argument("--schemes", nargs="*", default=["catmull-clark", "loop", "butterfly", "kobbelt"])
+    parser.add_argument("--workers", type=int, help="SUBDIV_JAX_WORKERS in the children (default: unset)")
+    parser.add_argument("--profile", help="a scheme to run once more under cProfile")
+    parser.add_argument("--top", type=int, default=30)
+    args = parser.parse_args()
+    sys.path.insert(0, str(HERE))
+    from subdiv_jax.evaluation.native import cpu_model
+
+    print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
+    print(f"machine: {cpu_model()}, {os.cpu_count()} logical cores; SUBDIV_JAX_WORKERS="
+          f"{args.workers if args.workers is not None else os.environ.get('SUBDIV_JAX_WORKERS', 'unset')}")
+    print("| scheme | cage faces | n | points | import s | Surface wall s | Surface CPU s (process + children) |")
+    print("|---|---|---|---|---|---|---|")
+    for scheme in args.schemes:
+        r = cold_start(scheme, args.n, args.workers)
+        print(f"| {scheme} | {r['faces']} | {args.n} | {r['points']} | {r['import']:.1f} | {r['wall']:.1f} | "
+              f"{r['cpu']:.1f} |", flush=True)
+    if args.profile:
+        cold_start(args.profile, args.n, args.workers, profile=True, top=args.top)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
