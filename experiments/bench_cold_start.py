@@ -1,7 +1,7 @@
 """A new user's first ``Surface`` on the Spot cage, each scheme in a fresh process with an empty cache.
 
     python experiments/bench_cold_start.py [--n 8] [--schemes catmull-clark loop butterfly kobbelt]
-        [--workers N] [--profile SCHEME] [--top 30]
+        [--workers N ...] [--peer /tmp/peer] [--profile SCHEME] [--top 30]
 
 Each scheme's ``Surface(cage, scheme, n)`` runs in a new process whose
 ``SUBDIV_JAX_CACHE`` is a new empty folder, so that every exact table and the
@@ -12,8 +12,11 @@ midpoint split), fan-triangulated for Loop and Butterfly. Printed per scheme:
 the import time, and the ``Surface`` call's wall seconds and CPU seconds of
 the process and its children (pool workers, the compiler), the CPU model
 from :func:`subdiv_jax.evaluation.native.cpu_model`. ``--workers`` sets
-``SUBDIV_JAX_WORKERS`` in the children (1: the serial tables);
-``--profile SCHEME`` runs that scheme once more under cProfile (again with an
+``SUBDIV_JAX_WORKERS`` in the children (1: the serial tables; several values:
+one run each, e.g. ``--workers 1 2``); ``--peer`` (a folder holding another
+tree's ``subdiv_jax/``, e.g. ``git archive <commit> subdiv_jax | tar -x -C
+/tmp/peer``) runs that tree too, alternately with this one, so both meet the
+same machine load; ``--profile SCHEME`` runs that scheme once more under cProfile (again with an
 empty cache) and prints the ``--top`` functions by cumulative time.
 """
 
@@ -65,20 +68,21 @@ print(json.dumps({"file": subdiv_jax.__file__, "faces": len(cage.faces), "import
 """
 
 
-def cold_start(scheme: str, n: int, workers: int | None = None, profile: bool = False, top: int = 30) -> dict:
-    """One fresh process's first ``Surface`` with an empty cache (removed afterwards)."""
+def cold_start(scheme: str, n: int, workers: int | None = None, profile: bool = False, top: int = 30,
+               tree: Path = HERE) -> dict:
+    """One fresh process's first ``Surface`` with ``tree``'s subdiv_jax and an empty cache (removed afterwards)."""
     with tempfile.TemporaryDirectory(prefix="subdiv-jax-cold-") as cache:
-        env = dict(os.environ, PYTHONPATH=str(HERE), SUBDIV_JAX_CACHE=cache)
+        env = dict(os.environ, PYTHONPATH=str(tree), SUBDIV_JAX_CACHE=cache)
         if workers is not None:
             env["SUBDIV_JAX_WORKERS"] = str(workers)
         arguments = [scheme, str(n), "1" if scheme in TRIANGLE_SCHEMES else "0", "1" if profile else "0", str(top)]
-        out = subprocess.run([sys.executable, "-c", _CHILD, *arguments], env=env, cwd=HERE, capture_output=True,
+        out = subprocess.run([sys.executable, "-c", _CHILD, *arguments], env=env, cwd=tree, capture_output=True,
                              text=True)
     if out.returncode:
         raise RuntimeError(f"{scheme}: {out.stderr.strip()}")
     result = json.loads(out.stdout.strip().splitlines()[-1])
-    if not result["file"].startswith(str(HERE)):
-        raise RuntimeError(f"imported {result['file']} instead of this tree's subdiv_jax")
+    if not result["file"].startswith(str(tree)):
+        raise RuntimeError(f"imported {result['file']} instead of {tree}'s subdiv_jax")
     if profile:
         print(out.stderr)
     return result
@@ -88,7 +92,9 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=8)
     parser.add_argument("--schemes", nargs="*", default=["catmull-clark", "loop", "butterfly", "kobbelt"])
-    parser.add_argument("--workers", type=int, help="SUBDIV_JAX_WORKERS in the children (default: unset)")
+    parser.add_argument("--workers", type=int, nargs="*", default=[None],
+                        help="SUBDIV_JAX_WORKERS in the children, one run per value (default: unset)")
+    parser.add_argument("--peer", type=Path, help="a folder holding another tree's subdiv_jax/")
     parser.add_argument("--profile", help="a scheme to run once more under cProfile")
     parser.add_argument("--top", type=int, default=30)
     args = parser.parse_args()
@@ -96,16 +102,21 @@ def main() -> int:
     from subdiv_jax.evaluation.native import cpu_model
 
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
-    print(f"machine: {cpu_model()}, {os.cpu_count()} logical cores; SUBDIV_JAX_WORKERS="
-          f"{args.workers if args.workers is not None else os.environ.get('SUBDIV_JAX_WORKERS', 'unset')}")
-    print("| scheme | cage faces | n | points | import s | Surface wall s | Surface CPU s (process + children) |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"machine: {cpu_model()}, {os.cpu_count()} logical cores")
+    print("| scheme | tree | SUBDIV_JAX_WORKERS | cage faces | n | points | import s | Surface wall s | "
+          "Surface CPU s (process + children) |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    runs = [("this tree", HERE, workers) for workers in args.workers]
+    if args.peer:
+        runs.insert(0, ("peer", args.peer.resolve(), None))
     for scheme in args.schemes:
-        r = cold_start(scheme, args.n, args.workers)
-        print(f"| {scheme} | {r['faces']} | {args.n} | {r['points']} | {r['import']:.1f} | {r['wall']:.1f} | "
-              f"{r['cpu']:.1f} |", flush=True)
+        for label, tree, workers in runs:
+            r = cold_start(scheme, args.n, workers, tree=tree)
+            shown = "unset" if workers is None else workers
+            print(f"| {scheme} | {label} | {shown} | {r['faces']} | {args.n} | {r['points']} | {r['import']:.1f} | "
+                  f"{r['wall']:.1f} | {r['cpu']:.1f} |", flush=True)
     if args.profile:
-        cold_start(args.profile, args.n, args.workers, profile=True, top=args.top)
+        cold_start(args.profile, args.n, args.workers[0], profile=True, top=args.top)
     return 0
 
 

@@ -624,6 +624,8 @@ class _FaceTiles:
                 except MissingTable as error:
                     missing[error.request] = None
                     continue
+                except Exception:
+                    break  # the pass in order raises it in its turn, after the tables before it
                 items = sum(len(tile.items) for tile in found[0])
                 if j > k and self.kept_items + items <= _KEPT_ITEMS:
                     self.kept[j] = found
@@ -640,7 +642,9 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     each face's patches at their own count, edges shared as in :func:`_patch_sides`).
     Before any work, the samples and their memory are estimated and a ValueError raised
     when they exceed ``memory_limit`` (bytes, None for none, or ``"auto"``: see
-    :mod:`subdiv_jax.topology.memory`).
+    :mod:`subdiv_jax.topology.memory`). Exact tables missing from the disk cache are computed
+    ahead of the faces that need them, in worker processes (:mod:`subdiv_jax.tables.parallel`;
+    ``SUBDIV_JAX_WORKERS=1`` computes them here), with an ``exact tables`` bar where ``progress``.
     """
     scheme = surface_scheme(scheme)
     lattice = scheme.lattice
