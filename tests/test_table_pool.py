@@ -201,3 +201,18 @@ def test_crease_and_boundary_sectors_in_the_pool(cache, monkeypatch):
     for request in requests:
         serial = _compute_ev_face_table(request.scheme, request.valence, request.n, None, request.kind)
         assert _exact(request) == (serial.samples, serial.support, serial.values, serial.du, serial.dv)
+
+
+def test_workers_that_die_leave_their_tables_to_this_process(cache, monkeypatch):
+    monkeypatch.setenv("SUBDIV_JAX_WORKERS", "2")
+    monkeypatch.setattr(parallel, "_WORKER", "import sys; sys.exit(3)")
+    with pytest.warns(RuntimeWarning, match="exited with code 3"):
+        with TablePool(progress=True) as pool:
+            pool.compute(REQUESTS[:3])
+            pool.compute(REQUESTS[3:])  # no workers again: computed here
+    assert [(bar.total, bar.updates) for bar in _Bar.made] == [(len(REQUESTS), len(REQUESTS))]
+    clear_memory_caches()
+    with tables_on_disk():
+        for request in REQUESTS:
+            serial = _compute_ev_face_table(request.scheme, request.valence, request.n, request.corners, request.kind)
+            assert _exact(request) == (serial.samples, serial.support, serial.values, serial.du, serial.dv)

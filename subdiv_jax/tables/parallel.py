@@ -25,7 +25,8 @@ import the user's main script again in every child (a script without an
 ``if __name__ == "__main__"`` guard would build its surface there). An
 exception in a worker is raised again in the parent, the same type with the
 worker's traceback as a note (a :class:`RuntimeError` naming it where the
-exception cannot be pickled). A tqdm bar ``exact tables`` counts the computed
+exception cannot be pickled); a worker that cannot start or dies without an
+answer leaves its tables to the calling process, with a ``RuntimeWarning``. A tqdm bar ``exact tables`` counts the computed
 tables of all rounds, with an estimate of the time left.
 """
 
@@ -38,6 +39,7 @@ import subprocess
 import sys
 import tempfile
 import threading
+import warnings
 from pathlib import Path
 
 from tqdm import tqdm
@@ -125,8 +127,11 @@ class _Worker:
                 self.process.stdin.flush()
                 answer = pickle.load(self.process.stdout)
             except (OSError, EOFError, ValueError, pickle.UnpicklingError):
-                answer = ("error", None, f"the table worker (pid {self.process.pid}) exited with code "
-                                         f"{self.process.poll()}")
+                try:
+                    code = self.process.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    code = None
+                answer = ("lost", None, f"the table worker (pid {self.process.pid}) exited with code {code}")
             answers.put((request, answer))
             if answer[0] != "ok":
                 return
@@ -134,11 +139,10 @@ class _Worker:
     def close(self, kill: bool = False) -> None:
         if kill:
             self.process.kill()
-        else:
-            try:
-                self.process.stdin.close()
-            except OSError:
-                pass
+        try:
+            self.process.stdin.close()  # the worker's end of input: it exits
+        except OSError:
+            pass  # it has gone already
         self.process.wait()
         self.process.stdout.close()
 
@@ -164,6 +168,7 @@ class TablePool:
         self._workers: list[_Worker] = []
         self._bar = None
         self._directory = cache_directory()
+        self._unavailable = False
 
     def __enter__(self) -> "TablePool":
         return self
@@ -186,7 +191,7 @@ class TablePool:
         self._count(len(requests))
         parallel = [r for r in requests if SURFACE_SCHEMES.get(r.scheme.name) is r.scheme]
         workers = worker_count(len(parallel)) if len(parallel) > 1 else 1
-        if workers > 1 and not self._workers and not _writable(self._directory):
+        if self._unavailable or (workers > 1 and not self._workers and not _writable(self._directory)):
             workers = 1
         if workers == 1:
             parallel = []
@@ -198,8 +203,12 @@ class TablePool:
             self._parallel(parallel, workers)
 
     def _parallel(self, requests: list[TableRequest], workers: int) -> None:
-        while len(self._workers) < workers:
-            self._workers.append(_Worker(self._directory))
+        try:
+            while len(self._workers) < workers:
+                self._workers.append(_Worker(self._directory))
+        except OSError as error:  # no interpreter to start (an embedded Python): compute here
+            self._lost(requests, f"cannot start a table worker ({error})")
+            return
         work: queue.Queue = queue.Queue()
         answers: queue.Queue = queue.Queue()
         for request in requests:
@@ -210,28 +219,42 @@ class TablePool:
             work.put(None)  # one end marker per feeder
         for feeder in feeders:
             feeder.start()
-        failed = None
+        failed, done = None, set()
         for _ in range(len(requests)):
             request, answer = answers.get()
             if answer[0] != "ok":
-                failed = (request, *answer[1:])
+                failed = (request, *answer)
                 break
+            done.add(request)
             self._bar.update()
         if failed is not None:
             for worker in self._workers:  # the feeders' reads end, then the pipes close
                 worker.process.kill()
             for feeder in feeders:
                 feeder.join()
-            self.close(kill=True)
-            _raise(*failed)
+            request, status, error, text = failed
+            self.close(kill=True, bar=status == "error")
+            if status == "error":
+                _raise(request, error, text)
+            self._lost([r for r in requests if r not in done], text)
+            return
         for feeder in feeders:
             feeder.join()
 
-    def close(self, kill: bool = False) -> None:
-        """Stop the workers (``kill``: at once, e.g. after an error) and close the bar."""
+    def _lost(self, requests: list[TableRequest], reason: str) -> None:
+        """Compute the requests here, the workers being unavailable (also in later rounds)."""
+        self._unavailable = True
+        warnings.warn(f"subdiv-jax: {reason}; computing the remaining {len(requests)} exact tables in this process",
+                      RuntimeWarning, stacklevel=4)
+        for request in requests:
+            compute_table(request)
+            self._bar.update()
+
+    def close(self, kill: bool = False, bar: bool = True) -> None:
+        """Stop the workers (``kill``: at once, e.g. after an error) and close the bar (unless ``bar`` is False)."""
         workers, self._workers = self._workers, []
         for worker in workers:
             worker.close(kill)
-        if self._bar is not None:
+        if bar and self._bar is not None:
             self._bar.close()
             self._bar = None
