@@ -10,7 +10,9 @@ native kernel are built from scratch, as on a first install. The cage is
 as it is for Catmull-Clark and Kobbelt (whose net of a mixed cage is its
 midpoint split), fan-triangulated for Loop and Butterfly. Printed per scheme:
 the import time, and the ``Surface`` call's wall seconds and CPU seconds of
-the process and its children (pool workers, the compiler), the CPU model
+the process and its children (table workers, the compiler of the native
+kernel), the children's share, and the wall and process CPU seconds of its
+layout (the kernel's compiler runs meanwhile, from a thread); the CPU model
 from :func:`subdiv_jax.evaluation.native.cpu_model`. ``--workers`` sets
 ``SUBDIV_JAX_WORKERS`` in the children (1: the serial tables; several values:
 one run each, e.g. ``--workers 1 2``); ``--peer`` (a folder holding another
@@ -51,20 +53,35 @@ def cpu():
     return sum(resource.getrusage(who).ru_utime + resource.getrusage(who).ru_stime
                for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
 
+import subdiv_jax.evaluation.surface as surface_module
+layout_times = []
+
+def timed_layout(*args, _layout=surface_module.surface_layout, **kwargs):
+    wall, own = time.perf_counter(), resource.getrusage(resource.RUSAGE_SELF)
+    out = _layout(*args, **kwargs)
+    after = resource.getrusage(resource.RUSAGE_SELF)
+    layout_times.append((time.perf_counter() - wall, after.ru_utime + after.ru_stime - own.ru_utime - own.ru_stime))
+    return out
+
+surface_module.surface_layout = timed_layout  # the layout's share of the Surface call
 if profile:
     import cProfile, io, pstats
     profiler = cProfile.Profile()
     profiler.enable()
 start, start_cpu = time.perf_counter(), cpu()
+children = resource.getrusage(resource.RUSAGE_CHILDREN)
 surface = Surface(cage, scheme, n, progress=False)
 seconds, cpu_seconds = time.perf_counter() - start, cpu() - start_cpu
+after = resource.getrusage(resource.RUSAGE_CHILDREN)
+children_seconds = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
 if profile:
     profiler.disable()
     text = io.StringIO()
     pstats.Stats(profiler, stream=text).sort_stats("cumulative").print_stats(top)
     print(text.getvalue(), file=sys.stderr)
 print(json.dumps({"file": subdiv_jax.__file__, "faces": len(cage.faces), "import": imported, "wall": seconds,
-                  "cpu": cpu_seconds, "points": int(surface.layout.num_points)}))
+                  "cpu": cpu_seconds, "children": children_seconds, "layout": layout_times[0],
+                  "points": int(surface.layout.num_points)}))
 """
 
 
@@ -104,8 +121,8 @@ def main() -> int:
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
     print(f"machine: {cpu_model()}, {os.cpu_count()} logical cores")
     print("| scheme | tree | SUBDIV_JAX_WORKERS | cage faces | n | points | import s | Surface wall s | "
-          "Surface CPU s (process + children) |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "Surface CPU s (process + children) | of which children | layout wall, CPU s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     runs = [("this tree", HERE, workers) for workers in args.workers]
     if args.peer:
         runs.insert(0, ("peer", args.peer.resolve(), None))
@@ -114,7 +131,8 @@ def main() -> int:
             r = cold_start(scheme, args.n, workers, tree=tree)
             shown = "unset" if workers is None else workers
             print(f"| {scheme} | {label} | {shown} | {r['faces']} | {args.n} | {r['points']} | {r['import']:.1f} | "
-                  f"{r['wall']:.1f} | {r['cpu']:.1f} |", flush=True)
+                  f"{r['wall']:.1f} | {r['cpu']:.1f} | {r['children']:.1f} | {r['layout'][0]:.1f}, {r['layout'][1]:.1f} |",
+                  flush=True)
     if args.profile:
         cold_start(args.profile, args.n, args.workers[0], profile=True, top=args.top)
     return 0

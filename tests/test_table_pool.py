@@ -17,6 +17,7 @@ from subdiv_jax.tables.cache import TableCache
 from subdiv_jax.tables.parallel import TablePool, worker_count
 from subdiv_jax.tables.surfaces import (MissingTable, TableRequest, _compute_ev_face_table, clear_memory_caches,
                                         ev_face_table, tables_on_disk)
+from subdiv_jax.topology import layout as layout_module
 from subdiv_jax.topology.cage import load_cage
 from subdiv_jax.topology.layout import surface_layout
 
@@ -189,6 +190,11 @@ def test_a_layout_with_the_pool_is_the_serial_one(cache, tmp_path, monkeypatch):
         monkeypatch.setattr(parallel, "tqdm", _Bar)
     assert tables["2"] == tables["1"]  # the exact tables, entry by entry
     assert layouts["2"] == layouts["1"]
+    # With every table on disk no look-ahead runs: the faces' tiles come one by one, as before the pool.
+    monkeypatch.setenv("SUBDIV_JAX_CACHE", str(tmp_path / "workers-1"))
+    clear_memory_caches()
+    monkeypatch.setattr(layout_module._FaceTiles, "_look_ahead", None)
+    assert _content(surface_layout(load_cage(path), "loop", 2, progress=False)) == layouts["1"]
 
 
 def test_crease_and_boundary_sectors_in_the_pool(cache, monkeypatch):
