@@ -197,7 +197,7 @@ class TablePool:
             parallel = []
         for request in requests:
             if request not in parallel:
-                compute_table(request)
+                compute_table(request, arrays=False)  # this process rounds what it uses, when it does
                 self._bar.update()
         if parallel:
             self._parallel(parallel, workers)
@@ -247,7 +247,7 @@ class TablePool:
         warnings.warn(f"subdiv-jax: {reason}; computing the remaining {len(requests)} exact tables in this process",
                       RuntimeWarning, stacklevel=4)
         for request in requests:
-            compute_table(request)
+            compute_table(request, arrays=False)
             self._bar.update()
 
     def close(self, kill: bool = False, bar: bool = True) -> None:

@@ -609,15 +609,17 @@ def tables_on_disk(exempt=frozenset()):
         _ON_DISK.reset(token)
 
 
-def compute_table(request: TableRequest) -> EVFaceTable:
-    """The request's table, computed where missing and stored with its float64 and float32 matrices in the disk cache.
+def compute_table(request: TableRequest, arrays: bool = True) -> EVFaceTable:
+    """The request's table, computed where missing and stored in the disk cache, with its float64 and float32
+    matrices where ``arrays`` (else they are rounded when first asked for, as any table's).
 
     What a worker of :mod:`subdiv_jax.tables.parallel` does; outside :func:`tables_on_disk` whatever the caller's mode.
     """
     token = _ON_DISK.set(None)
     try:
         table = _ev_face_table(request.scheme, request.valence, request.n, True, request.corners, request.kind)
-        for kind in ("values", "du", "dv") if request.scheme.regular_smoothness >= 1 else ("values",):
+        kinds = ("values", "du", "dv") if request.scheme.regular_smoothness >= 1 else ("values",)
+        for kind in kinds if arrays else ():
             for dtype in (np.float64, np.float32):  # what layouts read
                 table.array(kind, dtype)
     finally:
