@@ -53,10 +53,10 @@ __all__ = ["TablePool", "worker_count"]
 _VARIABLE = "SUBDIV_JAX_WORKERS"
 _PACKAGE_PARENT = str(Path(__file__).resolve().parents[2])
 
-# The worker: read pickled requests from stdin until it closes, answer each with ("ok", seconds) or
+# The worker: read pickled requests from stdin until it closes, answer each with ("ok",) or
 # ("error", exception, traceback text) on the original stdout (prints go to stderr).
 _WORKER = r"""
-import os, pickle, sys, time, traceback
+import os, pickle, sys, traceback
 sys.path.insert(0, sys.argv[1])
 answers = os.fdopen(os.dup(1), "wb")
 os.dup2(2, 1)
@@ -67,10 +67,9 @@ while True:
         request = pickle.load(requests)
     except EOFError:
         break
-    start = time.perf_counter()
     try:
         compute_table(request)
-        answer = ("ok", time.perf_counter() - start)
+        answer = ("ok",)
     except BaseException as error:
         text = traceback.format_exc()
         try:
