@@ -280,3 +280,170 @@ def test_butterfly_surface_normals_at_evs_are_the_limit_of_nearby_normals(x64):
         near = corner_points(fine, {(1, 0): 0, (n - 1, 1): 1, (0, n - 1): 2})
         gaps.append(max(np.arccos(np.clip(at_ev[evs[v]] @ normals[near[v]], -1, 1)) for v in evs))
     assert gaps[1] < gaps[0] / 2.5 and gaps[1] < 0.15, gaps  # two halvings: about a quarter
+
+
+# ----------------------------------------------------------------- masks of refined levels, in layouts
+
+SPOT = SHARED / "data" / "cages" / "spot_control_mesh.obj"
+
+
+def _named_points(layout, cage):
+    """Global point -> ("vertex", v) or ("centre", f), from each point's owner sample."""
+    named = {}
+    for point, s in enumerate(layout.point_source.tolist()):
+        p, n = int(layout.sample_patch[s]), int(layout.sample_n[s])
+        face, c, ij = cage.faces[int(layout.patch_face[p])], int(layout.patch_subface[p]), tuple(layout.sample_ij[s].tolist())
+        if c >= 0:
+            named[point] = ("centre", int(layout.patch_face[p])) if ij == (n, n) else ("vertex", face[c]) if ij == (0, 0) else None
+        else:
+            corners = {(0, 0): 0, (n, 0): 1, (0, n): 2} if len(face) == 3 else {(0, 0): 0, (n, 0): 1, (n, n): 2, (0, n): 3}
+            named[point] = ("vertex", face[corners[ij]]) if ij in corners else None
+    return named
+
+
+def _layout_masks(layout):
+    """Global point -> two {cage vertex: float64 weight} rows, for the points with tangent masks."""
+    found = {}
+    for k, row in enumerate(layout.tangent_rows.tolist()):
+        found[int(layout.undefined[row])] = [{int(v): float(w) for v, w in zip(layout.tangent_gather[k], weights) if w}
+                                             for weights in layout.tangent_weights[k]]
+    return found
+
+
+def _refined_masks(scheme, refinement, w, mapping=None):
+    """The exact masks at vertex w of ``refinement.mesh`` composed with its exact rows, each sum rounded
+    by mpmath: two {coarse vertex: float64} rows (an independent path: one whole refinement step)."""
+    from subdiv_jax.topology.patches import ev_neighbourhood
+
+    coordinates, _, masks = exact_ev_tangent_masks(scheme, len(refinement.mesh.vertex_faces[w]))
+    mapping = mapping or ev_neighbourhood(refinement.mesh, scheme, w)
+    rows = []
+    for u in masks:
+        sums = {}
+        for c, x in zip(coordinates, u):
+            for t, y in refinement.rows[mapping[c]].items():
+                sums[t] = sums.get(t, 0) + x * y
+        rows.append({t: _reference_float(x) if isinstance(x, (FieldElement, QuadraticElement)) else float(x)
+                     for t, x in sums.items() if x})
+    return rows
+
+
+def test_catmull_clark_masks_at_split_centres_and_next_to_non_quads_are_the_refined_cages(x64):
+    """Spot (triangles and pentagons): every point without du x dv has masks; at the faces' centres and at
+    the EVs next to non-quads they are the refined cage's masks at its EV times its exact rows, rounded
+    once, and the normals are theirs."""
+    import jax.numpy as jnp
+
+    from subdiv_jax import refine
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SPOT)
+    mesh = cage.mesh
+    surface = Surface(cage, "catmull-clark", 1, progress=False)
+    layout = surface.layout
+    masks = _layout_masks(layout)
+    assert len(masks) == len(layout.undefined) == 100  # no area-weighted estimate left
+    refinement = refine(mesh, "catmull-clark")
+    named = _named_points(layout, cage)
+    control = cage.vertices + np.random.default_rng(7).normal(scale=0.02, size=cage.vertices.shape)
+    normals = np.asarray(surface.normals(jnp.asarray(control)))
+    fine = np.array([sum(w * control[t] for t, w in row.items()) for row in refinement.rows])
+    checked = {"centre": 0, "vertex": 0}
+    for point in layout.undefined.tolist():
+        kind, at = named[point]
+        if kind == "vertex" and all(len(mesh.faces[f]) == 4 for f in mesh.vertex_faces[at]):
+            continue  # matched at level 0 (the tests above)
+        w = refinement.face_point(at) if kind == "centre" else at  # vertex points keep their index
+        assert masks[point] == _refined_masks("catmull-clark", refinement, w)
+        coordinates, float_masks = ev_tangent_masks("catmull-clark", len(refinement.mesh.vertex_faces[w]))
+        from subdiv_jax.topology.patches import ev_neighbourhood
+
+        mapping = ev_neighbourhood(refinement.mesh, "catmull-clark", w)
+        reference = np.cross(*(float_masks @ fine[[mapping[c] for c in coordinates]]))
+        assert abs(normals[point] @ reference) / np.linalg.norm(reference) > 1 - 1e-12
+        checked[kind] += 1
+    assert checked == {"centre": 20, "vertex": 20}, checked
+
+
+def test_butterfly_masks_next_to_other_evs_are_one_steps(x64):
+    """Butterfly's edge stencils change next to every EV: at an EV whose neighbours are EVs too (the
+    icosahedron's twelve) the level-0 disk's matrix is not the mesh's, and the masks are those of the
+    vertex after one step (its ring then regular) times the step's exact rows."""
+    from subdiv_jax import refine
+    from subdiv_jax.topology.cage import load_cage
+    from subdiv_jax.topology.layout import surface_layout
+
+    cage = load_cage(SHAPES / "loop_icosahedron.obj")
+    layout = surface_layout(cage, "butterfly", 1, progress=False)
+    masks, named = _layout_masks(layout), _named_points(layout, cage)
+    refinement = refine(cage.mesh, "butterfly")
+    assert len(masks) == 12
+    level_zero = ev_tangent_masks("butterfly", 5)[1]
+    for point, rows in masks.items():
+        _, v = named[point]
+        assert rows == _refined_masks("butterfly", refinement, v)
+        assert max(len(row) for row in rows) > len(level_zero[0])  # wider than the cage's own ring
+
+
+def _angles_near(cage, scheme, control, resolutions, point_of, near):
+    """Per n: the largest angle between the limit normal at a named point and the normals of the samples
+    ``near(n)`` (patch (i, j) next to it), over the patches around it."""
+    import jax.numpy as jnp
+
+    from subdiv_jax.evaluation.surface import Surface
+
+    coarse = Surface(cage, scheme, resolutions[0], progress=False)
+    named = _named_points(coarse.layout, cage)
+    at = np.asarray(coarse.normals(jnp.asarray(control)))[[p for p, name in named.items() if name == point_of][0]]
+    angles = []
+    for n in resolutions:
+        surface = Surface(cage, scheme, n, progress=False)
+        layout = surface.layout
+        normals = np.asarray(surface.normals(jnp.asarray(control)))
+        found = []
+        for s in range(len(layout.sample_point)):
+            p = int(layout.sample_patch[s])
+            ij = tuple(layout.sample_ij[s].tolist())
+            if near(cage, layout, p, ij, int(layout.sample_n[s]), point_of):
+                found.append(np.arccos(min(1.0, abs(normals[layout.sample_point[s]] @ at))))
+        assert found
+        angles.append(max(found))
+    return np.array(angles)
+
+
+def _next_to_centre(cage, layout, p, ij, n, point_of):
+    return int(layout.patch_subface[p]) >= 0 and int(layout.patch_face[p]) == point_of[1] and ij == (n - 1, n - 1)
+
+
+def _next_to_vertex(cage, layout, p, ij, n, point_of):
+    face, c = cage.faces[int(layout.patch_face[p])], int(layout.patch_subface[p])
+    if c >= 0:
+        return face[c] == point_of[1] and ij == (1, 1)
+    if len(face) != 4 or point_of[1] not in face:
+        return False
+    return ij == ((1, 1), (n - 1, 1), (n - 1, n - 1), (1, n - 1))[face.index(point_of[1])]
+
+
+@pytest.mark.parametrize("scheme, point_of, near, resolutions, rate", [
+    # Catmull-Clark: about halving (lambda_3 / lambda); Kobbelt: slower, its rate not reached yet at n = 32.
+    ("catmull-clark", ("centre", 1), _next_to_centre, (2, 4, 8, 16), 0.7),  # a triangle's: valence 3 after one step
+    ("catmull-clark", ("vertex", 0), _next_to_vertex, (2, 4, 8, 16), 0.7),  # the apex: four triangles around it
+    ("catmull-clark", ("vertex", 4), _next_to_vertex, (2, 4, 8, 16), 0.7),  # a base corner: two triangles, the quad
+    ("kobbelt", ("centre", 1), _next_to_centre, (4, 8, 16, 32), 0.8),
+    ("kobbelt", ("vertex", 0), _next_to_vertex, (4, 8, 16, 32), 0.8),
+    ("kobbelt", ("vertex", 4), _next_to_vertex, (4, 8, 16, 32), 0.8),
+])
+def test_masks_of_refined_levels_are_the_limit_of_the_exact_sample_normals(x64, scheme, point_of, near, resolutions,
+                                                                           rate):
+    """On OpenSubdiv's pyramid (four triangles, one quad): the angle between the mask normal at a point
+    whose masks come from a refined level (Kobbelt: every point, its net being the midpoint split) and
+    the exact samples' normals one step (1/n) away shrinks geometrically as n doubles (a wrong plane
+    would leave it at a constant)."""
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SHAPES / "catmark_pyramid.obj")
+    control = cage.vertices + np.random.default_rng(11).normal(scale=0.05, size=cage.vertices.shape)
+    angles = _angles_near(cage, scheme, control, resolutions, point_of, near)
+    ratios = angles[1:] / angles[:-1]
+    assert np.all(ratios < 0.95) and ratios[-1] < rate, (angles, ratios)

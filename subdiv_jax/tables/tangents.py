@@ -34,6 +34,7 @@ not built here).
 
 from __future__ import annotations
 
+from fractions import Fraction
 from functools import lru_cache
 
 import numpy as np
@@ -140,6 +141,31 @@ def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
     if singular[1] < 1e-9 * singular[0] or residual > 1e-9:
         return None
     return tuple(disk.coordinates[v] for v in members), masks
+
+
+def exact_tangent_rows(scheme: SchemeLike, faces: int, kind: SectorKind | str = SectorKind.SMOOTH):
+    """``(coordinates, (row_1, row_2))``: the rows of :func:`ev_tangent_masks` (``kind`` smooth) or
+    :func:`sector_tangent_masks` with each weight's exact value, where the weight is exact (a field
+    element or a Fraction), else the float64 weight itself as a Fraction; None where those give None.
+
+    Rounding each weight to float64 gives those functions' rows: products with exact refinement
+    rows (the masks of a vertex of a refined level over the cage) are summed exactly and rounded once.
+    """
+    scheme, kind = surface_scheme(scheme), SectorKind(kind)
+    if kind is SectorKind.SMOOTH:
+        found, exact = ev_tangent_masks(scheme, faces), _exact_ev_tangent_masks(scheme, faces)
+        if found is None:
+            return None
+        return found[0], tuple(exact[2]) if exact is not None else tuple(tuple(map(Fraction, row)) for row in found[1])
+    found = sector_tangent_masks(scheme, kind, faces)
+    if found is None:
+        return None
+    rows = [tuple(map(Fraction, row)) for row in found[1]]  # a corner's integers, a dart's floats
+    if kind is SectorKind.CREASE:
+        cross = _crease_cross(scheme, faces)
+        if cross is not None:
+            rows[1] = tuple(cross[2])
+    return found[0], tuple(rows)
 
 
 def _rounded(x) -> float:

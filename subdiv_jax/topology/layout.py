@@ -50,9 +50,9 @@ from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage, connected_groups
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
-from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
-from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
-                                         array_matches, sharpened)
+from subdiv_jax.tables.tangents import _rounded, exact_tangent_rows
+from subdiv_jax.topology.patches import (_corner, _cycle_from, _disk_within, _hierarchy, _walk, array_matches,
+                                         ev_neighbourhood, face_tiles, sharpened)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -693,15 +693,19 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
     vertex_points = dict(zip(*(part.tolist() for part in vertex_points)))
+    # The corner (n, n) of a corner sub-face is its face's centre.
+    centre = np.flatnonzero((samples.ij == samples.n[:, None]).all(axis=1) & (np.array(
+        [c is not None for _, c, _ in patches])[samples.patch] if len(patches) else False))
+    centre_points = dict(zip(sample_point[centre].tolist(), patch_face[samples.patch[centre]].tolist()))
     side_face = patch_face[samples.patch[side_sample]]
-    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], origin,
+    tangents = _ev_tangents(cage, scheme, hierarchy, vertex_points, centre_points, undefined, origin,
                             side_face[undefined])
     side_estimates = None
     if len(side_point) > len(row_sample):
         rows = len(row_sample) + np.flatnonzero(sample_undefined[side_sample[len(row_sample):]])
         if len(rows):
             side_fallback, side_owners = _fallback_triangles(triangles, rows, normal_triangles)
-            side_tangents = _ev_tangents(cage, scheme, vertex_points, side_point[rows], hierarchy.features[0],
+            side_tangents = _ev_tangents(cage, scheme, hierarchy, vertex_points, centre_points, side_point[rows],
                                          origin, side_face[rows])
             side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
     side_groups, side_rows = _side_groups(repeated_work, side_sample[len(row_sample):], len(sample_point),
@@ -1222,45 +1226,36 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features,
-                 origin: np.ndarray, faces: np.ndarray | None = None):
-    """Limit tangent masks of the undefined points that are EVs or sector centres matched at level 0
-    (others keep None).
+def _ev_tangents(cage: Cage, scheme: SurfaceScheme, hierarchy, vertex_of: dict[int, int], centre_of: dict[int, int],
+                 undefined: np.ndarray, origin: np.ndarray, faces: np.ndarray):
+    """Limit tangent masks (U, 2, m) over the cage vertices of the undefined points at cage vertices and
+    at the centres of split faces, and those points' rows (others keep the area-weighted estimate).
 
     ``vertex_of`` maps the global points at cage vertices to those vertices (of the original cage: a
-    cut cage's vertices map to them by ``origin``); ``faces`` (per row, a face of the row's side; needed
-    where the vertex is sharp or was cut) picks the sector. Smooth vertices take
-    :func:`~subdiv_jax.tables.tangents.ev_tangent_masks`; vertices with infinitely sharp edges take
-    their dart, crease or corner sector's :func:`~subdiv_jax.tables.tangents.sector_tangent_masks`.
-    Vertices with semi-sharp features or vertex sharpness, sectors without masks and those not matched
-    at level 0 keep None: their normals are the area-weighted normals of their side's triangles.
+    cut cage's vertices map to them by ``origin``), ``centre_of`` the points at split faces' centres
+    to the faces; ``faces`` (per row, a face of the row's side) picks the sector. The masks are
+    those of the point's vertex at the first level of ``hierarchy`` where its configuration has
+    them (:func:`_level_tangents`), taken to the cage by the exact refinement rows.
     """
+    if scheme.regular_smoothness < 1:
+        return None, None, None  # C^0 schemes (bilinear) have no tangent plane to take
     found = []
     copies = np.bincount(origin, minlength=int(origin.max()) + 1)
     copy_of = {int(o): c for c, o in enumerate(origin) if copies[o] == 1}
-    for row, point in enumerate(undefined):
-        v = _copy(cage, origin, copy_of, vertex_of.get(int(point)), None if faces is None else int(faces[row]))
-        if v is None:
+    for row, point in enumerate(undefined.tolist()):
+        face = int(faces[row])
+        v = _copy(cage, origin, copy_of, vertex_of.get(point), face)
+        if v is not None:
+            masks = _level_tangents(hierarchy, scheme, 0, v, face)
+        elif point in centre_of:  # after one step the centre is the face point, an EV of the face's size
+            hierarchy.mesh(1)
+            step = hierarchy.steps[0]
+            masks = _level_tangents(hierarchy, scheme, 1, step.face_point(centre_of[point]),
+                                    step.children[centre_of[point]][0])
+        else:
             continue
-        around = [features.edge(*cage.mesh.edges[e]) for e in cage.mesh.vertex_edges[v]]
-        if features.vertex(v) > 0 or any(is_semi_sharp(s) for s in around):
-            continue
-        if any(s > 0 for s in around):
-            if faces is None or not scheme.sharp_features or scheme.regular_smoothness < 1:
-                continue  # C^0 schemes (bilinear) have no tangent plane to take
-            found_sector = _sector_tangents(cage, scheme, features, v, cage.faces[int(faces[row])])
-            if found_sector is not None:
-                found.append((row, [int(origin[u]) for u in found_sector[0]], found_sector[1]))
-            continue
-        valence = len(cage.mesh.vertex_faces[v])
-        masks = ev_tangent_masks(scheme, valence) if valence >= 3 else None
-        if masks is None:
-            continue
-        mapping = ev_neighbourhood(cage.mesh, scheme, v)
-        coordinates, weights = masks
-        if mapping is None or not all(c in mapping for c in coordinates):
-            continue
-        found.append((row, [int(origin[mapping[c]]) for c in coordinates], weights))
+        if masks is not None:
+            found.append((row, [int(origin[u]) for u in masks[0]], masks[1]))
     if not found:
         return None, None, None
     width = max(len(g) for _, g, _ in found)
@@ -1272,6 +1267,126 @@ def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], u
     return np.array([row for row, _, _ in found], dtype=np.int64), gather, weights
 
 
+def _level_tangents(hierarchy, scheme: SurfaceScheme, level: int, v: int, face: int):
+    """(cage vertices, masks (2, m)) of the limit tangents at the level-``level`` vertex v on the side of
+    ``face`` (a face there around v), or None.
+
+    A vertex whose configuration has no masks at its level (faces of another size around it,
+    semi-sharp features, for Butterfly and Kobbelt another EV among the vertices the masks weigh,
+    Kobbelt's midpoint split of a mixed cage) is followed down the hierarchy's levels: the limit
+    tangents of its descendant's masks ``l`` over level-L vertices ``X_L = R P`` are ``(l R) . P``,
+    with R the exact refinement rows (:meth:`_Hierarchy.to_base`). Sectors whose matrix has no
+    tangent plane (:func:`~subdiv_jax.tables.tangents.sector_tangent_masks`), corner disks and darts
+    and vertices of sharpness > 0, keep None.
+    """
+    top = 8 + hierarchy.semi_sharp_levels
+    while level <= top:
+        mesh = hierarchy.mesh(level)
+        found = None
+        if not (level == 0 and scheme.quad_net_first and mesh.has_non_quads):  # Kobbelt's net is the split
+            found = _configuration_tangents(mesh, hierarchy.features[level], scheme, v, mesh.faces[face])
+        if found is False:
+            return None
+        if found is not None:
+            try:
+                return _composed(hierarchy, level, *found)
+            except RuntimeError:  # a vertex outside the refined part: its rows were never formed
+                return None
+        if len(hierarchy.steps) <= level and hierarchy.sparse:
+            return None  # a sparse hierarchy refines only the faces its tables need
+        hierarchy.mesh(level + 1)
+        step = hierarchy.steps[level]
+        children = step.children.get(face)
+        if children is None or (step.local is not None and v not in step.local):
+            return None
+        v = step.vertex_point(v)
+        face = next(c for c in children if v in hierarchy.meshes[level + 1].faces[c])
+        level += 1
+    return None
+
+
+def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, v: int, face):
+    """(mesh vertices, exact rows) of the tangent masks at v on the side of ``face`` where this level's
+    configuration has them, None where a finer level may (refine), False where none will."""
+    try:
+        corner = _corner(mesh, features, scheme, tuple(face), v)
+    except ValueError:  # a sector too small for exact evaluation: no masks either
+        return False
+    if corner is None:
+        return None
+    if corner.kind is SectorKind.SMOOTH and v in mesh.boundary_vertices:
+        return False  # the boundary of a scheme without sharp rules
+    if corner.kind is SectorKind.SMOOTH:
+        masks = exact_tangent_rows(scheme, corner.faces)
+        if masks is None:
+            return False
+        coordinates, rows = masks
+        if scheme.valence_only_in_vertex_rule:
+            mapping = ev_neighbourhood(mesh, scheme, v)
+        else:
+            mapping = _regular_members(mesh, scheme, v, coordinates)
+        if mapping is None or not all(c in mapping for c in coordinates):
+            return None
+        return [mapping[c] for c in coordinates], rows
+    if corner.kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER) or not scheme.sharp_features:
+        return False
+    masks = exact_tangent_rows(scheme, corner.faces, corner.kind)
+    if masks is None:
+        return False
+    disk = ev_disk(scheme, corner.faces, kind=corner.kind)
+    points = ((0, 0), (1, 0), (0, 1)) if scheme.lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
+    disk_face = tuple(disk.index[disk.coordinate(corner.index, i, j)] for i, j in points)
+    needed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
+    pairs = _walk(disk, disk_face, mesh, _cycle_from(tuple(face), v), needed)
+    coordinates, rows = masks
+    if pairs is None or not needed <= set(pairs):
+        return None
+    mapping = {disk.coordinates[d]: m for d, m in pairs.items()}
+    if not all(c in mapping for c in coordinates):
+        return None
+    return [mapping[c] for c in coordinates], rows
+
+
+def _regular_members(mesh: PolygonMesh, scheme: SurfaceScheme, v: int, coordinates) -> dict | None:
+    """Disk coordinate -> mesh vertex over the rings of ``coordinates`` around v, for the schemes whose
+    stencils change next to any EV (Butterfly, Kobbelt): the masks' own vertices must be regular
+    interior vertices (v of its valence), with the scheme's faces around them, as the walk of
+    Kobbelt's and Butterfly's EV tables admits them; else None."""
+    size, valence = scheme.face_size, len(mesh.vertex_faces[v])
+    disk = ev_disk(scheme, valence)
+    members = {disk.index[c] for c in coordinates}
+    ring = max(scheme.lattice.ring(i, j) for _, i, j in coordinates)
+
+    def admit(d: int, m: int) -> bool:
+        return d not in members or (
+            m not in mesh.boundary_vertices and all(len(mesh.faces[f]) == size for f in mesh.vertex_faces[m])
+            and len(mesh.vertex_faces[m]) == (valence if d == 0 else scheme.lattice.regular_valence))
+
+    start = _cycle_from(mesh.faces[mesh.vertex_faces[v][0]], v)
+    pairs = _walk(disk, disk.corner_face, mesh, start, set(_disk_within(scheme, valence, ring)), admit=admit)
+    if pairs is None or not members <= set(pairs):
+        return None
+    return {disk.coordinates[d]: pairs[d] for d in members}
+
+
+def _composed(hierarchy, level: int, vertices: list[int], rows) -> tuple[list[int], np.ndarray]:
+    """(level-0 vertices, (2, m) float64) of exact mask rows over level-``level`` vertices composed with the
+    exact refinement rows back to level 0, summed exactly and each weight rounded once."""
+    if level == 0:
+        return vertices, np.array([[_rounded(x) for x in row] for row in rows])
+    bases = [hierarchy.to_base(level, w) for w in vertices]
+    columns = sorted({t for base in bases for t in base})
+    weights = np.zeros((2, len(columns)))
+    for r, row in enumerate(rows):
+        sums: dict = {}
+        for x, base in zip(row, bases):
+            if x:
+                for t, y in base.items():
+                    sums[t] = sums[t] + x * y if t in sums else x * y
+        weights[r] = [_rounded(sums[t]) if t in sums else 0.0 for t in columns]
+    return columns, weights
+
+
 def _copy(cage: Cage, origin: np.ndarray, copy_of: dict[int, int], vertex: int | None, face: int | None) -> int | None:
     """The cut cage's vertex for an original ``vertex``: its only copy, else the copy in ``face``."""
     if vertex is None:
@@ -1279,31 +1394,6 @@ def _copy(cage: Cage, origin: np.ndarray, copy_of: dict[int, int], vertex: int |
     if vertex in copy_of:
         return copy_of[vertex]
     return None if face is None else next((u for u in cage.faces[face] if origin[u] == vertex), None)
-
-
-def _sector_tangents(cage: Cage, scheme: SurfaceScheme, features, v: int, face) -> tuple[list[int], np.ndarray] | None:
-    """(cage vertices, masks (2, m)) of the limit tangents at v on the side of ``face``, or None."""
-    try:
-        corner = _corner(cage.mesh, features, scheme, tuple(face), v)
-    except ValueError:  # a sector too small for exact evaluation: no masks either
-        return None
-    if corner is None or corner.kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
-        return None
-    masks = sector_tangent_masks(scheme, corner.kind, corner.faces)
-    if masks is None:
-        return None
-    disk = ev_disk(scheme, corner.faces, kind=corner.kind)
-    points = ((0, 0), (1, 0), (0, 1)) if scheme.lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
-    disk_face = tuple(disk.index[disk.coordinate(corner.index, i, j)] for i, j in points)
-    needed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
-    pairs = _walk(disk, disk_face, cage.mesh, _cycle_from(tuple(face), v), needed)
-    coordinates, weights = masks
-    if pairs is None or not needed <= set(pairs):
-        return None
-    mapping = {disk.coordinates[d]: m for d, m in pairs.items()}
-    if not all(c in mapping for c in coordinates):
-        return None
-    return [mapping[c] for c in coordinates], weights
 
 
 def _sides(cage: Cage, features, vertex_points, edge_points, patch_face: np.ndarray,
