@@ -447,3 +447,21 @@ def test_masks_of_refined_levels_are_the_limit_of_the_exact_sample_normals(x64, 
     angles = _angles_near(cage, scheme, control, resolutions, point_of, near)
     ratios = angles[1:] / angles[:-1]
     assert np.all(ratios < 0.95) and ratios[-1] < rate, (angles, ratios)
+
+
+@pytest.mark.parametrize("scheme", ["loop", "butterfly", "kobbelt"])
+def test_spot_has_no_area_weighted_normals_left(scheme):
+    """Every point of Spot's surfaces without du x dv gets limit tangent masks (Loop and Butterfly on a
+    triangulated copy; Kobbelt on its midpoint split, every EV's masks from a refined level)."""
+    from trimesh.geometry import triangulate_quads
+
+    from subdiv_jax.topology.cage import Cage, load_cage
+    from subdiv_jax.topology.layout import surface_layout
+
+    cage = load_cage(SPOT)
+    if scheme != "kobbelt":
+        cage = Cage.from_arrays(cage.vertices, triangulate_quads(cage.faces))
+    layout = surface_layout(cage, scheme, 1, progress=False)
+    evs = sum(len(cage.mesh.vertex_faces[v]) != (6 if scheme != "kobbelt" else 4) for v in range(len(cage.vertices)))
+    centres = 0 if scheme != "kobbelt" else sum(len(face) != 4 for face in cage.faces)
+    assert len(layout.undefined) == evs + centres and len(layout.tangent_rows) == len(layout.undefined)

@@ -151,7 +151,11 @@ def exact_tangent_rows(scheme: SchemeLike, faces: int, kind: SectorKind | str = 
     Rounding each weight to float64 gives those functions' rows: products with exact refinement
     rows (the masks of a vertex of a refined level over the cage) are summed exactly and rounded once.
     """
-    scheme, kind = surface_scheme(scheme), SectorKind(kind)
+    return _exact_tangent_rows(surface_scheme(scheme), faces, SectorKind(kind))
+
+
+@lru_cache(maxsize=64)
+def _exact_tangent_rows(scheme: SurfaceScheme, faces: int, kind: SectorKind):
     if kind is SectorKind.SMOOTH:
         found, exact = ev_tangent_masks(scheme, faces), _exact_ev_tangent_masks(scheme, faces)
         if found is None:

@@ -36,6 +36,7 @@ level; no matrix is composed per patch.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import lru_cache
@@ -50,9 +51,9 @@ from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage, connected_groups
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
-from subdiv_jax.tables.tangents import _rounded, exact_tangent_rows
-from subdiv_jax.topology.patches import (_corner, _cycle_from, _disk_within, _hierarchy, _walk, array_matches,
-                                         ev_neighbourhood, face_tiles, sharpened)
+from subdiv_jax.tables.tangents import _rounded, ev_tangent_masks, exact_tangent_rows, sector_tangent_masks
+from subdiv_jax.topology.patches import (_child_face, _corner, _cycle_from, _disk_within, _hierarchy, _walk,
+                                         array_matches, ev_neighbourhood, face_tiles, sharpened)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -692,21 +693,13 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         cage, hierarchy.features[0], vertex_points, edge_points, patch_face, samples.patch, sample_point, row_sample,
         triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
-    vertex_points = dict(zip(*(part.tolist() for part in vertex_points)))
-    # The corner (n, n) of a corner sub-face is its face's centre.
-    centre = np.flatnonzero((samples.ij == samples.n[:, None]).all(axis=1) & (np.array(
-        [c is not None for _, c, _ in patches])[samples.patch] if len(patches) else False))
-    centre_points = dict(zip(sample_point[centre].tolist(), patch_face[samples.patch[centre]].tolist()))
-    side_face = patch_face[samples.patch[side_sample]]
-    tangents = _ev_tangents(cage, scheme, hierarchy, vertex_points, centre_points, undefined, origin,
-                            side_face[undefined])
+    tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[undefined], origin)
     side_estimates = None
     if len(side_point) > len(row_sample):
         rows = len(row_sample) + np.flatnonzero(sample_undefined[side_sample[len(row_sample):]])
         if len(rows):
             side_fallback, side_owners = _fallback_triangles(triangles, rows, normal_triangles)
-            side_tangents = _ev_tangents(cage, scheme, hierarchy, vertex_points, centre_points, side_point[rows],
-                                         origin, side_face[rows])
+            side_tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[rows], origin)
             side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
     side_groups, side_rows = _side_groups(repeated_work, side_sample[len(row_sample):], len(sample_point),
                                           final_columns) if derivative else ((), None)
@@ -1226,34 +1219,27 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: SurfaceScheme, hierarchy, vertex_of: dict[int, int], centre_of: dict[int, int],
-                 undefined: np.ndarray, origin: np.ndarray, faces: np.ndarray):
-    """Limit tangent masks (U, 2, m) over the cage vertices of the undefined points at cage vertices and
-    at the centres of split faces, and those points' rows (others keep the area-weighted estimate).
+def _ev_tangents(scheme: SurfaceScheme, hierarchy, cage: Cage, patches, samples: "_LayoutSamples",
+                 rows: np.ndarray, origin: np.ndarray):
+    """Limit tangent masks (U, 2, m) over the (original) cage vertices for the rows without ``du x dv``
+    whose point has them, and those rows' places in ``rows`` (the others keep the area-weighted estimate).
 
-    ``vertex_of`` maps the global points at cage vertices to those vertices (of the original cage: a
-    cut cage's vertices map to them by ``origin``), ``centre_of`` the points at split faces' centres
-    to the faces; ``faces`` (per row, a face of the row's side) picks the sector. The masks are
-    those of the point's vertex at the first level of ``hierarchy`` where its configuration has
-    them (:func:`_level_tangents`), taken to the cage by the exact refinement rows.
+    ``rows`` gives per row the sample whose patch's side it is; the point is followed down the
+    hierarchy (:func:`_level_tangents`) from its patch's face, or for a corner sub-face c of a split
+    face from child c at level 1, to the first level where it is a corner of a descendant face whose
+    vertex has masks, on that face's side.
     """
     if scheme.regular_smoothness < 1:
         return None, None, None  # C^0 schemes (bilinear) have no tangent plane to take
     found = []
-    copies = np.bincount(origin, minlength=int(origin.max()) + 1)
-    copy_of = {int(o): c for c, o in enumerate(origin) if copies[o] == 1}
-    for row, point in enumerate(undefined.tolist()):
-        face = int(faces[row])
-        v = _copy(cage, origin, copy_of, vertex_of.get(point), face)
-        if v is not None:
-            masks = _level_tangents(hierarchy, scheme, 0, v, face)
-        elif point in centre_of:  # after one step the centre is the face point, an EV of the face's size
+    for row, sample in enumerate(rows.tolist()):
+        f, c, _ = patches[samples.patch[sample]]
+        level, face = 0, cage.faces[f]
+        if c is not None:
             hierarchy.mesh(1)
-            step = hierarchy.steps[0]
-            masks = _level_tangents(hierarchy, scheme, 1, step.face_point(centre_of[point]),
-                                    step.children[centre_of[point]][0])
-        else:
-            continue
+            level, face = 1, _child_face(hierarchy.steps[0], face, scheme.lattice, c)
+        i, j = samples.ij[sample].tolist()
+        masks = _level_tangents(hierarchy, scheme, level, face, i, j, int(samples.n[sample]))
         if masks is not None:
             found.append((row, [int(origin[u]) for u in masks[0]], masks[1]))
     if not found:
@@ -1267,47 +1253,66 @@ def _ev_tangents(cage: Cage, scheme: SurfaceScheme, hierarchy, vertex_of: dict[i
     return np.array([row for row, _, _ in found], dtype=np.int64), gather, weights
 
 
-def _level_tangents(hierarchy, scheme: SurfaceScheme, level: int, v: int, face: int):
-    """(cage vertices, masks (2, m)) of the limit tangents at the level-``level`` vertex v on the side of
-    ``face`` (a face there around v), or None.
+# Levels below the one where a point becomes a vertex that masks may still need: Kobbelt's midpoint
+# split, then two steps to take another EV out of its two-ring.
+_EXTRA_LEVELS = 4
 
-    A vertex whose configuration has no masks at its level (faces of another size around it,
-    semi-sharp features, for Butterfly and Kobbelt another EV among the vertices the masks weigh,
-    Kobbelt's midpoint split of a mixed cage) is followed down the hierarchy's levels: the limit
-    tangents of its descendant's masks ``l`` over level-L vertices ``X_L = R P`` are ``(l R) . P``,
-    with R the exact refinement rows (:meth:`_Hierarchy.to_base`). Sectors whose matrix has no
-    tangent plane (:func:`~subdiv_jax.tables.tangents.sector_tangent_masks`), corner disks and darts
-    and vertices of sharpness > 0, keep None.
+
+def _level_tangents(hierarchy, scheme: SurfaceScheme, level: int, face: tuple[int, ...], i: int, j: int, n: int):
+    """(level-0 vertices, masks (2, m)) of the limit tangents at the point (i, j) / n of a level-``level``
+    face, on that face's side, or None.
+
+    The point is followed into the children holding it (:meth:`Lattice.child_sample`) until it is a
+    corner v of a descendant face (dyadic points only) and then while v's configuration has no masks
+    at its level (faces of another size around it, semi-sharp features, for Butterfly and Kobbelt
+    another EV among the vertices the masks weigh, Kobbelt's midpoint split of a mixed cage). The limit
+    tangents of masks ``l`` over level-L vertices ``X_L = R P`` are ``(l R) . P``, with R the exact
+    refinement rows (:meth:`_Hierarchy.to_base`). Sectors whose matrix has no tangent plane
+    (:func:`~subdiv_jax.tables.tangents.sector_tangent_masks`), smooth and dart sectors at a sharp
+    vertex (a cone point) and boundaries of schemes without sharp rules keep None.
     """
-    top = 8 + hierarchy.semi_sharp_levels
+    lattice = scheme.lattice
+    reduced = n // math.gcd(n, i, j)
+    if reduced & (reduced - 1):
+        return None  # a point at no level's vertex
+    top = level + reduced.bit_length() + _EXTRA_LEVELS + hierarchy.semi_sharp_levels
     while level <= top:
         mesh = hierarchy.mesh(level)
+        corners = ((0, 0), (n, 0), (0, n)) if lattice.triangular else ((0, 0), (n, 0), (n, n), (0, n))
         found = None
-        if not (level == 0 and scheme.quad_net_first and mesh.has_non_quads):  # Kobbelt's net is the split
-            found = _configuration_tangents(mesh, hierarchy.features[level], scheme, v, mesh.faces[face])
+        if (i, j) in corners and not (level == 0 and scheme.quad_net_first and mesh.has_non_quads):
+            # (Kobbelt's net of a mixed cage is its midpoint split.)
+            v = face[corners.index((i, j))]
+            found = _configuration_tangents(mesh, hierarchy.features[level], scheme, v, face)
         if found is False:
             return None
         if found is not None:
+            vertices, faces, kind = found
+            if level == 0:
+                masks = ev_tangent_masks(scheme, faces) if kind is SectorKind.SMOOTH else sector_tangent_masks(
+                    scheme, kind, faces)
+                return vertices, masks[1]
             try:
-                return _composed(hierarchy, level, *found)
+                return _composed(hierarchy, level, vertices, exact_tangent_rows(scheme, faces, kind)[1])
             except RuntimeError:  # a vertex outside the refined part: its rows were never formed
                 return None
         if len(hierarchy.steps) <= level and hierarchy.sparse:
             return None  # a sparse hierarchy refines only the faces its tables need
         hierarchy.mesh(level + 1)
-        step = hierarchy.steps[level]
-        children = step.children.get(face)
-        if children is None or (step.local is not None and v not in step.local):
+        child, i, j, _ = lattice.child_sample(n, i, j)
+        try:
+            face = _child_face(hierarchy.steps[level], face, lattice, child)
+        except (KeyError, ValueError):  # outside the refined part
             return None
-        v = step.vertex_point(v)
-        face = next(c for c in children if v in hierarchy.meshes[level + 1].faces[c])
         level += 1
     return None
 
 
 def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, v: int, face):
-    """(mesh vertices, exact rows) of the tangent masks at v on the side of ``face`` where this level's
-    configuration has them, None where a finer level may (refine), False where none will."""
+    """(mesh vertices, faces, kind) of the tangent masks at v on the side of ``face`` (those of
+    :func:`~subdiv_jax.tables.tangents.exact_tangent_rows` for the sector's faces and kind, over the
+    vertices) where this level's configuration has them, None where a finer level may (refine),
+    False where none will."""
     try:
         corner = _corner(mesh, features, scheme, tuple(face), v)
     except ValueError:  # a sector too small for exact evaluation: no masks either
@@ -1320,14 +1325,14 @@ def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, 
         masks = exact_tangent_rows(scheme, corner.faces)
         if masks is None:
             return False
-        coordinates, rows = masks
+        coordinates = masks[0]
         if scheme.valence_only_in_vertex_rule:
             mapping = ev_neighbourhood(mesh, scheme, v)
         else:
             mapping = _regular_members(mesh, scheme, v, coordinates)
         if mapping is None or not all(c in mapping for c in coordinates):
             return None
-        return [mapping[c] for c in coordinates], rows
+        return [mapping[c] for c in coordinates], corner.faces, corner.kind
     if corner.kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER) or not scheme.sharp_features:
         return False
     masks = exact_tangent_rows(scheme, corner.faces, corner.kind)
@@ -1338,13 +1343,13 @@ def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, 
     disk_face = tuple(disk.index[disk.coordinate(corner.index, i, j)] for i, j in points)
     needed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
     pairs = _walk(disk, disk_face, mesh, _cycle_from(tuple(face), v), needed)
-    coordinates, rows = masks
+    coordinates = masks[0]
     if pairs is None or not needed <= set(pairs):
         return None
     mapping = {disk.coordinates[d]: m for d, m in pairs.items()}
     if not all(c in mapping for c in coordinates):
         return None
-    return [mapping[c] for c in coordinates], rows
+    return [mapping[c] for c in coordinates], corner.faces, corner.kind
 
 
 def _regular_members(mesh: PolygonMesh, scheme: SurfaceScheme, v: int, coordinates) -> dict | None:
@@ -1370,10 +1375,8 @@ def _regular_members(mesh: PolygonMesh, scheme: SurfaceScheme, v: int, coordinat
 
 
 def _composed(hierarchy, level: int, vertices: list[int], rows) -> tuple[list[int], np.ndarray]:
-    """(level-0 vertices, (2, m) float64) of exact mask rows over level-``level`` vertices composed with the
+    """(level-0 vertices, (2, m) float64) of exact mask rows over level-``level`` vertices (level > 0) composed with the
     exact refinement rows back to level 0, summed exactly and each weight rounded once."""
-    if level == 0:
-        return vertices, np.array([[_rounded(x) for x in row] for row in rows])
     bases = [hierarchy.to_base(level, w) for w in vertices]
     columns = sorted({t for base in bases for t in base})
     weights = np.zeros((2, len(columns)))
@@ -1385,15 +1388,6 @@ def _composed(hierarchy, level: int, vertices: list[int], rows) -> tuple[list[in
                     sums[t] = sums[t] + x * y if t in sums else x * y
         weights[r] = [_rounded(sums[t]) if t in sums else 0.0 for t in columns]
     return columns, weights
-
-
-def _copy(cage: Cage, origin: np.ndarray, copy_of: dict[int, int], vertex: int | None, face: int | None) -> int | None:
-    """The cut cage's vertex for an original ``vertex``: its only copy, else the copy in ``face``."""
-    if vertex is None:
-        return None
-    if vertex in copy_of:
-        return copy_of[vertex]
-    return None if face is None else next((u for u in cage.faces[face] if origin[u] == vertex), None)
 
 
 def _sides(cage: Cage, features, vertex_points, edge_points, patch_face: np.ndarray,
