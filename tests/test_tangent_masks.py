@@ -465,3 +465,42 @@ def test_spot_has_no_area_weighted_normals_left(scheme):
     evs = sum(len(cage.mesh.vertex_faces[v]) != (6 if scheme != "kobbelt" else 4) for v in range(len(cage.vertices)))
     centres = 0 if scheme != "kobbelt" else sum(len(face) != 4 for face in cage.faces)
     assert len(layout.undefined) == evs + centres and len(layout.tangent_rows) == len(layout.undefined)
+
+
+def test_masks_at_semi_sharp_vertices_are_those_of_the_level_where_their_sharpness_is_gone():
+    """catmark_cubes_semisharp: vertices of sharpness 1.4 and 3 and the ends of creases of sharpness 2 are
+    smooth EVs after 2, 3 and 2 steps; their masks are the masks there times the exact rows of the steps
+    (whole refinements with the cage's features, composed exactly, rounded once by mpmath)."""
+    from subdiv_jax import refine
+    from subdiv_jax.topology.cage import load_cage
+    from subdiv_jax.topology.layout import surface_layout
+
+    cage = load_cage(SHAPES / "catmark_cubes_semisharp.obj")
+    layout = surface_layout(cage, "catmull-clark", 2, progress=False)
+    masks, named = _layout_masks(layout), _named_points(layout, cage)
+    steps = [refine(cage.mesh, "catmull-clark", features=cage.features)]
+    for _ in range(2):
+        steps.append(refine(steps[-1].mesh, "catmull-clark", features=steps[-1].features))
+    point_of = {name[1]: point for point, name in named.items() if name and name[0] == "vertex"}
+    for v, level in ((0, 2), (16, 3), (8, 2)):
+        step = steps[level - 1]
+        assert step.features.vertex(v) == 0 and not any(
+            step.features.edge(*step.mesh.edges[e]) for e in step.mesh.vertex_edges[v])  # smooth there
+        if level > 1:  # and not one level earlier
+            before = steps[level - 2].features
+            assert before.vertex(v) or any(before.edge(*steps[level - 2].mesh.edges[e])
+                                           for e in steps[level - 2].mesh.vertex_edges[v])
+        composed = steps[0]
+        for finer in steps[1:level]:  # rows of level-`level` vertices over the cage's
+            rows = tuple(None if row is None else _times_rows(row, composed.rows) for row in finer.rows)
+            composed = type(finer)(cage.mesh, finer.mesh, rows, finer.children, finer.features)
+        assert masks[point_of[v]] == _refined_masks("catmull-clark", composed, v)
+
+
+def _times_rows(row, rows):
+    """``row`` (over a level's vertices) times ``rows`` (those vertices over the cage's), exactly."""
+    result = {}
+    for u, w in row.items():
+        for t, x in rows[u].items():
+            result[t] = result.get(t, 0) + w * x
+    return {t: x for t, x in result.items() if x}
