@@ -186,12 +186,13 @@ class SurfaceLayout:
             ``normal_triangles``), the point first, for their normals.
         fallback_owner: for each fallback triangle, its row in ``undefined``.
         adaptive: True when built from per-face counts.
-        tangent_rows, tangent_gather, tangent_weights: for the rows of ``undefined`` that are
-            extraordinary cage vertices of an approximating scheme or centres of its dart, crease
-            and corner sectors (on the owner's side), their two limit tangent masks (U, 2, m) over
-            the cage vertices ``tangent_gather`` (U, m); see
-            :func:`subdiv_jax.tables.tangents.ev_tangent_masks` and
-            :func:`~subdiv_jax.tables.tangents.sector_tangent_masks`.
+        tangent_rows, tangent_gather, tangent_weights: for the rows of ``undefined`` whose point has
+            limit tangent masks on the owner's side (EVs, centres of dart, crease and corner sectors,
+            at the cage or at the first refined level where the point is a vertex whose configuration
+            has them: split faces' centres, EVs next to non-quads, semi-sharp vertices, Kobbelt's EVs),
+            the two masks (U, 2, m) over the cage vertices ``tangent_gather`` (U, m); see
+            :func:`subdiv_jax.tables.tangents.ev_tangent_masks`,
+            :func:`~subdiv_jax.tables.tangents.sector_tangent_masks` and :func:`_level_tangents`.
         refined_gather, refined_weights, refined_blocks: the extended control points X after
             the cage's (None when no piece needed refinement): ``X[V + k]`` is
             ``refined_weights[k] . X[refined_gather[k]]`` (R, w), zero-padded, a vertex of a
