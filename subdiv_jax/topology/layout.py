@@ -694,13 +694,16 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         cage, hierarchy.features[0], vertex_points, edge_points, patch_face, samples.patch, sample_point, row_sample,
         triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
-    tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[undefined], origin)
+    on_degenerate = renumber[degenerate]  # (their descendants' masks weigh a collapsed ring)
+    tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[undefined], origin,
+                            np.isin(undefined, on_degenerate))
     side_estimates = None
     if len(side_point) > len(row_sample):
         rows = len(row_sample) + np.flatnonzero(sample_undefined[side_sample[len(row_sample):]])
         if len(rows):
             side_fallback, side_owners = _fallback_triangles(triangles, rows, normal_triangles)
-            side_tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[rows], origin)
+            side_tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[rows], origin,
+                                         np.isin(side_point[rows], on_degenerate))
             side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
     side_groups, side_rows = _side_groups(repeated_work, side_sample[len(row_sample):], len(sample_point),
                                           final_columns) if derivative else ((), None)
@@ -1221,19 +1224,22 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
 
 
 def _ev_tangents(scheme: SurfaceScheme, hierarchy, cage: Cage, patches, samples: "_LayoutSamples",
-                 rows: np.ndarray, origin: np.ndarray):
+                 rows: np.ndarray, origin: np.ndarray, skip: np.ndarray):
     """Limit tangent masks (U, 2, m) over the (original) cage vertices for the rows without ``du x dv``
     whose point has them, and those rows' places in ``rows`` (the others keep the area-weighted estimate).
 
     ``rows`` gives per row the sample whose patch's side it is; the point is followed down the
     hierarchy (:func:`_level_tangents`) from its patch's face, or for a corner sub-face c of a split
     face from child c at level 1, to the first level where it is a corner of a descendant face whose
-    vertex has masks, on that face's side.
+    vertex has masks, on that face's side. Rows where ``skip`` is True (points on a degenerate edge)
+    keep none.
     """
     if scheme.regular_smoothness < 1:
         return None, None, None  # C^0 schemes (bilinear) have no tangent plane to take
     found = []
     for row, sample in enumerate(rows.tolist()):
+        if skip[row]:
+            continue
         f, c, _ = patches[samples.patch[sample]]
         level, face = 0, cage.faces[f]
         if c is not None:
