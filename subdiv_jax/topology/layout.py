@@ -36,6 +36,7 @@ level; no matrix is composed per patch.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from fractions import Fraction
 from functools import lru_cache
@@ -52,9 +53,9 @@ from subdiv_jax.topology.cage import Cage, connected_groups
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
 from subdiv_jax.tables.parallel import TablePool
 from subdiv_jax.tables.surfaces import MissingTable, tables_on_disk
-from subdiv_jax.tables.tangents import ev_tangent_masks, sector_tangent_masks
-from subdiv_jax.topology.patches import (_corner, _cycle_from, _hierarchy, _walk, ev_neighbourhood, face_tiles,
-                                         array_matches, sharpened)
+from subdiv_jax.tables.tangents import _rounded, ev_tangent_masks, exact_tangent_rows, sector_tangent_masks
+from subdiv_jax.topology.patches import (_child_face, _corner, _cycle_from, _disk_within, _hierarchy, _walk,
+                                         array_matches, ev_neighbourhood, face_tiles, sharpened)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -187,12 +188,13 @@ class SurfaceLayout:
             ``normal_triangles``), the point first, for their normals.
         fallback_owner: for each fallback triangle, its row in ``undefined``.
         adaptive: True when built from per-face counts.
-        tangent_rows, tangent_gather, tangent_weights: for the rows of ``undefined`` that are
-            extraordinary cage vertices of an approximating scheme or centres of its dart, crease
-            and corner sectors (on the owner's side), their two limit tangent masks (U, 2, m) over
-            the cage vertices ``tangent_gather`` (U, m); see
-            :func:`subdiv_jax.tables.tangents.ev_tangent_masks` and
-            :func:`~subdiv_jax.tables.tangents.sector_tangent_masks`.
+        tangent_rows, tangent_gather, tangent_weights: for the rows of ``undefined`` whose point has
+            limit tangent masks on the owner's side (EVs, centres of dart, crease and corner sectors,
+            at the cage or at the first refined level where the point is a vertex whose configuration
+            has them: split faces' centres, EVs next to non-quads, semi-sharp vertices, Kobbelt's EVs),
+            the two masks (U, 2, m) over the cage vertices ``tangent_gather`` (U, m); see
+            :func:`subdiv_jax.tables.tangents.ev_tangent_masks`,
+            :func:`~subdiv_jax.tables.tangents.sector_tangent_masks` and :func:`_level_tangents`.
         refined_gather, refined_weights, refined_blocks: the extended control points X after
             the cage's (None when no piece needed refinement): ``X[V + k]`` is
             ``refined_weights[k] . X[refined_gather[k]]`` (R, w), zero-padded, a vertex of a
@@ -765,17 +767,16 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         cage, hierarchy.features[0], vertex_points, edge_points, patch_face, samples.patch, sample_point, row_sample,
         triangles, samples.triangle_patch, origin)
     fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
-    vertex_points = dict(zip(*(part.tolist() for part in vertex_points)))
-    side_face = patch_face[samples.patch[side_sample]]
-    tangents = _ev_tangents(cage, scheme, vertex_points, undefined, hierarchy.features[0], origin,
-                            side_face[undefined])
+    on_degenerate = renumber[degenerate]  # (their descendants' masks weigh a collapsed ring)
+    tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[undefined], origin,
+                            np.isin(undefined, on_degenerate))
     side_estimates = None
     if len(side_point) > len(row_sample):
         rows = len(row_sample) + np.flatnonzero(sample_undefined[side_sample[len(row_sample):]])
         if len(rows):
             side_fallback, side_owners = _fallback_triangles(triangles, rows, normal_triangles)
-            side_tangents = _ev_tangents(cage, scheme, vertex_points, side_point[rows], hierarchy.features[0],
-                                         origin, side_face[rows])
+            side_tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[rows], origin,
+                                         np.isin(side_point[rows], on_degenerate))
             side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
     side_groups, side_rows = _side_groups(repeated_work, side_sample[len(row_sample):], len(sample_point),
                                           final_columns) if derivative else ((), None)
@@ -1295,45 +1296,32 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
 
-def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], undefined: np.ndarray, features,
-                 origin: np.ndarray, faces: np.ndarray | None = None):
-    """Limit tangent masks of the undefined points that are EVs or sector centres matched at level 0
-    (others keep None).
+def _ev_tangents(scheme: SurfaceScheme, hierarchy, cage: Cage, patches, samples: "_LayoutSamples",
+                 rows: np.ndarray, origin: np.ndarray, skip: np.ndarray):
+    """Limit tangent masks (U, 2, m) over the (original) cage vertices for the rows without ``du x dv``
+    whose point has them, and those rows' places in ``rows`` (the others keep the area-weighted estimate).
 
-    ``vertex_of`` maps the global points at cage vertices to those vertices (of the original cage: a
-    cut cage's vertices map to them by ``origin``); ``faces`` (per row, a face of the row's side; needed
-    where the vertex is sharp or was cut) picks the sector. Smooth vertices take
-    :func:`~subdiv_jax.tables.tangents.ev_tangent_masks`; vertices with infinitely sharp edges take
-    their dart, crease or corner sector's :func:`~subdiv_jax.tables.tangents.sector_tangent_masks`.
-    Vertices with semi-sharp features or vertex sharpness, sectors without masks and those not matched
-    at level 0 keep None: their normals are the area-weighted normals of their side's triangles.
+    ``rows`` gives per row the sample whose patch's side it is; the point is followed down the
+    hierarchy (:func:`_level_tangents`) from its patch's face, or for a corner sub-face c of a split
+    face from child c at level 1, to the first level where it is a corner of a descendant face whose
+    vertex has masks, on that face's side. Rows where ``skip`` is True (points on a degenerate edge)
+    keep none.
     """
+    if scheme.regular_smoothness < 1:
+        return None, None, None  # C^0 schemes (bilinear) have no tangent plane to take
     found = []
-    copies = np.bincount(origin, minlength=int(origin.max()) + 1)
-    copy_of = {int(o): c for c, o in enumerate(origin) if copies[o] == 1}
-    for row, point in enumerate(undefined):
-        v = _copy(cage, origin, copy_of, vertex_of.get(int(point)), None if faces is None else int(faces[row]))
-        if v is None:
+    for row, sample in enumerate(rows.tolist()):
+        if skip[row]:
             continue
-        around = [features.edge(*cage.mesh.edges[e]) for e in cage.mesh.vertex_edges[v]]
-        if features.vertex(v) > 0 or any(is_semi_sharp(s) for s in around):
-            continue
-        if any(s > 0 for s in around):
-            if faces is None or not scheme.sharp_features or scheme.regular_smoothness < 1:
-                continue  # C^0 schemes (bilinear) have no tangent plane to take
-            found_sector = _sector_tangents(cage, scheme, features, v, cage.faces[int(faces[row])])
-            if found_sector is not None:
-                found.append((row, [int(origin[u]) for u in found_sector[0]], found_sector[1]))
-            continue
-        valence = len(cage.mesh.vertex_faces[v])
-        masks = ev_tangent_masks(scheme, valence) if valence >= 3 else None
-        if masks is None:
-            continue
-        mapping = ev_neighbourhood(cage.mesh, scheme, v)
-        coordinates, weights = masks
-        if mapping is None or not all(c in mapping for c in coordinates):
-            continue
-        found.append((row, [int(origin[mapping[c]]) for c in coordinates], weights))
+        f, c, _ = patches[samples.patch[sample]]
+        level, face = 0, cage.faces[f]
+        if c is not None:
+            hierarchy.mesh(1)
+            level, face = 1, _child_face(hierarchy.steps[0], face, scheme.lattice, c)
+        i, j = samples.ij[sample].tolist()
+        masks = _level_tangents(hierarchy, scheme, level, face, i, j, int(samples.n[sample]))
+        if masks is not None:
+            found.append((row, [int(origin[u]) for u in masks[0]], masks[1]))
     if not found:
         return None, None, None
     width = max(len(g) for _, g, _ in found)
@@ -1345,38 +1333,141 @@ def _ev_tangents(cage: Cage, scheme: SurfaceScheme, vertex_of: dict[int, int], u
     return np.array([row for row, _, _ in found], dtype=np.int64), gather, weights
 
 
-def _copy(cage: Cage, origin: np.ndarray, copy_of: dict[int, int], vertex: int | None, face: int | None) -> int | None:
-    """The cut cage's vertex for an original ``vertex``: its only copy, else the copy in ``face``."""
-    if vertex is None:
-        return None
-    if vertex in copy_of:
-        return copy_of[vertex]
-    return None if face is None else next((u for u in cage.faces[face] if origin[u] == vertex), None)
+# Levels below the one where a point becomes a vertex that masks may still need: Kobbelt's midpoint
+# split, then two steps to take another EV out of its two-ring.
+_EXTRA_LEVELS = 4
 
 
-def _sector_tangents(cage: Cage, scheme: SurfaceScheme, features, v: int, face) -> tuple[list[int], np.ndarray] | None:
-    """(cage vertices, masks (2, m)) of the limit tangents at v on the side of ``face``, or None."""
+def _level_tangents(hierarchy, scheme: SurfaceScheme, level: int, face: tuple[int, ...], i: int, j: int, n: int):
+    """(level-0 vertices, masks (2, m)) of the limit tangents at the point (i, j) / n of a level-``level``
+    face, on that face's side, or None.
+
+    The point is followed into the children holding it (:meth:`Lattice.child_sample`) until it is a
+    corner v of a descendant face (dyadic points only) and then while v's configuration has no masks
+    at its level (faces of another size around it, semi-sharp features, for Butterfly and Kobbelt
+    another EV among the vertices the masks weigh, Kobbelt's midpoint split of a mixed cage). The limit
+    tangents of masks ``l`` over level-L vertices ``X_L = R P`` are ``(l R) . P``, with R the exact
+    refinement rows (:meth:`_Hierarchy.to_base`). Sectors whose matrix has no tangent plane
+    (:func:`~subdiv_jax.tables.tangents.sector_tangent_masks`), smooth and dart sectors at a sharp
+    vertex (a cone point) and boundaries of schemes without sharp rules keep None.
+    """
+    lattice = scheme.lattice
+    reduced = n // math.gcd(n, i, j)
+    if reduced & (reduced - 1):
+        return None  # a point at no level's vertex
+    top = level + reduced.bit_length() + _EXTRA_LEVELS + hierarchy.semi_sharp_levels
+    while level <= top:
+        mesh = hierarchy.mesh(level)
+        corners = ((0, 0), (n, 0), (0, n)) if lattice.triangular else ((0, 0), (n, 0), (n, n), (0, n))
+        found = None
+        if (i, j) in corners and not (level == 0 and scheme.quad_net_first and mesh.has_non_quads):
+            # (Kobbelt's net of a mixed cage is its midpoint split.)
+            v = face[corners.index((i, j))]
+            found = _configuration_tangents(mesh, hierarchy.features[level], scheme, v, face)
+        if found is False:
+            return None
+        if found is not None:
+            vertices, faces, kind = found
+            if level == 0:
+                masks = ev_tangent_masks(scheme, faces) if kind is SectorKind.SMOOTH else sector_tangent_masks(
+                    scheme, kind, faces)
+                return vertices, masks[1]
+            try:
+                return _composed(hierarchy, level, vertices, exact_tangent_rows(scheme, faces, kind)[1])
+            except RuntimeError:  # a vertex outside the refined part: its rows were never formed
+                return None
+        if len(hierarchy.steps) <= level and hierarchy.sparse:
+            return None  # a sparse hierarchy refines only the faces its tables need
+        hierarchy.mesh(level + 1)
+        child, i, j, _ = lattice.child_sample(n, i, j)
+        try:
+            face = _child_face(hierarchy.steps[level], face, lattice, child)
+        except (KeyError, ValueError):  # outside the refined part
+            return None
+        level += 1
+    return None
+
+
+def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, v: int, face):
+    """(mesh vertices, faces, kind) of the tangent masks at v on the side of ``face`` (those of
+    :func:`~subdiv_jax.tables.tangents.exact_tangent_rows` for the sector's faces and kind, over the
+    vertices) where this level's configuration has them, None where a finer level may (refine),
+    False where none will."""
     try:
-        corner = _corner(cage.mesh, features, scheme, tuple(face), v)
+        corner = _corner(mesh, features, scheme, tuple(face), v)
     except ValueError:  # a sector too small for exact evaluation: no masks either
+        return False
+    if corner is None:
         return None
-    if corner is None or corner.kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
-        return None
-    masks = sector_tangent_masks(scheme, corner.kind, corner.faces)
+    if corner.kind is SectorKind.SMOOTH and v in mesh.boundary_vertices:
+        return False  # the boundary of a scheme without sharp rules
+    if corner.kind is SectorKind.SMOOTH:
+        masks = exact_tangent_rows(scheme, corner.faces)
+        if masks is None:
+            return False
+        coordinates = masks[0]
+        if scheme.valence_only_in_vertex_rule:
+            mapping = ev_neighbourhood(mesh, scheme, v)
+        else:
+            mapping = _regular_members(mesh, scheme, v, coordinates)
+        if mapping is None or not all(c in mapping for c in coordinates):
+            return None
+        return [mapping[c] for c in coordinates], corner.faces, corner.kind
+    if corner.kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER) or not scheme.sharp_features:
+        return False
+    masks = exact_tangent_rows(scheme, corner.faces, corner.kind)
     if masks is None:
-        return None
+        return False
     disk = ev_disk(scheme, corner.faces, kind=corner.kind)
     points = ((0, 0), (1, 0), (0, 1)) if scheme.lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
     disk_face = tuple(disk.index[disk.coordinate(corner.index, i, j)] for i, j in points)
     needed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
-    pairs = _walk(disk, disk_face, cage.mesh, _cycle_from(tuple(face), v), needed)
-    coordinates, weights = masks
+    pairs = _walk(disk, disk_face, mesh, _cycle_from(tuple(face), v), needed)
+    coordinates = masks[0]
     if pairs is None or not needed <= set(pairs):
         return None
     mapping = {disk.coordinates[d]: m for d, m in pairs.items()}
     if not all(c in mapping for c in coordinates):
         return None
-    return [mapping[c] for c in coordinates], weights
+    return [mapping[c] for c in coordinates], corner.faces, corner.kind
+
+
+def _regular_members(mesh: PolygonMesh, scheme: SurfaceScheme, v: int, coordinates) -> dict | None:
+    """Disk coordinate -> mesh vertex over the rings of ``coordinates`` around v, for the schemes whose
+    stencils change next to any EV (Butterfly, Kobbelt): the masks' own vertices must be regular
+    interior vertices (v of its valence), with the scheme's faces around them, as the walk of
+    Kobbelt's and Butterfly's EV tables admits them; else None."""
+    size, valence = scheme.face_size, len(mesh.vertex_faces[v])
+    disk = ev_disk(scheme, valence)
+    members = {disk.index[c] for c in coordinates}
+    ring = max(scheme.lattice.ring(i, j) for _, i, j in coordinates)
+
+    def admit(d: int, m: int) -> bool:
+        return d not in members or (
+            m not in mesh.boundary_vertices and all(len(mesh.faces[f]) == size for f in mesh.vertex_faces[m])
+            and len(mesh.vertex_faces[m]) == (valence if d == 0 else scheme.lattice.regular_valence))
+
+    start = _cycle_from(mesh.faces[mesh.vertex_faces[v][0]], v)
+    pairs = _walk(disk, disk.corner_face, mesh, start, set(_disk_within(scheme, valence, ring)), admit=admit)
+    if pairs is None or not members <= set(pairs):
+        return None
+    return {disk.coordinates[d]: pairs[d] for d in members}
+
+
+def _composed(hierarchy, level: int, vertices: list[int], rows) -> tuple[list[int], np.ndarray]:
+    """(level-0 vertices, (2, m) float64) of exact mask rows over level-``level`` vertices (level > 0) composed with the
+    exact refinement rows back to level 0, summed exactly and each weight rounded once."""
+    bases = [hierarchy.to_base(level, w) for w in vertices]
+    columns = sorted({t for base in bases for t in base})
+    weights = np.zeros((2, len(columns)))
+    for r, row in enumerate(rows):
+        sums: dict = {}
+        for x, base in zip(row, bases):
+            if x:
+                for t, y in base.items():
+                    sums[t] = sums[t] + x * y if t in sums else x * y
+        weights[r] = [_rounded(sums[t]) if t in sums else 0.0 for t in columns]
+    return columns, weights
 
 
 def _sides(cage: Cage, features, vertex_points, edge_points, patch_face: np.ndarray,
