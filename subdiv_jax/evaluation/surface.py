@@ -8,9 +8,11 @@ extended control points ``X = E P`` (the cage's, then the refined-mesh
 vertices that pieces needing refinement gather). On the CPU
 the primal products of 3-D points run in one fused call
 (:mod:`subdiv_jax.evaluation.native`). Derivatives with respect to ``P``:
-a linear map's tangent is the same map (fused again), its transpose
-(``grad``, ``jax.linear_transpose``) that of the XLA formulation; the
-normals' JVP differentiates the XLA formulation.
+a linear map's tangent is the same map and its transpose (``grad``,
+``jax.linear_transpose``) ``B^T`` through the gathers and ``E^T``, both fused
+again; the normals' JVP is the normals' formula's, on the fused linear map
+P -> (points, du, dv) and its fused transpose. Control points of shape
+(frames, V, 3), and ``jax.vmap``, run every frame in one fused call.
 """
 
 from __future__ import annotations
@@ -42,7 +44,8 @@ class Surface(eqx.Module):
     """The exact limit surface of a cage's topology under a scheme, sampled at resolution n.
 
     Built once per topology, scheme and n; call its methods on control points
-    of shape (V, 3) (any float32/float64 array; batches through ``jax.vmap``).
+    of shape (V, 3), or (frames, V, 3) for a batch (any float32/float64 array;
+    the same as ``jax.vmap`` over the frames: on the CPU one fused call for all).
     ``n`` is an integer (uniform) or an integer array with one count per face
     (adaptive: edges shared by faces of different counts are sampled at the
     larger count and stitched, see :mod:`subdiv_jax.topology.layout`; counts
@@ -60,8 +63,9 @@ class Surface(eqx.Module):
     available memory, see :mod:`subdiv_jax.topology.memory`) refuses, before any work, with a
     ValueError naming the estimate, a request whose layout and outputs would not fit.
     Points and derivatives are linear maps: their tangents run the same
-    products, their transposes (``grad``, ``jax.linear_transpose``) XLA's;
-    JVPs of normals come from the XLA formulation, primal included.
+    products, their transposes (``grad``, ``jax.linear_transpose``) the transposed
+    products (fused too where the primal is); JVPs of normals differentiate the
+    normals' formula on those maps.
 
     Attributes:
         layout: patches, shared points, triangles and the float tables.
@@ -83,20 +87,26 @@ class Surface(eqx.Module):
         self.fused = _fused(products, fused.result())
         self._compiled = _Compiled()
 
-    def _jitted(self, body):
+    def _jitted(self, body, batched: bool = False):
         """``body(layout, fused, control)`` jitted once per surface and fused call's CPU target
-        (:func:`~subdiv_jax.evaluation.native.cpu_target`; jax then caches per shape and dtype).
+        (:func:`~subdiv_jax.evaluation.native.cpu_target`; jax then caches per shape and dtype),
+        vmapped over a leading frames axis where ``batched``.
 
         Eager calls would otherwise trace the blockwise products on every call;
         inside a user's ``jax.jit``, ``vmap`` or ``grad`` the inner jit is
         inlined. The jitted function holds the layout, not the surface: no
         reference cycle keeps its compiled code alive.
         """
-        key = (body.__name__, native.cpu_target() if self.fused else None)  # a trace names its target's kernel
+        key = (body.__name__, batched, native.cpu_target() if self.fused else None)  # a trace names its target's kernel
         function = self._compiled.functions.get(key)
         if function is None:
-            function = self._compiled.functions[key] = jax.jit(partial(body, self.layout, self.fused))
+            function = partial(body, self.layout, self.fused)
+            function = self._compiled.functions[key] = jax.jit(jax.vmap(function) if batched else function)
         return function
+
+    def _run(self, body, control: Array):
+        """``body`` on validated control points, frames batched (see :meth:`_controls`)."""
+        return self._jitted(body, control.ndim == 3)(control)
 
     @property
     def triangles(self) -> np.ndarray:
@@ -125,27 +135,27 @@ class Surface(eqx.Module):
             control = control.astype(jnp.result_type(float))
         if control.dtype not in (jnp.float32, jnp.float64):
             raise ValueError(f"control points must be float32 or float64, got {control.dtype}")
-        if control.ndim != 2 or control.shape[0] != self.layout.num_vertices:
+        if control.ndim not in (2, 3) or control.shape[-2] != self.layout.num_vertices:
             raise ValueError(
-                f"control points must have shape ({self.layout.num_vertices}, dim), got {control.shape}; "
-                "use jax.vmap for batches"
+                f"control points must have shape ({self.layout.num_vertices}, dim) or "
+                f"(frames, {self.layout.num_vertices}, dim), got {control.shape}"
             )
         return control
 
     def sample_values(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "samples d"]:
         """Per-patch samples in output order; a limit point shared by patches is bitwise identical in each."""
-        return self._jitted(_sample_values)(self._controls(control))
+        return self._run(_sample_values, self._controls(control))
 
     def sample_derivatives(self, control: Float[ArrayLike, "V d"]) -> tuple[Float[Array, "samples d"], Float[Array, "samples d"]]:
         """d/du and d/dv of every sample in its own patch's parameters (NaN where they do not exist)."""
         control = self._controls(control)
         if self.layout.groups[0].du is None:
             raise ValueError(f"scheme {self.layout.scheme.name!r} is only C^0: no derivative tables")
-        return self._jitted(_sample_derivatives)(control)
+        return self._run(_sample_derivatives, control)
 
     def points(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "points d"]:
         """The global limit points, each evaluated once (index them with :attr:`triangles`)."""
-        return self._jitted(_points)(self._controls(control))
+        return self._run(_points, self._controls(control))
 
     def normals(self, control: Float[ArrayLike, "V 3"]) -> Float[Array, "points 3"]:
         """Unit normals at the global points (see :meth:`points_and_normals`).
@@ -167,9 +177,9 @@ class Surface(eqx.Module):
         :meth:`normals`; the positions of every side of a point are that one point's, bit for bit.
         """
         control = self._controls(control)
-        if control.shape[1] != 3:
+        if control.shape[-1] != 3:
             raise ValueError("normals need 3-D control points")
-        return self._jitted(_side_normals)(control)
+        return self._run(_side_normals, control)
 
     def points_and_normals(self, control: Float[ArrayLike, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
         """The global points and their unit normals ``du x dv / |du x dv|``, from one product per block.
@@ -193,9 +203,9 @@ class Surface(eqx.Module):
         noise), or 0 in patches that also hold an EV.
         """
         control = self._controls(control)
-        if control.shape[1] != 3:
+        if control.shape[-1] != 3:
             raise ValueError("normals need 3-D control points")
-        return self._jitted(_points_and_normals)(control)
+        return self._run(_points_and_normals, control)
 
     def to_trimesh(self, control: Float[ArrayLike, "V 3"], sides: bool = False):
         """The tessellation as a ``trimesh.Trimesh`` with vertex normals.
@@ -211,8 +221,11 @@ class Surface(eqx.Module):
         if not sides:
             points, normals = (np.asarray(x, dtype=np.float64) for x in self.points_and_normals(control))
             return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
-        points = np.asarray(self.points(control), dtype=np.float64)[self.side_points]
-        normals = np.asarray(self.side_normals(control), dtype=np.float64)
+        control = self._controls(control)
+        if control.shape[-1] != 3:
+            raise ValueError("normals need 3-D control points")
+        points, normals = (np.asarray(x, dtype=np.float64) for x in self._run(_points_and_side_normals, control))
+        points = points[self.side_points]
         return trimesh.Trimesh(points, self.normal_triangles, vertex_normals=normals, process=False)
 
 
@@ -248,7 +261,9 @@ def _points(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
     def native_call(control):
         return (native.points(layout, control),)
 
-    return _linear_rows(rows, native_call if fused and control.shape[1] == 3 else None, control)[0]
+    if not fused or control.shape[1] != 3:
+        return _linear_rows(rows, None, control)[0]
+    return _linear_rows(rows, native_call, control, partial(native.transpose, layout))[0]
 
 
 def _sample_values(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
@@ -270,8 +285,64 @@ def _points_and_normals(layout: SurfaceLayout, fused: bool, control: Array) -> t
     if layout.groups[0].du is None:  # C^0 schemes have no derivative tables
         points = _points(layout, fused, control)
         return points, _estimated_normals(layout.point_estimates, control, points, jnp.zeros_like(points))
-    native_call = partial(native.points_and_normals, layout) if fused else None
-    return _with_derivatives(partial(_xla_points_and_normals, layout), native_call, control)
+    if not fused:
+        return _with_derivatives(partial(_xla_points_and_normals, layout), None, control)
+    return _with_derivatives(partial(_xla_points_and_normals, layout), partial(native.points_and_normals, layout),
+                             control, partial(_fused_normals_jvp, layout))
+
+
+def _fused_normals_jvp(layout: SurfaceLayout, primals, tangents):
+    """The JVP of points and normals from the fused calls: the primal rows (points, du, dv) in one call,
+    then the normals' formula; the tangent ``P' -> (points', (I - n n^T) c' / |c|)``, ``c = du x dv``,
+    a linear map in ``P'`` (the fused rows of ``P'``, then the normals' tangent) whose transpose is one
+    fused call, that forms each row's cotangents of du and dv from those of its normal.
+    The estimated rows (:func:`_estimated_normals`) are differentiated as they are."""
+    (control,), (tangent,) = primals, tangents
+    kinds = ("values", "du", "dv")
+
+    def rows(control, in_place):  # points, and du and dv stacked (as the fused call writes them)
+        values, du, dv = _evaluate(layout, control, layout.groups, kinds, in_place=in_place)
+        return values, jnp.stack([du, dv])
+
+    linear_rows = partial(_linear_rows, rows, partial(native.points_and_derivatives, layout),
+                          native_transpose=partial(native.transpose, layout))
+    points, derivatives = linear_rows(control)
+    # Per row, whether its group has rows without a derivative (zeroed there, as _evaluate's combine does).
+    safe = np.repeat([group.stacked(kinds, control.dtype)[1] for group in layout.groups],
+                     [len(group.samples) for group in layout.groups])[:, None]
+
+    def forward(derivatives, tangent):
+        moved, moved_derivatives = linear_rows(tangent)
+        return moved, _unit_tangent(*derivatives, *moved_derivatives, safe)
+
+    struct = jax.ShapeDtypeStruct(tangent.shape, tangent.dtype)
+
+    def transpose(derivatives, ct_points, ct_normals):
+        def xla(derivatives, ct_points, ct_normals):
+            return jax.linear_transpose(partial(forward, derivatives), struct)((ct_points, ct_normals))
+
+        def fused(derivatives, ct_points, ct_normals):
+            return (native.transpose(layout, ct_points, ct_normals, derivatives),)
+
+        return jax.lax.platform_dependent(derivatives, ct_points, ct_normals, cpu=fused, default=xla)
+
+    moved, moved_unit = linear_map(forward, transpose, tangent, residuals=(derivatives,))
+    estimated = partial(_estimated_normals, layout.point_estimates)
+    normals, moved_normals = jax.jvp(estimated, (control, points, _unit(_cross(*derivatives), safe)),
+                                     (tangent, moved, moved_unit))
+    return (points, normals), (moved, moved_normals)
+
+
+def _unit_tangent(du, dv, moved_du, moved_dv, safe: np.ndarray) -> Array:
+    """The tangent of ``_unit(du x dv, safe)``: ``(I - n n^T) c' / |c|`` with ``c' = du' x dv + du x dv'``
+    (0 where it is 0), linear in du', dv'."""
+    c = _cross(du, dv)
+    squared = jnp.sum(c * c, axis=-1, keepdims=True)
+    zero = jnp.logical_and(safe, ~(squared > 0))
+    scale = jax.lax.rsqrt(jnp.where(zero, 1, squared))
+    n = c * scale
+    moved = _cross(moved_du, dv) + _cross(du, moved_dv)
+    return jnp.where(zero, 0, scale * (moved - n * jnp.sum(n * moved, axis=-1, keepdims=True)))
 
 
 def _xla_points_and_normals(layout: SurfaceLayout, control: Array, in_place: bool) -> tuple[Array, Array]:
@@ -284,10 +355,15 @@ def _xla_points_and_normals(layout: SurfaceLayout, control: Array, in_place: boo
 
 def _side_normals(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
     """The points' normals, then those of the further sides (see :meth:`Surface.side_normals`)."""
+    return _points_and_side_normals(layout, fused, control)[1]
+
+
+def _points_and_side_normals(layout: SurfaceLayout, fused: bool, control: Array) -> tuple[Array, Array]:
+    """The points, and the normals of every side (:func:`_side_normals`)."""
     points, normals = _points_and_normals(layout, fused, control)
     extra = layout.num_sides - layout.num_points
     if not extra:
-        return normals
+        return points, normals
     if layout.groups[0].du is None:  # C^0: every further side is estimated
         sides = jnp.zeros((extra, 3), normals.dtype)
     else:
@@ -298,8 +374,8 @@ def _side_normals(layout: SurfaceLayout, fused: bool, control: Array) -> Array:
         sides = sides[layout.side_rows]
     normals = jnp.concatenate([normals, sides.astype(normals.dtype)])
     if layout.side_estimates is None:
-        return normals
-    return _estimated_normals(layout.side_estimates, control, points, normals)
+        return points, normals
+    return points, _estimated_normals(layout.side_estimates, control, points, normals)
 
 
 def _estimated_normals(estimates: NormalEstimates, control: Array, points: Array, normal: Array) -> Array:
@@ -325,8 +401,7 @@ def _primal(rows, native_call):
 
     The two XLA formulations compute the same rows (see :func:`_evaluate`):
     writing in place is the faster primal, concatenating has the faster
-    transpose, which every gradient runs. The fused call has no derivative
-    rules of its own.
+    transpose. The fused calls have no derivative rules of their own.
     """
     def run(control):
         if native_call is None:
@@ -336,29 +411,39 @@ def _primal(rows, native_call):
     return run
 
 
-def _linear_rows(rows, native_call, control: Array):
+def _linear_rows(rows, native_call, control: Array, native_transpose=None):
     """The :func:`_primal` of a linear map (points, derivatives) as one
     :func:`~subdiv_jax.evaluation.linear_map.linear_map`: its tangent is the
-    same map of the tangent (the fused call again), its transpose that of
+    same map of the tangent (the fused call again), its transpose
+    ``native_transpose(*cotangents)`` on the CPU where given, else that of
     ``rows(control, in_place=False)``, so ``jax.linear_transpose`` works too.
     """
     struct = jax.ShapeDtypeStruct(control.shape, control.dtype)  # not the tracer: the transpose outlives the trace
 
-    def transpose(*cotangents):
+    def xla_transpose(*cotangents):
         return jax.linear_transpose(partial(rows, in_place=False), struct)(cotangents)
+
+    def transpose(*cotangents):
+        if native_transpose is None:
+            return xla_transpose(*cotangents)
+        return jax.lax.platform_dependent(*cotangents, cpu=lambda *cts: (native_transpose(*cts),),
+                                          default=xla_transpose)
 
     return linear_map(_primal(rows, native_call), transpose, control)
 
 
-def _with_derivatives(rows, native_call, control: Array):
-    """The :func:`_primal` of a map that is not linear (normals), with the derivatives of
-    ``rows(control, in_place=False)``: its tangent needs the products' own primal, and the
-    JVP returns that primal too, rather than computing the primal twice.
+def _with_derivatives(rows, native_call, control: Array, jvp=None):
+    """The :func:`_primal` of a map that is not linear (normals), with the JVP rule ``jvp(primals,
+    tangents)`` where given, else the derivatives of ``rows(control, in_place=False)``: its tangent
+    needs the products' own primal, and the JVP returns that primal too, rather than computing
+    the primal twice.
     """
     run = jax.custom_jvp(_primal(rows, native_call))
 
     @run.defjvp
     def run_jvp(primals, tangents):
+        if jvp is not None:
+            return jvp(primals, tangents)
         return jax.jvp(partial(rows, in_place=False), primals, tangents)
 
     return run(control)
@@ -470,13 +555,14 @@ def _cross(a: Float[Array, "N 3"], b: Float[Array, "N 3"]) -> Float[Array, "N 3"
     return jnp.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx], axis=-1)
 
 
-def _unit(v: Float[Array, "N 3"], safe: bool) -> Float[Array, "N 3"]:
-    """``v / |v|``; with ``safe``, 0 where v = 0, with finite gradients there (rows that are replaced later)."""
+def _unit(v: Float[Array, "N 3"], safe: bool | np.ndarray) -> Float[Array, "N 3"]:
+    """``v / |v|``; where ``safe`` (a bool, or one per row (N, 1)), 0 where v = 0, with finite gradients
+    there (rows that are replaced later)."""
     squared = jnp.sum(v * v, axis=-1, keepdims=True)
-    if not safe:
+    if np.ndim(safe) == 0 and not safe:
         return v * jax.lax.rsqrt(squared)
-    positive = squared > 0
-    return jnp.where(positive, v * jax.lax.rsqrt(jnp.where(positive, squared, 1)), 0)
+    zero = jnp.logical_and(safe, ~(squared > 0))
+    return jnp.where(zero, 0, v * jax.lax.rsqrt(jnp.where(zero, 1, squared)))
 
 
 def _write(outputs: tuple[Array, ...], pieces: tuple[Array, ...], start) -> tuple[Array, ...]:

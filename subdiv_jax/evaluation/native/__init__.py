@@ -20,10 +20,11 @@ is refused rather than left to fault.
 The call computes the same rows as the XLA formulation, in the same order,
 up to the order of float additions; where it runs faces in SIMD lanes it
 skips exact zero weights, so an inf or NaN control point spoils only the rows
-that weigh it (XLA's ``0 * inf`` spoils every row that gathers it). It has no derivative rules of its own:
-:class:`~subdiv_jax.evaluation.surface.Surface` uses it for primal values
-and for tangents of linear maps, and transposes or differentiates the XLA
-formulation.
+that weigh it (XLA's ``0 * inf`` spoils every row that gathers it). The calls have no derivative rules
+of their own: :class:`~subdiv_jax.evaluation.surface.Surface` uses :func:`points` and
+:func:`points_and_derivatives` (values, du, dv) as linear maps whose transpose is :func:`transpose`
+(fused too), and differentiates the normals' formula on them. Under ``jax.vmap`` (control points
+(frames, V, 3)) each call runs every frame at once.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import weakref
 from pathlib import Path
 
 import jax
@@ -48,13 +50,16 @@ from subdiv_jax.tables.cache import cache_directory
 from subdiv_jax.tables.surfaces import tensor_factors
 from subdiv_jax.topology.layout import SurfaceLayout
 
-__all__ = ["TARGETS", "NativeUnavailable", "cpu_model", "cpu_target", "load", "points", "points_and_normals",
-           "vector_bytes"]
+__all__ = ["TARGETS", "NativeUnavailable", "cpu_model", "cpu_target", "load", "points", "points_and_derivatives",
+           "points_and_normals", "transpose", "vector_bytes"]
 
 _SOURCE = Path(__file__).with_name("products.cc")
 _FLAGS = ("-O3", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC")
-# (XLA target name, exported handler symbol) by whether the call forms normals; the names get the target's.
-_HANDLERS = {True: ("subdiv_jax_points_and_normals", "SubdivPointsAndNormals"), False: ("subdiv_jax_points", "SubdivPoints")}
+# (XLA target name, exported handler symbol) per call; the names get the target's.
+_HANDLERS = {"normals": ("subdiv_jax_points_and_normals", "SubdivPointsAndNormals"),
+             "points": ("subdiv_jax_points", "SubdivPoints"),
+             "derivatives": ("subdiv_jax_points_and_derivatives", "SubdivPointsAndDerivatives"),
+             "transpose": ("subdiv_jax_transpose", "SubdivTranspose")}
 _TARGET_VARIABLE = "SUBDIV_JAX_CPU_TARGET"
 # Per x86-64 level, the /proc/cpuinfo flags it adds to the level below (psABI's micro-architecture levels).
 _LEVELS = {"x86-64-v2": ("cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"),
@@ -92,6 +97,7 @@ def _machine() -> str:
     return "\n".join(lines) or platform.processor() or platform.machine()
 
 
+@functools.cache
 def _cpu_flags() -> frozenset[str] | None:
     """The running CPU's feature flags (``/proc/cpuinfo``'s first "flags" line); None where it has none."""
     flags = next((line.partition(":")[2].split() for line in _cpuinfo() if line.startswith("flags")), None)
@@ -107,18 +113,24 @@ def cpu_model() -> str:
 def cpu_target() -> str:
     """The target ``SUBDIV_JAX_CPU_TARGET`` names (``native`` when unset), checked against the running CPU.
 
+    The variable is read on every call; each value is checked once per process and CPU.
+
     Raises:
         NativeUnavailable: an unknown name, an x86-64 level on another architecture, or a level whose
             flags the CPU lacks (on Linux; elsewhere the name is trusted).
     """
     target = os.environ.get(_TARGET_VARIABLE, "").strip() or "native"
+    return _checked_target(target, platform.machine(), _cpu_flags())
+
+
+@functools.cache  # per name and CPU (an error is not cached: it is raised again)
+def _checked_target(target: str, machine: str, flags: frozenset[str] | None) -> str:
     if target not in TARGETS:
         raise NativeUnavailable(f"{_TARGET_VARIABLE}={target!r} is not a target: use one of {', '.join(TARGETS)}")
     if target == "native":
         return target
-    if platform.machine().lower() not in ("x86_64", "amd64"):
-        raise NativeUnavailable(f"{_TARGET_VARIABLE}={target} is an x86-64 level; this machine is {platform.machine()}")
-    flags = _cpu_flags()
+    if machine.lower() not in ("x86_64", "amd64"):
+        raise NativeUnavailable(f"{_TARGET_VARIABLE}={target} is an x86-64 level; this machine is {machine}")
     if flags is not None:
         levels = list(_LEVELS)
         needed = [flag for level in levels[: levels.index(target) + 1] for flag in _LEVELS[level]]
@@ -215,7 +227,7 @@ def _register(target: str, progress: bool) -> tuple[Path, int]:
 
 def points(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> Float[Array, "points 3"]:
     """The layout's global points (as ``Surface.points``) in one fused call (built and registered if need be)."""
-    return _call(layout, control, normals=False)
+    return _call(layout, control, "points")
 
 
 def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
@@ -226,30 +238,84 @@ def points_and_normals(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> t
     summed normals of their fallback triangles, or ``t1 x t2`` of the limit
     tangent masks on that side. Needs derivative tables. Builds and registers the call if need be.
     """
-    return _call(layout, control, normals=True)
+    return _call(layout, control, "normals")
 
 
-def _call(layout: SurfaceLayout, control, normals: bool):
+def points_and_derivatives(layout: SurfaceLayout, control: Float[Array, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "2 points 3"]]:
+    """The rows of the layout's groups for the kinds values and (stacked) du, dv (0 where undefined), in one
+    fused call: the linear map whose composition with the normals' formula is ``points_and_normals``."""
+    return _call(layout, control, "derivatives")
+
+
+def transpose(layout: SurfaceLayout, *cotangents: Float[Array, "..."]) -> Float[Array, "V 3"]:
+    """The transpose of :func:`points` (the points' cotangent) or :func:`points_and_derivatives` (the
+    points' and the stacked du, dv's) in one fused call: the cotangent of the control points,
+    ``sum_rows W^T ct`` through the gathers and ``E^T``.
+
+    Three arguments (cotangents of the points and of the unit normals ``n = c / |c|``, ``c = du x dv``,
+    then the stacked du, dv themselves) transpose the normals' tangent ``P' -> (points', (I - n n^T) c' / |c|)``
+    (0 where ``c = 0`` in groups with undefined rows), the rows' cotangents of du and dv formed in the call.
+
+    Race-free on XLA's threads: tasks form their faces' support cotangents, then each control point sums
+    the slots that gather it (:func:`_transposed_gather`, built once per layout).
+    """
     target, _ = _loaded(progress=True)
+    if len(cotangents) not in (1, 2, 3):
+        raise ValueError(f"a transpose takes 1, 2 or 3 arrays, got {len(cotangents)}")
+    kinds = ("values",) if len(cotangents) == 1 else ("values", "du", "dv")
+    dtype = cotangents[0].dtype
+    groups, fields, total = _group_buffers(layout.groups, dtype, kinds, transposed_banks=False)
+    offsets, slots = _transposed_gather(layout, groups[1::6])
+    out = jax.ShapeDtypeStruct((layout.num_vertices, 3), dtype)
+    call = jax.ffi.ffi_call(f"{_HANDLERS['transpose'][0]}_{target}", out, vmap_method="expand_dims")
+    return call(*cotangents, *_refined_buffers(layout, dtype), *groups, offsets, slots, groups=fields,
+                vertices=np.int64(layout.num_vertices), rows=np.int64(total), kinds=np.int64(len(cotangents)))
+
+
+# Per layout, the gather's transpose: for each extended control point, the support slots that gather it.
+_TRANSPOSED_GATHERS: weakref.WeakKeyDictionary[SurfaceLayout, tuple[np.ndarray, np.ndarray]] = weakref.WeakKeyDictionary()
+
+
+def _transposed_gather(layout: SurfaceLayout, gathers: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """The groups' ``gathers`` (as the call takes them: the layout's, the same each time) transposed, as CSR:
+    point j's slots (``face * m + k`` past the earlier groups' faces' supports) are
+    ``slots[offsets[j]:offsets[j + 1]]``, ascending (cached per layout)."""
+    if layout not in _TRANSPOSED_GATHERS:
+        extended = layout.num_vertices + (0 if layout.refined_gather is None else len(layout.refined_gather))
+        gathered = np.concatenate([gather.ravel() for gather in gathers]).astype(np.int64)
+        offsets = np.concatenate([[0], np.cumsum(np.bincount(gathered, minlength=extended))])
+        _TRANSPOSED_GATHERS[layout] = (_int32(offsets), _int32(np.argsort(gathered, kind="stable")))
+    return _TRANSPOSED_GATHERS[layout]
+
+
+def _refined_buffers(layout: SurfaceLayout, dtype) -> list[np.ndarray]:
     refined = layout.refined_gather is not None
-    groups, fields, total = _group_buffers(layout.groups, control.dtype, ("values", "du", "dv") if normals else ("values",))
-    buffers = [control, _int32(layout.refined_gather if refined else np.zeros((0, 1))),
-               np.asarray(layout.refined_weights if refined else np.zeros((0, 1)), control.dtype), *groups]
-    if normals:  # the fallback normals are filled in the same call: XLA then reuses its output buffers
+    return [_int32(layout.refined_gather if refined else np.zeros((0, 1))),
+            np.asarray(layout.refined_weights if refined else np.zeros((0, 1)), dtype)]
+
+
+def _call(layout: SurfaceLayout, control, kind: str):
+    """One fused call of ``kind`` (points, normals or derivatives; see products.cc). Under ``vmap`` the
+    batch runs in the same call, as frames: each task's table rows are reused for every frame."""
+    target, _ = _loaded(progress=True)
+    derived = ("values", "du", "dv") if kind != "points" else ("values",)
+    groups, fields, total = _group_buffers(layout.groups, control.dtype, derived)
+    buffers = [control, *_refined_buffers(layout, control.dtype), *groups]
+    if kind == "normals":  # the fallback normals are filled in the same call: XLA then reuses its output buffers
         tangents = layout.tangent_rows is not None
         buffers += [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
                     _int32(layout.tangent_rows if tangents else np.zeros(0)),
                     _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
                     np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
     out = jax.ShapeDtypeStruct((total, 3), control.dtype)
-    call = jax.ffi.ffi_call(f"{_HANDLERS[normals][0]}_{target}", (out, out) if normals else out,
-                            vmap_method="sequential")
-    return call(*buffers, groups=fields)
+    outs = {"points": out, "normals": (out, out), "derivatives": (out, jax.ShapeDtypeStruct((2, total, 3), control.dtype))}
+    call = jax.ffi.ffi_call(f"{_HANDLERS[kind][0]}_{target}", outs[kind], vmap_method="expand_dims")
+    return call(*buffers, groups=fields, vertices=np.int64(layout.num_vertices), rows=np.int64(total))
 
 
-def _group_buffers(groups, dtype, kinds):
+def _group_buffers(groups, dtype, kinds, transposed_banks: bool = True):
     """Each group's (matrix, gather, valid rows, bank index, separable rows, columns), its fields (see products.cc),
-    and the row count.
+    and the row count; without ``transposed_banks`` (transposes) every bank as stacked.
     """
     buffers, fields, total = [], [], 0
     for group in groups:
@@ -265,7 +331,7 @@ def _group_buffers(groups, dtype, kinds):
             separable_rows, u_width, grid = np.zeros((0, 3), np.int32), 0, 0
             columns = _nonzero_columns(matrix, len(kinds))
             # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
-            transposed = not group.shared and rows >= _TRANSPOSED_ROWS
+            transposed = transposed_banks and not group.shared and rows >= _TRANSPOSED_ROWS
             if transposed:
                 matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
         valid = np.zeros(0, np.int32) if group.shared else _int32(group.valid)

@@ -98,6 +98,12 @@ constexpr int64_t kFaceTaskEntries = 16384;
 // Pool threads help only with at least this many tasks per helper.
 constexpr int64_t kTasksPerHelper = 8;
 
+// What a call writes: points; points and unit normals; or points and the raw derivatives du, dv (a JVP's
+// primal), du in the second output and dv `second` values after it.
+enum Mode : int { kPointsMode = 0, kNormalsMode = 1, kDerivativesMode = 2 };
+template <int kMode>
+constexpr bool kDerived = kMode != kPointsMode;
+
 struct GroupView {
   bool shared;
   int64_t rows, support, faces, block_faces, out_offset;
@@ -113,6 +119,7 @@ struct GroupView {
   // Per matrix (one, or the bank's) and row s: count, then the columns k where some kind's entry is not 0,
   // (rows, support + 1); null in separable groups.
   const int32_t* columns;
+  int64_t second;  // derivatives mode: dv's offset from du's in the second output
 };
 
 // A unit of work: a chunk of faces of one block of a shared group, or of a per-face group (in lanes
@@ -219,13 +226,16 @@ T* gather_lanes(const GroupView& g, const T* control, const Task& t, std::vector
 
 // A chunk's output row in its lanes: the point, and the unit normal of du (acc[3..5]) x dv (acc[6..8]), from
 // row `base` on, lanes `stride` rows apart.
-template <typename T, bool kNormals, int kLanes>
+template <typename T, int kMode, int kLanes>
 inline void write_lanes(const GroupView& g, const Task& t, int64_t base, int64_t stride, T (*acc)[kLanes], T* points,
                         T* normals) {
   store(acc, t.count, points + 3 * base, stride);
-  if constexpr (kNormals) {
+  if constexpr (kMode == kNormalsMode) {
     normalised_cross<T, kLanes>(acc + 3, g.safe);
     store(acc + 3, t.count, normals + 3 * base, stride);
+  } else if constexpr (kMode == kDerivativesMode) {
+    store(acc + 3, t.count, normals + 3 * base, stride);
+    store(acc + 6, t.count, normals + g.second + 3 * base, stride);
   }
 }
 
@@ -236,16 +246,18 @@ inline void write_lanes(const GroupView& g, const Task& t, int64_t base, int64_t
 constexpr int64_t kPrefetchRowsAhead = 2;
 
 // Output row s of a shared group's chunk (its block is sample-major).
-template <typename T, bool kNormals, int kLanes>
+template <typename T, int kMode, int kLanes>
 inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLanes], T* points, T* normals) {
   const int64_t base = g.out_offset + t.block_start * g.rows + s * t.block_faces + (t.first - t.block_start);
-  write_lanes<T, kNormals, kLanes>(g, t, base, 1, acc, points, normals);
+  write_lanes<T, kMode, kLanes>(g, t, base, 1, acc, points, normals);
   if (s + kPrefetchRowsAhead < g.rows) {
     const int64_t ahead = 3 * (base + kPrefetchRowsAhead * t.block_faces);
     const int64_t bytes = 3 * t.count * static_cast<int64_t>(sizeof(T));
     for (int64_t b = 0; b < bytes + 63; b += 64) {
       __builtin_prefetch(reinterpret_cast<const char*>(points + ahead) + b, 1, 0);
-      if constexpr (kNormals) __builtin_prefetch(reinterpret_cast<const char*>(normals + ahead) + b, 1, 0);
+      if constexpr (kDerived<kMode>) __builtin_prefetch(reinterpret_cast<const char*>(normals + ahead) + b, 1, 0);
+      if constexpr (kMode == kDerivativesMode)
+        __builtin_prefetch(reinterpret_cast<const char*>(normals + g.second + ahead) + b, 1, 0);
     }
   }
 }
@@ -253,7 +265,7 @@ inline void write_row(const GroupView& g, const Task& t, int64_t s, T (*acc)[kLa
 // Rows [0, rows) of one matrix for faces [first, first + count), faces in SIMD lanes: entry (kind row r,
 // column k) at W[r * row_stride + k * column_stride], kind rows `kind_rows` apart, over each row's columns
 // with an entry (count, then columns; see GroupView); each row s to write(s, acc).
-template <typename T, bool kNormals, int kLanes, typename Write>
+template <typename T, int kMode, int kLanes, typename Write>
 [[gnu::noinline]]  // each kernel its own symbol, for profiles and reading its assembly
 void lane_products(const GroupView& g, const T* control, const Task& t, const T* W, const int32_t* columns,
                    int64_t rows, int64_t kind_rows, int64_t row_stride, int64_t column_stride,
@@ -261,7 +273,7 @@ void lane_products(const GroupView& g, const T* control, const Task& t, const T*
   const int64_t m = g.support;
   const T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, 0);
   const int64_t du = kind_rows * row_stride, dv = 2 * du;
-  constexpr int kAccumulators = kNormals ? 9 : 3, kBlockLanes = kRegisterLanes<T>;
+  constexpr int kAccumulators = kDerived<kMode> ? 9 : 3, kBlockLanes = kRegisterLanes<T>;
   for (int64_t s = 0; s < rows; ++s) {
     alignas(64) T acc[kAccumulators][kLanes];
     const T* w = W + s * row_stride;
@@ -278,7 +290,7 @@ void lane_products(const GroupView& g, const T* control, const Task& t, const T*
         const T* x = gathered + k * 3 * kLanes + h;
         const T* entry = w + k * column_stride;
         accumulate<T, kBlockLanes, kFirst, kLanes>(block, entry[0], x);
-        if constexpr (kNormals) {
+        if constexpr (kDerived<kMode>) {
           accumulate<T, kBlockLanes, kFirst, kLanes>(block + 3, entry[du], x);
           accumulate<T, kBlockLanes, kFirst, kLanes>(block + 6, entry[dv], x);
         }
@@ -295,28 +307,28 @@ void lane_products(const GroupView& g, const T* control, const Task& t, const T*
 }
 
 // Faces [first, first + count) of a shared group: one matrix, faces in SIMD lanes.
-template <typename T, bool kNormals, int kLanes>
+template <typename T, int kMode, int kLanes>
 void shared_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                   std::vector<T>& scratch) {
-  lane_products<T, kNormals, kLanes>(g, control, t, static_cast<const T*>(g.matrix), g.columns, g.rows, g.rows,
+  lane_products<T, kMode, kLanes>(g, control, t, static_cast<const T*>(g.matrix), g.columns, g.rows, g.rows,
                                      g.support, 1, scratch, [&](int64_t s, T (*acc)[kLanes]) {
-                                       write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
+                                       write_row<T, kMode, kLanes>(g, t, s, acc, points, normals);
                                      });
 }
 
 // Faces [first, first + count) of a per-face group that share one matrix of the bank and have the valid
 // rows [0, lane_rows) each: as a shared group, faces in SIMD lanes, the padding rows skipped.
-template <typename T, bool kNormals, int kLanes>
+template <typename T, int kMode, int kLanes>
 void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                 std::vector<T>& scratch) {
-  const int64_t m = g.support, width = (kNormals ? 3 : 1) * g.rows;
+  const int64_t m = g.support, width = (kDerived<kMode> ? 3 : 1) * g.rows;
   const int64_t matrix = g.bank_index[t.first];
   const T* W = static_cast<const T*>(g.matrix) + matrix * m * width;
   const int32_t* columns = g.columns + matrix * g.rows * (m + 1);
   const int64_t row_stride = g.transposed ? 1 : m, column_stride = g.transposed ? width : 1;
-  lane_products<T, kNormals, kLanes>(g, control, t, W, columns, t.lane_rows, g.rows, row_stride, column_stride, scratch,
+  lane_products<T, kMode, kLanes>(g, control, t, W, columns, t.lane_rows, g.rows, row_stride, column_stride, scratch,
                                      [&](int64_t s, T (*acc)[kLanes]) {
-                                       write_lanes<T, kNormals, kLanes>(g, t, g.out_offset + t.output + s, t.lane_rows,
+                                       write_lanes<T, kMode, kLanes>(g, t, g.out_offset + t.output + s, t.lane_rows,
                                                                         acc, points, normals);
                                      });
 }
@@ -324,12 +336,12 @@ void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, 
 // Faces [first, first + count) of a separable shared group (see the header), faces in SIMD lanes: for
 // each j the v-contractions A_a = sum_b Y_b(v_j) P_ab and B_a = sum_b Y_b'(v_j) P_ab, then per row
 // (i, j) point = sum_a X_a(u_i) A_a, d/du' = sum_a X_a'(u_i) A_a, d/dv' = sum_a X_a(u_i) B_a.
-template <typename T, bool kNormals, int kLanes>
+template <typename T, int kMode, int kLanes>
 [[gnu::noinline]]
 void separable_chunk(const GroupView& g, const T* control, const Task& t, T* points, T* normals,
                      std::vector<T>& scratch) {
   const int64_t m = g.support, na = g.u_width, nb = m / na;
-  constexpr int kContractions = kNormals ? 2 : 1;
+  constexpr int kContractions = kDerived<kMode> ? 2 : 1;
   T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, kContractions * na * 3 * kLanes);  // (a, b, 3, lanes)
   T* contracted = gathered + m * 3 * kLanes;  // A then B: (a, 3, lanes) each
   const T* X = static_cast<const T*>(g.matrix);
@@ -359,25 +371,25 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
       }
       current = j;
     }
-    alignas(64) T acc[kNormals ? 9 : 3][kLanes];
+    alignas(64) T acc[kDerived<kMode> ? 9 : 3][kLanes];
     int64_t h = 0;
     for (; h < blocks_end; h += kBlockLanes) {
-      alignas(64) T block[kNormals ? 9 : 3][kBlockLanes];
+      alignas(64) T block[kDerived<kMode> ? 9 : 3][kBlockLanes];
       const T* A = contracted + h;
       accumulate<T, kBlockLanes, true, kLanes>(block, X[i * na], A);
-      if constexpr (kNormals) {
+      if constexpr (kDerived<kMode>) {
         accumulate<T, kBlockLanes, true, kLanes>(block + 3, Xu[i * na], A);
         accumulate<T, kBlockLanes, true, kLanes>(block + 6, X[i * na], A + na * 3 * kLanes);
       }
       for (int64_t a = 1; a < na; ++a) {
         const T* x = A + a * 3 * kLanes;
         accumulate<T, kBlockLanes, false, kLanes>(block, X[i * na + a], x);
-        if constexpr (kNormals) {
+        if constexpr (kDerived<kMode>) {
           accumulate<T, kBlockLanes, false, kLanes>(block + 3, Xu[i * na + a], x);
           accumulate<T, kBlockLanes, false, kLanes>(block + 6, X[i * na + a], x + na * 3 * kLanes);
         }
       }
-      if constexpr (kNormals) {
+      if constexpr (kDerived<kMode>) {
         if (turned)
           for (int c = 0; c < 3; ++c)
             for (int f = 0; f < kBlockLanes; ++f) {
@@ -389,17 +401,18 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
       for (auto& lanes : block) std::copy(lanes, lanes + kBlockLanes, acc[&lanes - block] + h);
     }
     for (auto& lanes : acc) std::fill(lanes + h, lanes + kLanes, T(0));
-    write_row<T, kNormals, kLanes>(g, t, s, acc, points, normals);
+    write_row<T, kMode, kLanes>(g, t, s, acc, points, normals);
   }
 }
 
 // Faces [first, first + count) of a per-face group: each face's matrix transposed, (m, kinds * rows),
 // so that its rows sit in SIMD lanes; every row is formed, the valid ones written.
-template <typename T, bool kNormals, int kLanes>
+template <typename T, int kMode, int kLanes>
 [[gnu::noinline]]
 void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
-  constexpr int kAccumulators = kNormals ? 9 : 3, kOutputs = kNormals ? 6 : 3;
-  const int64_t m = g.support, rows = g.rows, width = (kNormals ? 3 : 1) * rows;
+  constexpr int kAccumulators = kDerived<kMode> ? 9 : 3;
+  constexpr int kOutputs = kMode == kDerivativesMode ? 9 : kAccumulators == 9 ? 6 : 3;
+  const int64_t m = g.support, rows = g.rows, width = (kDerived<kMode> ? 3 : 1) * rows;
   const T* W = static_cast<const T*>(g.matrix);
   scratch.resize(static_cast<size_t>(kOutputs * rows + 3 * m));
   T* formed = scratch.data();              // (outputs: point x, y, z, normal x, y, z; rows)
@@ -424,7 +437,7 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
           acc[0][l] += a * x;
           acc[1][l] += a * y;
           acc[2][l] += a * z;
-          if constexpr (kNormals) {
+          if constexpr (kDerived<kMode>) {
             const T b = column[rows + l], c = column[2 * rows + l];
             acc[3][l] += b * x;
             acc[4][l] += b * y;
@@ -435,24 +448,26 @@ void face_rows(const GroupView& g, const T* control, const Task& t, T* points, T
           }
         }
       }
-      if constexpr (kNormals) normalised_cross<T, kLanes>(acc + 3, g.safe);
+      if constexpr (kMode == kNormalsMode) normalised_cross<T, kLanes>(acc + 3, g.safe);
       for (int a = 0; a < kOutputs; ++a) std::copy(acc[a], acc[a] + lanes, formed + a * rows + r0);
     }
     for (; o < valid_end && *o < (face + 1) * rows; ++o) {
       const int64_t r = *o - face * rows, out = g.out_offset + (o - g.valid);
       for (int c = 0; c < 3; ++c) points[3 * out + c] = formed[c * rows + r];
-      if constexpr (kNormals)
+      if constexpr (kDerived<kMode>)
         for (int c = 0; c < 3; ++c) normals[3 * out + c] = formed[(3 + c) * rows + r];
+      if constexpr (kMode == kDerivativesMode)
+        for (int c = 0; c < 3; ++c) normals[g.second + 3 * out + c] = formed[(6 + c) * rows + r];
     }
   }
 }
 
 // Output rows [first, first + count) of a per-face group with few rows per face: one dot product per
 // row and kind over the face's support (its matrix as stored, (kinds * rows, m)).
-template <typename T, bool kNormals>
+template <typename T, int kMode>
 [[gnu::noinline]]
 void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
-  const int64_t m = g.support, rows = g.rows, kinds = kNormals ? 3 : 1;
+  const int64_t m = g.support, rows = g.rows, kinds = kDerived<kMode> ? 3 : 1;
   const T* W = static_cast<const T*>(g.matrix);
   scratch.resize(static_cast<size_t>(m) * 3);
   const int32_t* valid_end = g.valid + g.valid_count;
@@ -478,7 +493,7 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
     }
     T* p = points + 3 * out;
     for (int c = 0; c < 3; ++c) p[c] = acc[c];
-    if constexpr (kNormals) {
+    if constexpr (kDerived<kMode>) {
       const T* wu = w + rows * m;
       const T* wv = wu + rows * m;
       for (int64_t k = 0; k < m; ++k) {
@@ -489,23 +504,27 @@ void face_dots(const GroupView& g, const T* control, const Task& t, T* points, T
         acc[7] += wv[k] * y[k];
         acc[8] += wv[k] * z[k];
       }
-      unit_cross(acc + 3, acc + 6, g.safe, normals + 3 * out);
+      if constexpr (kMode == kNormalsMode) {
+        unit_cross(acc + 3, acc + 6, g.safe, normals + 3 * out);
+      } else {
+        for (int c = 0; c < 3; ++c) normals[3 * out + c] = acc[3 + c], normals[g.second + 3 * out + c] = acc[6 + c];
+      }
     }
   }
 }
 
-template <typename T, bool kNormals>
+template <typename T, int kMode>
 void run_task(const GroupView& g, const T* control, const Task& t, T* points, T* normals, std::vector<T>& scratch) {
   if (g.shared && g.u_width)
-    separable_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
+    separable_chunk<T, kMode, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.shared)
-    shared_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
+    shared_chunk<T, kMode, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (t.lane_rows)
-    bank_chunk<T, kNormals, kSharedLanes<T>>(g, control, t, points, normals, scratch);
+    bank_chunk<T, kMode, kSharedLanes<T>>(g, control, t, points, normals, scratch);
   else if (g.transposed)
-    face_rows<T, kNormals, kRowLanes<T>>(g, control, t, points, normals, scratch);
+    face_rows<T, kMode, kRowLanes<T>>(g, control, t, points, normals, scratch);
   else
-    face_dots<T, kNormals>(g, control, t, points, normals, scratch);
+    face_dots<T, kMode>(g, control, t, points, normals, scratch);
 }
 
 struct Fallback {
@@ -599,64 +618,78 @@ struct Queue {
   bool closed = false;
 };
 
-template <typename T, bool kNormals>
-ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
-                    T* points, T* normals) {
-  const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
-  constexpr int64_t kHead = 3;  // control points, refined gather, refined weights
-  constexpr int64_t kPerGroup = 6;  // matrix, gather, valid rows, bank index, separable rows, columns
-  if (static_cast<int64_t>(args.size()) != kHead + kPerGroup * count + (kNormals ? 6 : 0))
-    return ffi::Error::InvalidArgument(
-        "expected control points, the refined vertices' gather and weights, six buffers per group and six for normals");
-  auto control_buffer = args.get<ffi::AnyBuffer>(0);
-  auto refined_gather = args.get<ffi::AnyBuffer>(1);
-  auto refined_weights = args.get<ffi::AnyBuffer>(2);
-  if (!control_buffer.has_value()) return control_buffer.error();
-  if (!refined_gather.has_value() || !refined_weights.has_value())
-    return ffi::Error::InvalidArgument("bad refined-vertex buffers");
-  if (control_buffer->element_type() != (sizeof(T) == 4 ? ffi::DataType::F32 : ffi::DataType::F64) ||
-      refined_weights->element_type() != control_buffer->element_type())
-    return ffi::Error::InvalidArgument("control points, refined weights and outputs must have one dtype");
-  const T* control = static_cast<const T*>(control_buffer->untyped_data());
-  std::vector<T> extended;
-  {
-    const auto shape = refined_gather->dimensions();
-    const int64_t refined = shape.size() == 2 ? shape[0] : 0, width = shape.size() == 2 ? shape[1] : 0;
-    if (shape.size() != 2 || refined_weights->element_count() != refined_gather->element_count())
-      return ffi::Error::InvalidArgument("refined gather and weights must both be (R, w)");
-    if (refined) {
-      const int64_t vertices = static_cast<int64_t>(control_buffer->element_count()) / 3;
-      const int32_t* index = static_cast<const int32_t*>(refined_gather->untyped_data());
-      const T* weight = static_cast<const T*>(refined_weights->untyped_data());
-      extended.assign(control, control + 3 * vertices);
-      extended.resize(3 * (vertices + refined));
-      for (int64_t r = 0; r < refined; ++r) {
-        T x = 0, y = 0, z = 0;
-        for (int64_t k = 0; k < width; ++k) {
-          const int64_t v = index[r * width + k];
-          if (v < 0 || v >= vertices + r) return ffi::Error::InvalidArgument("refined gather out of range");
-          const T w = weight[r * width + k];
-          const T* source = extended.data() + 3 * v;
-          x += w * source[0];
-          y += w * source[1];
-          z += w * source[2];
-        }
-        T* out = extended.data() + 3 * (vertices + r);
-        out[0] = x, out[1] = y, out[2] = z;
+// work(item, scratch) for items [0, items), on the calling thread and (with enough items) pool threads.
+template <typename T, typename Work>
+void parallel(ffi::ThreadPool& pool, int64_t items, Work work) {
+  auto drain = [&work, items](std::atomic<int64_t>& next) {
+    std::vector<T> scratch;
+    for (int64_t i = next.fetch_add(1); i < items; i = next.fetch_add(1)) work(i, scratch);
+  };
+  auto queue = std::make_shared<Queue>();
+  // The caller works too: with the pool's threads beside it, one helper fewer keeps one thread per core.
+  const int64_t helpers = std::min<int64_t>(pool.num_threads() - 1, items / kTasksPerHelper);
+  for (int64_t h = 0; h < helpers; ++h) {
+    pool.Schedule([queue, &drain]() {
+      {
+        std::lock_guard<std::mutex> lock(queue->mutex);
+        if (queue->closed) return;
+        ++queue->running;
       }
-      control = extended.data();
-    }
+      drain(queue->next);
+      std::lock_guard<std::mutex> lock(queue->mutex);
+      if (--queue->running == 0) queue->done.notify_all();
+    });
   }
-  std::vector<GroupView> views(count);
-  std::vector<Task> tasks;
+  drain(queue->next);
+  std::unique_lock<std::mutex> lock(queue->mutex);
+  queue->closed = true;
+  queue->done.wait(lock, [&] { return queue->running == 0; });
+}
+
+constexpr int64_t kHead = 3;      // control points (or cotangents), refined gather, refined weights
+constexpr int64_t kPerGroup = 6;  // matrix, gather, valid rows, bank index, separable rows, columns
+
+// The refined vertices' gather and weights, checked: (R, w) each, R = 0 for none.
+struct Refined {
+  const int32_t* gather = nullptr;
+  const void* weights = nullptr;
+  int64_t count = 0, width = 0;
+};
+
+inline ffi::Error refined_view(ffi::RemainingArgs& args, int64_t at, ffi::DataType dtype, int64_t vertices,
+                               Refined& r) {
+  auto gather = args.get<ffi::AnyBuffer>(at);
+  auto weights = args.get<ffi::AnyBuffer>(at + 1);
+  if (!gather.has_value() || !weights.has_value()) return ffi::Error::InvalidArgument("bad refined-vertex buffers");
+  const auto shape = gather->dimensions();  // (vmap adds leading axes of size 1)
+  const int64_t rank = static_cast<int64_t>(shape.size());
+  if (rank < 2 || weights->element_count() != gather->element_count() || weights->element_type() != dtype ||
+      static_cast<int64_t>(gather->element_count()) != shape[rank - 2] * shape[rank - 1])
+    return ffi::Error::InvalidArgument("refined gather and weights must both be (R, w), in the control's dtype");
+  r.count = shape[rank - 2], r.width = shape[rank - 1];
+  r.gather = static_cast<const int32_t*>(gather->untyped_data());
+  r.weights = weights->untyped_data();
+  for (int64_t k = 0; k < r.count * r.width; ++k)
+    if (r.gather[k] < 0 || r.gather[k] >= vertices + k / r.width)
+      return ffi::Error::InvalidArgument("refined gather out of range");
+  return ffi::Error::Success();
+}
+
+// Each group's view and tasks from its six buffers from args[first] on and its fields (see the header).
+// kinds: the kinds stacked in its matrices. Transposes pass dense, untransposed matrices (u_width 0).
+template <typename T>
+ffi::Error group_views(ffi::RemainingArgs& args, int64_t first, ffi::Span<const int64_t> groups, int64_t kinds,
+                       ffi::DataType dtype, std::vector<GroupView>& views, std::vector<Task>& tasks) {
+  const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
+  views.resize(count);
   for (int64_t i = 0; i < count; ++i) {
     const int64_t* d = groups.begin() + i * kFields;
-    auto matrix = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i);
-    auto gather = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 1);
-    auto valid = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 2);
-    auto bank_index = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 3);
-    auto separable_rows = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 4);
-    auto columns = args.get<ffi::AnyBuffer>(kHead + kPerGroup * i + 5);
+    auto matrix = args.get<ffi::AnyBuffer>(first + kPerGroup * i);
+    auto gather = args.get<ffi::AnyBuffer>(first + kPerGroup * i + 1);
+    auto valid = args.get<ffi::AnyBuffer>(first + kPerGroup * i + 2);
+    auto bank_index = args.get<ffi::AnyBuffer>(first + kPerGroup * i + 3);
+    auto separable_rows = args.get<ffi::AnyBuffer>(first + kPerGroup * i + 4);
+    auto columns = args.get<ffi::AnyBuffer>(first + kPerGroup * i + 5);
     if (!matrix.has_value() || !gather.has_value() || !valid.has_value() || !bank_index.has_value() ||
         !separable_rows.has_value() || !columns.has_value())
       return ffi::Error::InvalidArgument("bad group buffers");
@@ -678,7 +711,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     g.valid = static_cast<const int32_t*>(valid->untyped_data());
     g.valid_count = static_cast<int64_t>(valid->element_count());
     g.bank_index = static_cast<const int32_t*>(bank_index->untyped_data());
-    const int64_t kinds = kNormals ? 3 : 1;
+    g.second = 0;
     if (g.u_width) {
       if (!g.shared || g.u_width < 0 || g.support < g.u_width || g.support % g.u_width || g.grid <= 0 ||
           static_cast<int64_t>(matrix->element_count()) != 2 * g.grid * (g.u_width + g.support / g.u_width) ||
@@ -700,7 +733,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
     }
     const int64_t lists = static_cast<int64_t>(columns->element_count());
     g.columns = lists ? static_cast<const int32_t*>(columns->untyped_data()) : nullptr;
-    if (matrix->element_type() != control_buffer->element_type() ||
+    if (matrix->element_type() != dtype ||
         (!g.u_width && static_cast<int64_t>(matrix->element_count()) != (g.shared ? 1 : bank) * size) ||
         lists != (g.u_width ? 0 : (g.shared ? 1 : bank) * g.rows * (g.support + 1)) ||
         static_cast<int64_t>(gather->element_count()) != g.faces * g.support ||
@@ -720,82 +753,493 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
       face_tasks(g, static_cast<int32_t>(i), kSharedLanes<T>, tasks);
     }
   }
-  auto work = [&views, &tasks, control, points, normals](std::atomic<int64_t>& next) {
-    std::vector<T> scratch;
-    const int64_t total = static_cast<int64_t>(tasks.size());
-    for (int64_t i = next.fetch_add(1); i < total; i = next.fetch_add(1)) {
-      const Task& t = tasks[i];
-      run_task<T, kNormals>(views[t.group], control, t, points, normals, scratch);
-    }
-  };
-  auto queue = std::make_shared<Queue>();
-  // The caller works too: with the pool's threads beside it, one helper fewer keeps one thread per core.
-  const int64_t helpers = std::min<int64_t>(pool.num_threads() - 1, static_cast<int64_t>(tasks.size()) / kTasksPerHelper);
-  for (int64_t h = 0; h < helpers; ++h) {
-    pool.Schedule([queue, &work]() {
-      {
-        std::lock_guard<std::mutex> lock(queue->mutex);
-        if (queue->closed) return;
-        ++queue->running;
+  return ffi::Error::Success();
+}
+
+// Frames: the control points (or cotangents) are (frames, vertices, 3) flattened, outputs (frames, rows, 3)
+// each; `per_frame` values per frame of a buffer of `elements` values, checked.
+inline ffi::Error frame_count(int64_t elements, int64_t per_frame, int64_t& frames) {
+  if (per_frame <= 0 || elements % per_frame) return ffi::Error::InvalidArgument("buffers do not hold whole frames");
+  frames = elements / per_frame;
+  return ffi::Error::Success();
+}
+
+template <typename T, int kMode>
+ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups, int64_t vertices,
+                    int64_t total, T* points, T* second, int64_t second_elements,
+                    int64_t point_elements) {
+  const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
+  constexpr int64_t kFallback = kMode == kNormalsMode ? 6 : 0;
+  if (static_cast<int64_t>(args.size()) != kHead + kPerGroup * count + kFallback)
+    return ffi::Error::InvalidArgument(
+        "expected control points, the refined vertices' gather and weights, six buffers per group (and six for normals)");
+  auto control_buffer = args.get<ffi::AnyBuffer>(0);
+  if (!control_buffer.has_value()) return control_buffer.error();
+  const ffi::DataType dtype = sizeof(T) == 4 ? ffi::DataType::F32 : ffi::DataType::F64;
+  if (control_buffer->element_type() != dtype)
+    return ffi::Error::InvalidArgument("control points and outputs must have one dtype");
+  int64_t frames = 0;
+  if (auto e = frame_count(static_cast<int64_t>(control_buffer->element_count()), 3 * vertices, frames); e.failure())
+    return e;
+  const int64_t second_stride = kMode == kDerivativesMode ? 6 * total : 3 * total;
+  if (point_elements != frames * 3 * total || (kDerived<kMode> && second_elements != frames * second_stride))
+    return ffi::Error::InvalidArgument("outputs do not match the control points' frames and the rows");
+  Refined refined;
+  if (auto e = refined_view(args, 1, dtype, vertices, refined); e.failure()) return e;
+  // Per frame, the extended control points X (V + R, 3): each refined vertex from points formed before it.
+  const T* control = static_cast<const T*>(control_buffer->untyped_data());
+  const int64_t extended_count = vertices + refined.count;
+  std::vector<T> extended;
+  if (refined.count) {
+    const T* weight = static_cast<const T*>(refined.weights);
+    extended.resize(static_cast<size_t>(frames * 3 * extended_count));
+    for (int64_t f = 0; f < frames; ++f) {
+      T* x = extended.data() + f * 3 * extended_count;
+      std::copy(control + f * 3 * vertices, control + (f + 1) * 3 * vertices, x);
+      for (int64_t r = 0; r < refined.count; ++r) {
+        T sum[3] = {};
+        for (int64_t k = 0; k < refined.width; ++k) {
+          const T w = weight[r * refined.width + k];
+          const T* source = x + 3 * static_cast<int64_t>(refined.gather[r * refined.width + k]);
+          for (int c = 0; c < 3; ++c) sum[c] += w * source[c];
+        }
+        std::copy(sum, sum + 3, x + 3 * (vertices + r));
       }
-      work(queue->next);
-      std::lock_guard<std::mutex> lock(queue->mutex);
-      if (--queue->running == 0) queue->done.notify_all();
-    });
+    }
+    control = extended.data();
   }
-  work(queue->next);
-  {
-    std::unique_lock<std::mutex> lock(queue->mutex);
-    queue->closed = true;
-    queue->done.wait(lock, [&] { return queue->running == 0; });
-  }
-  if constexpr (kNormals) {
+  std::vector<GroupView> views;
+  std::vector<Task> tasks;
+  if (auto e = group_views<T>(args, kHead, groups, kDerived<kMode> ? 3 : 1, dtype, views, tasks); e.failure()) return e;
+  for (GroupView& g : views) g.second = 3 * total;
+  const int64_t task_count = static_cast<int64_t>(tasks.size());
+  // Item i: task i / frames of frame i % frames, so that one thread's consecutive items share a task's table.
+  parallel<T>(pool, task_count * frames, [&](int64_t i, std::vector<T>& scratch) {
+    const Task& t = tasks[i / frames];
+    const int64_t f = i % frames;
+    run_task<T, kMode>(views[t.group], control + f * 3 * extended_count, t, points + f * 3 * total,
+                       kDerived<kMode> ? second + f * second_stride : nullptr, scratch);
+  });
+  if constexpr (kMode == kNormalsMode) {
     std::vector<ffi::AnyBuffer> extra;
     for (int64_t i = 0; i < 6; ++i) {
       auto buffer = args.get<ffi::AnyBuffer>(kHead + kPerGroup * count + i);
       if (!buffer.has_value()) return buffer.error();
       extra.push_back(*buffer);
     }
-    Fallback f;
-    f.undefined = static_cast<const int32_t*>(extra[0].untyped_data());
-    f.triangles = static_cast<const int32_t*>(extra[1].untyped_data());
-    f.owner = static_cast<const int32_t*>(extra[2].untyped_data());
-    f.tangent_rows = static_cast<const int32_t*>(extra[3].untyped_data());
-    f.tangent_gather = static_cast<const int32_t*>(extra[4].untyped_data());
-    f.tangent_weights = extra[5].untyped_data();
-    f.count = static_cast<int64_t>(extra[0].element_count());
-    f.triangle_count = static_cast<int64_t>(extra[2].element_count());
-    f.tangent_count = static_cast<int64_t>(extra[3].element_count());
-    f.support = f.tangent_count ? static_cast<int64_t>(extra[4].element_count()) / f.tangent_count : 0;
-    if (f.count) fallback_normals<T>(f, control, points, normals);
+    Fallback fb;
+    fb.undefined = static_cast<const int32_t*>(extra[0].untyped_data());
+    fb.triangles = static_cast<const int32_t*>(extra[1].untyped_data());
+    fb.owner = static_cast<const int32_t*>(extra[2].untyped_data());
+    fb.tangent_rows = static_cast<const int32_t*>(extra[3].untyped_data());
+    fb.tangent_gather = static_cast<const int32_t*>(extra[4].untyped_data());
+    fb.tangent_weights = extra[5].untyped_data();
+    fb.count = static_cast<int64_t>(extra[0].element_count());
+    fb.triangle_count = static_cast<int64_t>(extra[2].element_count());
+    fb.tangent_count = static_cast<int64_t>(extra[3].element_count());
+    fb.support = fb.tangent_count ? static_cast<int64_t>(extra[4].element_count()) / fb.tangent_count : 0;
+    if (fb.count)
+      for (int64_t f = 0; f < frames; ++f)
+        fallback_normals<T>(fb, control + f * 3 * extended_count, points + f * 3 * total, second + f * 3 * total);
   }
   return ffi::Error::Success();
 }
 
-template <bool kNormals>
-ffi::Error dispatch(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
-                    ffi::Result<ffi::AnyBuffer> points, ffi::Result<ffi::AnyBuffer> normals) {
-  void* n = kNormals ? normals->untyped_data() : nullptr;
+// ---- The transpose: cotangents of the rows (see kInputs) to those of the control points.
+//
+// Race-free in two gathers: each task forms its faces' support cotangents S[f, k] = sum over the face's rows
+// s and kinds q of W_q[s, k] ct_q[row(f, s)] (each face's slots written once, by one task); then each
+// extended control point j sums the slots that gather it (a CSR from layout time: for j, the slots
+// offsets[j] .. offsets[j + 1] of `slots`); last the refined vertices pass theirs back, in reverse order.
+
+// kInputs: the inputs, per frame: the rows' cotangents of the values (1); of the values and of du, dv (2:
+// (rows, 3) and (2, rows, 3)); or (3) of the values and of the unit normals n = c / |c|, c = du x dv,
+// then du and dv themselves (2, rows, 3): the cotangents of du and dv are then dv x g and g x du,
+// g = (ct_n - n (n . ct_n)) / |c| (0 where c = 0 in groups with undefined rows, as the formula's
+// jnp.where), the transpose of the normals' tangent (I - n n^T) dc / |c|. A frame's inputs as pointers:
+// values' cotangents, du, dv (their cotangents, or with normals themselves), normals' cotangents.
+template <int kInputs>
+constexpr int kKindsOf = kInputs == 1 ? 1 : 3;
+
+// Of one row: from the cotangent of its unit normal and its du, dv, the cotangents of du and dv (above).
+template <typename T>
+inline void normal_cotangents(const T* ct_n, const T* du, const T* dv, bool safe, T* ct_du, T* ct_dv) {
+  T c[3];
+  cross(du, dv, c);
+  const T squared = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+  if (safe && !(squared > 0)) {
+    for (int k = 0; k < 3; ++k) ct_du[k] = T(0), ct_dv[k] = T(0);
+    return;
+  }
+  const T scale = T(1) / std::sqrt(squared);
+  const T n[3] = {c[0] * scale, c[1] * scale, c[2] * scale};
+  const T along = n[0] * ct_n[0] + n[1] * ct_n[1] + n[2] * ct_n[2];
+  const T g[3] = {(ct_n[0] - n[0] * along) * scale, (ct_n[1] - n[1] * along) * scale, (ct_n[2] - n[2] * along) * scale};
+  cross(dv, g, ct_du);
+  cross(g, du, ct_dv);
+}
+
+// normal_cotangents lane by lane: given the normals' cotangents in ct (replaced by du's) and du, dv (du
+// replaced by dv's), in plain loops over the lanes that the compiler vectorises.
+template <typename T, int kLanes>
+inline void normal_cotangent_lanes(T (*ct)[kLanes], T (*du)[kLanes], const T (*dv)[kLanes], bool safe) {
+  for (int f = 0; f < kLanes; ++f) {
+    const T c0 = du[1][f] * dv[2][f] - du[2][f] * dv[1][f], c1 = du[2][f] * dv[0][f] - du[0][f] * dv[2][f],
+            c2 = du[0][f] * dv[1][f] - du[1][f] * dv[0][f];
+    const T squared = c0 * c0 + c1 * c1 + c2 * c2;
+    const bool zero = safe && !(squared > 0);
+    const T scale = zero ? T(0) : T(1) / std::sqrt(zero ? T(1) : squared);
+    const T n0 = c0 * scale, n1 = c1 * scale, n2 = c2 * scale;
+    const T along = n0 * ct[0][f] + n1 * ct[1][f] + n2 * ct[2][f];
+    const T g0 = (ct[0][f] - n0 * along) * scale, g1 = (ct[1][f] - n1 * along) * scale,
+            g2 = (ct[2][f] - n2 * along) * scale;
+    const T u0 = du[0][f], u1 = du[1][f], u2 = du[2][f];
+    ct[0][f] = dv[1][f] * g2 - dv[2][f] * g1;  // dv x g
+    ct[1][f] = dv[2][f] * g0 - dv[0][f] * g2;
+    ct[2][f] = dv[0][f] * g1 - dv[1][f] * g0;
+    du[0][f] = g1 * u2 - g2 * u1;  // g x du
+    du[1][f] = g2 * u0 - g0 * u2;
+    du[2][f] = g0 * u1 - g1 * u0;
+  }
+}
+
+// The rows' cotangents of each kind (values, du, dv) for rows first + f * stride (f < count), in SIMD
+// lanes: (kinds, 3, kLanes), zero past count.
+template <typename T, int kInputs, int kLanes>
+inline void load_lanes(const T* const* ct, bool safe, int64_t first, int64_t stride, int64_t count,
+                       T (*lanes)[3][kLanes]) {
+  for (int q = 0; q < kKindsOf<kInputs>; ++q)
+    for (int c = 0; c < 3; ++c) std::fill(lanes[q][c] + count, lanes[q][c] + kLanes, T(0));
+  // With normals: their cotangents in lanes 1 and du, dv in lanes 2 and scratch `normals`, then combined.
+  alignas(64) T dv[kInputs == 3 ? 3 : 1][kLanes];
+  if constexpr (kInputs == 3)
+    for (auto& lane : dv) std::fill(lane + count, lane + kLanes, T(0));
+  const int sources[4] = {0, kInputs == 3 ? 3 : 1, kInputs == 3 ? 1 : 2, 2};  // source of lanes 0, 1, 2, dv
+  for (int64_t f = 0; f < count; ++f) {
+    const int64_t at = 3 * (first + f * stride);
+    for (int q = 0; q < (kInputs == 1 ? 1 : 3); ++q)
+      for (int c = 0; c < 3; ++c) lanes[q][c][f] = ct[sources[q]][at + c];
+    if constexpr (kInputs == 3)
+      for (int c = 0; c < 3; ++c) dv[c][f] = ct[sources[3]][at + c];
+  }
+  if constexpr (kInputs == 3) normal_cotangent_lanes<T, kLanes>(lanes[1], lanes[2], dv, safe);
+}
+
+// Rows [0, rows) of one matrix (row-major (kinds * kind_rows, m)) for faces [first, first + count) in SIMD
+// lanes, the cotangent of row s of face f at row(s) + f * stride: the faces' support cotangents into slots.
+template <typename T, int kInputs, int kLanes, typename Row>
+[[gnu::noinline]]
+void lane_transpose(const GroupView& g, const T* const* ct, const Task& t, const T* W, const int32_t* columns,
+                    int64_t rows, int64_t kind_rows, int64_t stride, Row row, T* slots, std::vector<T>& scratch) {
+  constexpr int kKinds = kKindsOf<kInputs>;
+  const int64_t m = g.support;
+  scratch.assign(static_cast<size_t>(m * 3 * kLanes), T(0));
+  T(*acc)[3][kLanes] = reinterpret_cast<T(*)[3][kLanes]>(scratch.data());
+  alignas(64) T lanes[kKinds][3][kLanes];
+  for (int64_t s = 0; s < rows; ++s) {
+    load_lanes<T, kInputs, kLanes>(ct, g.safe, row(s), stride, t.count, lanes);
+    const int32_t* list = columns + s * (m + 1);
+    const int64_t count = std::min<uint32_t>(list[0], m);
+    for (int64_t j = 0; j < count; ++j) {
+      const int64_t k = std::min<uint32_t>(list[1 + j], m - 1);
+      for (int q = 0; q < kKinds; ++q) {
+        const T w = W[(q * kind_rows + s) * m + k];
+        if (w != T(0)) accumulate<T, kLanes>(acc[k], w, &lanes[q][0][0]);
+      }
+    }
+  }
+  for (int64_t f = 0; f < t.count; ++f)
+    for (int64_t k = 0; k < m; ++k) {
+      T* out = slots + 3 * ((t.first + f) * m + k);
+      out[0] = acc[k][0][f], out[1] = acc[k][1][f], out[2] = acc[k][2][f];
+    }
+}
+
+// Faces [first, first + count) of a per-face group one at a time, each valid row's cotangent into its slots.
+template <typename T, int kInputs>
+[[gnu::noinline]]
+void face_transpose(const GroupView& g, const T* const* ct, const Task& t, T* slots) {
+  constexpr int kKinds = kKindsOf<kInputs>;
+  const int64_t m = g.support, rows = g.rows;
+  const T* W = static_cast<const T*>(g.matrix);
+  const int32_t* valid_end = g.valid + g.valid_count;
+  const int32_t* o = std::lower_bound(g.valid, valid_end, t.first * rows);
+  std::fill(slots + 3 * t.first * m, slots + 3 * (t.first + t.count) * m, T(0));
+  for (; o < valid_end && *o < (t.first + t.count) * rows; ++o) {
+    const int64_t face = *o / rows, r = *o % rows, out = g.out_offset + (o - g.valid);
+    T* s = slots + 3 * face * m;
+    T kinds[3][3];
+    for (int c = 0; c < 3; ++c) kinds[0][c] = ct[0][3 * out + c];
+    if constexpr (kInputs == 2)
+      for (int q = 1; q < 3; ++q)
+        for (int c = 0; c < 3; ++c) kinds[q][c] = ct[q][3 * out + c];
+    if constexpr (kInputs == 3)
+      normal_cotangents(ct[3] + 3 * out, ct[1] + 3 * out, ct[2] + 3 * out, g.safe, kinds[1], kinds[2]);
+    for (int q = 0; q < kKinds; ++q) {
+      const T* c = kinds[q];
+      const T* w = W + ((static_cast<int64_t>(g.bank_index[face]) * kKinds + q) * rows + r) * m;
+      for (int64_t k = 0; k < m; ++k) {
+        s[3 * k] += w[k] * c[0];
+        s[3 * k + 1] += w[k] * c[1];
+        s[3 * k + 2] += w[k] * c[2];
+      }
+    }
+  }
+}
+
+// target[c * kTargetStride + l] += w * x[c][l], l < kBlockLanes (explicit vectors, as accumulate).
+template <typename T, int kBlockLanes, int kTargetStride>
+inline void accumulate_into(T* target, T w, const T (*x)[kBlockLanes]) {
+  typedef T Vector __attribute__((vector_size(kVectorBytes)));
+  constexpr int kPerVector = kVectorBytes / sizeof(T);
+  for (int c = 0; c < 3; ++c)
+    for (int h = 0; h < kBlockLanes; h += kPerVector) {
+      Vector sum, lanes;
+      __builtin_memcpy(&sum, target + c * kTargetStride + h, sizeof(Vector));
+      __builtin_memcpy(&lanes, x[c] + h, sizeof(Vector));
+      sum += w * lanes;
+      __builtin_memcpy(target + c * kTargetStride + h, &sum, sizeof(Vector));
+    }
+}
+
+// Faces [first, first + count) of a separable shared group (see separable_chunk) in SIMD lanes, transposed:
+// per run of rows (i, j) with one j (rows are j-major), their cotangents in lanes (du', dv' turned back by
+// J^T), then per a, in registers, C_a = sum_i X_a(u_i) ct_p + X_a'(u_i) ct_du' and D_a = sum_i X_a(u_i) ct_dv'
+// (the cotangents of A_a and B_a), and the slots of P_ab get Y_b(v_j) C_a + Y_b'(v_j) D_a. Pairs (a, b)
+// without a column get exact zeros (their factors vanish on the grid).
+template <typename T, int kInputs, int kLanes>
+[[gnu::noinline]]
+void separable_transpose(const GroupView& g, const T* const* ct, const Task& t, T* slots, std::vector<T>& scratch) {
+  constexpr int kKinds = kKindsOf<kInputs>, kBlockLanes = kRegisterLanes<T>;
+  typedef T Lanes[kKinds][3][kLanes];
+  const int64_t m = g.support, na = g.u_width, nb = m / na;
+  scratch.assign(static_cast<size_t>(m * 3 * kLanes + g.grid * kKinds * 3 * kLanes), T(0));
+  T* acc = scratch.data();  // (m, 3, kLanes)
+  Lanes* run = reinterpret_cast<Lanes*>(acc + m * 3 * kLanes);  // a run's rows, at most grid
+  const T* X = static_cast<const T*>(g.matrix);
+  const T* Xu = X + g.grid * na;
+  const T* Y = Xu + g.grid * na;
+  const T* Yv = Y + g.grid * nb;
+  const bool turned = !(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1);
+  const T j00 = T(g.jacobian[0]), j01 = T(g.jacobian[1]), j10 = T(g.jacobian[2]), j11 = T(g.jacobian[3]);
+  const int64_t first = g.out_offset + t.block_start * g.rows + (t.first - t.block_start);
+  const int64_t lanes_end = std::min<int64_t>(kLanes, t.count);  // lanes past the chunk's faces: never written
+  for (int64_t q = 0; q < g.rows;) {
+    const int64_t j = g.separable_rows[3 * q + 2];
+    int64_t end = q;
+    while (end < g.rows && g.separable_rows[3 * end + 2] == j && end - q < g.grid) ++end;
+    for (int64_t r = q; r < end; ++r) {
+      T(*lanes)[3][kLanes] = run[r - q];
+      load_lanes<T, kInputs, kLanes>(ct, g.safe, first + g.separable_rows[3 * r] * t.block_faces, 1, t.count, lanes);
+      if constexpr (kKinds == 3) {
+        if (turned)
+          for (int c = 0; c < 3; ++c)
+            for (int f = 0; f < kLanes; ++f) {
+              const T du = lanes[1][c][f], dv = lanes[2][c][f];
+              lanes[1][c][f] = j00 * du + j01 * dv;
+              lanes[2][c][f] = j10 * du + j11 * dv;
+            }
+      }
+    }
+    for (int64_t a = 0; a < na; ++a)
+      for (int64_t h = 0; h < lanes_end; h += kBlockLanes) {
+        alignas(64) T C[3][kBlockLanes] = {}, D[3][kBlockLanes] = {};
+        for (int64_t r = q; r < end; ++r) {
+          const int64_t i = g.separable_rows[3 * r + 1];
+          const T(*lanes)[3][kLanes] = run[r - q];
+          accumulate<T, kBlockLanes, false, kLanes>(C, X[i * na + a], &lanes[0][0][h]);
+          if constexpr (kKinds == 3) {
+            accumulate<T, kBlockLanes, false, kLanes>(C, Xu[i * na + a], &lanes[1][0][h]);
+            accumulate<T, kBlockLanes, false, kLanes>(D, X[i * na + a], &lanes[2][0][h]);
+          }
+        }
+        for (int64_t b = 0; b < nb; ++b) {
+          T* target = acc + (a * nb + b) * 3 * kLanes + h;
+          accumulate_into<T, kBlockLanes, kLanes>(target, Y[j * nb + b], C);
+          if constexpr (kKinds == 3) accumulate_into<T, kBlockLanes, kLanes>(target, Yv[j * nb + b], D);
+        }
+      }
+    q = end;
+  }
+  for (int64_t f = 0; f < t.count; ++f)
+    for (int64_t k = 0; k < m; ++k) {
+      const T* lanes = acc + k * 3 * kLanes + f;
+      T* out = slots + 3 * ((t.first + f) * m + k);
+      out[0] = lanes[0], out[1] = lanes[kLanes], out[2] = lanes[2 * kLanes];
+    }
+}
+
+template <typename T, int kInputs>
+void transpose_task(const GroupView& g, const T* const* ct, const Task& t, T* slots, std::vector<T>& scratch) {
+  constexpr int kLanes = kSharedLanes<T>, kKinds = kKindsOf<kInputs>;
+  if (g.shared && g.u_width) {
+    separable_transpose<T, kInputs, kLanes>(g, ct, t, slots, scratch);
+  } else if (g.shared) {
+    const int64_t first = g.out_offset + t.block_start * g.rows + (t.first - t.block_start);
+    lane_transpose<T, kInputs, kLanes>(g, ct, t, static_cast<const T*>(g.matrix), g.columns, g.rows, g.rows, 1,
+                                      [&](int64_t s) { return first + s * t.block_faces; }, slots, scratch);
+  } else if (t.lane_rows) {
+    const int64_t matrix = g.bank_index[t.first];
+    const T* W = static_cast<const T*>(g.matrix) + matrix * kKinds * g.rows * g.support;
+    const int32_t* columns = g.columns + matrix * g.rows * (g.support + 1);
+    lane_transpose<T, kInputs, kLanes>(g, ct, t, W, columns, t.lane_rows, g.rows, t.lane_rows,
+                                      [&](int64_t s) { return g.out_offset + t.output + s; }, slots, scratch);
+  } else {
+    face_transpose<T, kInputs>(g, ct, t, slots);
+  }
+}
+
+// Extended control points per task of the CSR sums.
+constexpr int64_t kPointsPerTask = 512;
+
+template <typename T, int kInputs>
+ffi::Error transpose(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups, int64_t vertices,
+                     int64_t total, T* out, int64_t out_elements) {
+  constexpr int kKinds = kKindsOf<kInputs>;
+  const int64_t count = static_cast<int64_t>(groups.size()) / kFields;
+  // The inputs (cotangents; see kInputs), the refined gather and weights, the groups' buffers, the CSR's
+  // offsets and slots.
+  const int64_t head = kInputs + 2;
+  if (static_cast<int64_t>(args.size()) != head + kPerGroup * count + 2)
+    return ffi::Error::InvalidArgument(
+        "expected the rows' cotangents, the refined gather and weights, six buffers per group and the CSR");
+  const ffi::DataType dtype = sizeof(T) == 4 ? ffi::DataType::F32 : ffi::DataType::F64;
+  const T* inputs[3] = {};
+  int64_t frames = 0;
+  if (auto e = frame_count(out_elements, 3 * vertices, frames); e.failure()) return e;
+  // Per input, its rows per frame: (rows, 3), or (2, rows, 3) for du and dv.
+  const int64_t widths[3] = {1, kInputs == 2 ? 2 : 1, 2};
+  for (int q = 0; q < kInputs; ++q) {
+    auto buffer = args.get<ffi::AnyBuffer>(q);
+    if (!buffer.has_value()) return buffer.error();
+    if (buffer->element_type() != dtype ||
+        static_cast<int64_t>(buffer->element_count()) != frames * widths[q] * 3 * total)
+      return ffi::Error::InvalidArgument("the transpose's inputs do not match the frames and rows, or the dtype");
+    inputs[q] = static_cast<const T*>(buffer->untyped_data());
+  }
+  Refined refined;
+  if (auto e = refined_view(args, kInputs, dtype, vertices, refined); e.failure()) return e;
+  std::vector<GroupView> views;
+  std::vector<Task> tasks;
+  if (auto e = group_views<T>(args, head, groups, kKinds, dtype, views, tasks); e.failure()) return e;
+  auto offsets_buffer = args.get<ffi::AnyBuffer>(head + kPerGroup * count);
+  auto slots_buffer = args.get<ffi::AnyBuffer>(head + kPerGroup * count + 1);
+  if (!offsets_buffer.has_value() || !slots_buffer.has_value()) return ffi::Error::InvalidArgument("bad CSR buffers");
+  // Each group's first slot: its faces' supports, in group order.
+  std::vector<int64_t> first_slot(count + 1, 0);
+  for (int64_t i = 0; i < count; ++i) {
+    if (views[i].transposed) return ffi::Error::InvalidArgument("transposes take untransposed banks");
+    first_slot[i + 1] = first_slot[i] + views[i].faces * views[i].support;
+  }
+  const int64_t slot_count = first_slot[count], extended_count = vertices + refined.count;
+  const int32_t* offsets = static_cast<const int32_t*>(offsets_buffer->untyped_data());
+  const int32_t* slot_list = static_cast<const int32_t*>(slots_buffer->untyped_data());
+  if (static_cast<int64_t>(offsets_buffer->element_count()) != extended_count + 1 || offsets[0] != 0 ||
+      offsets[extended_count] != static_cast<int64_t>(slots_buffer->element_count()))
+    return ffi::Error::InvalidArgument("the CSR's offsets do not match the extended control points and slots");
+  for (int64_t j = 0; j < extended_count; ++j)
+    if (offsets[j + 1] < offsets[j]) return ffi::Error::InvalidArgument("the CSR's offsets must not decrease");
+  for (int64_t e = 0; e < offsets[extended_count]; ++e)
+    if (slot_list[e] < 0 || slot_list[e] >= slot_count) return ffi::Error::InvalidArgument("CSR slot out of range");
+  std::vector<T> slots(static_cast<size_t>(frames * 3 * slot_count));
+  const int64_t task_count = static_cast<int64_t>(tasks.size());
+  parallel<T>(pool, task_count * frames, [&](int64_t i, std::vector<T>& scratch) {
+    const Task& t = tasks[i / frames];
+    const int64_t f = i % frames;
+    const int64_t rows = 3 * total;  // one kind's values in a frame
+    const T* frame_ct[4] = {inputs[0] + f * rows, nullptr, nullptr, nullptr};
+    if constexpr (kInputs == 2) frame_ct[1] = inputs[1] + 2 * f * rows;
+    if constexpr (kInputs == 3) frame_ct[1] = inputs[2] + 2 * f * rows, frame_ct[3] = inputs[1] + f * rows;
+    if constexpr (kInputs > 1) frame_ct[2] = frame_ct[1] + rows;
+    transpose_task<T, kInputs>(views[t.group], frame_ct, t, slots.data() + 3 * (f * slot_count + first_slot[t.group]),
+                              scratch);
+  });
+  // The refined vertices' cotangents, per frame, until they are passed back.
+  std::vector<T> refined_ct(static_cast<size_t>(frames * 3 * refined.count));
+  const int64_t point_tasks = (extended_count + kPointsPerTask - 1) / kPointsPerTask;
+  parallel<T>(pool, point_tasks * frames, [&](int64_t i, std::vector<T>&) {
+    const int64_t f = i % frames, begin = (i / frames) * kPointsPerTask;
+    const T* s = slots.data() + f * 3 * slot_count;
+    for (int64_t j = begin; j < std::min(begin + kPointsPerTask, extended_count); ++j) {
+      T sum[3] = {};
+      for (int32_t e = offsets[j]; e < offsets[j + 1]; ++e)
+        for (int c = 0; c < 3; ++c) sum[c] += s[3 * static_cast<int64_t>(slot_list[e]) + c];
+      T* x = j < vertices ? out + 3 * (f * vertices + j) : refined_ct.data() + 3 * (f * refined.count + j - vertices);
+      std::copy(sum, sum + 3, x);
+    }
+  });
+  if (refined.count) {
+    const T* weight = static_cast<const T*>(refined.weights);
+    parallel<T>(pool, frames, [&](int64_t f, std::vector<T>&) {
+      auto row = [&](int64_t j) {
+        return j < vertices ? out + 3 * (f * vertices + j) : refined_ct.data() + 3 * (f * refined.count + j - vertices);
+      };
+      for (int64_t r = refined.count - 1; r >= 0; --r) {  // a refined vertex gathers only points before it
+        const T* x = row(vertices + r);
+        for (int64_t k = 0; k < refined.width; ++k) {
+          T* target = row(refined.gather[r * refined.width + k]);
+          const T w = weight[r * refined.width + k];
+          for (int c = 0; c < 3; ++c) target[c] += w * x[c];
+        }
+      }
+    });
+  }
+  return ffi::Error::Success();
+}
+
+template <int kMode>
+ffi::Error dispatch(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups, int64_t vertices,
+                    int64_t total, ffi::Result<ffi::AnyBuffer> points, ffi::Result<ffi::AnyBuffer> second) {
+  void* s = kDerived<kMode> ? second->untyped_data() : nullptr;
+  const int64_t second_elements = kDerived<kMode> ? static_cast<int64_t>(second->element_count()) : 0;
+  const int64_t point_elements = static_cast<int64_t>(points->element_count());
+  if (kDerived<kMode> && second->element_type() != points->element_type())
+    return ffi::Error::InvalidArgument("outputs must have one dtype");
   switch (points->element_type()) {
     case ffi::DataType::F32:
-      return evaluate<float, kNormals>(pool, args, groups, static_cast<float*>(points->untyped_data()),
-                                       static_cast<float*>(n));
+      return evaluate<float, kMode>(pool, args, groups, vertices, total, static_cast<float*>(points->untyped_data()),
+                                    static_cast<float*>(s), second_elements, point_elements);
     case ffi::DataType::F64:
-      return evaluate<double, kNormals>(pool, args, groups, static_cast<double*>(points->untyped_data()),
-                                        static_cast<double*>(n));
+      return evaluate<double, kMode>(pool, args, groups, vertices, total,
+                                     static_cast<double*>(points->untyped_data()), static_cast<double*>(s),
+                                     second_elements, point_elements);
     default:
       return ffi::Error::InvalidArgument("control points must be float32 or float64");
   }
 }
 
 ffi::Error points_and_normals(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
-                              ffi::Result<ffi::AnyBuffer> points, ffi::Result<ffi::AnyBuffer> normals) {
-  return dispatch<true>(pool, args, groups, points, normals);
+                              int64_t vertices, int64_t rows, ffi::Result<ffi::AnyBuffer> points,
+                              ffi::Result<ffi::AnyBuffer> normals) {
+  return dispatch<kNormalsMode>(pool, args, groups, vertices, rows, points, normals);
+}
+
+ffi::Error points_and_derivatives(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
+                                  int64_t vertices, int64_t rows, ffi::Result<ffi::AnyBuffer> points,
+                                  ffi::Result<ffi::AnyBuffer> derivatives) {
+  return dispatch<kDerivativesMode>(pool, args, groups, vertices, rows, points, derivatives);
 }
 
 ffi::Error points_only(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
-                       ffi::Result<ffi::AnyBuffer> points) {
-  return dispatch<false>(pool, args, groups, points, points);
+                       int64_t vertices, int64_t rows, ffi::Result<ffi::AnyBuffer> points) {
+  return dispatch<kPointsMode>(pool, args, groups, vertices, rows, points, points);
+}
+
+ffi::Error transposed(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<const int64_t> groups,
+                      int64_t vertices, int64_t rows, int64_t kinds, ffi::Result<ffi::AnyBuffer> out) {
+  const int64_t elements = static_cast<int64_t>(out->element_count());
+  const bool single = out->element_type() == ffi::DataType::F32;
+  if (!single && out->element_type() != ffi::DataType::F64)
+    return ffi::Error::InvalidArgument("cotangents must be float32 or float64");
+  switch (kinds * 2 + single) {  // kinds: the inputs (kInputs)
+    case 2: return transpose<double, 1>(pool, args, groups, vertices, rows, static_cast<double*>(out->untyped_data()), elements);
+    case 3: return transpose<float, 1>(pool, args, groups, vertices, rows, static_cast<float*>(out->untyped_data()), elements);
+    case 4: return transpose<double, 2>(pool, args, groups, vertices, rows, static_cast<double*>(out->untyped_data()), elements);
+    case 5: return transpose<float, 2>(pool, args, groups, vertices, rows, static_cast<float*>(out->untyped_data()), elements);
+    case 6: return transpose<double, 3>(pool, args, groups, vertices, rows, static_cast<double*>(out->untyped_data()), elements);
+    case 7: return transpose<float, 3>(pool, args, groups, vertices, rows, static_cast<float*>(out->untyped_data()), elements);
+    default: return ffi::Error::InvalidArgument("a transpose takes 1, 2 or 3 inputs");
+  }
 }
 
 }  // namespace
@@ -803,17 +1247,12 @@ ffi::Error points_only(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<
 // The vector width this build runs (what native resolved to), for reports.
 extern "C" const int subdiv_jax_vector_bytes = kVectorBytes;
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndNormals, points_and_normals,
-                              ffi::Ffi::Bind()
-                                  .Ctx<ffi::ThreadPool>()
-                                  .RemainingArgs()
-                                  .Attr<ffi::Span<const int64_t>>("groups")
-                                  .Ret<ffi::AnyBuffer>()
-                                  .Ret<ffi::AnyBuffer>());
+#define SUBDIV_JAX_BIND ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().Attr<ffi::Span<const int64_t>>("groups") \
+    .Attr<int64_t>("vertices").Attr<int64_t>("rows")
 
-XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPoints, points_only,
-                              ffi::Ffi::Bind()
-                                  .Ctx<ffi::ThreadPool>()
-                                  .RemainingArgs()
-                                  .Attr<ffi::Span<const int64_t>>("groups")
-                                  .Ret<ffi::AnyBuffer>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndNormals, points_and_normals,
+                              SUBDIV_JAX_BIND.Ret<ffi::AnyBuffer>().Ret<ffi::AnyBuffer>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPointsAndDerivatives, points_and_derivatives,
+                              SUBDIV_JAX_BIND.Ret<ffi::AnyBuffer>().Ret<ffi::AnyBuffer>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivPoints, points_only, SUBDIV_JAX_BIND.Ret<ffi::AnyBuffer>());
+XLA_FFI_DEFINE_HANDLER_SYMBOL(SubdivTranspose, transposed, SUBDIV_JAX_BIND.Attr<int64_t>("kinds").Ret<ffi::AnyBuffer>());
