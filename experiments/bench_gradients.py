@@ -7,7 +7,9 @@ scheme and n it times, jitted, after compilation, the median of 9 calls
 (Surface's gradient and its peer's called in turn, so that both see the
 same spells of this VM's noisy timing):
 
-* ``primal``: ``points_and_normals`` (the fused call on the CPU), for scale;
+* ``primal``: ``points_and_normals`` (the fused call on the CPU), for scale, and
+  ``primal_points``: ``points``; each timed in turn with the gradients (its median
+  from the gradients' turns), so that the ratios to them come from the same spells;
 * ``grad points``: the gradient of ``sum(w * points)`` for a random ``w``,
   the reverse pass of a least-squares fit;
 * ``grad normals``: the gradient of ``sum(w * points) + sum(w * normals)``,
@@ -39,7 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_surface import _median, _setup  # noqa: E402
+from bench_surface import _setup  # noqa: E402
 
 from subdiv_jax.evaluation.surface import Surface, _evaluate, _xla_points_and_normals  # noqa: E402
 
@@ -80,13 +82,16 @@ def main() -> int:
                 "grad_normals": (lambda p, w: jnp.sum(w * sum(surface.points_and_normals(p))),
                                  lambda p, w: jnp.sum(w * sum(_xla_points_and_normals(layout, p, in_place=True)))),
             }
-            row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "points": layout.num_points,
-                   "primal_seconds": _median(jax.jit(surface.points_and_normals), control)}
+            row = {"scheme": scheme, "faces": len(cage.faces), "n": n, "points": layout.num_points}
+            primals = [partial(jax.jit(surface.points_and_normals), control), partial(jax.jit(surface.points), control)]
             for name, pair in losses.items():
                 gradients = [partial(jax.jit(jax.grad(loss)), control, w) for loss in pair]
-                row[f"{name}_seconds"], row[f"{name}_in_place_seconds"] = _medians_in_turn(gradients)
+                primal, primal_points, row[f"{name}_seconds"], row[f"{name}_in_place_seconds"] = _medians_in_turn(
+                    primals + gradients)
+                row[f"{name}_primal_seconds"], row[f"{name}_primal_points_seconds"] = primal, primal_points
                 row[f"{name}_ratio_vs_in_place"] = row[f"{name}_seconds"] / row[f"{name}_in_place_seconds"]
-                row[f"{name}_ratio_vs_primal"] = row[f"{name}_seconds"] / row["primal_seconds"]
+                row[f"{name}_ratio_vs_primal"] = row[f"{name}_seconds"] / primal
+                row[f"{name}_ratio_vs_primal_points"] = row[f"{name}_seconds"] / primal_points
             tangent = jax.random.normal(jax.random.key(1), control.shape, jnp.float32)
             jvps = [partial(jax.jit(lambda p, t, f=f: jax.jvp(f, (p,), (t,))), control, tangent)
                     for f in (surface.points, partial(xla_points, in_place=False))]

@@ -156,3 +156,29 @@ def test_frames_of_the_wrong_shape_are_refused(monkeypatch):
         surface.points(np.zeros((2, vertices + 1, 3), np.float32))
     with pytest.raises(ValueError, match=rf"got \(1, 2, {vertices}, 3\)"):
         surface.points_and_normals(np.zeros((1, 2, vertices, 3), np.float32))
+
+
+def test_to_trimesh_with_sides_evaluates_once(monkeypatch):
+    surface, control = _surface(monkeypatch, SHAPES / "catmark_cubes_infsharp.obj", "catmull-clark", 2, False)
+    calls = []
+    run = surface._run
+    monkeypatch.setattr(type(surface), "_run", lambda self, body, c: calls.append(body.__name__) or run(body, c))
+    mesh = surface.to_trimesh(control, sides=True)
+    assert calls == ["_points_and_side_normals"]
+    np.testing.assert_allclose(mesh.vertices, np.asarray(surface.points(control))[surface.side_points], atol=1e-6)
+    np.testing.assert_allclose(mesh.vertex_normals, np.asarray(surface.side_normals(control)), atol=1e-6)
+    with pytest.raises(ValueError, match="one frame"):
+        surface.to_trimesh(np.stack([control, control]))
+
+
+def test_cpu_target_reads_the_variable_each_call_and_checks_each_value_once(monkeypatch):
+    monkeypatch.delenv("SUBDIV_JAX_CPU_TARGET", raising=False)
+    assert native.cpu_target() == "native"
+    before = native._checked_target.cache_info()
+    for _ in range(3):
+        assert native.cpu_target() == "native"
+    after = native._checked_target.cache_info()
+    assert after.hits == before.hits + 3 and after.misses == before.misses
+    monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v9")
+    with pytest.raises(native.NativeUnavailable, match="x86-64-v9"):
+        native.cpu_target()

@@ -129,7 +129,8 @@ class Surface(eqx.Module):
         layout = self.layout
         return np.arange(layout.num_points) if layout.side_point is None else layout.side_point
 
-    def _controls(self, control: ArrayLike) -> Array:
+    def _controls(self, control: ArrayLike, normals: bool = False) -> Array:
+        """``control`` as a float array of shape (V, d) or (frames, V, d), d = 3 for ``normals``; else a ValueError."""
         control = jnp.asarray(control)
         if not jnp.issubdtype(control.dtype, jnp.floating):
             control = control.astype(jnp.result_type(float))
@@ -140,6 +141,8 @@ class Surface(eqx.Module):
                 f"control points must have shape ({self.layout.num_vertices}, dim) or "
                 f"(frames, {self.layout.num_vertices}, dim), got {control.shape}"
             )
+        if normals and control.shape[-1] != 3:
+            raise ValueError("normals need 3-D control points")
         return control
 
     def sample_values(self, control: Float[ArrayLike, "V d"]) -> Float[Array, "samples d"]:
@@ -176,10 +179,7 @@ class Surface(eqx.Module):
         area-weighted normal of the side's triangles. The first ``len(points)`` rows are
         :meth:`normals`; the positions of every side of a point are that one point's, bit for bit.
         """
-        control = self._controls(control)
-        if control.shape[-1] != 3:
-            raise ValueError("normals need 3-D control points")
-        return self._run(_side_normals, control)
+        return self._run(_side_normals, self._controls(control, normals=True))
 
     def points_and_normals(self, control: Float[ArrayLike, "V 3"]) -> tuple[Float[Array, "points 3"], Float[Array, "points 3"]]:
         """The global points and their unit normals ``du x dv / |du x dv|``, from one product per block.
@@ -202,10 +202,7 @@ class Surface(eqx.Module):
         degenerate cage, a face of fewer than three distinct vertices) the normal is NaN (or rounding
         noise), or 0 in patches that also hold an EV.
         """
-        control = self._controls(control)
-        if control.shape[-1] != 3:
-            raise ValueError("normals need 3-D control points")
-        return self._run(_points_and_normals, control)
+        return self._run(_points_and_normals, self._controls(control, normals=True))
 
     def to_trimesh(self, control: Float[ArrayLike, "V 3"], sides: bool = False):
         """The tessellation as a ``trimesh.Trimesh`` with vertex normals.
@@ -218,12 +215,12 @@ class Surface(eqx.Module):
         """
         import trimesh
 
+        control = self._controls(control, normals=True)
+        if control.ndim != 2:
+            raise ValueError(f"to_trimesh takes one frame of control points, got shape {control.shape}")
         if not sides:
             points, normals = (np.asarray(x, dtype=np.float64) for x in self.points_and_normals(control))
             return trimesh.Trimesh(points, self.triangles, vertex_normals=normals, process=False)
-        control = self._controls(control)
-        if control.shape[-1] != 3:
-            raise ValueError("normals need 3-D control points")
         points, normals = (np.asarray(x, dtype=np.float64) for x in self._run(_points_and_side_normals, control))
         points = points[self.side_points]
         return trimesh.Trimesh(points, self.normal_triangles, vertex_normals=normals, process=False)

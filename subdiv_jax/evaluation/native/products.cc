@@ -40,6 +40,13 @@
 // undefined, and the rows with limit tangent masks, their gather (R, m) and
 // masks (R, 2, m) in the control's dtype. Those rows take the normal of
 // t1 x t2 on the side of the summed triangle normals, the others that sum.
+// A third call writes the points and the raw du, dv (stacked, (2, rows, 3)),
+// a JVP's primal; a fourth transposes the maps (see "The transpose" below).
+//
+// Attributes "vertices" (V) and "rows" (the output rows). Frames: control
+// points (frames, V, 3) give outputs (frames, rows, 3) (what vmap's
+// expand_dims passes: the other buffers get leading axes of size 1), every
+// frame in one call, a task's table rows reused for each frame in turn.
 
 #include <algorithm>
 #include <array>
@@ -333,6 +340,19 @@ void bank_chunk(const GroupView& g, const T* control, const Task& t, T* points, 
                                      });
 }
 
+// A separable group's factors X, X', Y, Y' (see the header) and its Jacobian's entries.
+template <typename T>
+struct Factors {
+  const T *X, *Xu, *Y, *Yv;
+  bool turned;
+  T j00, j01, j10, j11;
+  explicit Factors(const GroupView& g)
+      : X(static_cast<const T*>(g.matrix)), Xu(X + g.grid * g.u_width), Y(Xu + g.grid * g.u_width),
+        Yv(Y + g.grid * (g.support / g.u_width)),
+        turned(!(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1)),
+        j00(T(g.jacobian[0])), j01(T(g.jacobian[1])), j10(T(g.jacobian[2])), j11(T(g.jacobian[3])) {}
+};
+
 // Faces [first, first + count) of a separable shared group (see the header), faces in SIMD lanes: for
 // each j the v-contractions A_a = sum_b Y_b(v_j) P_ab and B_a = sum_b Y_b'(v_j) P_ab, then per row
 // (i, j) point = sum_a X_a(u_i) A_a, d/du' = sum_a X_a'(u_i) A_a, d/dv' = sum_a X_a(u_i) B_a.
@@ -344,12 +364,8 @@ void separable_chunk(const GroupView& g, const T* control, const Task& t, T* poi
   constexpr int kContractions = kDerived<kMode> ? 2 : 1;
   T* gathered = gather_lanes<T, kLanes>(g, control, t, scratch, kContractions * na * 3 * kLanes);  // (a, b, 3, lanes)
   T* contracted = gathered + m * 3 * kLanes;  // A then B: (a, 3, lanes) each
-  const T* X = static_cast<const T*>(g.matrix);
-  const T* Xu = X + g.grid * na;
-  const T* Y = Xu + g.grid * na;
-  const T* Yv = Y + g.grid * nb;
-  const bool turned = !(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1);
-  const T j00 = T(g.jacobian[0]), j01 = T(g.jacobian[1]), j10 = T(g.jacobian[2]), j11 = T(g.jacobian[3]);
+  const Factors<T> factors(g);
+  const auto [X, Xu, Y, Yv, turned, j00, j01, j10, j11] = factors;
   constexpr int kBlockLanes = kRegisterLanes<T>;  // as in lane_products: one register block at a time
   const int64_t blocks_end = std::min<int64_t>(kLanes, t.count);  // lanes past the chunk's faces: never written
   int64_t current = -1;
@@ -1016,12 +1032,8 @@ void separable_transpose(const GroupView& g, const T* const* ct, const Task& t, 
   scratch.assign(static_cast<size_t>(m * 3 * kLanes + g.grid * kKinds * 3 * kLanes), T(0));
   T* acc = scratch.data();  // (m, 3, kLanes)
   Lanes* run = reinterpret_cast<Lanes*>(acc + m * 3 * kLanes);  // a run's rows, at most grid
-  const T* X = static_cast<const T*>(g.matrix);
-  const T* Xu = X + g.grid * na;
-  const T* Y = Xu + g.grid * na;
-  const T* Yv = Y + g.grid * nb;
-  const bool turned = !(g.jacobian[0] == 1 && g.jacobian[1] == 0 && g.jacobian[2] == 0 && g.jacobian[3] == 1);
-  const T j00 = T(g.jacobian[0]), j01 = T(g.jacobian[1]), j10 = T(g.jacobian[2]), j11 = T(g.jacobian[3]);
+  const Factors<T> factors(g);
+  const auto [X, Xu, Y, Yv, turned, j00, j01, j10, j11] = factors;
   const int64_t first = g.out_offset + t.block_start * g.rows + (t.first - t.block_start);
   const int64_t lanes_end = std::min<int64_t>(kLanes, t.count);  // lanes past the chunk's faces: never written
   for (int64_t q = 0; q < g.rows;) {
