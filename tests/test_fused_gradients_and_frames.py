@@ -182,3 +182,15 @@ def test_cpu_target_reads_the_variable_each_call_and_checks_each_value_once(monk
     monkeypatch.setenv("SUBDIV_JAX_CPU_TARGET", "x86-64-v9")
     with pytest.raises(native.NativeUnavailable, match="x86-64-v9"):
         native.cpu_target()
+
+
+def test_second_derivatives_through_the_fused_normals(x64, monkeypatch):
+    """A Hessian-vector product (the transpose's own derivative, in its residual du, dv) equals XLA's."""
+    surface, control = _surface(monkeypatch, CAGES / "torus_quad_cgal.off", "catmull-clark", 2, False)
+    control = jnp.asarray(control)
+    rng = np.random.default_rng(5)
+    w, tangent = jnp.asarray(rng.normal(size=(surface.layout.num_points, 3))), jnp.asarray(rng.normal(size=control.shape))
+    fused = lambda p: jnp.sum(w * surface.normals(p) ** 2)  # noqa: E731
+    xla = lambda p: jnp.sum(w * _points_and_normals(surface.layout, False, p)[1] ** 2)  # noqa: E731
+    hvp = [jax.jvp(jax.grad(loss), (control,), (tangent,))[1] for loss in (fused, xla)]
+    _assert_close(*hvp, rtol=1e-12)

@@ -318,9 +318,12 @@ def _fused_normals_jvp(layout: SurfaceLayout, primals, tangents):
         def xla(derivatives, ct_points, ct_normals):
             return jax.linear_transpose(partial(forward, derivatives), struct)((ct_points, ct_normals))
 
+        # Derivatives of the transpose itself (second order, in the residual too) from XLA's formulation.
+        @jax.custom_jvp
         def fused(derivatives, ct_points, ct_normals):
             return (native.transpose(layout, ct_points, ct_normals, derivatives),)
 
+        fused.defjvp(lambda primals, tangents: jax.jvp(xla, primals, tangents))
         return jax.lax.platform_dependent(derivatives, ct_points, ct_normals, cpu=fused, default=xla)
 
     moved, moved_unit = linear_map(forward, transpose, tangent, residuals=(derivatives,))
