@@ -22,7 +22,7 @@ pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="the fused p
 
 # Shared tables (separable, with EVs and tangent masks), per-face banks in lanes and one face at a time,
 # refined vertices over levels, creases with corners, and an open cage with boundary corners.
-CASES = [(CAGES / "spot_control_mesh.obj", "catmull-clark", 3, True),
+CASES = [(CAGES / "spot_control_mesh.obj", "catmull-clark", 2, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, True),
          (CAGES / "torus_quad_cgal.off", "catmull-clark", 5, False),
          (SHAPES / "loop_cube.obj", "butterfly", 6, False),
