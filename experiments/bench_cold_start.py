@@ -13,7 +13,7 @@ the import time, and the ``Surface`` call's wall seconds and CPU seconds of
 the process and its children (table workers, the compiler of the native
 kernel), the children's share, and the wall and process CPU seconds of its
 layout (the kernel's compiler runs meanwhile, from a thread); the CPU model
-from :func:`subdiv_jax.evaluation.native.cpu_model`. ``--workers`` sets
+from ``bench_surface.cpu_line`` (model and SIMD flags). ``--workers`` sets
 ``SUBDIV_JAX_WORKERS`` in the children (1: the serial tables; several values:
 one run each, e.g. ``--workers 1 2``); ``--peer`` (a folder holding another
 tree's ``subdiv_jax/``, e.g. ``git archive <commit> subdiv_jax | tar -x -C
@@ -116,10 +116,10 @@ def main() -> int:
     parser.add_argument("--top", type=int, default=30)
     args = parser.parse_args()
     sys.path.insert(0, str(HERE))
-    from subdiv_jax.evaluation.native import cpu_model
+    from bench_surface import cpu_line
 
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
-    print(f"machine: {cpu_model()}, {os.cpu_count()} logical cores")
+    print(f"machine: {os.cpu_count()} logical cores; {cpu_line()}")
     print("| scheme | tree | SUBDIV_JAX_WORKERS | cage faces | n | points | import s | Surface wall s | "
           "Surface CPU s (process + children) | of which children | layout wall, CPU s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")

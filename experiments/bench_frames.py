@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_surface import _SIMD_FLAGS  # noqa: E402
+from bench_surface import cpu_line  # noqa: E402
 
 import subdiv_jax  # noqa: E402
 from subdiv_jax.evaluation import native  # noqa: E402
@@ -45,9 +45,7 @@ def main() -> int:
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, jax {jax.__version__} on {jax.devices()[0]}")
-    flags = native._cpu_flags() or frozenset()
-    print(f"cpu: {native.cpu_model()}; SIMD flags: {' '.join(f for f in _SIMD_FLAGS if f in flags) or 'unknown'}; "
-          f"kernel target {native.cpu_target()}")
+    print(f"{cpu_line()}; kernel target {native.cpu_target()}")
     cage = load_cage(subdiv_jax.example_path("spot"))
     surface = Surface(cage, "catmull-clark", args.n, progress=True)
     rng = np.random.default_rng(0)

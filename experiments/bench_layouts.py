@@ -37,17 +37,16 @@ from pathlib import Path
 import numpy as np
 
 from _opensubdiv import opensubdiv_binary
-from bench_sharp_layouts import HERE, _cpu_model, build
-from bench_surface import SHARED, _refined
+from bench_sharp_layouts import HERE, build
+from bench_surface import SHARED, _refined, cpu_line
+from subdiv_jax.fitting import write_cage
 from subdiv_jax.topology.cage import Cage, load_cage
 
 TRIANGLE_SCHEMES = ("loop", "loop-warren", "butterfly")
 
 
 def _write(cage: Cage, path: Path) -> Path:
-    with open(path, "w") as handle:
-        handle.writelines(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in cage.vertices)
-        handle.writelines("f " + " ".join(str(v + 1) for v in face) + "\n" for face in cage.faces)
+    write_cage(path, cage)
     return path
 
 
@@ -85,7 +84,7 @@ def main() -> int:
     parser.add_argument("--builds", type=int, default=2, help="builds per process (the later ones: 'again')")
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, {_cpu_model()}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores; {cpu_line()}")
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-layouts-"))
     spot = load_cage(SHARED / "cages" / "spot_control_mesh.obj")
     remesh = load_cage(SHARED / "targets" / "spot_remeshed_tri_lowres.obj")

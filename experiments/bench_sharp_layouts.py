@@ -104,17 +104,9 @@ def build(tree: Path, path: Path, n, scheme: str = "catmull-clark", builds: int 
     return result
 
 
-def _cpu_model() -> str:
-    try:
-        lines = subprocess.run(["lscpu"], capture_output=True, text=True).stdout.splitlines()
-    except OSError:
-        return platform.processor() or "?"
-    fields = dict(line.split(":", 1) for line in lines if ":" in line)
-    flags = fields.get("Flags", "").split()
-    return f"{fields.get('Model name', '?').strip()}, avx512f {'yes' if 'avx512f' in flags else 'no'}"
-
-
 def main() -> int:
+    from bench_surface import cpu_line
+
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--peer", type=Path, required=True, help="a folder holding another tree's subdiv_jax/")
     parser.add_argument("--n", type=int, default=5)
@@ -123,7 +115,7 @@ def main() -> int:
     parser.add_argument("--repeat", type=int, default=1, help="builds per shape and tree (alternating)")
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, {_cpu_model()}")
+    print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores; {cpu_line()}")
     trees = {"this tree": HERE, "peer": args.peer.resolve()}
     print("| shape | faces | n | this tree: wall, CPU s | peer: wall, CPU s | CPU peer / this | same layout |")
     print("|---|---|---|---|---|---|---|")

@@ -44,6 +44,7 @@ import trimesh
 
 from _opensubdiv import opensubdiv_binary
 from subdiv_jax.evaluation import native
+from subdiv_jax.fitting import write_cage
 from subdiv_jax.evaluation.surface import Surface, _points_and_normals
 from subdiv_jax.exact.refinement import refine
 from subdiv_jax.topology.cage import Cage, load_cage
@@ -100,15 +101,21 @@ def _write_only(points: int):
 def _opensubdiv(binary: Path, cage: Cage, scheme: str, n: int, folder: Path) -> dict:
     path = folder / f"cage-{len(cage.faces)}.obj"
     if not path.exists():
-        with open(path, "w") as handle:
-            handle.writelines(f"v {x:.17g} {y:.17g} {z:.17g}\n" for x, y, z in cage.vertices)
-            handle.writelines("f " + " ".join(str(v + 1) for v in face) + "\n" for face in cage.faces)
+        write_cage(path, cage)
     kind = "loop" if scheme == "loop" else "catmark"
     result = subprocess.run([str(binary), str(path), kind, str(n), "7"], capture_output=True, text=True, check=True)
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
 _SIMD_FLAGS = ("sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512dq", "avx512vl", "asimd", "sve")
+
+
+def cpu_line() -> str:
+    """The CPU model and its SIMD flags, as every experiment prints them beside its figures."""
+    flags = native._cpu_flags() or frozenset()
+    fields = {key.strip(): value.strip() for key, _, value in (line.partition(":") for line in native._cpuinfo())}
+    family = f" (family {fields['cpu family']} model {fields['model']})" if "cpu family" in fields else ""
+    return f"cpu: {native.cpu_model()}{family}; SIMD flags: {' '.join(f for f in _SIMD_FLAGS if f in flags) or 'unknown'}"
 
 
 def _setup(description: str, default_n: list[int], configure=None):
@@ -123,8 +130,7 @@ def _setup(description: str, default_n: list[int], configure=None):
     args = parser.parse_args()
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores, jax {jax.__version__} on {jax.devices()[0]}")
-    flags = native._cpu_flags() or frozenset()
-    print(f"cpu: {native.cpu_model()}; SIMD flags: {' '.join(f for f in _SIMD_FLAGS if f in flags) or 'unknown'}")
+    print(cpu_line())
     quads = _refined(load_cage(SHARED / "cages" / "spot_control_mesh.obj"), "bilinear", 3)
     triangles = _refined(load_cage(SHARED / "targets" / "spot_remeshed_tri_lowres.obj"), "loop", 1)
     print(f"cages: {len(quads.faces)} quads, {len(triangles.faces)} triangles")
