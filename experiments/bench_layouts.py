@@ -39,6 +39,7 @@ import numpy as np
 from _opensubdiv import opensubdiv_binary
 from bench_sharp_layouts import HERE, build
 from bench_surface import SHARED, _refined, cpu_line
+from subdiv_jax.data import example_path
 from subdiv_jax.fitting import write_cage
 from subdiv_jax.topology.cage import Cage, load_cage
 
@@ -86,7 +87,7 @@ def main() -> int:
     print(f"command: {' '.join([os.path.basename(sys.executable)] + sys.argv)}")
     print(f"machine: {platform.machine()}, {os.cpu_count()} logical cores; {cpu_line()}")
     folder = Path(tempfile.mkdtemp(prefix="subdiv-jax-layouts-"))
-    spot = load_cage(SHARED / "cages" / "spot_control_mesh.obj")
+    spot = load_cage(example_path("spot"))
     remesh = load_cage(SHARED / "targets" / "spot_remeshed_tri_lowres.obj")
     cages = {"uniform": {"quads": _write(_refined(spot, "bilinear", 3), folder / "quads.obj"),
                          "triangles": _write(_refined(remesh, "loop", 1), folder / "triangles.obj")},

@@ -47,6 +47,7 @@ jax.config.update("jax_enable_x64", True)  # as the CLI
 
 import numpy as np  # noqa: E402
 
+from subdiv_jax.data import example_path  # noqa: E402
 from subdiv_jax.evaluation.surface import Surface  # noqa: E402
 from subdiv_jax.fitting import fit, folded_fraction, load_target, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
@@ -108,7 +109,7 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=1, help="run each setting this many times, interleaved")
     args = parser.parse_args()
 
-    cage = load_cage(DATA / "cages" / "spot_control_mesh.obj")
+    cage = load_cage(example_path("spot"))
     surfaces = {n: Surface(cage, "catmull-clark", n, progress=False) for n in (1, 2)}
     all_targets = targets(cage, args.targets.split(","))
     settings = {"default": {}, "stiffness1": {"stiffness": stiffness_schedule(1.0)}, "off": {"stiffness": ()}}
@@ -129,8 +130,8 @@ def main() -> None:
             for target_name, (points, normals, mesh) in all_targets.items():
                 diagonal = float(np.linalg.norm(np.ptp(points, axis=0)))
                 start = start_cage(cage, kind, model, seed, diagonal, args.amplitude, args.about)
-                first = np.asarray(surfaces[1].points_and_normals(start.vertices)[1], np.float64)
-                folded = folded_fraction(np.asarray(surfaces[1].points(start.vertices)), first, points, normals)
+                first = (np.asarray(x, np.float64) for x in surfaces[1].points_and_normals(start.vertices))
+                folded = folded_fraction(*first, points, normals)
                 for setting in args.settings.split(",") * args.repeat:
                     tick = time.perf_counter()
                     result = fit(start, "catmull-clark", points, normals, levels=(1, 2), iterations=30,
@@ -139,7 +140,7 @@ def main() -> None:
                     row = {"cage": kind, "noise": model if kind == "rough" else "gaussian 0.2%", "seed": seed,
                            "target": target_name, "setting": setting, "about": args.about,
                            "amplitude": args.amplitude if kind == "rough" else 0.002,
-                           "folded_percent": 100 * folded, "annealed": any(h.stiffness > 0 for h in r.history),
+                           "folded_percent": 100 * folded, "annealed": r.annealed,
                            "rms_percent": r.rms_percent, "max_percent": r.max_percent,
                            "outer_iterations": r.iterations, "solve_seconds": r.solve_seconds,
                            "wall_seconds": time.perf_counter() - tick}

@@ -108,6 +108,7 @@ class Tessellation:
     points: np.ndarray
     normals: np.ndarray
     triangles: np.ndarray
+    surface: object = field(default=None, repr=False, compare=False)  # the Surface, reused by the fit
 
 
 @dataclass(frozen=True)
@@ -181,6 +182,7 @@ def run_demo(options: DemoOptions | None = None) -> DemoResult:
     result = stages.run("fit", f"fitting a copy of the cage, scaled by {options.scale} plus {100 * options.noise:g}% "
                                f"noise, back to the target's {len(target.points)} points",
                         lambda: fit(start, "catmull-clark", target.points, target.normals, levels=(options.n,),
+                                    surfaces={options.n: surfaces[SURFACE_SCHEMES.index("catmull-clark")].surface},
                                     iterations=options.fit_iterations, target_mesh=(target.points, target.triangles),
                                     progress=options.progress))
     points = {"before": result.surface.points(start.vertices), "after": result.surface.points(result.control)}
@@ -203,7 +205,7 @@ def _tessellation(scheme: str, cage: Cage, n: int, progress: bool) -> Tessellati
 
     surface = Surface(cage, scheme, n, progress=progress)
     points, normals = (np.asarray(x, dtype=np.float64) for x in surface.points_and_normals(cage.vertices))
-    return Tessellation(scheme, cage, n, points, normals, surface.triangles)
+    return Tessellation(scheme, cage, n, points, normals, surface.triangles, surface)
 
 
 def _pyplot():

@@ -46,9 +46,10 @@ def _table_cache_in_a_temporary_directory(tmp_path_factory):
     previous = os.environ.get("SUBDIV_JAX_CACHE")
     os.environ["SUBDIV_JAX_CACHE"] = str(tmp_path_factory.mktemp("table-cache"))
     # xdist already runs a test per core: table workers on top would only contend (test_table_pool sets its own).
-    workers = os.environ.setdefault("SUBDIV_JAX_WORKERS", "1")
+    previous_workers = os.environ.get("SUBDIV_JAX_WORKERS")
+    os.environ.setdefault("SUBDIV_JAX_WORKERS", "1")
     yield
-    if workers == "1":
+    if previous_workers is None:
         os.environ.pop("SUBDIV_JAX_WORKERS", None)
     if previous is None:
         os.environ.pop("SUBDIV_JAX_CACHE", None)

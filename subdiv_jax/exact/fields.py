@@ -588,12 +588,14 @@ def certified_float(to_arb, dtype=np.float64, name: str = "the value") -> np.flo
         ArithmeticError: if undecided at the maximum precision (``name`` says which number).
     """
     fmt = _float_format(dtype)
-    quick = _round_ball(to_arb(_START_PRECISION), np.dtype(dtype).type)
+    ball = to_arb(_START_PRECISION)
+    quick = _round_ball(ball, np.dtype(dtype).type)
     if quick is not None:
         return quick
     prec = _START_PRECISION
     while prec <= _MAX_PRECISION:
-        ball = to_arb(prec)
+        if prec > _START_PRECISION:
+            ball = to_arb(prec)
         if ball.is_finite():
             low, high = _arb_to_interval(ball)
             if (low > 0 or high < 0) and _round_interval(low, high, fmt) is not None:

@@ -194,8 +194,9 @@ class TablePool:
             workers = 1
         if workers == 1:
             parallel = []
+        pooled = set(parallel)
         for request in requests:
-            if request not in parallel:
+            if request not in pooled:
                 compute_table(request, arrays=False)  # this process rounds what it uses, when it does
                 self._bar.update()
         if parallel:

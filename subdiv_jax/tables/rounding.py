@@ -14,7 +14,7 @@ import numpy as np
 
 from subdiv_jax.exact import nearest_float
 
-__all__ = ["round_to_float", "round_array"]
+__all__ = ["round_to_float", "round_array", "round_weight"]
 
 _FORMATS = {np.dtype(np.float64): (53, -1022, 1023), np.dtype(np.float32): (24, -126, 127)}
 
@@ -39,3 +39,8 @@ def round_array(values: Iterable[Iterable[Fraction]], dtype=np.float64) -> np.nd
     """Correctly rounded array of a nested sequence of rationals (one row per item)."""
     rows = [[round_to_float(value, dtype) for value in row] for row in values]
     return np.array(rows, dtype=dtype)
+
+
+def round_weight(x) -> float:
+    """An exact weight (Fraction, FieldElement, QuadraticElement) correctly rounded to float64."""
+    return float(x.to_float()) if hasattr(x, "to_float") else float(x)

@@ -603,6 +603,11 @@ def tables_on_disk(exempt=frozenset()):
         _ON_DISK.reset(token)
 
 
+def table_kinds(scheme: SurfaceScheme) -> tuple[str, ...]:
+    """The table rows a layout reads: values, and du, dv where the scheme is C^1 on regular faces."""
+    return ("values", "du", "dv") if scheme.regular_smoothness >= 1 else ("values",)
+
+
 def compute_table(request: TableRequest, arrays: bool = True) -> EVFaceTable:
     """The request's table, computed where missing and stored in the disk cache, with its float64 and float32
     matrices where ``arrays`` (else they are rounded when first asked for, as any table's).
@@ -612,8 +617,7 @@ def compute_table(request: TableRequest, arrays: bool = True) -> EVFaceTable:
     token = _ON_DISK.set(None)
     try:
         table = _ev_face_table(request.scheme, request.valence, request.n, True, request.corners, request.kind)
-        kinds = ("values", "du", "dv") if request.scheme.regular_smoothness >= 1 else ("values",)
-        for kind in kinds if arrays else ():
+        for kind in table_kinds(request.scheme) if arrays else ():
             for dtype in (np.float64, np.float32):  # what layouts read
                 table.array(kind, dtype)
     finally:

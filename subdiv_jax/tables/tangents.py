@@ -42,24 +42,20 @@ import numpy as np
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.exact.subdominant import crease_cross_eigenvector, subdominant_eigenvectors
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
+from subdiv_jax.tables.rounding import round_weight
 
 __all__ = ["ev_tangent_masks", "exact_crease_tangent_masks", "exact_ev_tangent_masks", "sector_tangent_masks"]
 
 
-def _closed_neighbourhood(step, start) -> list[int]:
-    """The smallest set of disk vertices containing ``start`` that S maps into itself."""
-    closed = set(start)
+def _sector_members(disk) -> list[int]:
+    """The smallest set of disk vertices that holds the centre's ring and that S maps into itself
+    (a crease centre's own row reads only the crease)."""
+    closed = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
     while True:
-        grown = closed | {u for v in closed for u in step[v]}
+        grown = closed | {u for v in closed for u in disk.step[v]}
         if grown == closed:
             return sorted(closed)
         closed = grown
-
-
-def _sector_members(disk) -> list[int]:
-    """The closed set around the centre's ring (a crease centre's own row reads only the crease)."""
-    ring = {u for f in disk.mesh.vertex_faces[0] for u in disk.mesh.faces[f]}
-    return _closed_neighbourhood(disk.step, frozenset(ring))
 
 
 def _float_step(disk, members: list[int]) -> np.ndarray:
@@ -68,7 +64,7 @@ def _float_step(disk, members: list[int]) -> np.ndarray:
     matrix = np.zeros((len(members), len(members)))
     for v in members:
         for u, w in disk.step[v].items():
-            matrix[position[v], position[u]] = _rounded(w)
+            matrix[position[v], position[u]] = round_weight(w)
     return matrix
 
 
@@ -127,7 +123,7 @@ def _exact_ev_tangent_masks(scheme: SurfaceScheme, valence: int):
 def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
     exact = _exact_ev_tangent_masks(scheme, valence)
     if exact is not None:
-        return exact[0], np.array([[_rounded(x) for x in u] for u in exact[2]])
+        return exact[0], np.array([[round_weight(x) for x in u] for u in exact[2]])
     found = _ev_neighbourhood(scheme, valence)  # the float path: lambda's field is not built
     if found is None:
         return None
@@ -170,11 +166,6 @@ def _exact_tangent_rows(scheme: SurfaceScheme, faces: int, kind: SectorKind):
         if cross is not None:
             rows[1] = tuple(cross[2])
     return found[0], tuple(rows)
-
-
-def _rounded(x) -> float:
-    """An exact weight (Fraction, FieldElement, QuadraticElement) correctly rounded to float64."""
-    return float(x.to_float()) if hasattr(x, "to_float") else float(x)
 
 
 def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
@@ -237,7 +228,7 @@ def _sector_tangent_masks(scheme: SurfaceScheme, kind: SectorKind, faces: int):
     elif kind is SectorKind.CREASE:
         exact = _exact_crease_cross(disk, members, tangents[0], eigenvalues[order[:2]].real)
         if exact is not None:
-            masks = np.stack([tangents[0], [_rounded(x) for x in exact[1]]])
+            masks = np.stack([tangents[0], [round_weight(x) for x in exact[1]]])
         else:
             along = tangents[0] / np.linalg.norm(tangents[0])
             cross = masks[np.argmin(np.abs(masks @ along))]

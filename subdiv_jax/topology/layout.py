@@ -47,13 +47,14 @@ from tqdm import tqdm
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.rules.parameterisation import Lattice
-from subdiv_jax.rules.sharpness import is_infinite, is_semi_sharp
+from subdiv_jax.rules.sharpness import is_infinite
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage, connected_groups
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
 from subdiv_jax.tables.parallel import TablePool
-from subdiv_jax.tables.surfaces import MissingTable, tables_on_disk
-from subdiv_jax.tables.tangents import _rounded, ev_tangent_masks, exact_tangent_rows, sector_tangent_masks
+from subdiv_jax.tables.surfaces import MissingTable, table_kinds, tables_on_disk
+from subdiv_jax.tables.rounding import round_weight
+from subdiv_jax.tables.tangents import ev_tangent_masks, exact_tangent_rows, sector_tangent_masks
 from subdiv_jax.topology.patches import (_child_face, _corner, _cycle_from, _disk_within, _hierarchy, _walk,
                                          array_matches, ev_neighbourhood, face_tiles, sharpened)
 
@@ -663,11 +664,12 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     nominal, levels, cover, cut, origin, key_faces, patches, sides = _plan(cage, scheme, n)
     side_instances = _side_instances(cage.mesh, cover)
     cage = cut
-    check_memory(_sample_count(patches, lattice, sides), memory_limit, scheme)
+    if memory_limit is not None:  # a Surface counted and checked before its fused build
+        check_memory(_sample_count(patches, lattice, sides), memory_limit, scheme)
     if sides is None:
         sides = _patch_sides(key_faces, patches, lattice.face_size)
-    derivative = scheme.regular_smoothness >= 1
-    kinds = ("values", "du", "dv") if derivative else ("values",)
+    kinds = table_kinds(scheme)
+    derivative = "du" in kinds
     samples = _layout_samples(cage, lattice, key_faces, patches, sides, num_vertices, origin, side_instances)
     # (resolution, patch) of every piece, sorted: resolution by resolution, so that each resolution's
     # tables stay in the in-memory table cache; a piece's place in this order is its position.
@@ -1466,7 +1468,7 @@ def _composed(hierarchy, level: int, vertices: list[int], rows) -> tuple[list[in
             if x:
                 for t, y in base.items():
                     sums[t] = sums[t] + x * y if t in sums else x * y
-        weights[r] = [_rounded(sums[t]) if t in sums else 0.0 for t in columns]
+        weights[r] = [round_weight(sums[t]) if t in sums else 0.0 for t in columns]
     return columns, weights
 
 

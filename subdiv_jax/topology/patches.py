@@ -540,7 +540,7 @@ def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[
     whole disk, from the face after the sharp edge (dart) or from the face itself (smooth).
     """
     limit = len(mesh.vertex_faces[v])  # features.edges holds the sharp edges (s > 0) only
-    this = _face_id(mesh, face)
+    this = mesh.face_of(face)
     first, steps = this, 0
     while steps <= limit:  # clockwise to the sector's first face: its edge (v, next) is sharp
         w = mesh.next_in_face(first, v)
@@ -558,10 +558,6 @@ def _sector_fan(mesh: PolygonMesh, features: SharpFeatures, v: int, face: tuple[
             break
         fan.append(following)
     return fan, fan.index(this)
-
-
-def _face_id(mesh: PolygonMesh, face: tuple[int, ...]) -> int:
-    return mesh.face_of(face)
 
 
 def _locate(mesh: PolygonMesh, features: SharpFeatures, scheme: SurfaceScheme, face: tuple[int, ...], centre: int,
@@ -861,7 +857,7 @@ def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: i
                               tuple((k, index[(a, b)]) for k, a, b in items)))
             continue
         hierarchy.mesh(level + 1)
-        if _face_id(hierarchy.meshes[level], current) not in hierarchy.steps[level].children:
+        if hierarchy.meshes[level].face_of(current) not in hierarchy.steps[level].children:
             raise RuntimeError(f"internal: face {f}: a level-{level} face to refine lies outside the refined part")
         for child, (composed, child_items) in _by_child(lattice, n, jacobian, items).items():
             work.append((_child_face(hierarchy.steps[level], current, lattice, child), level + 1, composed, child_items))
