@@ -16,8 +16,11 @@ without a full eigen-decomposition (Fourier route, Krylov form):
    and what is left of ``mu`` around lambda must be linear (lambda in F: Loop,
    Butterfly) or quadratic (lambda in ``F(sqrt disc)``,
    :class:`~subdiv_jax.exact.quadratic.QuadraticField`: Catmull-Clark,
-   ``lambda = (5 + c + sqrt((1 + c)(9 + c))) / 16``). Larger factors (Kobbelt's
-   scheme: degree 6) are not built here: None.
+   ``lambda = (5 + c + sqrt((1 + c)(9 + c))) / 16``). A larger one (Kobbelt's
+   scheme at K != 4: a sextic, irreducible over F) gives lambda in
+   ``E = F[x]/(m)``, m the irreducible factor over F holding it
+   (:class:`~subdiv_jax.exact.extension.ExtensionField`: Trager's factorisation,
+   lambda isolated by interval Newton).
 3. ``u_1 = w (mu / (x - lambda))(S)``, a combination of the Krylov vectors, is a
    left eigenvector (``u_1 (S - lambda) = w mu(S) = 0``), scaled to 1 on ray 0;
    ``u_2 = u_1 R`` (rotated by one sector) is the second. Both are checked
@@ -45,6 +48,7 @@ from math import isqrt
 
 import numpy as np
 
+from subdiv_jax.exact.extension import ExtensionElement, ExtensionField
 from subdiv_jax.exact.fields import CosineField, FieldElement, field, field_nullspace
 from subdiv_jax.exact.quadratic import QuadraticElement, QuadraticField
 
@@ -62,8 +66,8 @@ def subdominant_eigenvectors(disk, members: list[int], approximate: float):
         approximate: the float subdominant eigenvalue (a double real one), to pick the root.
 
     Returns:
-        lambda (Fraction, FieldElement or QuadraticElement) and two lists over ``members`` with
-        ``u_k S = lambda u_k`` exactly.
+        lambda (Fraction, FieldElement, QuadraticElement or ExtensionElement) and two lists over
+        ``members`` with ``u_k S = lambda u_k`` exactly.
     """
     K = disk.valence
     F = field(K)
@@ -83,7 +87,8 @@ def subdominant_eigenvectors(disk, members: list[int], approximate: float):
     root, u1 = found
     ray, next_ray = position[disk.index[(0, 1, 0)]], position[disk.index[(1, 1, 0)]]
     if u1[ray]:
-        u1 = [x / u1[ray] for x in u1]
+        scale = 1 / u1[ray]  # one inverse: in a sextic extension each costs an extended Euclid
+        u1 = [x * scale for x in u1]
     u2 = [None] * len(members)
     for i, x in enumerate(u1):
         u2[rotation[i]] = x
@@ -217,7 +222,8 @@ def _floats(poly: list) -> np.ndarray:
 
 
 def _root_near(mu: list, approximate: float, F: CosineField):
-    """The exact root of mu at ``approximate``: rational, in F, or in a quadratic extension; else None."""
+    """The exact root of mu at ``approximate``: rational, in F, in a quadratic extension, or in the extension
+    by a larger factor's root; else None."""
     tolerance = 1e-9 * max(1.0, abs(approximate))
     rest = list(mu)
     while len(rest) > 1:  # take out the rational roots that the floats point at
@@ -237,6 +243,11 @@ def _root_near(mu: list, approximate: float, F: CosineField):
     if len(rest) == 2:
         root = -rest[0] / rest[1]
         return root if abs(float(root.to_float()) - approximate) < tolerance else None
+    if len(rest) > 3:  # lambda in F(lambda), the factor of mu over F holding it (Kobbelt's scheme: a sextic)
+        try:
+            return ExtensionField(F, rest, approximate).generator
+        except ValueError:
+            return None
     if len(rest) != 3:
         return None
     p, q = rest[1] / rest[2], rest[0] / rest[2]
@@ -263,9 +274,11 @@ def _rational_sqrt(x: FieldElement):
 
 
 def _simplified(x):
-    """Elements of a quadratic extension that lie in F as FieldElements, rationals as Fractions."""
+    """Elements of an extension that lie in F as FieldElements, rationals as Fractions."""
     if isinstance(x, QuadraticElement) and x.in_base():
         x = x.a
+    if isinstance(x, ExtensionElement) and x.in_base():
+        x = x.base_value()
     if isinstance(x, FieldElement) and x.is_rational():
         return x.as_fraction()
     return x

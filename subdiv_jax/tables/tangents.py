@@ -11,14 +11,16 @@ centre alone: an interpolatory scheme's centre row reads only itself).
 What is exact (:func:`exact_ev_tangent_masks`, :mod:`subdiv_jax.exact.subdominant`):
 lambda and ``l_1, l_2`` with ``l_k S = lambda l_k`` in exact arithmetic, for
 Loop (lambda = 3/8 + cos(2 pi/K)/4 in ``Q(cos 2 pi/K)``), Butterfly (lambda =
-1/2) and Catmull-Clark (lambda in the quadratic extension of ``Q(cos 2 pi/K)``
-by ``sqrt((1 + c)(9 + c))``, :mod:`subdiv_jax.exact.quadratic`), each weight
-correctly rounded to float64 in :func:`ev_tangent_masks`; ``l_1`` is
-symmetric about ray 0 and 1 on its first vertex, ``l_2`` is ``l_1`` turned by
-one sector (OpenSubdiv's shape). What stays float64 (eigenvectors of the
-exact S rounded to float64, an orthonormal basis checked by its residual):
-Kobbelt's scheme at K != 4, whose lambda is a root of a sextic over the
-cosine field, and any configuration whose lambda is not found exactly.
+1/2), Catmull-Clark (lambda in the quadratic extension of ``Q(cos 2 pi/K)``
+by ``sqrt((1 + c)(9 + c))``, :mod:`subdiv_jax.exact.quadratic`) and Kobbelt's
+scheme (at K != 4 lambda is a root of a sextic irreducible over
+``Q(cos 2 pi/K)``; the masks are in the field it generates,
+:mod:`subdiv_jax.exact.extension`), each weight correctly rounded to float64
+in :func:`ev_tangent_masks`; ``l_1`` is symmetric about ray 0 and 1 on its
+first vertex, ``l_2`` is ``l_1`` turned by one sector (OpenSubdiv's shape).
+What stays float64 (eigenvectors of the exact S rounded to float64, an
+orthonormal basis checked by its residual): any configuration whose lambda
+is not found exactly.
 
 At the centre of a sector of a sharp vertex (:class:`~subdiv_jax.exact.extraordinary.SectorKind`:
 a dart, a crease or a corner sector) the tangent plane of that side is
@@ -82,10 +84,11 @@ def ev_tangent_masks(scheme: SchemeLike, valence: int) -> tuple[tuple[tuple[int,
 def exact_ev_tangent_masks(scheme: SchemeLike, valence: int):
     """``(coordinates, lambda, (u_1, u_2))``: the subdominant eigenvalue and two left eigenvectors of S, exactly.
 
-    ``u_k S = lambda u_k`` with entries (and lambda) rational, in ``Q(cos 2 pi / K)`` or in a
-    quadratic extension of it (:mod:`subdiv_jax.exact.subdominant`); ``u_1`` is symmetric about
-    ray 0 and 1 on its first vertex, ``u_2`` is ``u_1`` turned by one sector. None where the
-    configuration has no tangent plane from S or lambda lies in a field not built (Kobbelt's scheme).
+    ``u_k S = lambda u_k`` with entries (and lambda) rational, in ``Q(cos 2 pi / K)``, in a
+    quadratic extension of it or in its extension by lambda (Kobbelt's scheme; see
+    :mod:`subdiv_jax.exact.subdominant`); ``u_1`` is symmetric about ray 0 and 1 on its first vertex,
+    ``u_2`` is ``u_1`` turned by one sector. None where the configuration has no tangent plane from S
+    or lambda is not found exactly.
     """
     return _exact_ev_tangent_masks(surface_scheme(scheme), valence)
 
