@@ -11,6 +11,7 @@ import pytest
 from conftest import SHARED
 
 from subdiv_jax.exact.extraordinary import ev_disk
+from subdiv_jax.exact.extension import ExtensionElement
 from subdiv_jax.exact.fields import FieldElement, field, field_nullspace
 from subdiv_jax.exact.quadratic import QuadraticElement, QuadraticField
 from subdiv_jax.tables.surfaces import ev_face_table
@@ -206,9 +207,9 @@ def test_regular_catmull_clark_crease_plane_holds_opensubdivs_cross_tangent():
     assert _rank(rows[:2], Q) == 2 and _rank(rows, Q) == 2
 
 
-def test_kobbelt_masks_stay_float_where_lambda_needs_a_larger_field():
-    # Kobbelt's lambda is a root of a sextic over Q(cos 2 pi / K) (K != 4): the float path, checked by residual.
-    assert exact_ev_tangent_masks("kobbelt", 5) is None
+def test_kobbelt_masks_are_exact_in_the_extension_by_lambda():
+    # Kobbelt's lambda is a root of a sextic over Q(cos 2 pi / K) (K != 4): masks in F(lambda), rounded; checked by residual.
+    assert isinstance(exact_ev_tangent_masks("kobbelt", 5)[1], ExtensionElement)
     coordinates, masks = ev_tangent_masks("kobbelt", 5)
     assert exact_ev_tangent_masks("kobbelt", 4) is not None  # the regular valence: lambda = 1/2
     disk = ev_disk("kobbelt", 5)
