@@ -51,7 +51,7 @@ import flint
 from subdiv_jax.exact._rationals import coprime_fraction, fraction
 from subdiv_jax.exact.fields import FieldElement, field_nullspace
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import face_point_index, refine, refine_part
+from subdiv_jax.exact.refinement import edge_point_of, face_point_index, refine, refine_part
 from subdiv_jax.rules.parameterisation import Jacobian, Lattice
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, SharpFeatures
 from subdiv_jax.rules.surfaces import SHARP_SCHEMES, SchemeLike, SurfaceScheme, surface_scheme
@@ -268,9 +268,8 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
     vertex_point = {v: as_disk[v] for v in range(len(coordinates)) if v in as_disk}
     edge_point = {}
     for e in range(len(mesh.edges)):
-        fine_vertex = mesh.num_vertices + e  # edge_point_index, by edge rather than by its ends
-        if fine_vertex in as_disk:
-            edge_point[e] = as_disk[fine_vertex]
+        if edge_point_of(mesh, e) in as_disk:
+            edge_point[e] = as_disk[edge_point_of(mesh, e)]
     face_point = {}
     if not lattice.triangular:
         for f, face in enumerate(faces):
@@ -315,8 +314,7 @@ def _fine_names(mesh: PolygonMesh, lattice: Lattice, valence: int, coordinates, 
         points = [(i, j) for _, i, j in corners]
         for c in range(len(points)):
             (i1, j1), (i2, j2) = points[c], points[(c + 1) % len(points)]
-            edge_point = mesh.num_vertices + mesh.face_edges[f][c]  # edge_point_index of the side's edge
-            fine_name[edge_point] = canonical_coordinate(valence, s, i1 + i2, j1 + j2, closed)
+            fine_name[edge_point_of(mesh, mesh.face_edges[f][c])] = canonical_coordinate(valence, s, i1 + i2, j1 + j2, closed)
         if not lattice.triangular:
             i, j = points[0]
             fine_name[face_point_index(mesh, f)] = canonical_coordinate(valence, s, 2 * i + 1, 2 * j + 1, closed)

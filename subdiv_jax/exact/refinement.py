@@ -87,10 +87,16 @@ class Refinement:
         return face_point_index(self.coarse, f)
 
 
+def edge_point_of(coarse: PolygonMesh, e: int) -> int:
+    """The fine vertex that edge e of ``coarse`` (an index into ``coarse.edges``) becomes, known before
+    refining: ``coarse.num_vertices + e``, the edge points following the vertex points in edge order."""
+    return coarse.num_vertices + e
+
+
 def edge_point_index(coarse: PolygonMesh, a: int, b: int) -> int:
-    """The fine vertex that the edge (a, b) of ``coarse`` becomes (known before refining); edge e's is
-    ``coarse.num_vertices + e`` (ValueError for a pair that names several edges)."""
-    return coarse.num_vertices + coarse.edge_id(a, b)
+    """The fine vertex that the edge (a, b) of ``coarse`` becomes: :func:`edge_point_of` its edge
+    (ValueError for a pair that names several edges)."""
+    return edge_point_of(coarse, coarse.edge_id(a, b))
 
 
 def face_point_index(coarse: PolygonMesh, f: int) -> int:
@@ -297,11 +303,10 @@ class _Sharpness:
         Keyed by vertex pairs: two child edges share a pair only as the halves of a degenerate edge
         (the same sharpness) or as face children (smooth), so the pairs say it all."""
         edges = {}
-        base = self.mesh.num_vertices  # edge e's point is base + e (edge_point_index)
         # Sharpness is never negative, and truth is cheaper than comparison: nonzero means sharp.
         for e, (a, b) in enumerate(self.mesh.edges):
             if self.edges[e]:
-                m = base + e
+                m = edge_point_of(self.mesh, e)
                 for end in (a, b):
                     s = self.child_edge(e, end)
                     if s > 0:
@@ -367,12 +372,11 @@ def _child_topology(mesh: PolygonMesh, lattice: Lattice):
     distinct edges: the halves of a degenerate edge, the inner edges of two triangles that share
     two edges (a pillow), and below such a mesh.
     """
-    base, centres = mesh.num_vertices, mesh.num_vertices + len(mesh.edges)
     keyed = mesh.has_edge_instances or (lattice.triangular and len(set(map(frozenset, mesh.faces))) < len(mesh.faces))
     faces, children, fine_edges, keys = [], [], [], {}
     for f, (face, ids) in enumerate(zip(mesh.faces, mesh.face_edges)):
         local, parents = _split(lattice, len(face))
-        names = face + tuple(base + e for e in ids) + (() if lattice.triangular else (centres + f,))
+        names = face + tuple(edge_point_of(mesh, e) for e in ids) + (() if lattice.triangular else (face_point_index(mesh, f),))
         start = len(faces)
         faces += [tuple(names[x] for x in child) for child in local]
         children.append(tuple(range(start, len(faces))))
@@ -582,7 +586,7 @@ def _sharp_rows(r: _Refiner, rules) -> list[Row | None]:
         return row
 
     vertices = [r.guarded(vertex, v) if r.wants(v) else None for v in range(mesh.num_vertices)]
-    edges = [r.guarded(edge, e) if r.wants(mesh.num_vertices + e) else None for e in range(len(mesh.edges))]
+    edges = [r.guarded(edge, e) if r.wants(edge_point_of(mesh, e)) else None for e in range(len(mesh.edges))]
     return vertices + edges + faces
 
 
@@ -727,7 +731,7 @@ def _kobbelt_rows(r: _Refiner, rules) -> list[Row | None]:
         return {v: w for v, w in row.items() if w}
 
     vertices: list[Row | None] = [{v: Fraction(1)} for v in range(mesh.num_vertices)]
-    edges = [edge_entry(e) if r.wants(mesh.num_vertices + e) else None for e in range(len(mesh.edges))]
+    edges = [edge_entry(e) if r.wants(edge_point_of(mesh, e)) else None for e in range(len(mesh.edges))]
     faces = [r.guarded(face, f) if r.wants(face_point_index(mesh, f)) else None for f in range(len(mesh.faces))]
     return vertices + edges + faces
 

@@ -36,7 +36,7 @@ import numpy as np
 
 from subdiv_jax.exact.extraordinary import EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
-from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part, sharpened_features
+from subdiv_jax.exact.refinement import edge_point_index, edge_point_of, face_point_index, refine, refine_part, sharpened_features
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
@@ -800,8 +800,8 @@ def _child_face(step: "_PartStep", face: tuple[int, ...], lattice: Lattice, chil
 def _side_points(mesh: PolygonMesh, f: int):
     """``edge_point(a, b)`` on the sides of face f (``edge_point_index`` of each side's own edge): with
     edge instances, parallel edges elsewhere join the same two vertices, and each has its point."""
-    sides, base = mesh.side_edges(f), mesh.num_vertices
-    return lambda a, b: base + sides[(a, b)]
+    sides = mesh.side_edges(f)
+    return lambda a, b: edge_point_of(mesh, sides[(a, b)])
 
 
 def face_tiles(mesh: PolygonMesh, scheme: SchemeLike, f: int, n: int, subface: int | None = None,
