@@ -334,15 +334,9 @@ def _fused_normals_jvp(layout: SurfaceLayout, primals, tangents):
 
 
 def _unit_tangent(du, dv, moved_du, moved_dv, safe: np.ndarray) -> Array:
-    """The tangent of ``_unit(du x dv, safe)``: ``(I - n n^T) c' / |c|`` with ``c' = du' x dv + du x dv'``
-    (0 where it is 0), linear in du', dv'."""
-    c = _cross(du, dv)
-    squared = jnp.sum(c * c, axis=-1, keepdims=True)
-    zero = jnp.logical_and(safe, ~(squared > 0))
-    scale = jax.lax.rsqrt(jnp.where(zero, 1, squared))
-    n = c * scale
-    moved = _cross(moved_du, dv) + _cross(du, moved_dv)
-    return jnp.where(zero, 0, scale * (moved - n * jnp.sum(n * moved, axis=-1, keepdims=True)))
+    """The tangent of ``_unit(du x dv, safe)`` along (du', dv'): ``(I - n n^T) c' / |c|`` with
+    ``c' = du' x dv + du x dv'`` (0 where c = 0), linear in du', dv'; JAX's JVP of that normal."""
+    return jax.jvp(lambda du, dv: _unit(_cross(du, dv), safe), (du, dv), (moved_du, moved_dv))[1]
 
 
 def _xla_points_and_normals(layout: SurfaceLayout, control: Array, in_place: bool) -> tuple[Array, Array]:
