@@ -49,7 +49,7 @@ import numpy as np  # noqa: E402
 
 from subdiv_jax.data import example_path  # noqa: E402
 from subdiv_jax.evaluation.surface import Surface  # noqa: E402
-from subdiv_jax.fitting import fit, folded_fraction, load_target, stiffness_schedule  # noqa: E402
+from subdiv_jax.fitting import fit, folded_fraction, load_target, nearest_correspondences, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -130,8 +130,8 @@ def main() -> None:
             for target_name, (points, normals, mesh) in all_targets.items():
                 diagonal = float(np.linalg.norm(np.ptp(points, axis=0)))
                 start = start_cage(cage, kind, model, seed, diagonal, args.amplitude, args.about)
-                first = (np.asarray(x, np.float64) for x in surfaces[1].points_and_normals(start.vertices))
-                folded = folded_fraction(*first, points, normals)
+                first, first_normals = (np.asarray(x, np.float64) for x in surfaces[1].points_and_normals(start.vertices))
+                folded = folded_fraction(first_normals, normals, nearest_correspondences(first, points))
                 for setting in args.settings.split(",") * args.repeat:
                     tick = time.perf_counter()
                     result = fit(start, "catmull-clark", points, normals, levels=(1, 2), iterations=30,

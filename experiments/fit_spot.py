@@ -76,7 +76,7 @@ from subdiv_jax.evaluation.surface import Surface  # noqa: E402
 from subdiv_jax.exact.refinement import refine  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from subdiv_jax.fitting import boundary_points, fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
+from subdiv_jax.fitting import boundary_edges, boundary_points, fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -139,8 +139,8 @@ def distances(surface: Surface, control, target) -> dict:
     to_surface = point_mesh_distance(target.points, points, surface.triangles)
     to_target = point_mesh_distance(points, target.vertices, target.triangles)
     d = target.diagonal
-    target_rim = boundary_points(target.triangles, len(target.vertices))[cKDTree(target.vertices).query(target.points)[1]]
-    surface_rim = boundary_points(surface.triangles, len(points))
+    target_rim = boundary_points(boundary_edges(target.triangles), len(target.vertices))[cKDTree(target.vertices).query(target.points)[1]]
+    surface_rim = boundary_points(boundary_edges(surface.triangles), len(points))
     inner = np.concatenate([to_surface[~target_rim], to_target[~surface_rim]])
     return {
         "max_without_rims_percent": 100 * float(inner.max()) / d,

@@ -276,19 +276,22 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
 
 def test_folded_fraction_counts_pairs_with_opposing_normals():
     """A grid of samples on its own target: no pair opposed; a flipped patch of samples (a fold) is opposed
-    in both directions, so the pooled fraction is the patch's share of the samples."""
-    from subdiv_jax.fitting import folded_fraction
+    in both directions, so the pooled fraction is the patch's share of the samples; it needs both directions."""
+    from subdiv_jax.fitting import folded_fraction, nearest_correspondences
 
     u, v = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11))
     points = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])
     normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
     target = points + [0.0, 0.0, 1e-3]  # each sample's nearest target point is its own, and back
-    assert folded_fraction(points, normals, target, normals) == 0.0
+    pairs = nearest_correspondences(points, target)
+    assert folded_fraction(normals, normals, pairs) == 0.0
     fold = (points[:, 0] < 0.35) & (points[:, 1] < 0.55)
     flipped = np.where(fold[:, None], -normals, normals)
-    assert folded_fraction(points, flipped, target, normals) == fold.mean() > 0
+    assert folded_fraction(flipped, normals, pairs) == fold.mean() > 0
     tilted = np.where(fold[:, None], [0.0, 0.99, 0.141], normals)  # steep but not opposed: not a fold
-    assert folded_fraction(points, tilted, target, normals) == 0.0
+    assert folded_fraction(tilted, normals, pairs) == 0.0
+    with pytest.raises(ValueError, match="both directions"):
+        folded_fraction(flipped, normals, pairs.only(("surface-to-target",)))
 
 
 def test_cli_stiffness_option():
@@ -411,16 +414,21 @@ def test_lazy_public_name():
 
 
 def test_boundary_points_are_the_vertices_of_edges_of_one_triangle():
-    from subdiv_jax.fitting import boundary_points
+    from subdiv_jax.fitting import boundary_edges, boundary_points
+
+    def on_boundary(triangles, count):
+        return boundary_points(boundary_edges(triangles), count)
 
     # Two triangles sharing the edge (1, 2), plus an unused point 4: every used point is on the boundary,
     # and a closed tetrahedron has none.
-    assert boundary_points(np.array([[0, 1, 2], [2, 1, 3]]), 5).tolist() == [True, True, True, True, False]
+    assert on_boundary(np.array([[0, 1, 2], [2, 1, 3]]), 5).tolist() == [True, True, True, True, False]
     tetrahedron = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
-    assert not boundary_points(tetrahedron, 4).any()
+    assert not on_boundary(tetrahedron, 4).any()
     # A 3x3 grid of points in a square of 8 triangles: only the centre point 4 is interior.
     grid = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7]])
-    assert np.flatnonzero(~boundary_points(grid, 9)).tolist() == [4]
+    assert np.flatnonzero(~on_boundary(grid, 9)).tolist() == [4]
+    with pytest.raises(ValueError, match="edges must be"):
+        boundary_points(grid, 9)  # triangles, not their boundary edges
 
 
 def test_samples_that_pair_with_the_target_s_boundary_are_left_out():

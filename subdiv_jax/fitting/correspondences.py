@@ -65,6 +65,13 @@ class Correspondences:
     surface_distance: Float[np.ndarray, " points"] | None
     surface_kept: Bool[np.ndarray, " points"] | None = None
 
+    def only(self, directions: tuple[str, ...]) -> "Correspondences":
+        """These pairs with the directions not in ``directions`` left out (None)."""
+        keep_t, keep_s = (DIRECTIONS[0] in directions), (DIRECTIONS[1] in directions)
+        return Correspondences(self.surface_of_target if keep_t else None, self.target_of_surface if keep_s else None,
+                               self.target_distance if keep_t else None, self.surface_distance if keep_s else None,
+                               self.surface_kept if keep_s else None)
+
 
 def boundary_edges(triangles: Int[np.ndarray, "T 3"]) -> Int[np.ndarray, "E 2"]:
     """The edges of exactly one triangle, each directed as in its triangle (its outside on its right when
@@ -75,10 +82,14 @@ def boundary_edges(triangles: Int[np.ndarray, "T 3"]) -> Int[np.ndarray, "E 2"]:
     return directed[np.sort(index[uses == 1])]
 
 
-def boundary_points(triangles: Int[np.ndarray, "T 3"], count: int) -> Bool[np.ndarray, " count"]:
-    """Which of ``count`` points lie on a boundary edge of the triangles (an edge of exactly one triangle)."""
+def boundary_points(edges: Int[np.ndarray, "E 2"], count: int) -> Bool[np.ndarray, " count"]:
+    """Which of ``count`` points are ends of the boundary edges ``edges`` (:func:`boundary_edges` of the
+    triangles, found once and shared with :func:`rim_conormals`)."""
+    edges = np.asarray(edges, dtype=np.int64)
+    if edges.ndim != 2 or edges.shape[1] != 2:
+        raise ValueError(f"edges must be (E, 2) (boundary_edges of the triangles), got shape {edges.shape}")
     out = np.zeros(count, dtype=bool)
-    out[boundary_edges(triangles).ravel()] = True
+    out[edges.ravel()] = True
     return out
 
 
@@ -146,23 +157,21 @@ def nearest_correspondences(
 
 
 def folded_fraction(
-    surface_points: Float[np.ndarray, "points 3"], surface_normals: Float[np.ndarray, "points 3"],
-    target: Float[np.ndarray, "targets 3"], target_normals: Float[np.ndarray, "targets 3"],
-    target_tree: cKDTree | None = None,
+    surface_normals: Float[np.ndarray, "points 3"], target_normals: Float[np.ndarray, "targets 3"],
+    pairs: Correspondences,
 ) -> float:
     """The fraction of nearest pairs, both directions pooled, whose normals oppose: ``n_i . m_t(i) < 0``
     for samples ``x_i`` and their nearest target points, ``m_j . n_s(j) < 0`` for target points and theirs.
 
+    ``pairs``: :func:`nearest_correspondences` in both directions (the caller's, not queried again).
     Zero for a surface on its target; where the surface folds over (or its patches face away from the
     target), whole regions pair against the target's orientation.
     """
-    points, normals = np.asarray(surface_points, np.float64), np.asarray(surface_normals, np.float64)
-    target, target_normals = np.asarray(target, np.float64), np.asarray(target_normals, np.float64)
-    tree = target_tree if target_tree is not None else cKDTree(target)
-    t_of_s = tree.query(points)[1]
-    s_of_t = cKDTree(points).query(target)[1]
-    opposed = np.concatenate([np.einsum("ij,ij->i", normals, target_normals[t_of_s]) < 0,
-                              np.einsum("ij,ij->i", target_normals, normals[s_of_t]) < 0])
+    if pairs.surface_of_target is None or pairs.target_of_surface is None:
+        raise ValueError("folded_fraction pools both directions: pairs must hold both (nearest_correspondences' default)")
+    normals, target_normals = np.asarray(surface_normals, np.float64), np.asarray(target_normals, np.float64)
+    opposed = np.concatenate([np.einsum("ij,ij->i", normals, target_normals[pairs.target_of_surface]) < 0,
+                              np.einsum("ij,ij->i", target_normals, normals[pairs.surface_of_target]) < 0])
     return float(opposed.mean())
 
 

@@ -232,13 +232,13 @@ def _target_boundary(target: np.ndarray, vertices: np.ndarray, triangles: np.nda
     (:func:`~subdiv_jax.fitting.correspondences.rim_conormals`, zero elsewhere); None, None for a closed mesh."""
     import trimesh
 
-    on_boundary = boundary_points(triangles, len(vertices))
-    if not on_boundary.any():
+    edges = boundary_edges(triangles)
+    if not len(edges):
         return None, None
     distance, vertex = cKDTree(vertices).query(target)
-    on_rim = (distance == 0) & on_boundary[vertex]
+    on_rim = (distance == 0) & boundary_points(edges, len(vertices))[vertex]
     normals = trimesh.Trimesh(vertices, triangles, process=False).vertex_normals
-    outward = rim_conormals(vertices, normals, boundary_edges(triangles))
+    outward = rim_conormals(vertices, normals, edges)
     return on_rim, np.where(on_rim[:, None], outward[vertex], 0.0)
 
 
@@ -560,13 +560,19 @@ def fit(
     def surface_rim(surface: Surface) -> tuple[np.ndarray, np.ndarray] | None:
         if id(surface) not in rims:
             edges = boundary_edges(surface.triangles) if weights.rim_weight > 0 else np.zeros((0, 2), np.int64)
-            on_rim = boundary_points(surface.triangles, surface.layout.num_points) if len(edges) else None
+            on_rim = boundary_points(edges, surface.layout.num_points) if len(edges) else None
             rims[id(surface)] = None if on_rim is None else (on_rim, edges)
         return rims[id(surface)]
 
-    def measure(energy, control, mu=0.0):
-        points, normals = (np.asarray(x, np.float64) for x in energy.surface.points_and_normals(control))
-        corr = nearest_correspondences(points, target, directions, target_tree=tree, target_boundary=target_boundary)
+    def observe(surface: Surface, control, directions):
+        """The surface's points and normals, and their pairs with the target in ``directions``."""
+        points, normals = (np.asarray(x, np.float64) for x in surface.points_and_normals(control))
+        return points, normals, nearest_correspondences(points, target, directions, target_tree=tree,
+                                                        target_boundary=target_boundary)
+
+    def measure(energy, control, mu=0.0, observed=None):
+        """The fit's arguments, energy and figures at ``control``; ``observed``: ``observe``'s there, if made."""
+        points, normals, corr = observed if observed is not None else observe(energy.surface, control, directions)
         n_s = len(points)
         # The masks are present for the whole level (all zeros at times): FitArgs keeps its structure.
         target_past = surface_past = None
@@ -619,9 +625,11 @@ def fit(
             surface = Surface(cage, scheme, n, progress=bool(progress))
             report.construction_seconds[n] = time.perf_counter() - build
         solve_start = time.perf_counter()
+        observed = None  # the fold test's evaluation and pairs, which the first measure reuses
         if automatic and level_index == 0 and target_normals is not None:
-            points, normals = (np.asarray(x, np.float64) for x in surface.points_and_normals(control))
-            report.folded = folded_fraction(points, np.nan_to_num(normals), target, target_normals, tree)
+            points, normals, pairs = observe(surface, control, DIRECTIONS)
+            report.folded = folded_fraction(np.nan_to_num(normals), target_normals, pairs)
+            observed = points, normals, pairs.only(directions)
             if report.folded > fold_threshold:
                 schedule = stiffness_schedule(steps=min(12, iterations - 1))
             if progress is True:
@@ -639,7 +647,8 @@ def fit(
         for iteration in range(iterations):
             tick = time.perf_counter()
             mu = level_schedule[iteration] if iteration < len(level_schedule) else 0.0
-            args, value, figures = measure(energy, control, mu)
+            args, value, figures = measure(energy, control, mu, observed)
+            observed = None
             if mu == 0:  # energies with a membrane term are not comparable: annealing iterations count for nothing
                 if value < best * (1 - tol):
                     stalled = 0
