@@ -186,17 +186,16 @@ def _tolerance_argument(text: str) -> tuple[float, bool]:
     return value, relative
 
 
-def _memory_limit_argument(text: str) -> float | str | None:
-    """``--memory-limit``: GiB (to bytes), ``none`` for no limit, or ``auto``."""
-    if text.strip().lower() in ("auto", "none"):
-        return None if text.strip().lower() == "none" else "auto"
+def _memory_limit_argument(text: str) -> int | str | None:
+    """``--memory-limit``: GiB (or with a B/KiB/MiB/GiB suffix) to bytes, ``none`` for no limit, or ``auto``."""
+    if text.strip().lower() == "auto":  # the default: settled without importing the topology
+        return "auto"
+    from subdiv_jax.topology.memory import parse_limit
+
     try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a positive number of GiB, 'none' or 'auto', got {text!r}")
-    return value * 2**30
+        return parse_limit(text, "gib", name="")  # argparse names the option
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"{error}, or 'auto'") from None
 
 
 def _adaptive_counts(args: argparse.Namespace):
@@ -413,7 +412,8 @@ def build_parser() -> argparse.ArgumentParser:
         command.add_argument("--products", choices=("auto", "fused", "xla"), default="auto",
                              help="what runs the products: the fused CPU call, XLA's dots, or auto (default)")
         command.add_argument("--memory-limit", type=_memory_limit_argument, default="auto", metavar="GIB",
-                             help="refuse layouts estimated above this many GiB ('none': no limit; default: "
+                             help="refuse layouts estimated above this many GiB (or with a MiB, KiB, B suffix; "
+                                  "'none': no limit; default: "
                                   "$SUBDIV_JAX_MEMORY_LIMIT, else half the available memory)")
         return command
 

@@ -7,6 +7,8 @@ import subprocess
 import sys
 from fractions import Fraction
 
+import pytest
+
 from subdiv_jax.cli import main
 from subdiv_jax.exact import curve_basis
 
@@ -225,3 +227,23 @@ def test_evaluate_and_tessellate_refuse_what_cannot_fit(tmp_path):
         # 6 * 41^2 = 10086 samples need about 7.4 MiB: a raised limit lets them through
         _run(command, cube, "--scheme", "catmull-clark", "--n", "40", "-o", str(out), "--memory-limit", "0.01")
         assert out.exists()
+
+
+def test_memory_limit_option_reads_gib_or_a_unit_as_the_environment_does(monkeypatch, capsys):
+    """--memory-limit: a bare number is GiB, a suffix names its unit (the parser of SUBDIV_JAX_MEMORY_LIMIT)."""
+    from subdiv_jax.cli import build_parser
+    from subdiv_jax.topology import memory
+
+    def parsed(*extra):
+        return build_parser().parse_args(["evaluate", "cage.obj", "--scheme", "loop", "--n", "2", "-o", "x.npz",
+                                          *extra]).memory_limit
+
+    assert parsed() == "auto" and parsed("--memory-limit", "none") is None
+    assert parsed("--memory-limit", "0.5") == 2**29 and parsed("--memory-limit", "512 MiB") == 512 * 2**20
+    for text in ("2GiB", "4096 B", "none"):
+        monkeypatch.setenv("SUBDIV_JAX_MEMORY_LIMIT", text)
+        assert parsed("--memory-limit", text) == memory.memory_limit()
+    for text in ("0", "lots", "1 TB"):
+        with pytest.raises(SystemExit):
+            parsed("--memory-limit", text)
+        assert "--memory-limit" in capsys.readouterr().err

@@ -58,22 +58,27 @@ def available_memory() -> int | None:
         return None
 
 
-def _parse_limit(text: str) -> int | None:
+def parse_limit(text: str, unit: str = "b", name: str = ENVIRONMENT) -> int | None:
+    """A memory limit written as text, in bytes: a positive number of ``unit`` (``"b"``, ``"kib"``, ``"mib"``
+    or ``"gib"``), or with its own ``B``/``KiB``/``MiB``/``GiB`` suffix; ``none`` (or ``off``,
+    ``unlimited``) is None, no limit. ValueError, naming ``name`` (if any), for anything else."""
     word = text.strip().lower()
     if word in ("none", "off", "unlimited"):
         return None
-    for unit, scale in _UNITS.items():
-        if word.endswith(unit):
-            word, factor = word[: -len(unit)].strip(), scale
+    for suffix, scale in _UNITS.items():
+        if word.endswith(suffix):
+            word, factor = word[: -len(suffix)].strip(), scale
             break
     else:
-        factor = 1
+        factor = _UNITS[unit]
     try:
         value = float(word) * factor
     except ValueError:
         value = -1.0
     if not value > 0 or value == float("inf"):
-        raise ValueError(f"{ENVIRONMENT}={text!r}: give a positive number of bytes (or KiB, MiB, GiB), or 'none'")
+        plain = {"b": "bytes", "kib": "KiB", "mib": "MiB", "gib": "GiB"}[unit]
+        where = f"{name}={text!r}" if name else repr(text)
+        raise ValueError(f"{where}: give a positive number of {plain} (or B, KiB, MiB, GiB), or 'none'")
     return int(value)
 
 
@@ -86,7 +91,7 @@ def memory_limit(limit=AUTO) -> int | None:
             raise ValueError(f"memory_limit must be a positive number of bytes, None or 'auto', got {limit!r}")
         return None if limit == float("inf") else int(limit)
     if os.environ.get(ENVIRONMENT, "").strip():
-        return _parse_limit(os.environ[ENVIRONMENT])
+        return parse_limit(os.environ[ENVIRONMENT])
     available = available_memory()
     return FALLBACK_LIMIT if available is None else int(available * AVAILABLE_FRACTION)
 
