@@ -49,35 +49,20 @@ import numpy as np  # noqa: E402
 
 from subdiv_jax.data import example_path  # noqa: E402
 from subdiv_jax.evaluation.surface import Surface  # noqa: E402
-from subdiv_jax.fitting import fit, folded_fraction, load_target, nearest_correspondences, stiffness_schedule  # noqa: E402
+from subdiv_jax.fitting import NOISE_MODELS, fit, folded_fraction, load_target, nearest_correspondences, perturbed_cage, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT.parent / "shared" / "data"
 RESULTS = Path(tempfile.gettempdir()) / "subdiv-jax-experiments"
 SCALE = np.array([1.10, 0.92, 1.05])
-NOISES = ("gaussian", "uniform", "direction")
-
-
-def noise(model: str, shape, amplitude: float, rng) -> np.ndarray:
-    """Displacements of the named model with ``amplitude`` (absolute) as described in the module docstring."""
-    if model == "gaussian":
-        return rng.normal(scale=amplitude, size=shape)
-    if model == "uniform":
-        return rng.uniform(-amplitude, amplitude, size=shape)
-    if model == "direction":
-        direction = rng.normal(size=shape)
-        return amplitude * direction / np.linalg.norm(direction, axis=1, keepdims=True)
-    raise ValueError(f"unknown noise model {model!r}; choose one of {NOISES}")
 
 
 def start_cage(cage: Cage, kind: str, model: str, seed: int, diagonal: float, amplitude: float, about: str) -> Cage:
-    rng = np.random.default_rng(seed)
-    V = cage.vertices
     if kind == "close":
-        return Cage(V + noise("gaussian", V.shape, 0.002 * diagonal, rng), cage.mesh)
-    centre = (V.min(axis=0) + V.max(axis=0)) / 2 if about == "centre" else np.zeros(3)
-    return Cage(centre + (V - centre) * SCALE + noise(model, V.shape, amplitude * diagonal, rng), cage.mesh)
+        return perturbed_cage(cage, 1.0, 0.002, seed, diagonal=diagonal)
+    return perturbed_cage(cage, SCALE, amplitude, seed, diagonal=diagonal, centre=None if about == "centre" else 0,
+                          model=model)
 
 
 def targets(cage: Cage, names):
@@ -98,7 +83,7 @@ def targets(cage: Cage, names):
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cages", default="rough,close", help="rough and/or close")
-    parser.add_argument("--noise", default="gaussian,direction", help=f"rough cages' noise models: {', '.join(NOISES)}")
+    parser.add_argument("--noise", default="gaussian,direction", help=f"rough cages' noise models: {', '.join(NOISE_MODELS)}")
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--targets", default="dense,own")
     parser.add_argument("--settings", default="default,stiffness1", help="default (auto), off (stiffness=()), stiffness1")

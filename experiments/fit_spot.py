@@ -76,7 +76,7 @@ from subdiv_jax.evaluation.surface import Surface  # noqa: E402
 from subdiv_jax.exact.refinement import refine  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from subdiv_jax.fitting import boundary_edges, boundary_points, fit, load_target, point_mesh_distance, stiffness_schedule  # noqa: E402
+from subdiv_jax.fitting import boundary_edges, boundary_points, fit, load_target, perturbed_cage, point_mesh_distance, stiffness_schedule  # noqa: E402
 from subdiv_jax.topology.cage import Cage, load_cage  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -124,12 +124,6 @@ def refined_net(cage: Cage, scheme: str) -> Cage:
         for coarse, weight in row.items():
             weights[fine, coarse] = float(weight)
     return Cage(weights @ cage.vertices, step.mesh)
-
-
-def perturb(cage: Cage, diagonal: float, seed: int = 0) -> Cage:
-    rng = np.random.default_rng(seed)
-    moved = cage.vertices * np.array([1.10, 0.92, 1.05]) + rng.normal(scale=0.02 * diagonal, size=cage.vertices.shape)
-    return Cage(moved, cage.mesh)
 
 
 def distances(surface: Surface, control, target) -> dict:
@@ -374,7 +368,7 @@ def main() -> None:
             cage, levels, name = tri, (2,), f"spot-tri-{scheme}"
         metric = (max(levels), 8)
         solvers = ["gauss-newton", "levenberg-marquardt", "bfgs"] if scheme == "catmull-clark" else ["gauss-newton"]
-        start = perturb(cage, diagonal)
+        start = perturbed_cage(cage, (1.10, 0.92, 1.05), 0.02, diagonal=diagonal, centre=0)
         starts[name] = start.vertices
         cases[name] = run_case(name, scheme, cage, start, target, levels, solvers, metric, args.rim_weight)
         if scheme == "catmull-clark" and not args.open:

@@ -162,7 +162,7 @@ def run_demo(options: DemoOptions | None = None) -> DemoResult:
     plt = _pyplot()
     from trimesh.geometry import triangulate_quads
 
-    from subdiv_jax.fitting import fit, point_mesh_distance
+    from subdiv_jax.fitting import fit, perturbed_cage, point_mesh_distance
 
     output = Path(options.output)
     output.mkdir(parents=True, exist_ok=True)
@@ -178,7 +178,7 @@ def run_demo(options: DemoOptions | None = None) -> DemoResult:
                                    lambda: _tessellation(scheme, on, n, options.progress)))
     target = stages.run("target", f"the fit's target: the catmull-clark limit surface at n = {options.target_n}",
                         lambda: _tessellation("catmull-clark", cage, options.target_n, options.progress))
-    start = _perturbed(cage, options)
+    start = perturbed_cage(cage, options.scale, options.noise, options.seed)  # about the bounding-box centre
     result = stages.run("fit", f"fitting a copy of the cage, scaled by {options.scale} plus {100 * options.noise:g}% "
                                f"noise, back to the target's {len(target.points)} points",
                         lambda: fit(start, "catmull-clark", target.points, target.normals, levels=(options.n,),
@@ -217,14 +217,6 @@ def _pyplot():
     except ImportError as error:  # pragma: no cover - depends on the environment
         raise RuntimeError("the demo needs matplotlib: pip install 'subdiv-jax[demo]'") from error
     return plt
-
-
-def _perturbed(cage: Cage, options: DemoOptions) -> Cage:
-    """The cage scaled by ``options.scale`` about its bounding-box centre, plus seeded noise."""
-    low, high = cage.vertices.min(axis=0), cage.vertices.max(axis=0)
-    centre, diagonal = (low + high) / 2, float(np.linalg.norm(high - low))
-    noise = np.random.default_rng(options.seed).normal(scale=options.noise * diagonal, size=cage.vertices.shape)
-    return Cage(centre + (cage.vertices - centre) * np.asarray(options.scale) + noise, cage.mesh)
 
 
 def _upright(points: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from subdiv_jax import cli, demo
-from subdiv_jax.demo import ATTRIBUTION, FIGURE_INCHES, DemoOptions, _perturbed
+from subdiv_jax.demo import ATTRIBUTION, FIGURE_INCHES, DemoOptions
 from subdiv_jax.exact import curve_basis
 from subdiv_jax.topology.cage import load_cage
 
@@ -122,18 +122,6 @@ def test_the_summary_states_the_result_s_numbers(run):
     t = Fraction(1, DemoOptions().curve_samples)
     assert f"N({t}) = {curve_basis('four-point', n=t.denominator)[t]})" in result.summary
     assert result.summary.endswith(f"Total {sum(result.seconds.values()):.1f} s.")
-
-
-def test_the_perturbation_scales_about_the_centre_and_is_seeded():
-    spot = load_cage(demo.example_path("spot"))
-    box = lambda v: (v.min(axis=0), v.max(axis=0))  # noqa: E731
-    low, high = box(spot.vertices)
-    scaled_low, scaled_high = box(_perturbed(spot, DemoOptions(noise=0.0)).vertices)
-    np.testing.assert_allclose((scaled_low + scaled_high) / 2, (low + high) / 2, atol=1e-12)
-    np.testing.assert_allclose((scaled_high - scaled_low) / (high - low), DemoOptions().scale)
-    options = DemoOptions(seed=3)
-    np.testing.assert_array_equal(_perturbed(spot, options).vertices, _perturbed(spot, options).vertices)
-    assert not np.array_equal(_perturbed(spot, options).vertices, _perturbed(spot, DemoOptions(seed=4)).vertices)
 
 
 def test_the_default_folder_is_the_temporary_folder_and_bad_options_are_refused(capsys, x64):

@@ -66,16 +66,14 @@ def _args(surface, control, target, target_normals=None, reference=None, stiffne
 
 def test_recovers_a_known_cage_exactly(x64, torus):
     """Samples of a cage's limit surface as the target; a perturbed cage converges back to it."""
-    from subdiv_jax.fitting import fit
-    from subdiv_jax.topology.cage import Cage
+    from subdiv_jax.fitting import fit, perturbed_cage
 
     cage, surface = torus
     truth = cage.vertices
     target = np.asarray(surface.points(truth))
     normals = np.asarray(surface.normals(truth))
     diagonal = np.linalg.norm(np.ptp(target, axis=0))
-    rng = np.random.default_rng(1)
-    start = Cage(truth + rng.normal(scale=0.01 * diagonal, size=truth.shape), cage.mesh)
+    start = perturbed_cage(cage, noise=0.01, seed=1, diagonal=diagonal)
     result = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, solver="gauss-newton",
                  iterations=20, tol=0.0, progress=False)
     assert np.abs(result.control - truth).max() < 1e-6 * diagonal
@@ -94,8 +92,7 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
     their weight in the history and are not taken as the best iterate.
     """
     from subdiv_jax.evaluation.surface import Surface
-    from subdiv_jax.fitting import FOLD_THRESHOLD, fit, stiffness_schedule
-    from subdiv_jax.topology.cage import Cage
+    from subdiv_jax.fitting import FOLD_THRESHOLD, fit, perturbed_cage, stiffness_schedule
 
     cage, surface = torus
     truth = cage.vertices
@@ -104,7 +101,7 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
     schedule = stiffness_schedule()
     assert schedule == [0.5**k for k in range(12)]
     for seed in (1, 2):
-        start = Cage(truth + np.random.default_rng(seed).normal(scale=0.1 * diagonal, size=truth.shape), cage.mesh)
+        start = perturbed_cage(cage, noise=0.1, seed=seed, diagonal=diagonal)
         plain = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False,
                     stiffness=())
         annealed = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False)
@@ -272,6 +269,42 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
         jacobian = jax.jacfwd(_Scaled(energy).residuals)(y, (args, None))
         J = np.concatenate([np.asarray(j).reshape(-1, y.size) for j in jax.tree_util.tree_leaves(jacobian)])
         assert np.abs(H - J.T @ J).max() < 1e-9 * np.abs(H).max()
+
+
+def test_perturbed_cage_scales_about_its_centre_and_draws_seeded_noise_of_each_model():
+    """Without noise: the bounding box keeps its centre and scales per axis (or about the origin); with it, the
+    same seed gives the same cage, another seed another; each model's offsets have its size; bad input refused."""
+    from subdiv_jax.data import example_path
+    from subdiv_jax.fitting import NOISE_MODELS, perturbed_cage
+    from subdiv_jax.topology.cage import load_cage
+
+    spot = load_cage(example_path("spot"))
+    box = lambda v: (v.min(axis=0), v.max(axis=0))  # noqa: E731
+    low, high = box(spot.vertices)
+    scale = np.array([1.1, 0.9, 1.05])
+    scaled_low, scaled_high = box(perturbed_cage(spot, scale).vertices)
+    np.testing.assert_allclose((scaled_low + scaled_high) / 2, (low + high) / 2, atol=1e-12)
+    np.testing.assert_allclose((scaled_high - scaled_low) / (high - low), scale)
+    np.testing.assert_allclose(perturbed_cage(spot, 2.0, centre=0).vertices, 2 * spot.vertices, rtol=1e-15)
+    assert perturbed_cage(spot).mesh is spot.mesh and np.array_equal(perturbed_cage(spot).vertices, spot.vertices)
+    diagonal = float(np.linalg.norm(high - low))
+    for model in NOISE_MODELS:
+        moved = perturbed_cage(spot, noise=0.01, seed=3, model=model).vertices
+        np.testing.assert_array_equal(moved, perturbed_cage(spot, noise=0.01, seed=3, model=model).vertices)
+        assert not np.array_equal(moved, perturbed_cage(spot, noise=0.01, seed=4, model=model).vertices)
+        offsets = (moved - spot.vertices) / (0.01 * diagonal)
+        if model == "direction":
+            np.testing.assert_allclose(np.linalg.norm(offsets, axis=1), 1, rtol=1e-9)
+        elif model == "uniform":
+            assert np.abs(offsets).max() <= 1 + 1e-9 and np.abs(offsets).max() > 0.9
+        else:
+            assert 0.8 < offsets.std() < 1.2  # 564 draws of N(0, 1)
+    twice = perturbed_cage(spot, noise=0.01, seed=3, diagonal=2 * diagonal).vertices - spot.vertices
+    np.testing.assert_allclose(twice, 2 * (perturbed_cage(spot, noise=0.01, seed=3).vertices - spot.vertices), rtol=1e-9)
+    with pytest.raises(ValueError, match="noise model"):
+        perturbed_cage(spot, noise=0.01, model="cauchy")
+    with pytest.raises(ValueError, match="noise must be"):
+        perturbed_cage(spot, noise=-0.01)
 
 
 def test_folded_fraction_counts_pairs_with_opposing_normals():

@@ -3,7 +3,7 @@
 ``fit(cage, scheme, target)`` returns the fitted control points and a report;
 :mod:`~subdiv_jax.fitting.energy` states the energy,
 :mod:`~subdiv_jax.fitting.correspondences` the matching and the distances,
-:mod:`~subdiv_jax.fitting.targets` reading targets and writing polygon cages.
+:mod:`~subdiv_jax.fitting.targets` reading targets, writing polygon cages and perturbing them.
 """
 
 from subdiv_jax.fitting.correspondences import (
@@ -28,11 +28,12 @@ from subdiv_jax.fitting.solve import (
     fit,
     stiffness_schedule,
 )
-from subdiv_jax.fitting.targets import Target, check_cage_path, load_target, write_cage
+from subdiv_jax.fitting.targets import NOISE_MODELS, Target, check_cage_path, load_target, perturbed_cage, write_cage
 
 __all__ = [
     "AUTO",
     "FOLD_THRESHOLD",
+    "NOISE_MODELS",
     "Correspondences",
     "EnergyWeights",
     "FitArgs",
@@ -53,6 +54,7 @@ __all__ = [
     "huber",
     "load_target",
     "nearest_correspondences",
+    "perturbed_cage",
     "point_mesh_distance",
     "stiffness_schedule",
     "uniform_laplacian",

@@ -1,4 +1,4 @@
-"""Reading fitting targets (any mesh or point cloud trimesh reads) and writing polygon cages.
+"""Reading fitting targets (any mesh or point cloud trimesh reads), writing polygon cages, perturbing them.
 
 ``load_target(path)`` gives target points and, for meshes, vertex normals
 and the triangles. OBJ files with texture coordinates are read by trimesh
@@ -12,6 +12,9 @@ writes OBJ, OFF, PLY or USD with the faces as given (quads and n-gons kept;
 trimesh would triangulate them). OBJ keeps sharp features as ``t`` lines and
 USD as the UsdGeomMesh attributes; OFF and PLY cannot store them, so writing
 a cage with features there is a ValueError unless ``drop_features=True``.
+
+``perturbed_cage(cage, scale, noise, seed)`` is the rough start of the demo,
+the tests and the experiments: the cage scaled about a centre, plus seeded noise.
 """
 
 from __future__ import annotations
@@ -27,9 +30,10 @@ from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures
 from subdiv_jax.topology.cage import USD_SUFFIXES, Cage
 from subdiv_jax.topology.features import describe_features, has_features, obj_tag_lines
 
-__all__ = ["Target", "check_cage_path", "load_target", "write_cage"]
+__all__ = ["NOISE_MODELS", "Target", "check_cage_path", "load_target", "perturbed_cage", "write_cage"]
 
 CAGE_SUFFIXES = (".obj", ".off", ".ply", *USD_SUFFIXES)
+NOISE_MODELS = ("gaussian", "uniform", "direction")
 
 
 @dataclass(frozen=True)
@@ -162,3 +166,43 @@ def write_cage(path: str | Path, vertices: Float[np.ndarray, "V 3"] | Cage,
         PlyData([PlyElement.describe(vertex, "vertex"), PlyElement.describe(face, "face")]).write(str(path))
         return
     path.write_text("\n".join(lines) + "\n")
+
+
+def perturbed_cage(cage: Cage, scale: float | Sequence[float] = 1.0, noise: float = 0.0, seed: int = 0, *,
+                   diagonal: float | None = None, centre: float | Sequence[float] | None = None,
+                   model: str = "gaussian") -> Cage:
+    """A perturbed copy of a cage (a fit's rough start): ``c + (P - c) s + E``, features and mesh kept.
+
+    Args:
+        cage: the cage whose vertices P are moved.
+        scale: s, one factor or one per axis.
+        noise: the noise's amplitude a as a fraction of ``diagonal``.
+        seed: the seed of ``numpy.random.default_rng`` that draws E.
+        diagonal: the length the amplitude is a fraction of (default: the cage's bounding-box diagonal;
+            a fit's target's, say).
+        centre: c (default: the cage's bounding-box centre; ``0``: the origin).
+        model: E per vertex: ``"gaussian"``, every coordinate N(0, a^2); ``"uniform"``, every coordinate
+            uniform in [-a, a]; ``"direction"``, length a along a uniformly random direction.
+    """
+    if model not in NOISE_MODELS:
+        raise ValueError(f"unknown noise model {model!r}; choose one of {NOISE_MODELS}")
+    if not (np.isfinite(noise) and noise >= 0):
+        raise ValueError(f"noise must be a finite fraction >= 0, got {noise!r}")
+    vertices = cage.vertices
+    low, high = vertices.min(axis=0), vertices.max(axis=0)
+    amplitude = noise * (float(np.linalg.norm(high - low)) if diagonal is None else diagonal)
+    rng = np.random.default_rng(seed)
+    if model == "gaussian":
+        offsets = rng.normal(scale=amplitude, size=vertices.shape)
+    elif model == "uniform":
+        offsets = rng.uniform(-amplitude, amplitude, size=vertices.shape)
+    else:
+        direction = rng.normal(size=vertices.shape)
+        offsets = amplitude * direction / np.linalg.norm(direction, axis=1, keepdims=True)
+    scale = np.asarray(scale, dtype=np.float64)
+    if np.all(scale == 1):  # unscaled: the vertices as they are (about a centre they would round)
+        moved = vertices + offsets
+    else:
+        c = (low + high) / 2 if centre is None else np.asarray(centre, dtype=np.float64)
+        moved = c + (vertices - c) * scale + offsets
+    return Cage(moved, cage.mesh, cage.features, cage.scheme_hint)
