@@ -7,12 +7,18 @@ of a name that needs it. Importing this package changes no global JAX state.
 
 from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
+from typing import TYPE_CHECKING
 
 from subdiv_jax.data import example_path
 from subdiv_jax.exact import PolygonMesh, certified_smoothness, curve_basis, dense_curve_basis, refine
 from subdiv_jax.rules import CurveScheme, SurfaceScheme, curve_scheme, surface_scheme
 from subdiv_jax.tables import CurveTable, curve_table, ev_face_table, face_table, regular_face_table
 from subdiv_jax.topology import Cage, FaceRows, load_cage, mesh_face_rows, sharp_features
+
+if TYPE_CHECKING:  # the lazy names (_LAZY) for static readers, mkdocstrings and type checkers; never run
+    from subdiv_jax.evaluation import ClosedCurve, Surface
+    from subdiv_jax.fitting import FitReport, FitResult, fit, load_target, stiffness_schedule, write_cage
+    from subdiv_jax.tessellation import Camera, adaptive_levels
 
 try:
     __version__ = version("subdiv-jax")

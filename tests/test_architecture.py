@@ -67,3 +67,15 @@ def test_shipped_examples_load_and_unknown_names_are_refused():
     assert (len(cage.vertices), len(cage.faces)) == (188, 180)
     with pytest.raises(ValueError, match="shipped examples"):
         sj.example_path("teapot")
+
+
+def test_lazy_names_are_the_type_checking_imports():
+    """The names the package loads on first use (``_LAZY``) are what its ``if TYPE_CHECKING:`` block imports, from
+    the same modules (static readers, mkdocstrings among them, see them there), and each is in ``__all__``."""
+    import subdiv_jax
+
+    tree = ast.parse((PACKAGE / "__init__.py").read_text())
+    blocks = [node for node in tree.body if isinstance(node, ast.If) and getattr(node.test, "id", None) == "TYPE_CHECKING"]
+    assert len(blocks) == 1
+    imported = {alias.name: node.module for node in blocks[0].body if isinstance(node, ast.ImportFrom) for alias in node.names}
+    assert imported == subdiv_jax._LAZY and set(imported) <= set(subdiv_jax.__all__)
