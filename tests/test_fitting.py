@@ -66,16 +66,14 @@ def _args(surface, control, target, target_normals=None, reference=None, stiffne
 
 def test_recovers_a_known_cage_exactly(x64, torus):
     """Samples of a cage's limit surface as the target; a perturbed cage converges back to it."""
-    from subdiv_jax.fitting import fit
-    from subdiv_jax.topology.cage import Cage
+    from subdiv_jax.fitting import fit, perturbed_cage
 
     cage, surface = torus
     truth = cage.vertices
     target = np.asarray(surface.points(truth))
     normals = np.asarray(surface.normals(truth))
     diagonal = np.linalg.norm(np.ptp(target, axis=0))
-    rng = np.random.default_rng(1)
-    start = Cage(truth + rng.normal(scale=0.01 * diagonal, size=truth.shape), cage.mesh)
+    start = perturbed_cage(cage, noise=0.01, seed=1, diagonal=diagonal)
     result = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, solver="gauss-newton",
                  iterations=20, tol=0.0, progress=False)
     assert np.abs(result.control - truth).max() < 1e-6 * diagonal
@@ -94,8 +92,7 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
     their weight in the history and are not taken as the best iterate.
     """
     from subdiv_jax.evaluation.surface import Surface
-    from subdiv_jax.fitting import FOLD_THRESHOLD, fit, stiffness_schedule
-    from subdiv_jax.topology.cage import Cage
+    from subdiv_jax.fitting import FOLD_THRESHOLD, fit, perturbed_cage, stiffness_schedule
 
     cage, surface = torus
     truth = cage.vertices
@@ -104,7 +101,7 @@ def test_annealed_stiffness_untangles_a_heavily_perturbed_cage(x64, torus):
     schedule = stiffness_schedule()
     assert schedule == [0.5**k for k in range(12)]
     for seed in (1, 2):
-        start = Cage(truth + np.random.default_rng(seed).normal(scale=0.1 * diagonal, size=truth.shape), cage.mesh)
+        start = perturbed_cage(cage, noise=0.1, seed=seed, diagonal=diagonal)
         plain = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False,
                     stiffness=())
         annealed = fit(start, "catmull-clark", target, normals, surfaces={2: surface}, iterations=30, progress=False)
@@ -274,21 +271,60 @@ def test_gauss_newton_matrix_is_jt_j(x64, pyramid):
         assert np.abs(H - J.T @ J).max() < 1e-9 * np.abs(H).max()
 
 
+def test_perturbed_cage_scales_about_its_centre_and_draws_seeded_noise_of_each_model():
+    """Without noise: the bounding box keeps its centre and scales per axis (or about the origin); with it, the
+    same seed gives the same cage, another seed another; each model's offsets have its size; bad input refused."""
+    from subdiv_jax.data import example_path
+    from subdiv_jax.fitting import NOISE_MODELS, perturbed_cage
+    from subdiv_jax.topology.cage import load_cage
+
+    spot = load_cage(example_path("spot"))
+    box = lambda v: (v.min(axis=0), v.max(axis=0))  # noqa: E731
+    low, high = box(spot.vertices)
+    scale = np.array([1.1, 0.9, 1.05])
+    scaled_low, scaled_high = box(perturbed_cage(spot, scale).vertices)
+    np.testing.assert_allclose((scaled_low + scaled_high) / 2, (low + high) / 2, atol=1e-12)
+    np.testing.assert_allclose((scaled_high - scaled_low) / (high - low), scale)
+    np.testing.assert_allclose(perturbed_cage(spot, 2.0, centre=0).vertices, 2 * spot.vertices, rtol=1e-15)
+    assert perturbed_cage(spot).mesh is spot.mesh and np.array_equal(perturbed_cage(spot).vertices, spot.vertices)
+    diagonal = float(np.linalg.norm(high - low))
+    for model in NOISE_MODELS:
+        moved = perturbed_cage(spot, noise=0.01, seed=3, model=model).vertices
+        np.testing.assert_array_equal(moved, perturbed_cage(spot, noise=0.01, seed=3, model=model).vertices)
+        assert not np.array_equal(moved, perturbed_cage(spot, noise=0.01, seed=4, model=model).vertices)
+        offsets = (moved - spot.vertices) / (0.01 * diagonal)
+        if model == "direction":
+            np.testing.assert_allclose(np.linalg.norm(offsets, axis=1), 1, rtol=1e-9)
+        elif model == "uniform":
+            assert np.abs(offsets).max() <= 1 + 1e-9 and np.abs(offsets).max() > 0.9
+        else:
+            assert 0.8 < offsets.std() < 1.2  # 564 draws of N(0, 1)
+    twice = perturbed_cage(spot, noise=0.01, seed=3, diagonal=2 * diagonal).vertices - spot.vertices
+    np.testing.assert_allclose(twice, 2 * (perturbed_cage(spot, noise=0.01, seed=3).vertices - spot.vertices), rtol=1e-9)
+    with pytest.raises(ValueError, match="noise model"):
+        perturbed_cage(spot, noise=0.01, model="cauchy")
+    with pytest.raises(ValueError, match="noise must be"):
+        perturbed_cage(spot, noise=-0.01)
+
+
 def test_folded_fraction_counts_pairs_with_opposing_normals():
     """A grid of samples on its own target: no pair opposed; a flipped patch of samples (a fold) is opposed
-    in both directions, so the pooled fraction is the patch's share of the samples."""
-    from subdiv_jax.fitting import folded_fraction
+    in both directions, so the pooled fraction is the patch's share of the samples; it needs both directions."""
+    from subdiv_jax.fitting import folded_fraction, nearest_correspondences
 
     u, v = np.meshgrid(np.linspace(0, 1, 11), np.linspace(0, 1, 11))
     points = np.column_stack([u.ravel(), v.ravel(), np.zeros(u.size)])
     normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
     target = points + [0.0, 0.0, 1e-3]  # each sample's nearest target point is its own, and back
-    assert folded_fraction(points, normals, target, normals) == 0.0
+    pairs = nearest_correspondences(points, target)
+    assert folded_fraction(normals, normals, pairs) == 0.0
     fold = (points[:, 0] < 0.35) & (points[:, 1] < 0.55)
     flipped = np.where(fold[:, None], -normals, normals)
-    assert folded_fraction(points, flipped, target, normals) == fold.mean() > 0
+    assert folded_fraction(flipped, normals, pairs) == fold.mean() > 0
     tilted = np.where(fold[:, None], [0.0, 0.99, 0.141], normals)  # steep but not opposed: not a fold
-    assert folded_fraction(points, tilted, target, normals) == 0.0
+    assert folded_fraction(tilted, normals, pairs) == 0.0
+    with pytest.raises(ValueError, match="both directions"):
+        folded_fraction(flipped, normals, pairs.only(("surface-to-target",)))
 
 
 def test_cli_stiffness_option():
@@ -411,16 +447,21 @@ def test_lazy_public_name():
 
 
 def test_boundary_points_are_the_vertices_of_edges_of_one_triangle():
-    from subdiv_jax.fitting import boundary_points
+    from subdiv_jax.fitting import boundary_edges, boundary_points
+
+    def on_boundary(triangles, count):
+        return boundary_points(boundary_edges(triangles), count)
 
     # Two triangles sharing the edge (1, 2), plus an unused point 4: every used point is on the boundary,
     # and a closed tetrahedron has none.
-    assert boundary_points(np.array([[0, 1, 2], [2, 1, 3]]), 5).tolist() == [True, True, True, True, False]
+    assert on_boundary(np.array([[0, 1, 2], [2, 1, 3]]), 5).tolist() == [True, True, True, True, False]
     tetrahedron = np.array([[0, 1, 2], [0, 3, 1], [1, 3, 2], [2, 3, 0]])
-    assert not boundary_points(tetrahedron, 4).any()
+    assert not on_boundary(tetrahedron, 4).any()
     # A 3x3 grid of points in a square of 8 triangles: only the centre point 4 is interior.
     grid = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7]])
-    assert np.flatnonzero(~boundary_points(grid, 9)).tolist() == [4]
+    assert np.flatnonzero(~on_boundary(grid, 9)).tolist() == [4]
+    with pytest.raises(ValueError, match="edges must be"):
+        boundary_points(grid, 9)  # triangles, not their boundary edges
 
 
 def test_samples_that_pair_with_the_target_s_boundary_are_left_out():
