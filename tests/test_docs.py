@@ -108,20 +108,16 @@ def test_site_needs_no_network(site):
 
 
 def test_api_page_lists_every_public_name(site):
-    """Each name of ``subdiv_jax.__all__`` has an entry, under its own name or (for the names the package
-    imports lazily, which static analysis cannot follow) under the module that defines it."""
-    from importlib import import_module
+    """Each name of ``subdiv_jax.__all__`` has an entry under its own name (the lazily imported ones too:
+    mkdocstrings follows their ``TYPE_CHECKING`` imports), rendered with that name."""
 
     import subdiv_jax
 
     page = (site / "api" / "index.html").read_text(encoding="utf-8")
     entries = set(re.findall(r'^::: (subdiv_jax(?:\.\w+)*)$', (DOCS / "src" / "api.md").read_text(encoding="utf-8"), re.M))
     for name in subdiv_jax.__all__:
-        paths = [p for p in entries if p.rsplit(".", 1)[1] == name]
-        assert paths, f"api.md has no '::: subdiv_jax.{name}'"
-        module, _ = paths[0].rsplit(".", 1)
-        assert getattr(import_module(module), name) is getattr(subdiv_jax, name), paths[0]
-        assert f'id="{paths[0]}"' in page, f"the API page renders no entry for {paths[0]}"
+        assert f"subdiv_jax.{name}" in entries, f"api.md has no '::: subdiv_jax.{name}'"
+        assert f'id="subdiv_jax.{name}"' in page, f"the API page renders no entry for subdiv_jax.{name}"
         shown = html.unescape(re.sub(r"<[^>]+>", "", page))
         assert f"subdiv_jax.{name}" in shown, f"the API page does not show the name subdiv_jax.{name}"
 
