@@ -230,10 +230,10 @@ def _sector_features(kind: SectorKind, valence: int, index: dict[Coordinate, int
     return frozenset(sharp), SharpFeatures({e: INFINITELY_SHARP for e in sharp}, vertices)
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=64, typed=True)  # typed: a valence True is refused, not the disk of valence 1
 def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: SectorKind = SectorKind.SMOOTH) -> EVDisk:
     fewest = kind.smallest(scheme.lattice.triangular, scheme.sharp_features)
-    if not isinstance(valence, int) or valence < fewest:
+    if not isinstance(valence, int) or isinstance(valence, bool) or valence < fewest:
         raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
                          f"{scheme.name!r}, got {valence!r}")
     if kind is not SectorKind.SMOOTH and not scheme.sharp_features and not (scheme.boundary_rules and kind is SectorKind.CREASE):

@@ -18,7 +18,7 @@ Design:
   they write the same bytes. An empty directory in an entry's place is removed.
 * The cache is an optimisation: if it cannot be written (or read), ``try_store``
   and ``get_or_compute`` warn once per directory and process and the computed
-  payload is still returned.
+  payload is still returned; ``writable`` asks first, with the same one warning.
 """
 
 from __future__ import annotations
@@ -345,6 +345,17 @@ class TableCache:
             self._unusable("writable", error)
             return False
         return True
+
+    def writable(self) -> bool:
+        """Whether files can be created in the directory (created with its parents if needed); if not, a
+        ``RuntimeWarning``, once per directory and process as for :meth:`try_store`."""
+        try:
+            self.directory.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=self.directory):
+                return True
+        except OSError as error:
+            self._unusable("writable", error)
+            return False
 
     def get_or_compute(self, kind: str, key: Mapping[str, Any], compute: Callable[[], Payload]) -> Payload:
         """The cached payload of (kind, key), computing and storing it if needed.

@@ -37,7 +37,6 @@ import pickle
 import queue
 import subprocess
 import sys
-import tempfile
 import threading
 import warnings
 from pathlib import Path
@@ -45,7 +44,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from subdiv_jax.rules.surfaces import SURFACE_SCHEMES
-from subdiv_jax.tables.cache import cache_directory
+from subdiv_jax.tables.cache import TableCache, cache_directory
 from subdiv_jax.tables.surfaces import TableRequest, compute_table
 
 __all__ = ["TablePool", "worker_count"]
@@ -96,16 +95,6 @@ def worker_count(missing: int) -> int:
     else:
         wanted = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return max(1, min(wanted, missing))
-
-
-def _writable(directory: Path) -> bool:
-    """Whether the workers can store tables where the parent reads them."""
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=directory):
-            return True
-    except OSError:
-        return False
 
 
 class _Worker:
@@ -190,7 +179,7 @@ class TablePool:
         self._count(len(requests))
         parallel = [r for r in requests if SURFACE_SCHEMES.get(r.scheme.name) is r.scheme]
         workers = worker_count(len(parallel)) if len(parallel) > 1 else 1
-        if self._unavailable or (workers > 1 and not self._workers and not _writable(self._directory)):
+        if self._unavailable or (workers > 1 and not self._workers and not TableCache(self._directory).writable()):
             workers = 1
         if workers == 1:
             parallel = []

@@ -24,12 +24,12 @@ import flint
 import numpy as np
 
 from subdiv_jax.exact._rationals import cyclic_gc_paused, fraction
-from subdiv_jax.exact.extraordinary import SectorKind, _ev_disk, _face_mirror, _flint_step, ev_disk, ev_face_rows
+from subdiv_jax.exact.extraordinary import SectorKind, _compose, _ev_disk, _face_mirror, _flint_step, ev_disk, ev_face_rows
 from subdiv_jax.exact.fields import FieldElement, field
 from subdiv_jax.exact.interpolatory_boundary import BOUNDARY_RINGS, boundary_face_rows, clear_half_planes
 from subdiv_jax.exact.lattice import LatticeMask, check_resolution, lattice_values, lattice_values_fmpq
 from subdiv_jax.exact.refinement import _scaled_virtual_weights
-from subdiv_jax.rules.parameterisation import Lattice, Point
+from subdiv_jax.rules.parameterisation import Jacobian, Lattice, Point
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.cache import TableCache
 from subdiv_jax.tables.rounding import round_array, round_to_float
@@ -371,6 +371,8 @@ class EVFaceTable:
     ``exact_rows`` is ``(values, du, dv)``, or a function returning them: a
     table read from the disk cache decodes its exact rows only when they are
     first used (layouts need only the support and the float matrices).
+    ``turn``, where set, says how the table re-indexes another face's (see
+    :func:`ev_face_table`); its float matrices are then that table's, permuted.
     """
 
     scheme: SurfaceScheme
@@ -381,6 +383,7 @@ class EVFaceTable:
     exact_rows: object
     cache_key: str = ""
     kind: SectorKind = SectorKind.SMOOTH
+    turn: "_Turned | None" = None
 
     def _rows(self) -> tuple:
         rows = self.__dict__.get("_loaded")
@@ -404,6 +407,13 @@ class EVFaceTable:
         """Exact d/dv rows (None where undefined)."""
         return self._rows()[2]
 
+    def _direction_rows(self, kind: str) -> tuple:
+        """``values``, ``du``, ``dv`` or :data:`_THIRD` (``dv - du``: triangles' third edge direction)."""
+        if kind != _THIRD:
+            return getattr(self, kind)
+        return tuple(None if u is None else tuple(_combined(-1, x, 1, y) for x, y in zip(u, v))
+                     for u, v in zip(self.du, self.dv))
+
     def array(self, kind: str = "values", dtype=np.float64) -> np.ndarray:
         """Correctly rounded float matrix of ``values``, ``du`` or ``dv`` (NaN rows where undefined).
 
@@ -419,8 +429,11 @@ class EVFaceTable:
 
 @lru_cache(maxsize=4096)
 def _ev_array(table: "EVFaceTable", kind: str, dtype_name: str) -> np.ndarray:
+    if table.turn is not None:
+        return table.turn.array(kind, dtype_name)
+
     def compute() -> np.ndarray:
-        rows = getattr(table, kind)
+        rows = table._direction_rows(kind)
         out = np.full((len(rows), len(table.support)), np.nan, dtype=dtype_name)
         for r, row in enumerate(rows):
             if row is not None:
@@ -514,21 +527,167 @@ def ev_face_table(
     (:func:`~subdiv_jax.exact.interpolatory_boundary.boundary_face_rows`). Read from the disk cache
     (:mod:`subdiv_jax.tables.cache`) when present, else computed and stored
     there; ``use_cache=False`` always computes.
+
+    Faces that are one another's images under a turn of the disk by whole
+    sectors (a full disk without sharp rays, whose refinement commutes with
+    the turn) and a turn of their corners share one table: the one computed
+    (and cached) is the EV-corner face where it is among them, and the others
+    re-index it exactly (:func:`_canonical_face`).
     """
     scheme = surface_scheme(scheme)
     check_resolution(n, 0)
     kind = SectorKind(kind)
-    fewest = kind.smallest(scheme.lattice.triangular, scheme.sharp_features)
-    if not isinstance(valence, int) or isinstance(valence, bool) or valence < fewest:
-        raise ValueError(f"valence must be an integer >= {fewest} for a {kind.value} configuration of "
-                         f"{scheme.name!r}, got {valence!r}")
+    _table_disk(scheme, valence, kind)  # checks the valence (and builds the disk that locates the face)
     corners = None if corners is None else tuple(tuple(int(x) for x in c) for c in corners)
     return _ev_face_table(scheme, valence, n, use_cache, corners, kind)
+
+
+def _table_disk(scheme: SurfaceScheme, valence: int, kind: SectorKind):
+    """The disk a table's rows are computed on (a boundary sector of Butterfly or Kobbelt: its own rings)."""
+    rings = BOUNDARY_RINGS if scheme.boundary_rules and kind is SectorKind.CREASE else None
+    return ev_disk(scheme, valence, rings, kind)
+
+
+def _turn_coordinate(coordinate: tuple[int, int, int], sectors: int, valence: int) -> tuple[int, int, int]:
+    """A closed disk's vertex turned by whole sectors counter-clockwise (the centre stays)."""
+    s, i, j = coordinate
+    return coordinate if sectors == 0 or i == j == 0 else ((s + sectors) % valence, i, j)
+
+
+@lru_cache(maxsize=64)
+def _sector_turn(disk) -> bool:
+    """Whether turning the disk by one sector (vertex ``(s, i, j)`` to ``(s + 1, i, j)``) commutes with its refinement S.
+
+    Only full disks without sharp rays turn; every scheme here has rotation-invariant rules, which is checked
+    on all of S (a failure means a scheme that has not: its faces are then computed one by one).
+    """
+    if not disk.kind.closed or disk.kind.rays:
+        return False
+    image = [disk.index[_turn_coordinate(c, 1, disk.valence)] for c in disk.coordinates]
+    return all({image[u]: w for u, w in row.items()} == disk.step[image[v]] for v, row in enumerate(disk.step))
+
+
+def _canonical_face(scheme: SurfaceScheme, valence: int, corners, kind: SectorKind) -> tuple:
+    """(source, sectors, turns): the face whose table gives the face ``corners``'s, and how.
+
+    The face's corners are ``g(D[turns]), g(D[turns + 1]), ...`` for the source's corners D and the disk's
+    turn g by ``sectors`` sectors. The source is the EV-corner face (``None``) where it is among the images
+    of the face, else the least image (``corners`` where the face is its own source).
+    """
+    disk = _table_disk(scheme, valence, kind)
+    face = disk.corner_face if corners is None else _disk_face(disk, corners)  # checks the corners
+    named = tuple(disk.coordinates[v] for v in face)
+    corner = tuple(disk.coordinates[v] for v in disk.corner_face)
+    best = None
+    for sectors in range(valence) if _sector_turn(disk) else (0,):
+        back = tuple(_turn_coordinate(c, -sectors, valence) for c in named)
+        for turns in range(len(back)):
+            source = back[len(back) - turns:] + back[:len(back) - turns]  # source[k] = back[k - turns]
+            rank = (source != corner, source)
+            if best is None or rank < best[0]:
+                best = (rank, source, sectors, turns)
+    _, source, sectors, turns = best
+    return (None if source == corner else source), sectors, turns
+
+
+def _turned_samples(lattice: Lattice, n: int, turns: int) -> tuple[tuple[int, ...], Jacobian]:
+    """For a face whose corners are the source's turned by ``turns`` (its corner c is the source's c + turns):
+    the source's row of each of its samples, and its (d/du, d/dv) as combinations of the source's.
+
+    One turn: quads ``(u, v) = (1 - v', u')``, so ``d/du' = d/dv``, ``d/dv' = -d/du``; triangles
+    ``(u, v) = (1 - u' - v', u')``, so ``d/du' = d/dv - d/du``, ``d/dv' = -d/du``.
+    """
+    samples = lattice.samples(n)
+    position = {sample: k for k, sample in enumerate(samples)}
+    one = ((-1, 1), (-1, 0)) if lattice.triangular else ((0, 1), (-1, 0))
+    mix: Jacobian = ((1, 0), (0, 1))
+    for _ in range(turns):
+        mix = _compose(one, mix)
+    rows = []
+    for i, j in samples:
+        for _ in range(turns):
+            i, j = (n - i - j, i) if lattice.triangular else (n - j, i)
+        rows.append(position[(i, j)])
+    return tuple(rows), mix
+
+
+# The third edge direction of a triangle, d/dv - d/du: turned triangles' derivatives are +-du, +-dv and +-this.
+_THIRD = "dv-du"
+_DIRECTIONS = {(1, 0): ("du", 1), (0, 1): ("dv", 1), (-1, 1): (_THIRD, 1)}
+
+
+def _combined(a: int, x, b: int, y):
+    """``a x + b y`` for exact entries and a, b in {-1, 0, 1}; a rational field element as a Fraction (as tables hold them)."""
+    if b == 0:
+        z = x if a == 1 else -x
+    elif a == 0:
+        z = y if b == 1 else -y
+    else:
+        z = a * x + b * y
+    return z.as_fraction() if isinstance(z, FieldElement) and z.is_rational() else z
+
+
+@dataclass(frozen=True, eq=False)
+class _Turned:
+    """A table as ``source`` re-indexed (:func:`_canonical_face`): its row q is the source's row ``rows[q]``,
+    its column k the source's column ``columns[k]``, and its d/du, d/dv are ``mix[0]``, ``mix[1]`` (coefficients
+    of the source's d/du, d/dv) there. Exact because the turned disk is the same disk and the turned face's
+    samples are the source's, reparameterised."""
+
+    source: EVFaceTable
+    rows: tuple[int, ...]
+    columns: tuple[int, ...]
+    mix: Jacobian
+
+    def exact_rows(self) -> tuple:
+        source, columns = self.source, self.columns
+        values = tuple(tuple(source.values[r][c] for c in columns) for r in self.rows)
+
+        def derivative(a: int, b: int) -> tuple:
+            return tuple(None if source.du[r] is None else
+                         tuple(_combined(a, source.du[r][c], b, source.dv[r][c]) for c in columns) for r in self.rows)
+
+        return values, derivative(*self.mix[0]), derivative(*self.mix[1])
+
+    def array(self, kind: str, dtype_name: str) -> np.ndarray:
+        """The source's correctly rounded matrix permuted: rounding commutes with permutations and with -x."""
+        base, sign = ("values", 1) if kind == "values" else _signed_direction(self.mix[0 if kind == "du" else 1])
+        out = _ev_array(self.source, base, dtype_name)[np.ix_(self.rows, self.columns)]
+        if sign < 0:
+            out = np.subtract(0, out, dtype=out.dtype)  # 0 - x: rounding 0 gives +0.0, and NaN rows stay NaN
+        out.setflags(write=False)
+        return out
+
+
+def _signed_direction(coefficients: tuple[int, int]) -> tuple[str, int]:
+    if coefficients in _DIRECTIONS:
+        return _DIRECTIONS[coefficients]
+    name, _ = _DIRECTIONS[(-coefficients[0], -coefficients[1])]
+    return name, -1
 
 
 @lru_cache(maxsize=256)
 def _ev_face_table(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool, corners,
                    kind: SectorKind = SectorKind.SMOOTH) -> EVFaceTable:
+    source, sectors, turns = _canonical_face(scheme, valence, corners, kind)
+    if source == corners:
+        return _computed_or_cached(scheme, valence, n, use_cache, corners, kind)
+    table = _ev_face_table(scheme, valence, n, use_cache, source, kind)
+    if (sectors, turns) == (0, 0):  # the EV-corner face named by its corners
+        return table
+    turned = tuple(_turn_coordinate(c, sectors, valence) for c in table.support)
+    support = tuple(sorted(turned))  # in the order a computed table's support has: by coordinate
+    column_of = {c: k for k, c in enumerate(turned)}
+    rows, mix = _turned_samples(scheme.lattice, n, turns)
+    turn = _Turned(table, rows, tuple(column_of[c] for c in support), mix)
+    name = json.dumps({"turned": json.loads(table.cache_key or "{}"), "sectors": sectors, "corners": turns},
+                      sort_keys=True)
+    return EVFaceTable(scheme, valence, n, table.samples, support, turn.exact_rows, name, kind, turn)
+
+
+def _computed_or_cached(scheme: SurfaceScheme, valence: int, n: int, use_cache: bool, corners,
+                        kind: SectorKind) -> EVFaceTable:
+    """A face's own table: computed (``use_cache=False``), or read from the disk cache, else computed and stored."""
     if not use_cache:
         return _compute_ev_face_table(scheme, valence, n, corners, kind)
     configuration = "ev-corner" if corners is None else [list(c) for c in corners]
@@ -610,16 +769,20 @@ def table_kinds(scheme: SurfaceScheme) -> tuple[str, ...]:
 
 def compute_table(request: TableRequest, arrays: bool = True) -> EVFaceTable:
     """The request's table, computed where missing and stored in the disk cache, with its float64 and float32
-    matrices where ``arrays`` (else they are rounded when first asked for, as any table's).
+    matrices where ``arrays`` (else they are rounded when first asked for, as any table's): for triangles also
+    of ``dv - du``, which its turned faces read.
 
     What a worker of :mod:`subdiv_jax.tables.parallel` does; outside :func:`tables_on_disk` whatever the caller's mode.
     """
     token = _ON_DISK.set(None)
     try:
         table = _ev_face_table(request.scheme, request.valence, request.n, True, request.corners, request.kind)
-        for kind in table_kinds(request.scheme) if arrays else ():
-            for dtype in (np.float64, np.float32):  # what layouts read
-                table.array(kind, dtype)
+        kinds = table_kinds(request.scheme)
+        if request.scheme.lattice.triangular and "du" in kinds:
+            kinds += (_THIRD,)  # what the turned faces' d/du or d/dv read
+        for kind in kinds if arrays else ():
+            for dtype in ("float64", "float32"):  # what layouts read
+                _ev_array(table, kind, dtype)
     finally:
         _ON_DISK.reset(token)
     return table
@@ -655,14 +818,13 @@ def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners, k
         return regular.values[r], regular.du[r], regular.dv[r]
 
     samples = scheme.lattice.samples(n)
+    disk = _table_disk(scheme, valence, kind)
     if scheme.boundary_rules and kind is SectorKind.CREASE:
         # A boundary sector of an interpolatory scheme: no phantom points, its own disk and recursion.
-        disk = _ev_disk(scheme, valence, BOUNDARY_RINGS, kind)
         if corners is not None:
             _disk_face(disk, corners)  # checks that the corners are a face of the sector
         values, du, dv = boundary_face_rows(scheme, valence, n, samples, regular_rows, regular.support, corners)
     else:
-        disk = ev_disk(scheme, valence, kind=kind)
         face = None if corners is None else _disk_face(disk, corners)
         values, du, dv = ev_face_rows(scheme, valence, n, samples, regular_rows, regular.support, face, kind)
     used = sorted({v for rows in (values, du, dv) for row in rows if row for v in row}, key=lambda v: disk.coordinates[v])
@@ -709,7 +871,7 @@ def clear_memory_caches() -> None:
     """
     _FACTORS.clear()
     for cached in (_ev_face_table, _regular_face_table, _regular_factors, _factor_arrays, _regular_weights, lattice_values,
-                   _ev_disk, _face_mirror, _flint_step, _scaled_virtual_weights):
+                   _ev_disk, _face_mirror, _flint_step, _scaled_virtual_weights, _sector_turn):
         cached.cache_clear()
     clear_half_planes()
 
