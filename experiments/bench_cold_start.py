@@ -17,8 +17,8 @@ from ``bench_surface.cpu_line`` (model and SIMD flags). ``--workers`` sets
 ``SUBDIV_JAX_WORKERS`` in the children (1: the serial tables; several values:
 one run each, e.g. ``--workers 1 2``); ``--peer`` (a folder holding another
 tree's ``subdiv_jax/``, e.g. ``git archive <commit> subdiv_jax | tar -x -C
-/tmp/peer``) runs that tree too, alternately with this one, so both meet the
-same machine load; ``--profile SCHEME`` runs that scheme once more under cProfile (again with an
+/tmp/peer``) runs that tree too, with each ``--workers`` value, alternately
+with this one, so both meet the same machine load; ``--profile SCHEME`` runs that scheme once more under cProfile (again with an
 empty cache) and prints the ``--top`` functions by cumulative time.
 """
 
@@ -123,9 +123,8 @@ def main() -> int:
     print("| scheme | tree | SUBDIV_JAX_WORKERS | cage faces | n | points | import s | Surface wall s | "
           "Surface CPU s (process + children) | of which children | layout wall, CPU s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    runs = [("this tree", HERE, workers) for workers in args.workers]
-    if args.peer:
-        runs.insert(0, ("peer", args.peer.resolve(), None))
+    trees = ([("peer", args.peer.resolve())] if args.peer else []) + [("this tree", HERE)]
+    runs = [(label, tree, workers) for workers in args.workers for label, tree in trees]
     for scheme in args.schemes:
         for label, tree, workers in runs:
             r = cold_start(scheme, args.n, workers, tree=tree)
