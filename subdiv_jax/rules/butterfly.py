@@ -43,6 +43,7 @@ boundaries.
 """
 
 from fractions import Fraction
+from functools import lru_cache
 
 from subdiv_jax.rules.parameterisation import TRIANGLE
 from subdiv_jax.rules._cosines import CosineSum, Weight, cosine
@@ -96,17 +97,18 @@ def interior_edge_stencils(ends: tuple[tuple[bool, int], tuple[bool, int]]) -> t
     return tuple(i for i, (boundary, valence) in enumerate(ends) if not boundary and valence != 6)
 
 
-def extraordinary_weights(valence: int) -> list[Weight]:
+@lru_cache(maxsize=None)
+def extraordinary_weights(valence: int) -> tuple[Weight, ...]:
     """``s_0 .. s_{K-1}`` of the stencil of an edge at a vertex of valence K (s_0: the edge's other end)."""
     if valence < 3:
         raise ValueError(f"valence must be >= 3, got {valence}")
     if valence == 3:
-        return [Fraction(5, 12), Fraction(-1, 12), Fraction(-1, 12)]
+        return (Fraction(5, 12), Fraction(-1, 12), Fraction(-1, 12))
     if valence == 4:
-        return [Fraction(3, 8), Fraction(0), Fraction(-1, 8), Fraction(0)]
+        return (Fraction(3, 8), Fraction(0), Fraction(-1, 8), Fraction(0))
     weights: list[Weight] = []
     for j in range(valence):
         value = (CosineSum.of(valence, {0: Fraction(1, 4)}) + cosine(j, valence) + cosine(2 * j, valence) / 2) / valence
         rational = value.rational_value()
         weights.append(value if rational is None else rational)
-    return weights
+    return tuple(weights)
