@@ -14,7 +14,7 @@ from subdiv_jax.exact.refinement import sharpened_features
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP
 from subdiv_jax.rules.surfaces import surface_scheme
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
-from subdiv_jax.tables.tangents import sector_tangent_masks
+from subdiv_jax.tables.tangents import sector_normal_masks, sector_tangent_masks
 from subdiv_jax.topology.cage import Cage, load_cage
 from subdiv_jax.topology.features import sharp_features
 from subdiv_jax.topology.layout import _fallback_triangles
@@ -191,9 +191,11 @@ def test_sector_centres_take_the_tangent_plane_of_their_side(x64, name):
             others = here.any(axis=1, keepdims=True) & ~here & ~layout.sample_undefined[samples]
             v = vertex_of[point]
             side_face = frozenset(layout.patch_face[layout.triangle_patch[here.any(axis=1)]].tolist())
-            spread[(n, v, side_face)] = np.degrees(np.arccos(np.clip(want[others] @ sides[row], -1, 1))).max()
             sharp = [w for e in cage.mesh.vertex_edges[v] for w in cage.mesh.edges[e]
                      if w != v and features.edge(v, w) >= INFINITELY_SHARP]
+            kind = "crease" if len(sharp) == 2 and features.vertex(v) == 0 else "corner"
+            if sector_normal_masks(scheme, kind, len(side_face))[2] != "opensubdiv":  # else no limit plane
+                spread[(n, v, side_face)] = np.degrees(np.arccos(np.clip(want[others] @ sides[row], -1, 1))).max()
             if len(sharp) == 2 and features.vertex(v) == 0:  # the crease rule: a cubic B-spline through v
                 tangent = cage.vertices[sharp[1]] - cage.vertices[sharp[0]]
                 assert abs(tangent @ sides[row]) < 1e-12 * np.linalg.norm(tangent)

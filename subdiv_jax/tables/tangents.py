@@ -36,15 +36,18 @@ from __future__ import annotations
 
 from fractions import Fraction
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
+from subdiv_jax.exact.fields import FieldElement, field, field_nullspace
 from subdiv_jax.exact.subdominant import crease_cross_eigenvector, subdominant_eigenvectors
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.rounding import round_weight
 
-__all__ = ["ev_tangent_masks", "exact_crease_tangent_masks", "exact_ev_tangent_masks", "sector_tangent_masks"]
+__all__ = ["curve_tangent_mask", "ev_tangent_masks", "exact_crease_tangent_masks", "exact_ev_tangent_masks",
+           "exact_tangent_rows", "sector_normal_masks", "sector_tangent_masks"]
 
 
 def _sector_members(disk) -> list[int]:
@@ -141,7 +144,7 @@ def _ev_tangent_masks(scheme: SurfaceScheme, valence: int):
 
 def exact_tangent_rows(scheme: SchemeLike, faces: int, kind: SectorKind | str = SectorKind.SMOOTH):
     """``(coordinates, (row_1, row_2))``: the rows of :func:`ev_tangent_masks` (``kind`` smooth) or
-    :func:`sector_tangent_masks` with each weight's exact value, where the weight is exact (a field
+    :func:`sector_normal_masks` with each weight's exact value, where the weight is exact (a field
     element or a Fraction), else the float64 weight itself as a Fraction; None where those give None.
 
     Rounding each weight to float64 gives those functions' rows: products with exact refinement
@@ -157,15 +160,8 @@ def _exact_tangent_rows(scheme: SurfaceScheme, faces: int, kind: SectorKind):
         if found is None:
             return None
         return found[0], tuple(exact[2]) if exact is not None else tuple(tuple(map(Fraction, row)) for row in found[1])
-    found = sector_tangent_masks(scheme, kind, faces)
-    if found is None:
-        return None
-    rows = [tuple(map(Fraction, row)) for row in found[1]]  # a corner's integers, a dart's floats
-    if kind is SectorKind.CREASE:
-        cross = _crease_cross(scheme, faces)
-        if cross is not None:
-            rows[1] = tuple(cross[2])
-    return found[0], tuple(rows)
+    found = _sector_rows(scheme, kind, faces)
+    return None if found is None else (found.coordinates, found.rows)
 
 
 def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
@@ -174,67 +170,50 @@ def sector_tangent_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int
     :func:`ev_tangent_masks`: two rows (2, m) over the sector disk's vertices spanning the left
     eigenvectors of its one-step matrix S for the two largest eigenvalues ``|lambda| < 1``.
 
-    The span is the side's tangent plane when it contains the sharp rays' tangents (the crease
-    curve's ``e_k - e_0`` over the rays' first vertices, a corner's ``e_0 - c`` and ``e_k - c``,
-    each a left eigenvector of eigenvalue 1/2); None where it does not, or where the eigenvalues
-    do not single out a plane (complex, or a tie with the third). The rows are then exact where the
-    plane allows: a corner's are its two ray tangents (integers), a crease's first is the crease
-    tangent (integers) and its second the cross tangent, the exact left eigenvector of
+    The span is the side's tangent plane when it contains the sharp rays' tangents (the sharp
+    curve's limit tangent, :func:`curve_tangent_mask`; a corner's ``e_0 - c`` and ``e_k - c``, each a
+    left eigenvector of eigenvalue 1/2); None where it does not, or where the eigenvalues do not
+    single out a plane (complex, or a tie with the third). The rows are then exact where the plane
+    allows: a corner's are its two ray tangents (integers), a crease's first is the curve tangent
+    (rationals) and its second the cross tangent, the exact left eigenvector of
     :func:`exact_crease_tangent_masks` correctly rounded (where its eigenvalue is not found exactly,
     the unit vector orthogonal to the crease tangent in the float plane); a dart's are an
-    orthonormal basis of the plane.
+    orthonormal basis of the plane. :func:`sector_normal_masks` adds the sectors without this plane.
     """
+    kind = _sector_kind(kind)
+    found = _sector_rows(surface_scheme(scheme), kind, faces)
+    return None if found is None or found.source != "eigenvectors" else (found.coordinates, found.masks)
+
+
+def sector_normal_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int):
+    """``(coordinates, masks, source)``: the masks whose ``t1 x t2`` is the normal at a sector's centre.
+
+    ``source`` says what they are:
+
+    * ``"eigenvectors"``: those of :func:`sector_tangent_masks` (the limit tangent plane);
+    * ``"curve"``: a crease sector of one face, whose 1/4 eigenvalue is defective (one Jordan chain
+      through the sharp curve's second difference D): the limit normal is ``a x D`` with ``a`` the
+      curve tangent, so the rows are the curve's tangent and its second difference (exact; also
+      OpenSubdiv's plane, its one-face masks being ``(e_0 - e_1) / 2`` and ``3 D``);
+    * ``"opensubdiv"``: Catmull-Clark and Loop sectors whose matrix has no tangent plane (for general
+      control points the normal has no limit there), OpenSubdiv's limit tangent masks as the
+      convention: a crease's ``Sdc::Scheme::assignCreaseLimitTangentMasks`` (Biermann et al.'s
+      closed form with theta = pi/k, exact in ``Q(cos 2 pi/4k)``, correctly rounded), a corner's
+      ``assignCornerLimitTangentMasks``, its two ray tangents.
+
+    None where none of these applies (darts without a plane; Butterfly's and Kobbelt's boundary
+    sectors without one).
+    """
+    kind = _sector_kind(kind)
+    found = _sector_rows(surface_scheme(scheme), kind, faces)
+    return None if found is None else (found.coordinates, found.masks, found.source)
+
+
+def _sector_kind(kind) -> SectorKind:
     kind = SectorKind(kind)
     if kind not in (SectorKind.DART, SectorKind.CREASE, SectorKind.CORNER):
         raise ValueError(f"sector tangent masks are for dart, crease and corner sectors, got {kind.value}")
-    return _sector_tangent_masks(surface_scheme(scheme), kind, faces)
-
-
-@lru_cache(maxsize=64)
-def _sector_tangent_masks(scheme: SurfaceScheme, kind: SectorKind, faces: int):
-    disk = ev_disk(scheme, faces, kind=kind)
-    members = _sector_members(disk)
-    position = {v: i for i, v in enumerate(members)}
-    matrix = _float_step(disk, members)
-    eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
-    below = np.flatnonzero(np.abs(eigenvalues) < 1 - 1e-9)
-    order = below[np.argsort(-np.abs(eigenvalues[below]), kind="stable")]
-    if len(order) < 3 or np.abs(eigenvalues[order[:2]].imag).max() > 1e-9:
-        return None
-    magnitudes = np.abs(eigenvalues[order])
-    if magnitudes[1] - magnitudes[2] < 1e-6:
-        return None
-    basis, singular, _ = np.linalg.svd(vectors[:, order[:2]].real, full_matrices=False)
-    if singular[1] < 1e-9 * singular[0]:
-        return None
-    masks = basis[:, :2].T
-    # Each eigenvector's residual, in the plane's own basis.
-    for k in order[:2]:
-        vector = vectors[:, k].real / np.linalg.norm(vectors[:, k].real)
-        if np.abs(vector @ matrix - eigenvalues[k].real * vector).max() > 1e-9:
-            return None
-    rays = {SectorKind.DART: [], SectorKind.CREASE: [((faces, 1, 0), 1), ((0, 1, 0), -1)],
-            SectorKind.CORNER: [((0, 1, 0), 1), ((0, 0, 0), -1), ((faces, 1, 0), 1), ((0, 0, 0), -1)]}[kind]
-    tangents = []
-    for start in range(0, len(rays), 2):
-        tangent = np.zeros(len(members))
-        for coordinate, sign in rays[start:start + 2]:
-            tangent[position[disk.index[coordinate]]] += sign
-        if np.abs(tangent - (tangent @ masks.T) @ masks).max() > 1e-9 * np.abs(tangent).max():
-            return None  # the rays leave the plane: no tangent plane from these eigenvectors
-        tangents.append(tangent)
-    if kind is SectorKind.CORNER:
-        masks = np.stack(tangents)
-    elif kind is SectorKind.CREASE:
-        exact = _exact_crease_cross(disk, members, tangents[0], eigenvalues[order[:2]].real)
-        if exact is not None:
-            masks = np.stack([tangents[0], [round_weight(x) for x in exact[1]]])
-        else:
-            along = tangents[0] / np.linalg.norm(tangents[0])
-            cross = masks[np.argmin(np.abs(masks @ along))]
-            cross = cross - (cross @ along) * along
-            masks = np.stack([tangents[0], cross / np.linalg.norm(cross)])
-    return tuple(disk.coordinates[v] for v in members), masks
+    return kind
 
 
 def exact_crease_tangent_masks(scheme: SchemeLike, faces: int):
@@ -245,29 +224,214 @@ def exact_crease_tangent_masks(scheme: SchemeLike, faces: int):
     :func:`sector_tangent_masks` (rounded) where that has a tangent plane. None where it has none or
     lambda lies in a field not built here.
     """
-    scheme = surface_scheme(scheme)
-    if _sector_tangent_masks(scheme, SectorKind.CREASE, faces) is None:
+    found = _sector_rows(surface_scheme(scheme), SectorKind.CREASE, faces)
+    if found is None or found.source != "eigenvectors" or found.cross is None:
         return None
-    found = _crease_cross(scheme, faces)
-    return None if found is None else (tuple(found[0]), found[1], found[2])
+    return found.coordinates, found.cross, found.rows[1]
+
+
+def curve_tangent_mask(scheme: SchemeLike, faces: int):
+    """``(coordinates, t)``: the sharp curve's limit tangent at a crease centre, exactly (Fractions).
+
+    t is the left eigenvector for 1/2 of S restricted to the curve's own vertices (the centre and
+    the two sharp rays' vertices, which the crease or boundary rule reads alone), scaled to 1 on
+    ``(k, 1, 0)``: ``e_k - e_0`` for the cubic B-spline crease (Catmull-Clark, Loop), the
+    four-point curve's ``e_k1 - e_01 - (e_k2 - e_02) / 8`` for Butterfly's and Kobbelt's
+    boundaries. None where the curve block has no single such vector.
+    """
+    scheme = surface_scheme(scheme)
+    disk = ev_disk(scheme, faces, kind=SectorKind.CREASE)
+    members = _sector_members(disk)
+    found = _curve_eigenvectors(disk, members, Fraction(1, 2))
+    return None if len(found) != 1 else (tuple(disk.coordinates[v] for v in members), tuple(found[0]))
+
+
+class _SectorRows(NamedTuple):
+    coordinates: tuple[tuple[int, int, int], ...]
+    rows: tuple[tuple, ...]  # exact where exact, floats as Fractions
+    masks: np.ndarray  # rows correctly rounded (a dart's float rows as they are)
+    source: str  # "eigenvectors", "curve" or "opensubdiv" (see sector_normal_masks)
+    cross: object = None  # a crease's exact cross eigenvalue, where its row is the exact eigenvector
 
 
 @lru_cache(maxsize=64)
-def _crease_cross(scheme: SurfaceScheme, faces: int):
-    disk = ev_disk(scheme, faces, kind=SectorKind.CREASE)
+def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _SectorRows | None:
+    disk = ev_disk(scheme, faces, kind=kind)
     members = _sector_members(disk)
+    coordinates = tuple(disk.coordinates[v] for v in members)
+    position = {c: i for i, c in enumerate(coordinates)}
+    plane = _float_plane(disk, members)
+
+    def result(rows, source, cross=None, masks=None):
+        rows = tuple(tuple(row) for row in rows)
+        if masks is None:
+            masks = np.array([[round_weight(x) for x in row] for row in rows])
+        return _SectorRows(coordinates, rows, masks, source, cross)
+
+    def in_plane(vector) -> bool:
+        tangent = np.array([float(x) for x in vector])
+        return plane is not None and np.abs(tangent - (tangent @ plane[0].T) @ plane[0]).max() <= (
+            1e-9 * np.abs(tangent).max())
+
+    def unit(coordinate, sign=1):
+        return [Fraction(sign if c == coordinate else 0) for c in coordinates]
+
+    convention = scheme.sharp_features and scheme.regular_smoothness >= 1  # OpenSubdiv's schemes
+    if kind is SectorKind.DART:
+        return None if plane is None else result(plane[0], "eigenvectors", masks=plane[0])
+    if kind is SectorKind.CORNER:
+        rays = [[a - b for a, b in zip(unit(ray), unit((0, 0, 0)))] for ray in ((0, 1, 0), (faces, 1, 0))]
+        if all(in_plane(ray) for ray in rays):
+            return result(rays, "eigenvectors")
+        return result(rays, "opensubdiv") if convention else None
+    tangents = _curve_eigenvectors(disk, members, Fraction(1, 2))
+    if len(tangents) == 2:  # the centre ends both curves: their two tangents, as at a corner
+        return result(tangents, "eigenvectors") if all(in_plane(t) for t in tangents) else None
+    if len(tangents) != 1:
+        return None
+    tangent = tangents[0]
+    if in_plane(tangent):
+        exact = _exact_crease_cross(disk, members, tangent, plane[1])
+        if exact is not None:
+            return result([tangent, exact[1]], "eigenvectors", cross=exact[0])
+        along = np.array([float(x) for x in tangent])
+        along /= np.linalg.norm(along)
+        cross = plane[0][np.argmin(np.abs(plane[0] @ along))]
+        cross = cross - (cross @ along) * along
+        cross /= np.linalg.norm(cross)
+        return result([tangent, map(Fraction, cross)], "eigenvectors",
+                      masks=np.stack([[round_weight(x) for x in tangent], cross]))
+    if faces == 1 and _curve_rules_the_plane(disk, members):
+        second = _curve_eigenvectors(disk, members, Fraction(1, 4))
+        if len(second) == 1:
+            return result([tangent, second[0]], "curve")
+    if convention:
+        return result(_opensubdiv_crease_rows(scheme.lattice.triangular, faces, position), "opensubdiv")
+    return None
+
+
+def _float_plane(disk, members):
+    """``(masks, eigenvalues)``: an orthonormal basis (2, m) of the left eigenvectors of S for its two
+    largest eigenvalues below 1 in modulus, and those two, where they are real, independent and apart
+    from the third; else None."""
     matrix = _float_step(disk, members)
-    eigenvalues = np.linalg.eigvals(matrix)
-    below = eigenvalues[np.abs(eigenvalues) < 1 - 1e-9]
-    top = below[np.argsort(-np.abs(below), kind="stable")][:2].real
-    tangent = np.zeros(len(members))
-    position = {v: i for i, v in enumerate(members)}
-    tangent[position[disk.index[(faces, 1, 0)]]], tangent[position[disk.index[(0, 1, 0)]]] = 1, -1
-    exact = _exact_crease_cross(disk, members, tangent, top)
-    return None if exact is None else ([disk.coordinates[v] for v in members], exact[0], exact[1])
+    eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
+    below = np.flatnonzero(np.abs(eigenvalues) < 1 - 1e-9)
+    order = below[np.argsort(-np.abs(eigenvalues[below]), kind="stable")]
+    if len(order) < 3 or np.abs(eigenvalues[order[:2]].imag).max() > 1e-9:
+        return None  # (a third to be apart from: with two, any S-invariant plane would pass)
+    magnitudes = np.abs(eigenvalues[order])
+    if magnitudes[1] - magnitudes[2] < 1e-6:
+        return None
+    basis, singular, _ = np.linalg.svd(vectors[:, order[:2]].real, full_matrices=False)
+    if singular[1] < 1e-9 * singular[0]:
+        return None
+    for k in order[:2]:  # each eigenvector's residual
+        vector = vectors[:, k].real / np.linalg.norm(vectors[:, k].real)
+        if np.abs(vector @ matrix - eigenvalues[k].real * vector).max() > 1e-9:
+            return None
+    return basis[:, :2].T, eigenvalues[order[:2]].real
 
 
-def _exact_crease_cross(disk, members, tangent: np.ndarray, top: np.ndarray):
+def _curve_block(disk, members) -> list[int] | None:
+    """Positions in ``members`` of the sharp curve's vertices (the centre and the two sharp rays'),
+    where S maps them into themselves (the crease or boundary rule reads only the curve)."""
+    k = disk.valence
+    curve = [i for i, v in enumerate(members)
+             if disk.coordinates[v][1:] == (0, 0) or (disk.coordinates[v][2] == 0 and disk.coordinates[v][0] in (0, k))]
+    inside = {members[i] for i in curve}
+    return curve if all(set(disk.step[members[i]]) <= inside for i in curve) else None
+
+
+def _curve_eigenvectors(disk, members, eigenvalue: Fraction) -> list[list[Fraction]]:
+    """A basis of the left eigenvectors of S on the curve's vertices for ``eigenvalue`` (rational
+    weights), zero off them: one for a curve through the centre, scaled to 1 on ``(k, 1, 0)`` (1/2) or
+    on the centre (1/4); two where the centre ends both rays' curves (Kobbelt's one-face boundary
+    vertex, a corner of its boundary polygon). Empty where the curve block is not closed or not rational."""
+    curve = _curve_block(disk, members)
+    if curve is None:
+        return []
+    Q = field(1)
+    try:  # rows of (S_c - eigenvalue)^T: u (S_c - eigenvalue) = 0
+        rows = [[Q.element(disk.step[members[i]].get(members[j], 0)) - (eigenvalue if i == j else 0) for i in curve]
+                for j in curve]
+    except ValueError:  # a weight outside Q
+        return []
+    pivot = members.index(disk.index[(disk.valence, 1, 0) if eigenvalue == Fraction(1, 2) else (0, 0, 0)])
+    found = []
+    for vector in field_nullspace(rows, Q):
+        u = [Fraction(0)] * len(members)
+        for i, x in zip(curve, vector):
+            u[i] = x.as_fraction()
+        scale = u[pivot] or next(x for x in u if x)
+        found.append([x / scale for x in u])
+    return found
+
+
+def _curve_rules_the_plane(disk, members) -> bool:
+    """Whether S's eigenvalues below 1 are 1/2 (simple, the curve tangent a), then 1/4 with one left
+    eigenvector (the curve's second difference D; simple, or one Jordan chain whose interior mode's
+    coefficient grows like ``n 4^-n D``), then the rest below 1/4: the limit normal is then ``a x D``."""
+    eigenvalues = np.linalg.eigvals(_float_step(disk, members))
+    moduli = np.sort(np.abs(eigenvalues[np.abs(eigenvalues) < 1 - 1e-9]))[::-1]
+    half, quarter = np.abs(moduli - 0.5) < 1e-6, np.abs(moduli - 0.25) < 1e-6
+    rest = moduli[~half & ~quarter]
+    geometric = len(members) - np.linalg.matrix_rank(_float_step(disk, members).T - np.eye(len(members)) / 4, tol=1e-9)
+    return half.sum() == 1 and quarter.sum() in (1, 2) and geometric == 1 and bool(np.all(rest < 0.25 - 1e-6))
+
+
+def _opensubdiv_crease_rows(triangular: bool, k: int, position: dict) -> tuple[list, list]:
+    """OpenSubdiv's crease limit tangent masks (``sdc/loopScheme.h``, ``sdc/catmarkScheme.h``,
+    ``assignCreaseLimitTangentMasks``) at a crease of k faces, exactly, over ``position``'s coordinates:
+    edge i is ray i (creaseEnds = (0, k)), face i the vertex ``(i, 1, 1)`` opposite the centre.
+
+    Catmull-Clark, k >= 3 (Biermann et al., theta = pi/k): ``4 R (cos theta - 1)`` at the vertex,
+    ``-R (1 + 2 cos theta)`` on both crease edges, ``4 sin(i theta)`` on edge i, ``sin(i theta) +
+    sin((i+1) theta)`` on face i, all over ``k (3 + cos theta)``, ``R = (1 + cos theta) / sin theta``;
+    Loop, k >= 4: ``-3 sin theta`` on the crease edges, ``-6 (cos theta - 1) sin(i theta)`` on edge i;
+    the smaller k their written-out cases. ``sin(i pi/k) = cos(2 pi (k - 2i)/4k)``: in ``Q(cos 2 pi/4k)``.
+    """
+    F = field(4 * k)
+    cos, sin = F.cos(2), (lambda i: F.cos(k - 2 * i))
+    size = len(position)
+    along, cross = [Fraction(0)] * size, [Fraction(0)] * size
+    scale = Fraction(3, 2) if triangular else Fraction(1, 2)
+    along[position[(0, 1, 0)]], along[position[(k, 1, 0)]] = scale, -scale
+    weights: dict = {}
+    vertex, edges = (0, 0, 0), [(i, 1, 0) for i in range(k + 1)]
+    if k == 1:
+        weights = {vertex: -6, edges[0]: 3, edges[1]: 3}
+    elif triangular and k == 2:
+        weights = {vertex: -3, edges[1]: 3}
+    elif triangular and k == 3:
+        root3 = 2 * F.cos(1)  # 2 cos(pi/6)
+        weights = {vertex: -root3, edges[0]: -root3 / 2, edges[3]: -root3 / 2, edges[1]: root3, edges[2]: root3}
+    elif triangular:
+        weights = {edges[0]: -3 * sin(1), edges[k]: -3 * sin(1)}
+        weights.update({edges[i]: -6 * (cos - 1) * sin(i) for i in range(1, k)})
+    elif k == 2:
+        weights = {vertex: Fraction(-4, 6), edges[0]: Fraction(-1, 6), edges[1]: Fraction(4, 6),
+                   edges[2]: Fraction(-1, 6), (0, 1, 1): Fraction(1, 6), (1, 1, 1): Fraction(1, 6)}
+    else:
+        denominator = k * (3 + cos)
+        R = (1 + cos) / sin(1)
+        weights = {vertex: 4 * R * (cos - 1) / denominator, edges[0]: -R * (1 + 2 * cos) / denominator,
+                   edges[k]: -R * (1 + 2 * cos) / denominator}
+        weights.update({edges[i]: 4 * sin(i) / denominator for i in range(1, k)})
+        weights.update({(i, 1, 1): (sin(i) + sin(i + 1)) / denominator for i in range(k)})
+    for coordinate, w in weights.items():
+        cross[position[coordinate]] = _simplified(w)
+    return along, cross
+
+
+def _simplified(x):
+    """Rational field elements as Fractions."""
+    if isinstance(x, FieldElement) and x.is_rational():
+        return x.as_fraction()
+    return Fraction(x) if isinstance(x, int) else x
+
+
+def _exact_crease_cross(disk, members, tangent, top: np.ndarray):
     """The exact cross eigenvector for the one of the two top eigenvalues that is not the crease's 1/2
     (1/2 itself where both are), or None; it must not be a multiple of the crease tangent."""
     cross = top[0] if abs(top[1] - 0.5) < 1e-9 else top[1]
@@ -275,7 +439,7 @@ def _exact_crease_cross(disk, members, tangent: np.ndarray, top: np.ndarray):
     if found is None:
         return None
     u = found[1]
-    ends = [i for i, x in enumerate(tangent) if x]
-    if all(not u[i] for i in range(len(u)) if i not in ends) and not (u[ends[0]] + u[ends[1]]):
-        return None  # a multiple of the crease tangent (antisymmetric on its two ends, 0 elsewhere)
+    ratio = next(u[i] / t for i, t in enumerate(tangent) if t)
+    if all(u[i] == ratio * t for i, t in enumerate(tangent)):
+        return None  # a multiple of the crease tangent
     return found

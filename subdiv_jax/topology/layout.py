@@ -54,7 +54,7 @@ from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
 from subdiv_jax.tables.parallel import TablePool
 from subdiv_jax.tables.surfaces import MissingTable, table_kinds, tables_on_disk
 from subdiv_jax.tables.rounding import round_weight
-from subdiv_jax.tables.tangents import ev_tangent_masks, exact_tangent_rows, sector_tangent_masks
+from subdiv_jax.tables.tangents import ev_tangent_masks, exact_tangent_rows, sector_normal_masks
 from subdiv_jax.topology.patches import (_child_face, _corner, _cycle_from, _disk_within, _hierarchy, _walk,
                                          array_matches, ev_neighbourhood, face_tiles, sharpened)
 
@@ -1349,9 +1349,10 @@ def _level_tangents(hierarchy, scheme: SurfaceScheme, level: int, face: tuple[in
     at its level (faces of another size around it, semi-sharp features, for Butterfly and Kobbelt
     another EV among the vertices the masks weigh, Kobbelt's midpoint split of a mixed cage). The limit
     tangents of masks ``l`` over level-L vertices ``X_L = R P`` are ``(l R) . P``, with R the exact
-    refinement rows (:meth:`_Hierarchy.to_base`). Sectors whose matrix has no tangent plane
-    (:func:`~subdiv_jax.tables.tangents.sector_tangent_masks`), smooth and dart sectors at a sharp
-    vertex (a cone point) and boundaries of schemes without sharp rules keep None.
+    refinement rows (:meth:`_Hierarchy.to_base`). Sectors without normal masks
+    (:func:`~subdiv_jax.tables.tangents.sector_normal_masks`: darts without a tangent plane), smooth
+    and dart sectors at a sharp vertex (a cone point) and boundaries of schemes without sharp rules
+    keep None.
     """
     lattice = scheme.lattice
     reduced = n // math.gcd(n, i, j)
@@ -1371,7 +1372,7 @@ def _level_tangents(hierarchy, scheme: SurfaceScheme, level: int, face: tuple[in
         if found is not None:
             vertices, faces, kind = found
             if level == 0:
-                masks = ev_tangent_masks(scheme, faces) if kind is SectorKind.SMOOTH else sector_tangent_masks(
+                masks = ev_tangent_masks(scheme, faces) if kind is SectorKind.SMOOTH else sector_normal_masks(
                     scheme, kind, faces)
                 return vertices, masks[1]
             try:
