@@ -201,8 +201,12 @@ def sector_normal_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int):
       closed form with theta = pi/k, exact in ``Q(cos 2 pi/4k)``, correctly rounded), a corner's
       ``assignCornerLimitTangentMasks``, its two ray tangents.
 
-    None where none of these applies (darts without a plane; Butterfly's and Kobbelt's boundary
-    sectors without one).
+    * ``"frequency-one"``: Butterfly's boundary sectors without a tangent plane (4 to 8 faces at
+      least: a mode of higher frequency among the top two folds the sector), by the same rule as
+      OpenSubdiv's cross tangent: the curve tangent and the exact left eigenvector of the largest
+      eigenvalue whose eigenvector is the cross component of an injective characteristic map.
+
+    None where none of these applies (darts without a plane).
     """
     kind = _sector_kind(kind)
     found = _sector_rows(surface_scheme(scheme), kind, faces)
@@ -290,7 +294,8 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
     if len(tangents) != 1:
         return None
     tangent = tangents[0]
-    if in_plane(tangent):
+    top = None if plane is None else plane[1]
+    if in_plane(tangent) and _frequency_one(disk, members, top[0] if abs(top[1] - 0.5) < 1e-9 else top[1]):
         exact = _exact_crease_cross(disk, members, tangent, plane[1])
         if exact is not None:
             return result([tangent, exact[1]], "eigenvectors", cross=exact[0])
@@ -307,7 +312,21 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
             return result([tangent, second[0]], "curve")
     if convention:
         return result(_opensubdiv_crease_rows(scheme.lattice.triangular, faces, position), "opensubdiv")
-    return None
+    eigenvalues = np.linalg.eigvals(_float_step(disk, members))
+    below = sorted((x.real for x in eigenvalues if abs(x.imag) < 1e-12 and abs(x) < 1 - 1e-9), key=abs, reverse=True)
+    smooth = next((x for x in below if _frequency_one(disk, members, x)), None)  # the cross of a smooth sector
+    if smooth is None:
+        return None
+    found = crease_cross_eigenvector(disk, members, float(smooth))
+    if found is not None:
+        return result([tangent, found[1]], "frequency-one", cross=found[0])
+    matrix = _float_step(disk, members)  # smooth's field is not built: its float left eigenvector
+    _, singular, vh = np.linalg.svd(matrix.T - smooth * np.eye(len(members)))
+    if np.sum(singular < 1e-9 * singular[0]) != 1:
+        return None
+    cross = vh[-1] / np.abs(vh[-1]).max()
+    return result([tangent, map(Fraction, cross)], "frequency-one",
+                  masks=np.stack([[round_weight(x) for x in tangent], cross]))
 
 
 def _float_plane(disk, members):
@@ -331,6 +350,27 @@ def _float_plane(disk, members):
         if np.abs(vector @ matrix - eigenvalues[k].real * vector).max() > 1e-9:
             return None
     return basis[:, :2].T, eigenvalues[order[:2]].real
+
+
+def _frequency_one(disk, members, eigenvalue: float) -> bool:
+    """Whether S has a right eigenvector for ``eigenvalue`` that vanishes on the sharp curve and has one
+    sign on the first vertex of every interior ray (``sin(pi t / k)``'s pattern): the cross component
+    of an injective characteristic map. A mode of higher frequency among the top two (Butterfly's
+    boundary sectors of 4 to 8 faces) folds the sector: no tangent plane."""
+    matrix = _float_step(disk, members)
+    _, singular, vh = np.linalg.svd(matrix - eigenvalue * np.eye(len(members)))
+    space = vh[singular < 1e-9 * max(1.0, singular[0])].T  # right eigenvectors
+    curve = _curve_block(disk, members)
+    if not space.shape[1] or curve is None:
+        return False
+    _, s_curve, v_curve = np.linalg.svd(space[curve], full_matrices=True)
+    rank = int(np.sum(s_curve > 1e-9))
+    if space.shape[1] - rank != 1:
+        return False
+    r = space @ v_curve[rank:].T[:, 0]
+    interior = np.array([r[members.index(disk.index[(t, 1, 0)])] for t in range(1, disk.valence)])
+    scale = np.abs(r).max()
+    return bool(np.all(interior > 1e-9 * scale) or np.all(interior < -1e-9 * scale))
 
 
 def _curve_block(disk, members) -> list[int] | None:

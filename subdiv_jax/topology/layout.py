@@ -47,7 +47,7 @@ from tqdm import tqdm
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.extraordinary import SectorKind, ev_disk
 from subdiv_jax.rules.parameterisation import Lattice
-from subdiv_jax.rules.sharpness import is_infinite
+from subdiv_jax.rules.sharpness import NO_FEATURES, is_infinite
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.topology.cage import Cage, connected_groups
 from subdiv_jax.topology.memory import AUTO, check_memory, patch_samples
@@ -55,8 +55,8 @@ from subdiv_jax.tables.parallel import TablePool
 from subdiv_jax.tables.surfaces import MissingTable, table_kinds, tables_on_disk
 from subdiv_jax.tables.rounding import round_weight
 from subdiv_jax.tables.tangents import ev_tangent_masks, exact_tangent_rows, sector_normal_masks
-from subdiv_jax.topology.patches import (_child_face, _corner, _cycle_from, _disk_within, _hierarchy, _walk,
-                                         array_matches, ev_neighbourhood, face_tiles, sharpened)
+from subdiv_jax.topology.patches import (_child_face, _corner, _cycle_from, _disk_within, _hierarchy,
+                                         _sector_fan, _walk, array_matches, ev_neighbourhood, face_tiles, sharpened)
 
 __all__ = ["Group", "NormalEstimates", "SurfaceLayout", "surface_layout"]
 
@@ -1396,6 +1396,8 @@ def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, 
     :func:`~subdiv_jax.tables.tangents.exact_tangent_rows` for the sector's faces and kind, over the
     vertices) where this level's configuration has them, None where a finer level may (refine),
     False where none will."""
+    if scheme.boundary_rules and v in mesh.boundary_vertices:  # Butterfly, Kobbelt: their boundary sectors
+        return _boundary_tangents(mesh, scheme, v, face)
     try:
         corner = _corner(mesh, features, scheme, tuple(face), v)
     except ValueError:  # a sector too small for exact evaluation: no masks either
@@ -1433,6 +1435,34 @@ def _configuration_tangents(mesh: PolygonMesh, features, scheme: SurfaceScheme, 
     if not all(c in mapping for c in coordinates):
         return None
     return [mapping[c] for c in coordinates], corner.faces, corner.kind
+
+
+def _boundary_tangents(mesh: PolygonMesh, scheme: SurfaceScheme, v: int, face):
+    """As :func:`_configuration_tangents` at a boundary vertex of Butterfly or Kobbelt's scheme: the
+    boundary sector's masks where the mesh is that sector over the masks' vertices and two rings more
+    (as :func:`~subdiv_jax.topology.patches._match_boundary` admits a table), else None (refine)."""
+    fan, s = _sector_fan(mesh, NO_FEATURES, v, tuple(face))
+    if any(len(mesh.faces[f]) != scheme.face_size for f in fan):
+        return None
+    masks = exact_tangent_rows(scheme, len(fan), SectorKind.CREASE)
+    if masks is None:
+        return False
+    disk = ev_disk(scheme, len(fan), kind=SectorKind.CREASE)
+    points = ((0, 0), (1, 0), (0, 1)) if scheme.lattice.triangular else ((0, 0), (1, 0), (1, 1), (0, 1))
+    disk_face = tuple(disk.index[disk.coordinate(s, i, j)] for i, j in points)
+    region = {disk.index[c] for c in masks[0]}
+    for _ in range(2):
+        region |= {u for d in region for f in disk.mesh.vertex_faces[d] for u in disk.mesh.faces[f]}
+
+    def admit(d: int, m: int) -> bool:
+        return ((d in disk.mesh.boundary_vertices) == (m in mesh.boundary_vertices)
+                and len(disk.mesh.vertex_faces[d]) == len(mesh.vertex_faces[m])
+                and all(len(mesh.faces[f]) == scheme.face_size for f in mesh.vertex_faces[m]))
+
+    pairs = _walk(disk, disk_face, mesh, _cycle_from(tuple(face), v), region, admit=admit)
+    if pairs is None or not region <= set(pairs):
+        return None
+    return [pairs[disk.index[c]] for c in masks[0]], len(fan), SectorKind.CREASE
 
 
 def _regular_members(mesh: PolygonMesh, scheme: SurfaceScheme, v: int, coordinates) -> dict | None:
