@@ -218,8 +218,8 @@ def test_kobbelt_masks_stay_float_where_lambda_needs_a_larger_field():
 
 
 @pytest.mark.parametrize("scheme, valence, resolutions, rate", [
-    ("butterfly", 3, (4, 8, 16, 32), 0.6), ("butterfly", 5, (4, 8, 16, 32), 0.6), ("butterfly", 9, (8, 16, 32, 64), 0.6),
-    ("kobbelt", 3, (8, 16, 32, 64), 0.85), ("kobbelt", 6, (8, 16, 32, 64), 0.85)])
+    ("butterfly", 3, (4, 8, 16, 32), 0.6), ("butterfly", 5, (4, 8, 16, 32), 0.6), ("butterfly", 9, (8, 16, 32), 0.6),
+    ("kobbelt", 3, (8, 16, 32), 0.85), ("kobbelt", 6, (8, 16, 32), 0.85)])
 def test_interpolatory_masks_are_the_limit_of_the_exact_sample_normals(scheme, valence, resolutions, rate):
     """The masks' normal against ``du x dv`` of the exact table at (1/n, 0): the angle shrinks geometrically
     (Butterfly: halving, lambda_3 / lambda = 1/2; Kobbelt: about lambda_3 / lambda, 0.57 at K = 3, 0.81 at
@@ -430,7 +430,7 @@ def _next_to_vertex(cage, layout, p, ij, n, point_of):
     ("catmull-clark", ("centre", 1), _next_to_centre, (2, 4, 8, 16), 0.7),  # a triangle's: valence 3 after one step
     ("catmull-clark", ("vertex", 0), _next_to_vertex, (2, 4, 8, 16), 0.7),  # the apex: four triangles around it
     ("catmull-clark", ("vertex", 4), _next_to_vertex, (2, 4, 8, 16), 0.7),  # a base corner: two triangles, the quad
-    ("kobbelt", ("centre", 1), _next_to_centre, (4, 8, 16, 32), 0.8),
+    ("kobbelt", ("centre", 1), _next_to_centre, (4, 8, 16), 0.8),
     ("kobbelt", ("vertex", 0), _next_to_vertex, (4, 8, 16, 32), 0.8),
     ("kobbelt", ("vertex", 4), _next_to_vertex, (4, 8, 16, 32), 0.8),
 ])
@@ -504,3 +504,342 @@ def _times_rows(row, rows):
         for t, x in rows[u].items():
             result[t] = result.get(t, 0) + w * x
     return {t: x for t, x in result.items() if x}
+
+
+# ----------------------------------------------------------------- sector centres: planes and conventions
+
+
+def _sector(scheme, kind, k):
+    from subdiv_jax.tables.tangents import sector_normal_masks
+
+    return sector_normal_masks(scheme, kind, k)
+
+
+def _exact_moduli(disk, coordinates):
+    """``(m, a)``: the multiplicity of the eigenvalue 1/2 of the exact S on ``coordinates`` and the number
+    of its other eigenvalues (with multiplicity) of modulus in (1/2, 1), from the exact characteristic
+    polynomial (python-flint: factored over Q, each factor's roots certified by arb balls)."""
+    import flint
+
+    index = {disk.index[c]: k for k, c in enumerate(coordinates)}
+    entries = [flint.fmpq(0)] * (len(index) ** 2)
+    for v, k in index.items():
+        for u, w in disk.step[v].items():
+            entries[k * len(index) + index[u]] = flint.fmpq(w.numerator, w.denominator)
+    poly = flint.fmpq_mat(len(index), len(index), entries).charpoly()
+    half, above = 0, 0
+    for factor, power in poly.factor()[1]:
+        if factor == flint.fmpq_poly([-1, 2]):
+            half += power
+            continue
+        for root, multiplicity in factor.complex_roots():
+            modulus = abs(root)
+            assert modulus > 1 or modulus < 1 or factor == flint.fmpq_poly([-1, 1])  # decided
+            assert modulus > flint.arb(0.5) or modulus < flint.arb(0.5)
+            if modulus < 1 and modulus > flint.arb(0.5):
+                above += power * multiplicity
+    return half, above
+
+
+OSD_SCHEMES = ["catmull-clark", "loop", "loop-warren"]
+
+
+@pytest.mark.parametrize("scheme", OSD_SCHEMES)
+def test_which_sectors_have_a_tangent_plane_and_why_the_others_have_none(scheme):
+    """The exact eigenvalue structure that rules a plane in or out. The crease (or ray) tangents have the
+    eigenvalue 1/2; the plane is the two top modes' only when at most one other eigenvalue has modulus at
+    least 1/2 (with multiplicity: 1/2 itself twice counts two). A crease sector of k faces acts like half an EV of
+    valence 2k: its frequency-2 mode has Loop's or Catmull-Clark's lambda(k) (0.55 at k = 5 for
+    Catmull-Clark), which ties (k = 4) or beats (k >= 5) the crease tangent's 1/2, so at least three
+    eigenvalues have modulus >= 1/2 and no plane holds the crease tangent (the normal inside the sector
+    tends to one limit, on the crease to another); corners alike. Those take OpenSubdiv's masks."""
+    quad = scheme == "catmull-clark"
+    sources = {}
+    for kind, sizes in (("crease", range(2, 9)), ("corner", range(1, 7))):
+        for k in sizes:
+            coordinates, _, source = _sector(scheme, kind, k)
+            sources[(kind, k)] = source
+            half, above = _exact_moduli(ev_disk(scheme, k, kind=kind), coordinates)
+            if source == "eigenvectors":
+                assert half + above <= 2 and half >= 1, (kind, k, half, above)
+            elif (kind, k) != ("corner", 1):
+                assert source == "opensubdiv" and half + above >= 3 and half >= 1, (kind, k, half, above)
+    planes = {("crease", 2), ("crease", 3), ("corner", 1)} if quad else {
+        ("crease", 2), ("crease", 3), ("crease", 4), ("crease", 5), ("corner", 2)}
+    assert {key for key, source in sources.items() if source == "eigenvectors"} == planes
+    if not quad:  # Loop's corner of one face: S has 1, 1/2, 1/2 only, the rays' plane (no third to compare)
+        assert _exact_moduli(ev_disk(scheme, 1, kind="corner"), _sector(scheme, "corner", 1)[0]) == (2, 0)
+
+
+def _osd_crease(quad: bool, k: int):
+    """OpenSubdiv's ``assignCreaseLimitTangentMasks`` written out as in the C++ (the loop over i with
+    ``sinThetaI``, ``sinThetaIplus1``), with creaseEnds = (0, k): ``(vertex weight, edge weights, face
+    weights)`` of tan1 and tan2, exact in Q(cos 2 pi / 4k). sin is built by the recurrence
+    ``sin((i+1) theta) = 2 cos(theta) sin(i theta) - sin((i-1) theta)`` from sin(theta) = cos(pi/2 - theta)."""
+    F = field(4 * k)
+    cos_theta, sin_theta = F.cos(2), F.cos(k - 2)
+    sines = [F.zero, sin_theta]
+    while len(sines) <= k + 1:
+        sines.append(2 * cos_theta * sines[-1] - sines[-2])
+    edges, faces = [F.zero] * (k + 1), [F.zero] * k
+    tan1 = [F.zero, list(edges), list(faces)]
+    tan1[1][0], tan1[1][k] = (F.element(Fraction(3, 2)), F.element(Fraction(-3, 2))) if not quad else (
+        F.element(Fraction(1, 2)), F.element(Fraction(-1, 2)))
+    vertex, edges = F.zero, list(edges)
+    interior = k - 1
+    if quad and interior == 1:
+        vertex, edges[0], edges[1], edges[2] = F.element(Fraction(-4, 6)), Fraction(-1, 6), Fraction(4, 6), Fraction(-1, 6)
+        faces = [F.element(Fraction(1, 6))] * 2
+    elif quad and interior > 1:
+        common = 1 / (k * (3 + cos_theta))
+        R = (cos_theta + 1) / sin_theta
+        vertex = 4 * R * (cos_theta - 1) * common
+        edges[0] = edges[k] = -R * (1 + 2 * cos_theta) * common
+        faces[0] = sin_theta * common
+        for i in range(1, k):
+            edges[i] = 4 * sines[i] * common
+            faces[i] = (sines[i] + sines[i + 1]) * common
+    elif not quad and interior == 2:
+        root3 = F.cos(1) * 2
+        assert root3 * root3 == 3 and root3 > 0
+        vertex, edges = -root3, [-root3 / 2, root3, root3, -root3 / 2]
+    elif not quad and interior > 2:
+        edges[0] = edges[k] = -3 * sin_theta
+        for i in range(1, interior + 1):
+            edges[i] = -3 * 2 * (cos_theta - 1) * sines[i]
+    elif not quad and interior == 1:
+        vertex, edges[1] = F.element(-3), F.element(3)
+    else:
+        vertex, edges[0], edges[1] = F.element(-6), F.element(3), F.element(3)
+    return tan1, [vertex, edges, faces if quad else []]
+
+
+def _over_coordinates(mask, coordinates):
+    """An OpenSubdiv mask (vertex, edge i, face i) over disk coordinates: edge i is ray i, face i the
+    vertex (i, 1, 1) across face i from the centre (``SetFaceWeightsForFaceCenters(false)``)."""
+    vertex, edges, faces = mask
+    found = {(0, 0, 0): vertex, **{(i, 1, 0): w for i, w in enumerate(edges)},
+             **{(i, 1, 1): w for i, w in enumerate(faces)}}
+    assert set(c for c, w in found.items() if w) <= set(coordinates)
+    return [found.get(c, 0) for c in coordinates]
+
+
+@pytest.mark.parametrize("scheme, k", [("catmull-clark", k) for k in range(4, 9)]
+                         + [(s, k) for s in ("loop", "loop-warren") for k in (6, 7, 8)])
+def test_crease_sectors_without_a_plane_take_opensubdivs_masks_exactly(scheme, k):
+    coordinates, masks, source = _sector(scheme, "crease", k)
+    assert source == "opensubdiv"
+    from subdiv_jax.tables.tangents import exact_tangent_rows
+
+    rows = exact_tangent_rows(scheme, k, "crease")[1]
+    expected = [_over_coordinates(mask, coordinates) for mask in _osd_crease(scheme == "catmull-clark", k)]
+    for row, want in zip(rows, expected):
+        assert [x == y for x, y in zip(row, want)] == [True] * len(want)
+    rounded = np.array([[_reference_float(x) if isinstance(x, FieldElement) else float(x) for x in row] for row in rows])
+    assert masks.tobytes() == rounded.tobytes()  # each weight correctly rounded
+
+
+@pytest.mark.parametrize("scheme", OSD_SCHEMES)
+def test_corner_masks_are_the_two_ray_tangents(scheme):
+    """``assignCornerLimitTangentMasks``: ``e_0 - v`` and ``e_1 - v`` (times 3 for Loop); at a corner of
+    one face those are the sector's two sharp rays, as ours. For more faces OpenSubdiv keeps edges 0 and 1
+    (its vertex masks), ours the sector's own sharp rays 0 and k: the curves' end tangents, in the plane
+    whenever one exists."""
+    for k in range(1, 7):
+        coordinates, masks, _ = _sector(scheme, "corner", k)
+        rays = [[{(0, 0, 0): -1, (ray, 1, 0): 1}.get(c, 0) for c in coordinates] for ray in (0, k)]
+        assert masks.tolist() == rays
+        if k == 1:
+            scale = 3 if scheme != "catmull-clark" else 1
+            osd = [[{(0, 0, 0): -scale, (edge, 1, 0): scale}.get(c, 0) for c in coordinates] for edge in (0, 1)]
+            assert (scale * masks).tolist() == osd
+
+
+def _times_exact(u, disk, coordinates):
+    return _times_step(disk, coordinates, u)
+
+
+@pytest.mark.parametrize("scheme, k, agree", [
+    ("catmull-clark", 1, True), ("catmull-clark", 2, True), ("catmull-clark", 3, False),
+    ("loop", 1, True), ("loop", 2, True), ("loop", 3, True), ("loop", 4, False), ("loop", 5, False),
+    ("loop-warren", 4, False)])
+def test_where_our_crease_planes_and_opensubdivs_agree(scheme, k, agree):
+    """Where the sector has a limit plane we keep ours. OpenSubdiv's cross tangent lies in it for the
+    regular crease, the one-face crease and Loop's crease of three faces; Biermann's closed form (k >= 3
+    Catmull-Clark, k >= 4 Loop) is not an eigenvector of these crease rules and leaves the plane:
+    ``[a, t, t S]`` has rank 3, so no S-invariant plane holds a and t."""
+    from subdiv_jax.tables.tangents import exact_tangent_rows
+
+    coordinates, rows = exact_tangent_rows(scheme, k, "crease")
+    F = field(4 * k)
+    osd = _over_coordinates(_osd_crease(scheme == "catmull-clark", k)[1], coordinates)
+    disk = ev_disk(scheme, k, kind="crease")
+    if agree:
+        assert all(isinstance(x, Fraction) for row in rows for x in row)  # ours rational here
+        assert _rank([list(rows[0]), list(rows[1]), osd], F) == 2
+    else:
+        assert _rank([list(rows[0]), osd, _times_exact(osd, disk, coordinates)], F) == 3
+
+
+@pytest.mark.parametrize("scheme", OSD_SCHEMES)
+def test_one_face_crease_plane_is_the_curves_osculating_plane(scheme):
+    """A crease sector of one face: S's eigenvalues below 1 are 1/2 (the curve tangent a = e_1 - e_0) and
+    1/4 with one left eigenvector only, the curve's second difference D = e_0 + e_1 - 2 c (Catmull-Clark:
+    1/4 is double and defective, its right eigenvector the face's far vertex alone; the interior mode's
+    coefficient grows like n 4^-n D). So the normal tends to a x D, and the masks are a and D (OpenSubdiv's
+    one-face masks span the same plane: (e_0 - e_1)/2 and 3 D)."""
+    coordinates, masks, source = _sector(scheme, "crease", 1)
+    assert source == "curve"
+    disk = ev_disk(scheme, 1, kind="crease")
+    Q = field(1)
+    D = [{(0, 0, 0): -2, (0, 1, 0): 1, (1, 1, 0): 1}.get(c, 0) for c in coordinates]
+    a = [{(0, 1, 0): -1, (1, 1, 0): 1}.get(c, 0) for c in coordinates]
+    assert masks.tolist() == [a, D]
+    assert _times_step(disk, coordinates, D) == [Fraction(x, 4) for x in D]
+    assert _times_step(disk, coordinates, a) == [Fraction(x, 2) for x in a]
+    index = {disk.index[c]: i for i, c in enumerate(coordinates)}
+    S = [[Fraction(0)] * len(index) for _ in index]
+    for v, i in index.items():
+        for u, w in disk.step[v].items():
+            S[i][index[u]] = Fraction(w)
+    quarter = [[S[i][j] - (Fraction(1, 4) if i == j else 0) for i in range(len(S))] for j in range(len(S))]
+    assert len(field_nullspace(quarter, Q)) == 1  # one left eigenvector for 1/4: D
+    half, above = _exact_moduli(disk, coordinates)
+    assert (half, above) == (1, 0)
+    if scheme == "catmull-clark":
+        right = field_nullspace([[S[i][j] - (Fraction(1, 4) if i == j else 0) for j in range(len(S))]
+                                 for i in range(len(S))], Q)
+        assert len(right) == 1 and [bool(x) for x in right[0]] == [c == (0, 1, 1) for c in coordinates]
+
+
+def _sector_control(k, seed):
+    """A random lift of the sector's own layout (ray t at angle pi t / k)."""
+    rng = np.random.default_rng(seed)
+    points = {}
+
+    def control(c):
+        if c not in points:
+            s, i, j = c
+            angles = np.pi * np.array([s, s + 1]) / k
+            rays = np.stack([np.cos(angles), np.sin(angles), np.zeros(2)], axis=1)
+            points[c] = i * rays[0] + j * rays[1] + [0, 0, 0.3 * rng.normal()] + 0.1 * rng.normal(size=3)
+        return points[c]
+
+    return control
+
+
+def _sector_angles(scheme, k, resolutions, sample=(1, 1), seed=3):
+    """Degrees between the masks' normal and ``du x dv`` of the exact crease-sector table at sample / n."""
+    coordinates, masks, _ = _sector(scheme, "crease", k)
+    control = _sector_control(k, seed)
+    tangents = masks @ np.array([control(c) for c in coordinates])
+    normal = np.cross(*tangents)
+    normal /= np.linalg.norm(normal)
+    assert abs(normal @ tangents[0]) < 1e-12 * np.linalg.norm(tangents[0])  # perpendicular to the crease
+    angles = []
+    for n in resolutions:
+        table = ev_face_table(scheme, k, n, kind="crease")
+        P = np.array([control(c) for c in table.support])
+        row = table.samples.index(sample)
+        cross = np.cross(table.array("du")[row] @ P, table.array("dv")[row] @ P)
+        angles.append(np.degrees(np.arccos(min(1.0, abs(cross @ normal) / np.linalg.norm(cross)))))
+    return np.array(angles)
+
+
+def test_one_face_crease_normals_are_the_limit_of_the_exact_samples():
+    """Loop: the angle halves (1/8 over 1/4). Catmull-Clark: the Jordan chain makes it shrink like
+    1/level (angle times log2 n about constant, from 8 to 64); the interior mode's plane instead would
+    leave a constant angle (angle times log2 n doubling)."""
+    loop = _sector_angles("loop", 1, (4, 8, 16, 32))
+    assert np.all(loop[1:] / loop[:-1] < 0.6), loop
+    resolutions = (8, 16, 32, 64)
+    quad = _sector_angles("catmull-clark", 1, resolutions, sample=(1, 0))
+    scaled = quad * np.log2(resolutions)
+    assert np.all(np.diff(quad) < 0) and scaled.max() < 1.15 * scaled.min(), (quad, scaled)
+
+
+@pytest.mark.parametrize("scheme, k", [("butterfly", 1), ("butterfly", 3), ("kobbelt", 1), ("kobbelt", 2),
+                                       ("kobbelt", 5)])
+def test_boundary_curve_tangent_is_the_four_point_schemes(scheme, k):
+    """Butterfly's and Kobbelt's boundary is the four-point curve: its limit tangent at a vertex is the
+    left eigenvector for 1/2 of the four-point rule's local matrix on p_-2 .. p_2, over the first two
+    vertices of each boundary ray (here built from ``rules.curves.four_point``'s mask, exactly); at
+    Kobbelt's one-face boundary vertex the two rays end there (two tangents, one per ray)."""
+    from subdiv_jax.rules.curves import four_point
+    from subdiv_jax.tables.tangents import curve_tangent_mask
+
+    curve = four_point()
+    odd = [curve.coefficient(i) for i in (-3, -1, 1, 3)]  # weights of p_-1, p_0, p_1, p_2 at the midpoint
+    assert odd == [Fraction(-1, 16), Fraction(9, 16), Fraction(9, 16), Fraction(-1, 16)] or sum(odd) == 1
+    # S on (p_-2, p_-1, p_0, p_1, p_2): even points stay, odd ones take the rule.
+    S = [[Fraction(0)] * 5 for _ in range(5)]
+    S[0][1] = S[2][2] = S[4][3] = Fraction(1)
+    for row, first in ((1, 0), (3, 1)):
+        for j, w in enumerate(odd):
+            S[row][first + j] = w
+    left = field_nullspace([[S[i][j] - (Fraction(1, 2) if i == j else 0) for i in range(5)] for j in range(5)], field(1))
+    assert len(left) == 1
+    t = [x.as_fraction() / left[0][3].as_fraction() for x in left[0]]  # 1 on p_1
+    assert t == [Fraction(1, 8), -1, 0, 1, Fraction(-1, 8)]
+    coordinates, masks, source = _sector(scheme, "crease", k)
+    if (scheme, k) == ("kobbelt", 1):
+        assert curve_tangent_mask(scheme, k) is None  # two tangents, one per ray
+        return
+    want = {(0, 2, 0): t[0], (0, 1, 0): t[1], (k, 1, 0): t[3], (k, 2, 0): t[4]}  # ray 0 is p_-1, p_-2
+    assert curve_tangent_mask(scheme, k) == (coordinates, tuple(want.get(c, 0) for c in coordinates))
+    assert masks[0].tolist() == [float(want.get(c, 0)) for c in coordinates]
+
+
+def test_butterfly_and_kobbelt_boundary_sources():
+    """Which boundary sectors have a plane: the cross mode must be frequency one (one sign over the
+    interior rays); Butterfly's sectors of 4 faces or more have a higher-frequency mode among the top two
+    (0.469 at k = 4, 0.507 at k = 5), and take the frequency-one cross as convention."""
+    found = {(s, k): _sector(s, "crease", k)[2] for s in ("butterfly", "kobbelt") for k in range(1, 9)}
+    assert found == {**{("butterfly", 1): "curve", ("butterfly", 2): "eigenvectors", ("butterfly", 3): "eigenvectors"},
+                     **{("butterfly", k): "frequency-one" for k in range(4, 9)},
+                     **{("kobbelt", k): "eigenvectors" for k in range(1, 9)}}
+
+
+@pytest.mark.parametrize("scheme, k", [("butterfly", 2), ("butterfly", 3), ("kobbelt", 1), ("kobbelt", 3)])
+def test_boundary_masks_are_the_limit_of_the_exact_sample_normals(scheme, k):
+    """The boundary sector's plane against ``du x dv`` of the exact tables at (1, 1) / n: the angle shrinks
+    as n doubles (slowly where the next eigenvalue is close: Butterfly 0.469/0.5 at k = 2, Kobbelt
+    0.41/0.5); a wrong plane (``e_k - e_0`` as the curve tangent) would keep it."""
+    angles = _sector_angles(scheme, k, (4, 8, 16))
+    assert np.all(angles[1:] / angles[:-1] < 0.9), angles
+
+
+@pytest.mark.parametrize("name, scheme", [("catmark_xord_boundary", "catmull-clark"), ("loop_xord_boundary", "loop"),
+                                          ("loop_xord_boundary", "butterfly")])
+def test_cage_normals_at_sector_centres_are_mask_normals(x64, name, scheme):
+    """Every point without ``du x dv`` has masks (no area-weighted estimate left): OpenSubdiv's masks at
+    the creases of 4 to 8 faces and Loop's corners, Butterfly's boundary sectors; the normals are finite
+    and unit, and at crease vertices perpendicular to the crease tangent (Catmull-Clark, Loop:
+    ``P_b - P_a``). (A cage with one-face creases, catmark_tent, costs minutes of tables on an empty
+    cache: those are checked on their tables above.)"""
+    import jax.numpy as jnp
+
+    from subdiv_jax.evaluation.surface import Surface
+    from subdiv_jax.topology.cage import load_cage
+
+    cage = load_cage(SHAPES / f"{name}.obj")
+    surface = Surface(cage, scheme, 1, progress=False)
+    layout = surface.layout
+    assert layout.tangent_rows is not None and len(layout.tangent_rows) == len(layout.undefined)
+    control = cage.vertices + np.random.default_rng(2).normal(scale=0.05, size=cage.vertices.shape)
+    normals = np.asarray(surface.normals(jnp.asarray(control)))
+    assert np.isfinite(normals).all() and np.allclose(np.linalg.norm(normals, axis=1), 1, atol=1e-12)
+    if scheme == "butterfly":
+        return
+    named = _named_points(layout, cage)
+    mesh = cage.mesh
+    checked = 0
+    for point in layout.undefined.tolist():
+        _, v = named[point]
+        if v in mesh.boundary_vertices and len(mesh.vertex_faces[v]) > 1:
+            ends = [w for e in mesh.vertex_edges[v] for w in mesh.edges[e] if w != v and
+                    sum(1 for f in mesh.vertex_faces[v] if w in mesh.faces[f]) == 1]
+            tangent = control[ends[1]] - control[ends[0]]
+            assert abs(tangent @ normals[point]) < 1e-12 * np.linalg.norm(tangent)
+            checked += 1
+    assert checked

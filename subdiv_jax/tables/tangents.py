@@ -387,7 +387,8 @@ def _curve_eigenvectors(disk, members, eigenvalue: Fraction) -> list[list[Fracti
     """A basis of the left eigenvectors of S on the curve's vertices for ``eigenvalue`` (rational
     weights), zero off them: one for a curve through the centre, scaled to 1 on ``(k, 1, 0)`` (1/2) or
     on the centre (1/4); two where the centre ends both rays' curves (Kobbelt's one-face boundary
-    vertex, a corner of its boundary polygon). Empty where the curve block is not closed or not rational."""
+    vertex, a corner of its boundary polygon); for 1/4 the second difference, -2 on the centre. Empty where the
+    curve block is not closed or not rational."""
     curve = _curve_block(disk, members)
     if curve is None:
         return []
@@ -403,7 +404,7 @@ def _curve_eigenvectors(disk, members, eigenvalue: Fraction) -> list[list[Fracti
         u = [Fraction(0)] * len(members)
         for i, x in zip(curve, vector):
             u[i] = x.as_fraction()
-        scale = u[pivot] or next(x for x in u if x)
+        scale = (u[pivot] if eigenvalue == Fraction(1, 2) else -u[pivot] / 2) or next(x for x in u if x)
         found.append([x / scale for x in u])
     return found
 
