@@ -21,15 +21,17 @@ Kobbelt's scheme at K != 4, whose lambda is a root of a sextic over the
 cosine field, and any configuration whose lambda is not found exactly.
 
 At the centre of a sector of a sharp vertex (:class:`~subdiv_jax.exact.extraordinary.SectorKind`:
-a dart, a crease or a corner sector) the tangent plane of that side is
-spanned likewise by the left eigenvectors of the sector's own matrix for
-its two largest eigenvalues below 1 (:func:`sector_tangent_masks`): for a
-crease they are the crease curve's tangent (eigenvalue 1/2, integers) and
-the sector's cross tangent (exact, :func:`exact_crease_tangent_masks`, in
-``Q(cos 2 pi/4k)`` or its quadratic extension, correctly rounded), for a
-corner the two sharp rays' end tangents (integers); a dart's are a float64
-orthonormal basis of the plane (no rotation symmetry, eigenvalues in fields
-not built here).
+a dart, a crease or a corner sector; Butterfly's and Kobbelt's boundary vertices are crease
+sectors) the tangent plane of that side is spanned likewise by the left eigenvectors of the
+sector's own matrix for its two largest eigenvalues below 1 (:func:`sector_tangent_masks`): for a
+crease they are the sharp curve's tangent (eigenvalue 1/2, rational, :func:`curve_tangent_mask`)
+and the sector's cross tangent (exact, :func:`exact_crease_tangent_masks`, in ``Q(cos 2 pi/4k)``
+or its quadratic extension, correctly rounded), for a corner the two sharp rays' end tangents
+(integers); a dart's are a float64 orthonormal basis of the plane (no rotation symmetry,
+eigenvalues in fields not built here). :func:`sector_normal_masks` gives the masks normals use,
+also where that plane does not exist: the curve's osculating plane at one-face creases, and
+OpenSubdiv's limit tangent masks as the convention where Catmull-Clark's and Loop's sectors have
+no tangent plane.
 """
 
 from __future__ import annotations
@@ -277,8 +279,8 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
         return plane is not None and np.abs(tangent - (tangent @ plane[0].T) @ plane[0]).max() <= (
             1e-9 * np.abs(tangent).max())
 
-    def unit(coordinate, sign=1):
-        return [Fraction(sign if c == coordinate else 0) for c in coordinates]
+    def unit(coordinate):
+        return [Fraction(int(c == coordinate)) for c in coordinates]
 
     convention = scheme.sharp_features and scheme.regular_smoothness >= 1  # OpenSubdiv's schemes
     if kind is SectorKind.DART:
@@ -312,6 +314,8 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
             return result([tangent, second[0]], "curve")
     if convention:
         return result(_opensubdiv_crease_rows(scheme.lattice.triangular, faces, position), "opensubdiv")
+    if not scheme.boundary_rules:
+        return None
     eigenvalues = np.linalg.eigvals(_float_step(disk, members))
     below = sorted((x.real for x in eigenvalues if abs(x.imag) < 1e-12 and abs(x) < 1 - 1e-9), key=abs, reverse=True)
     smooth = next((x for x in below if _frequency_one(disk, members, x)), None)  # the cross of a smooth sector
