@@ -844,3 +844,172 @@ def test_cage_normals_at_sector_centres_are_mask_normals(x64, name, scheme):
             assert abs(tangent @ normals[point]) < 1e-12 * np.linalg.norm(tangent)
             checked += 1
     assert checked
+
+
+# ----------------------------------------------------------------- one-face boundary vertices of Butterfly and Kobbelt
+
+
+def _boundary_face_step(scheme):
+    """``(support, S)``: the n = 4 table of the one-face boundary sector and the exact S (flint) on its
+    support, which S maps into itself (the face's limit near the centre is a function of those points)."""
+    import flint
+
+    from subdiv_jax.exact.interpolatory_boundary import BOUNDARY_RINGS
+
+    table = ev_face_table(scheme, 1, 4, kind="crease")
+    disk = ev_disk(scheme, 1, BOUNDARY_RINGS, kind="crease")  # the table's own disk
+    index = [disk.index[c] for c in table.support]
+    assert all(set(disk.step[v]) <= set(index) for v in index)
+    m = len(index)
+    S = flint.fmpq_mat(m, m)
+    for i, v in enumerate(index):
+        for u, w in disk.step[v].items():
+            S[i, index.index(u)] = flint.fmpq(w.numerator, w.denominator)
+    return table, S
+
+
+def _factor_powers(S):
+    """``{root: power}`` for the rational roots of S's characteristic polynomial, and the largest modulus
+    of its other roots (an arb ball's upper bound)."""
+    import flint
+
+    rational, other = {}, flint.arb(0)
+    for factor, power in S.charpoly().factor()[1]:
+        if factor.degree() == 1:
+            rational[Fraction(-int(factor[0].p) * int(factor[1].q), int(factor[0].q) * int(factor[1].p))] = power
+        else:
+            other = max([other] + [abs(root) for root, _ in factor.complex_roots()], key=lambda x: x.upper())
+    return rational, other
+
+
+def _pushed_normals(table, S, control, sample, levels):
+    """The exact ``du x dv`` (Fractions) at ``sample / (4 2^L)`` for L in ``levels``: the face's corner
+    child is the face again at half the parameter, so ``du_2n = 2 du_n S`` (the factor 2 dropped: only
+    the direction is used)."""
+    import flint
+
+    k = table.samples.index(sample)
+    du, dv = (flint.fmpq_mat(1, len(table.support), [flint.fmpq(x.numerator, x.denominator) for x in rows[k]])
+              for rows in (table.du, table.dv))
+    P = flint.fmpq_mat(len(table.support), 3, [flint.fmpq(*Fraction(x).as_integer_ratio())
+                                               for c in table.support for x in control(c)])
+    normals = {}
+    for level in range(max(levels) + 1):
+        if level in levels:
+            a, b = ([Fraction(int(x.p), int(x.q)) for x in (row * P).entries()] for row in (du, dv))
+            normals[level] = _exact_cross(a, b)
+        du, dv = du * S, dv * S
+    return normals
+
+
+def _exact_cross(a, b):
+    return a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
+
+def _angle_to(normal, exact):
+    """Degrees between a float unit normal and an exact vector (rounded after normalising exactly)."""
+    scale = max(abs(x) for x in exact)
+    vector = np.array([float(x / scale) for x in exact])
+    return np.degrees(np.arccos(min(1.0, abs(vector @ normal) / np.linalg.norm(vector))))
+
+
+def test_butterfly_one_face_boundary_normal_is_the_jordan_chains():
+    """Butterfly's boundary vertex of one triangle. On the face's support (10 points, closed under S) S has
+    eigenvalues 1, 1/2, 1/4 twice with one left eigenvector (a Jordan chain: the four-point curve's own
+    1/4 is defective), then 1/8 and below. The left vectors are the curve's: the tangent a (1/2) and the
+    second difference D (1/4), the masks. Writing P_L = S^L P in the right Jordan basis, the generalised
+    vector's limit function grows like 4 log2(1/|p|) times the eigenvector's, f_r, so the normal is
+    a x D + O(1 / log n) wherever f_r is not a function of the tangent's f_h: J(f_h, f_r) has one sign on
+    the whole face but the centre. So one limit from every direction, reached like 1/log2 n (as
+    Catmull-Clark's): 1/angle grows by the same amount per level, from n = 2^12 to 2^42. (With the
+    sector control of seed 3 the angle at (0, 1) stays near 0.10 degrees from n = 16 to 64, 0.017 at
+    2^42.)"""
+    import flint
+
+    table, S = _boundary_face_step("butterfly")
+    m = S.nrows()
+    rational, other = _factor_powers(S)
+    assert {x: p for x, p in rational.items() if abs(x) >= Fraction(1, 4)} == {
+        Fraction(1): 1, Fraction(1, 2): 1, Fraction(1, 4): 2}
+    assert other.upper() < 0.25 and max(abs(x) for x in rational if abs(x) < Fraction(1, 4)) < Fraction(1, 4)
+    identity = flint.fmpq_mat(m, m, [int(i == j) for i in range(m) for j in range(m)])
+    quarter = S - identity * flint.fmpq(1, 4)
+    assert (quarter.rank(), (quarter * quarter).rank()) == (m - 1, m - 2)  # one chain of length 2
+    from subdiv_jax.tables.tangents import exact_tangent_rows
+
+    coordinates, rows = exact_tangent_rows("butterfly", 1, "crease")
+    assert _sector("butterfly", "crease", 1)[2] == "curve"
+    a, D = ([flint.fmpq(*Fraction(dict(zip(coordinates, row)).get(c, 0)).as_integer_ratio()) for c in table.support]
+            for row in rows)
+    for vector, eigenvalue in ((a, flint.fmpq(1, 2)), (D, flint.fmpq(1, 4))):
+        u = flint.fmpq_mat(1, m, vector)
+        assert u * S == u * eigenvalue and any(vector)
+    Q = field(1)
+    entries = [[Fraction(int(S[i, j].p), int(S[i, j].q)) for j in range(m)] for i in range(m)]
+    right = {x: field_nullspace([[entries[i][j] - (x if i == j else 0) for j in range(m)] for i in range(m)], Q)
+             for x in (Fraction(1, 2), Fraction(1, 4))}
+    assert [len(v) for v in right.values()] == [1, 1]
+    f_h, f_r = ([x.as_fraction() for x in right[x][0]] for x in right)
+    du, dv = table.du, table.dv
+    jacobians = []
+    for k, sample in enumerate(table.samples):
+        if du[k] is None:
+            continue  # the centre
+        gradient = [[sum(w * x for w, x in zip(rows[k], f)) for rows in (du, dv)] for f in (f_h, f_r)]
+        jacobians.append(gradient[0][0] * gradient[1][1] - gradient[0][1] * gradient[1][0])
+    assert all(j > 0 for j in jacobians) or all(j < 0 for j in jacobians)
+
+    control = _sector_control(1, 3)
+    coordinates, masks, _ = _sector("butterfly", "crease", 1)
+    tangents = masks @ np.array([control(c) for c in coordinates])
+    normal = np.cross(*tangents) / np.linalg.norm(np.cross(*tangents))
+    levels = (2, 10, 20, 30, 40)
+    for sample in ((1, 0), (0, 1), (1, 1)):
+        pushed = _pushed_normals(table, S, control, sample, levels)
+        angles = np.array([_angle_to(normal, pushed[level]) for level in levels])
+        steps = np.diff(1 / angles[1:])  # per 10 levels
+        assert np.all(steps > 0) and steps.max() < 1.02 * steps.min(), (sample, angles, steps)
+        assert angles[-1] < angles[0] / 4, (sample, angles)
+
+
+def test_pushed_sample_normals_are_the_tables():
+    """``du_2n = 2 du_n S`` at the corner samples: the exact tables at n = 8, 16 are the n = 4 rows pushed."""
+    for scheme in ("butterfly", "kobbelt"):
+        table, S = _boundary_face_step(scheme)
+        control = _sector_control(1, 3)
+        for sample in ((1, 0), (0, 1), (1, 1)):
+            pushed = _pushed_normals(table, S, control, sample, (1, 2))
+            for level, n in ((1, 8), (2, 16)):
+                finer = ev_face_table(scheme, 1, n, kind="crease")
+                k = finer.samples.index(sample)
+                P = [[Fraction(x) for x in control(c)] for c in finer.support]
+                a, b = ([sum(w * p[d] for w, p in zip(rows[k], P)) for d in range(3)] for rows in (finer.du, finer.dv))
+                cross = _exact_cross(a, b)
+                ratio = next(x / y for x, y in zip(cross, pushed[level]) if y)
+                assert ratio > 0 and all(x == ratio * y for x, y in zip(cross, pushed[level])), (scheme, sample, n)
+
+
+def test_kobbelt_one_face_boundary_normal_is_the_two_ray_tangents():
+    """Kobbelt's boundary vertex of one quad ends both rays' curves: on the face's support (16 points,
+    closed under S) S is diagonalisable with 1, 1/2 twice (the two rays' tangents, the masks) and then
+    1/4: the normal tends to the rays' plane from every direction, the angle about halving per level."""
+    import flint
+
+    table, S = _boundary_face_step("kobbelt")
+    m = S.nrows()
+    rational, other = _factor_powers(S)
+    assert {x: p for x, p in rational.items() if abs(x) >= Fraction(1, 4)} == {
+        Fraction(1): 1, Fraction(1, 2): 2, Fraction(1, 4): 1}
+    assert other.upper() < 0.25
+    identity = flint.fmpq_mat(m, m, [int(i == j) for i in range(m) for j in range(m)])
+    assert (S - identity * flint.fmpq(1, 2)).rank() == m - 2  # semisimple
+    coordinates, masks, source = _sector("kobbelt", "crease", 1)
+    assert source == "eigenvectors"
+    control = _sector_control(1, 3)
+    tangents = masks @ np.array([control(c) for c in coordinates])
+    normal = np.cross(*tangents) / np.linalg.norm(np.cross(*tangents))
+    levels = tuple(range(4, 13, 2))
+    for sample in ((1, 0), (0, 1), (1, 1)):
+        pushed = _pushed_normals(table, S, control, sample, levels)
+        angles = np.array([_angle_to(normal, pushed[level]) for level in levels])
+        assert np.all(angles[1:] / angles[:-1] < 0.3) and angles[-1] < 1e-2, (sample, angles)

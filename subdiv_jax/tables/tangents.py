@@ -196,10 +196,16 @@ def sector_normal_masks(scheme: SchemeLike, kind: SectorKind | str, faces: int):
     ``source`` says what they are:
 
     * ``"eigenvectors"``: those of :func:`sector_tangent_masks` (the limit tangent plane);
-    * ``"curve"``: a crease sector of one face, whose 1/4 eigenvalue is defective (one Jordan chain
-      through the sharp curve's second difference D): the limit normal is ``a x D`` with ``a`` the
-      curve tangent, so the rows are the curve's tangent and its second difference (exact; also
-      OpenSubdiv's plane, its one-face masks being ``(e_0 - e_1) / 2`` and ``3 D``);
+    * ``"curve"``: a crease sector of one face (Catmull-Clark, Loop, Loop-Warren; Butterfly's boundary
+      vertex of one triangle), whose 1/4 eigenvalue has one left eigenvector, the sharp curve's second
+      difference D (defective for Catmull-Clark and Butterfly: one Jordan chain, the generalised right
+      vector's limit function growing like ``4 log2(1/|p|)`` times the eigenvector's, whose Jacobian
+      with the tangent's has one sign on the face): the limit normal is ``a x D`` from every direction,
+      with ``a`` the curve tangent, reached like one over the level where the chain is defective. The
+      rows are the curve's tangent and D (exact, rational; Butterfly's the four-point curve's; for the
+      cubic B-spline crease also OpenSubdiv's plane, its one-face masks being ``(e_0 - e_1) / 2`` and
+      ``3 D``). Kobbelt's one-face boundary vertex ends both curves: ``"eigenvectors"``, the two rays'
+      tangents (1/2 twice, semisimple, above 1/4);
     * ``"opensubdiv"``: Catmull-Clark and Loop sectors whose matrix has no tangent plane (for general
       control points the normal has no limit there), OpenSubdiv's limit tangent masks as the
       convention: a crease's ``Sdc::Scheme::assignCreaseLimitTangentMasks`` (Biermann et al.'s
@@ -419,7 +425,8 @@ def _curve_eigenvectors(disk, members, eigenvalue: Fraction) -> list[list[Fracti
 def _curve_rules_the_plane(disk, members) -> bool:
     """Whether S's eigenvalues below 1 are 1/2 (simple, the curve tangent a), then 1/4 with one left
     eigenvector (the curve's second difference D; simple, or one Jordan chain whose interior mode's
-    coefficient grows like ``n 4^-n D``), then the rest below 1/4: the limit normal is then ``a x D``."""
+    coefficient grows like ``n 4^-n D``), then the rest below 1/4: the limit normal is then ``a x D``.
+    (Butterfly's one-face members are the curve alone; the tests check the face's whole support.)"""
     eigenvalues = np.linalg.eigvals(_float_step(disk, members))
     moduli = np.sort(np.abs(eigenvalues[np.abs(eigenvalues) < 1 - 1e-9]))[::-1]
     half, quarter = np.abs(moduli - 0.5) < 1e-6, np.abs(moduli - 0.25) < 1e-6
