@@ -81,8 +81,11 @@ class Surface(eqx.Module):
         if products not in ("auto", "fused", "xla"):
             raise ValueError(f"products must be 'auto', 'fused' or 'xla', got {products!r}")
         check_memory(layout_samples(cage, scheme, n), memory_limit, scheme)  # before the fused build starts
-        with ThreadPoolExecutor(1) as pool:  # a first build of the fused call (a compiler process) overlaps the layout
-            fused = pool.submit(_fused_call, products, progress)
+        # A first build of the fused call (a compiler process) overlaps the layout; for JAX's default float
+        # dtype, read here (jax.experimental.enable_x64 is per thread), the other one is built when traced.
+        dtype = jax.dtypes.canonicalize_dtype(np.float64)
+        with ThreadPoolExecutor(1) as pool:
+            fused = pool.submit(_fused_call, products, progress, dtype)
             self.layout = surface_layout(cage, scheme, n, progress=progress, memory_limit=None)
         self.fused = _fused(products, fused.result())
         self._compiled = _Compiled()
@@ -226,12 +229,12 @@ class Surface(eqx.Module):
         return trimesh.Trimesh(points, self.normal_triangles, vertex_normals=normals, process=False)
 
 
-def _fused_call(products: str, progress: bool) -> bool | native.NativeUnavailable:
-    """Whether the fused CPU call is wanted and ready (built and registered), or why it cannot be."""
+def _fused_call(products: str, progress: bool, dtype) -> bool | native.NativeUnavailable:
+    """Whether the fused CPU call is wanted and ready (built and registered for ``dtype``), or why it cannot be."""
     if products == "xla" or (products == "auto" and jax.default_backend() != "cpu"):
         return False
     try:
-        native.load(progress=progress)
+        native.load(progress=progress, dtype=dtype)
     except native.NativeUnavailable as error:
         return error
     return True

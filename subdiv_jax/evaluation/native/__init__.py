@@ -4,9 +4,12 @@ XLA:CPU runs the blockwise products of :mod:`subdiv_jax.evaluation.surface`
 as separate dots (a contraction of 12-36 control points) and elementwise
 loops; ``products.cc`` does the gather, the three products and the normal of
 a chunk of faces in registers and writes each output row once, on XLA's
-intra-op threads. It is compiled once per machine and target with the
+intra-op threads. It is compiled once per machine, target and float dtype
+(one library each: a first build compiles half the kernels) with the
 system's C++ compiler into the user cache (``cache_directory() / "native"``)
-and registered with ``jax.ffi`` when first needed, never on import. Next to
+and registered with ``jax.ffi`` when first needed, never on import: a
+``Surface`` builds JAX's default float dtype's from a thread while its layout
+is formed, a call in the other dtype builds that one when first traced. Next to
 each build a record holds its SHA-256 and name (``<library>.sha256``): a
 truncated, corrupted or foreign library is rebuilt, with a warning, before
 anything maps it, and one lock (``.lock``) makes processes that build at once
@@ -44,6 +47,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import threading
 import warnings
 import weakref
 from pathlib import Path
@@ -67,6 +71,7 @@ _HANDLERS = {"normals": ("subdiv_jax_points_and_normals", "SubdivPointsAndNormal
              "derivatives": ("subdiv_jax_points_and_derivatives", "SubdivPointsAndDerivatives"),
              "transpose": ("subdiv_jax_transpose", "SubdivTranspose")}
 _TARGET_VARIABLE = "SUBDIV_JAX_CPU_TARGET"
+_FLOAT_BITS = {"float32": 32, "float64": 64}  # per dtype, its library's -DSUBDIV_JAX_FLOAT_BITS
 # Per x86-64 level, the /proc/cpuinfo flags it adds to the level below (psABI's micro-architecture levels).
 _LEVELS = {"x86-64-v2": ("cx16", "lahf_lm", "popcnt", "pni", "sse4_1", "sse4_2", "ssse3"),
            "x86-64-v3": ("abm", "avx", "avx2", "bmi1", "bmi2", "f16c", "fma", "movbe", "xsave"),
@@ -147,15 +152,15 @@ def _checked_target(target: str, machine: str, flags: frozenset[str] | None) -> 
     return target
 
 
-def _library_path(compiler: str, target: str) -> Path:
+def _library_path(compiler: str, target: str, dtype: str = "float32") -> Path:
     import jaxlib
 
     version = subprocess.run([compiler, "--version"], capture_output=True, text=True, check=False).stdout
     # A named level builds the same on every machine: only native's build depends on the CPU.
     machine = _machine() if target == "native" else ""
     key = hashlib.sha256("\0".join([_SOURCE.read_text(), jaxlib.__version__, version, " ".join(_FLAGS), target,
-                                    machine]).encode()).hexdigest()[:24]
-    return cache_directory() / "native" / f"products-{target}-{key}.so"
+                                    machine, dtype]).encode()).hexdigest()[:24]
+    return cache_directory() / "native" / f"products-{target}-{dtype}-{key}.so"
 
 
 def _record(library: Path, data: bytes) -> str:
@@ -208,25 +213,27 @@ def _locked(directory: Path):
         os.close(handle)  # releases the lock
 
 
-def _open(compiler: str, target: str, progress: bool) -> tuple[Path, ctypes.CDLL]:
-    """The library for ``target``, built first where it is missing or not intact, and mapped under the lock."""
-    path = _library_path(compiler, target)
+def _open(compiler: str, target: str, progress: bool, dtype: str = "float32") -> tuple[Path, ctypes.CDLL]:
+    """The library for ``target`` and ``dtype``, built first where it is missing or not intact, and mapped
+    under the lock."""
+    path = _library_path(compiler, target, dtype)
     with _locked(path.parent):
         if not _intact(path):
-            _build(compiler, target, path, progress)
+            _build(compiler, target, path, progress, dtype)
         return path, ctypes.cdll.LoadLibrary(str(path))
 
 
-def _build(compiler: str, target: str, library: Path, progress: bool) -> None:
-    """Compile ``products.cc`` for ``target`` into ``library`` and its record, each written atomically."""
+def _build(compiler: str, target: str, library: Path, progress: bool, dtype: str = "float32") -> None:
+    """Compile ``products.cc`` for ``target`` and ``dtype`` into ``library`` and its record, each written
+    atomically."""
     if progress:
-        print(f"subdiv_jax: compiling the fused CPU products for {target} once (a few seconds) into {library}",
-              file=sys.stderr)
+        print(f"subdiv_jax: compiling the fused CPU products for {target}, {dtype}, once (a few seconds) into "
+              f"{library}", file=sys.stderr)
     library.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=library.parent, prefix=".build-") as folder:
         partial = Path(folder) / library.name
-        command = [compiler, *_FLAGS, f"-march={target}", "-isystem", jax.ffi.include_dir(), str(_SOURCE),
-                   "-o", str(partial)]
+        command = [compiler, *_FLAGS, f"-march={target}", f"-DSUBDIV_JAX_FLOAT_BITS={_FLOAT_BITS[dtype]}",
+                   "-isystem", jax.ffi.include_dir(), str(_SOURCE), "-o", str(partial)]
         try:
             result = subprocess.run(command, capture_output=True, text=True, check=False, timeout=_BUILD_SECONDS)
         except subprocess.TimeoutExpired as error:
@@ -237,26 +244,31 @@ def _build(compiler: str, target: str, library: Path, progress: bool) -> None:
     write_atomically(library, data)
     write_atomically(_record_path(library), _record(library, data).encode("ascii"))
     for stale in library.parent.glob("products-*.so"):  # this target's builds of other sources or compilers
-        if stale != library and (stale.name.startswith(f"products-{target}-") or _UNNAMED.fullmatch(stale.name)):
+        name = stale.name
+        if stale != library and (name.startswith(f"products-{target}-{dtype}-") or _UNNAMED.fullmatch(name)
+                                 or re.fullmatch(f"products-{re.escape(target)}-[0-9a-f]{{24}}\\.so", name)):
             stale.unlink(missing_ok=True)
             _record_path(stale).unlink(missing_ok=True)
 
 
 _UNNAMED = re.compile(r"products-[0-9a-f]{24}\.so")  # builds from before targets had names
-_state: dict = {}  # per target, this process's outcome: (library path, vector bytes), or a NativeUnavailable
+# Per target and dtype, this process's outcome: (library path, vector bytes), or a NativeUnavailable.
+_state: dict[str, dict[str, tuple[Path, int] | NativeUnavailable]] = {}
+_state_lock = threading.Lock()  # a Surface's builder thread and a trace may load at once
 
 
-def load(progress: bool = True) -> Path:
-    """Build (once per machine and target) and register (once per process and target) the fused call for
-    :func:`cpu_target`; returns the library's path.
+def load(progress: bool = True, dtype=None) -> Path:
+    """Build (once per machine, target and dtype) and register (once per process, target and dtype) the
+    fused call for :func:`cpu_target` and ``dtype`` (float32 or float64; None: JAX's default float
+    dtype); returns the library's path.
 
-    A failure is remembered for the process and target: later calls raise it again without rebuilding.
+    A failure is remembered for the process, target and dtype: later calls raise it again without rebuilding.
 
     Raises:
         NativeUnavailable: a bad or unrunnable target, no compiler, a failed build or load, an unusable
             cache directory, or a jax without ``jax.ffi``.
     """
-    return _loaded(progress)[1][0]
+    return _loaded(progress, dtype)[1][0]
 
 
 def vector_bytes() -> int:
@@ -264,26 +276,37 @@ def vector_bytes() -> int:
     return _loaded(progress=True)[1][1]
 
 
-def _loaded(progress: bool) -> tuple[str, tuple[Path, int]]:
+def _loaded(progress: bool, dtype=None) -> tuple[str, tuple[Path, int]]:
     target = cpu_target()
-    if target not in _state:
-        try:
-            _state[target] = _register(target, progress)
-        except NativeUnavailable as error:
-            _state[target] = error
-    if isinstance(_state[target], NativeUnavailable):
-        raise _state[target]
-    return target, _state[target]
+    name = np.dtype(jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype).name
+    if name not in _FLOAT_BITS:
+        raise ValueError(f"the fused CPU products take float32 or float64, got {name}")
+    with _state_lock:
+        outcomes = _state.setdefault(target, {})
+        if name not in outcomes:
+            try:
+                outcomes[name] = _register(target, name, progress)
+            except NativeUnavailable as error:
+                outcomes[name] = error
+    if isinstance(outcomes[name], NativeUnavailable):
+        raise outcomes[name]
+    return target, outcomes[name]
 
 
-def _register(target: str, progress: bool) -> tuple[Path, int]:
+def _target_name(call: str, target: str, dtype) -> str:
+    """The XLA target name of ``call``'s handler in the library for ``target`` and ``dtype``."""
+    return f"{_HANDLERS[call][0]}_{target}_{np.dtype(dtype).name}"
+
+
+def _register(target: str, dtype: str, progress: bool) -> tuple[Path, int]:
     if not hasattr(jax, "ffi"):
         raise NativeUnavailable(f"jax {jax.__version__} has no jax.ffi (needs jax >= 0.4.38)")
     compiler = _compiler()
     try:
-        path, library = _open(compiler, target, progress)
-        for name, symbol in _HANDLERS.values():
-            jax.ffi.register_ffi_target(f"{name}_{target}", jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
+        path, library = _open(compiler, target, progress, dtype)
+        for call, (_, symbol) in _HANDLERS.items():
+            jax.ffi.register_ffi_target(_target_name(call, target, dtype), jax.ffi.pycapsule(getattr(library, symbol)),
+                                        platform="cpu")
         width = ctypes.c_int.in_dll(library, "subdiv_jax_vector_bytes").value
     except (OSError, AttributeError, ValueError, subprocess.SubprocessError) as error:
         raise NativeUnavailable(f"{type(error).__name__}: {error}") from error
@@ -324,15 +347,15 @@ def transpose(layout: SurfaceLayout, *cotangents: Float[Array, "..."]) -> Float[
     Race-free on XLA's threads: tasks form their faces' support cotangents, then each control point sums
     the slots that gather it (:func:`_transposed_gather`, built once per layout).
     """
-    target, _ = _loaded(progress=True)
     if len(cotangents) not in (1, 2, 3):
         raise ValueError(f"a transpose takes 1, 2 or 3 arrays, got {len(cotangents)}")
     kinds = ("values",) if len(cotangents) == 1 else ("values", "du", "dv")
     dtype = cotangents[0].dtype
-    groups, fields, total = _group_buffers(layout.groups, dtype, kinds, transposed_banks=False)
+    target, _ = _loaded(progress=True, dtype=dtype)
+    groups, fields, total = _group_buffers(layout, dtype, kinds, transposed_banks=False)
     offsets, slots = _transposed_gather(layout, groups[1::6])
     out = jax.ShapeDtypeStruct((layout.num_vertices, 3), dtype)
-    call = jax.ffi.ffi_call(f"{_HANDLERS['transpose'][0]}_{target}", out, vmap_method="expand_dims")
+    call = jax.ffi.ffi_call(_target_name("transpose", target, dtype), out, vmap_method="expand_dims")
     return call(*cotangents, *_refined_buffers(layout, dtype), *groups, offsets, slots, groups=fields,
                 vertices=np.int64(layout.num_vertices), rows=np.int64(total), kinds=np.int64(len(cotangents)))
 
@@ -362,9 +385,9 @@ def _refined_buffers(layout: SurfaceLayout, dtype) -> list[np.ndarray]:
 def _call(layout: SurfaceLayout, control, kind: str):
     """One fused call of ``kind`` (points, normals or derivatives; see products.cc). Under ``vmap`` the
     batch runs in the same call, as frames: each task's table rows are reused for every frame."""
-    target, _ = _loaded(progress=True)
+    target, _ = _loaded(progress=True, dtype=control.dtype)
     derived = ("values", "du", "dv") if kind != "points" else ("values",)
-    groups, fields, total = _group_buffers(layout.groups, control.dtype, derived)
+    groups, fields, total = _group_buffers(layout, control.dtype, derived)
     buffers = [control, *_refined_buffers(layout, control.dtype), *groups]
     if kind == "normals":  # the fallback normals are filled in the same call: XLA then reuses its output buffers
         tangents = layout.tangent_rows is not None
@@ -374,14 +397,27 @@ def _call(layout: SurfaceLayout, control, kind: str):
                     np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
     out = jax.ShapeDtypeStruct((total, 3), control.dtype)
     outs = {"points": out, "normals": (out, out), "derivatives": (out, jax.ShapeDtypeStruct((2, total, 3), control.dtype))}
-    call = jax.ffi.ffi_call(f"{_HANDLERS[kind][0]}_{target}", outs[kind], vmap_method="expand_dims")
+    call = jax.ffi.ffi_call(_target_name(kind, target, control.dtype), outs[kind], vmap_method="expand_dims")
     return call(*buffers, groups=fields, vertices=np.int64(layout.num_vertices), rows=np.int64(total))
 
 
-def _group_buffers(groups, dtype, kinds, transposed_banks: bool = True):
-    """Each group's (matrix, gather, valid rows, bank index, separable rows, columns), its fields (see products.cc),
-    and the row count; without ``transposed_banks`` (transposes) every bank as stacked.
+# Per layout and (dtype, kinds, transposed banks), the groups' buffers: a grad of normals traces them 3-4 times.
+_GROUP_BUFFERS: weakref.WeakKeyDictionary[SurfaceLayout, dict] = weakref.WeakKeyDictionary()
+
+
+def _group_buffers(layout: SurfaceLayout, dtype, kinds: tuple[str, ...], transposed_banks: bool = True):
+    """Each of the layout's groups' (matrix, gather, valid rows, bank index, separable rows, columns), its
+    fields (see products.cc), and the row count; without ``transposed_banks`` (transposes) every bank as
+    stacked. Built once per layout and key (the arrays are shared by every trace: not to be written).
     """
+    key = (np.dtype(dtype).name, tuple(kinds), bool(transposed_banks))
+    cached = _GROUP_BUFFERS.setdefault(layout, {})
+    if key not in cached:
+        cached[key] = _built_group_buffers(layout.groups, *key)
+    return cached[key]
+
+
+def _built_group_buffers(groups, dtype, kinds, transposed_banks):
     buffers, fields, total = [], [], 0
     for group in groups:
         separable = _separable(group, dtype)

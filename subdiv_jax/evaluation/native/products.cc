@@ -67,6 +67,17 @@ namespace {
 
 constexpr int kFields = 14;
 
+// The element type this build runs: -DSUBDIV_JAX_FLOAT_BITS=32 or 64 builds one (half the first build),
+// 0 (the default) both.
+#ifndef SUBDIV_JAX_FLOAT_BITS
+#define SUBDIV_JAX_FLOAT_BITS 0
+#endif
+static_assert(SUBDIV_JAX_FLOAT_BITS == 0 || SUBDIV_JAX_FLOAT_BITS == 32 || SUBDIV_JAX_FLOAT_BITS == 64,
+              "SUBDIV_JAX_FLOAT_BITS is 32, 64 or 0 (both)");
+constexpr const char* kDtypes = SUBDIV_JAX_FLOAT_BITS == 32   ? "this build of the kernel runs float32 only"
+                                : SUBDIV_JAX_FLOAT_BITS == 64 ? "this build of the kernel runs float64 only"
+                                                              : "control points must be float32 or float64";
+
 // The SIMD width of the instruction set this is compiled for (-march; -DSUBDIV_JAX_VECTOR_BYTES overrides):
 // vectors wider than the registers are split and spilled to the stack (AVX2 ran 64-byte vectors 15x slower).
 #ifndef SUBDIV_JAX_VECTOR_BYTES
@@ -634,16 +645,17 @@ struct Queue {
   bool closed = false;
 };
 
-// work(item, scratch) for items [0, items), on the calling thread and (with enough items) pool threads.
+// work(item, scratch) for items [0, items), on the calling thread and pool threads, one helper per
+// `per_helper` items (large items, such as a whole frame, take 1).
 template <typename T, typename Work>
-void parallel(ffi::ThreadPool& pool, int64_t items, Work work) {
+void parallel(ffi::ThreadPool& pool, int64_t items, Work work, int64_t per_helper = kTasksPerHelper) {
   auto drain = [&work, items](std::atomic<int64_t>& next) {
     std::vector<T> scratch;
     for (int64_t i = next.fetch_add(1); i < items; i = next.fetch_add(1)) work(i, scratch);
   };
   auto queue = std::make_shared<Queue>();
   // The caller works too: with the pool's threads beside it, one helper fewer keeps one thread per core.
-  const int64_t helpers = std::min<int64_t>(pool.num_threads() - 1, items / kTasksPerHelper);
+  const int64_t helpers = std::min<int64_t>({pool.num_threads() - 1, items / per_helper, items - 1});
   for (int64_t h = 0; h < helpers; ++h) {
     pool.Schedule([queue, &drain]() {
       {
@@ -809,7 +821,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
   if (refined.count) {
     const T* weight = static_cast<const T*>(refined.weights);
     extended.resize(static_cast<size_t>(frames * 3 * extended_count));
-    for (int64_t f = 0; f < frames; ++f) {
+    parallel<T>(pool, frames, [&](int64_t f, std::vector<T>&) {  // frames apart; within one, in order
       T* x = extended.data() + f * 3 * extended_count;
       std::copy(control + f * 3 * vertices, control + (f + 1) * 3 * vertices, x);
       for (int64_t r = 0; r < refined.count; ++r) {
@@ -821,7 +833,7 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
         }
         std::copy(sum, sum + 3, x + 3 * (vertices + r));
       }
-    }
+    }, 1);
     control = extended.data();
   }
   std::vector<GroupView> views;
@@ -877,28 +889,11 @@ ffi::Error evaluate(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
 template <int kInputs>
 constexpr int kKindsOf = kInputs == 1 ? 1 : 3;
 
-// Of one row: from the cotangent of its unit normal and its du, dv, the cotangents of du and dv (above).
-template <typename T>
-inline void normal_cotangents(const T* ct_n, const T* du, const T* dv, bool safe, T* ct_du, T* ct_dv) {
-  T c[3];
-  cross(du, dv, c);
-  const T squared = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
-  if (safe && !(squared > 0)) {
-    for (int k = 0; k < 3; ++k) ct_du[k] = T(0), ct_dv[k] = T(0);
-    return;
-  }
-  const T scale = T(1) / std::sqrt(squared);
-  const T n[3] = {c[0] * scale, c[1] * scale, c[2] * scale};
-  const T along = n[0] * ct_n[0] + n[1] * ct_n[1] + n[2] * ct_n[2];
-  const T g[3] = {(ct_n[0] - n[0] * along) * scale, (ct_n[1] - n[1] * along) * scale, (ct_n[2] - n[2] * along) * scale};
-  cross(dv, g, ct_du);
-  cross(g, du, ct_dv);
-}
-
-// normal_cotangents lane by lane: given the normals' cotangents in ct (replaced by du's) and du, dv (du
-// replaced by dv's), in plain loops over the lanes that the compiler vectorises.
+// Of kLanes rows at once (in plain loops over the lanes that the compiler vectorises; one row: kLanes = 1),
+// from the cotangents of their unit normals in ct and their du, dv, the cotangents of du and dv (above): ct
+// becomes du's, du becomes dv's.
 template <typename T, int kLanes>
-inline void normal_cotangent_lanes(T (*ct)[kLanes], T (*du)[kLanes], const T (*dv)[kLanes], bool safe) {
+inline void normal_cotangents(T (*ct)[kLanes], T (*du)[kLanes], const T (*dv)[kLanes], bool safe) {
   for (int f = 0; f < kLanes; ++f) {
     const T c0 = du[1][f] * dv[2][f] - du[2][f] * dv[1][f], c1 = du[2][f] * dv[0][f] - du[0][f] * dv[2][f],
             c2 = du[0][f] * dv[1][f] - du[1][f] * dv[0][f];
@@ -938,7 +933,7 @@ inline void load_lanes(const T* const* ct, bool safe, int64_t first, int64_t str
     if constexpr (kInputs == 3)
       for (int c = 0; c < 3; ++c) dv[c][f] = ct[sources[3]][at + c];
   }
-  if constexpr (kInputs == 3) normal_cotangent_lanes<T, kLanes>(lanes[1], lanes[2], dv, safe);
+  if constexpr (kInputs == 3) normal_cotangents<T, kLanes>(lanes[1], lanes[2], dv, safe);
 }
 
 // Rows [0, rows) of one matrix (row-major (kinds * kind_rows, m)) for faces [first, first + count) in SIMD
@@ -984,15 +979,17 @@ void face_transpose(const GroupView& g, const T* const* ct, const Task& t, T* sl
   for (; o < valid_end && *o < (t.first + t.count) * rows; ++o) {
     const int64_t face = *o / rows, r = *o % rows, out = g.out_offset + (o - g.valid);
     T* s = slots + 3 * face * m;
-    T kinds[3][3];
-    for (int c = 0; c < 3; ++c) kinds[0][c] = ct[0][3 * out + c];
-    if constexpr (kInputs == 2)
-      for (int q = 1; q < 3; ++q)
-        for (int c = 0; c < 3; ++c) kinds[q][c] = ct[q][3 * out + c];
-    if constexpr (kInputs == 3)
-      normal_cotangents(ct[3] + 3 * out, ct[1] + 3 * out, ct[2] + 3 * out, g.safe, kinds[1], kinds[2]);
+    T kinds[3][3][1];  // (kind, x y z, one lane)
+    // Values; du, dv's cotangents, or with normals the normal's cotangent and du, turned into them.
+    const int sources[3] = {0, kInputs == 3 ? 3 : 1, kInputs == 3 ? 1 : 2};
+    for (int q = 0; q < kKinds; ++q)
+      for (int c = 0; c < 3; ++c) kinds[q][c][0] = ct[sources[q]][3 * out + c];
+    if constexpr (kInputs == 3) {
+      const T dv[3][1] = {{ct[2][3 * out]}, {ct[2][3 * out + 1]}, {ct[2][3 * out + 2]}};
+      normal_cotangents<T, 1>(kinds[1], kinds[2], dv, g.safe);
+    }
     for (int q = 0; q < kKinds; ++q) {
-      const T* c = kinds[q];
+      const T c[3] = {kinds[q][0][0], kinds[q][1][0], kinds[q][2][0]};
       const T* w = W + ((static_cast<int64_t>(g.bank_index[face]) * kKinds + q) * rows + r) * m;
       for (int64_t k = 0; k < m; ++k) {
         s[3 * k] += w[k] * c[0];
@@ -1146,13 +1143,10 @@ ffi::Error transpose(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<co
   const int64_t slot_count = first_slot[count], extended_count = vertices + refined.count;
   const int32_t* offsets = static_cast<const int32_t*>(offsets_buffer->untyped_data());
   const int32_t* slot_list = static_cast<const int32_t*>(slots_buffer->untyped_data());
+  const int64_t listed = static_cast<int64_t>(slots_buffer->element_count());
   if (static_cast<int64_t>(offsets_buffer->element_count()) != extended_count + 1 || offsets[0] != 0 ||
-      offsets[extended_count] != static_cast<int64_t>(slots_buffer->element_count()))
+      offsets[extended_count] != listed || (listed && !slot_count))
     return ffi::Error::InvalidArgument("the CSR's offsets do not match the extended control points and slots");
-  for (int64_t j = 0; j < extended_count; ++j)
-    if (offsets[j + 1] < offsets[j]) return ffi::Error::InvalidArgument("the CSR's offsets must not decrease");
-  for (int64_t e = 0; e < offsets[extended_count]; ++e)
-    if (slot_list[e] < 0 || slot_list[e] >= slot_count) return ffi::Error::InvalidArgument("CSR slot out of range");
   std::vector<T> slots(static_cast<size_t>(frames * 3 * slot_count));
   const int64_t task_count = static_cast<int64_t>(tasks.size());
   parallel<T>(pool, task_count * frames, [&](int64_t i, std::vector<T>& scratch) {
@@ -1174,8 +1168,13 @@ ffi::Error transpose(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<co
     const T* s = slots.data() + f * 3 * slot_count;
     for (int64_t j = begin; j < std::min(begin + kPointsPerTask, extended_count); ++j) {
       T sum[3] = {};
-      for (int32_t e = offsets[j]; e < offsets[j + 1]; ++e)
-        for (int c = 0; c < 3; ++c) sum[c] += s[3 * static_cast<int64_t>(slot_list[e]) + c];
+      // The CSR is built per layout (native._transposed_gather), not checked per call: clamped offsets and
+      // unsigned minima make a bad one give wrong sums, never a read outside the buffers.
+      const int64_t from = std::clamp<int64_t>(offsets[j], 0, listed), to = std::clamp<int64_t>(offsets[j + 1], from, listed);
+      for (int64_t e = from; e < to; ++e) {
+        const int64_t slot = std::min<uint32_t>(slot_list[e], slot_count - 1);
+        for (int c = 0; c < 3; ++c) sum[c] += s[3 * slot + c];
+      }
       T* x = j < vertices ? out + 3 * (f * vertices + j) : refined_ct.data() + 3 * (f * refined.count + j - vertices);
       std::copy(sum, sum + 3, x);
     }
@@ -1194,7 +1193,7 @@ ffi::Error transpose(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<co
           for (int c = 0; c < 3; ++c) target[c] += w * x[c];
         }
       }
-    });
+    }, 1);
   }
   return ffi::Error::Success();
 }
@@ -1208,15 +1207,19 @@ ffi::Error dispatch(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<con
   if (kDerived<kMode> && second->element_type() != points->element_type())
     return ffi::Error::InvalidArgument("outputs must have one dtype");
   switch (points->element_type()) {
+#if SUBDIV_JAX_FLOAT_BITS != 64
     case ffi::DataType::F32:
       return evaluate<float, kMode>(pool, args, groups, vertices, total, static_cast<float*>(points->untyped_data()),
                                     static_cast<float*>(s), second_elements, point_elements);
+#endif
+#if SUBDIV_JAX_FLOAT_BITS != 32
     case ffi::DataType::F64:
       return evaluate<double, kMode>(pool, args, groups, vertices, total,
                                      static_cast<double*>(points->untyped_data()), static_cast<double*>(s),
                                      second_elements, point_elements);
+#endif
     default:
-      return ffi::Error::InvalidArgument("control points must be float32 or float64");
+      return ffi::Error::InvalidArgument(kDtypes);
   }
 }
 
@@ -1241,23 +1244,32 @@ ffi::Error transposed(ffi::ThreadPool pool, ffi::RemainingArgs args, ffi::Span<c
                       int64_t vertices, int64_t rows, int64_t kinds, ffi::Result<ffi::AnyBuffer> out) {
   const int64_t elements = static_cast<int64_t>(out->element_count());
   const bool single = out->element_type() == ffi::DataType::F32;
-  if (!single && out->element_type() != ffi::DataType::F64)
-    return ffi::Error::InvalidArgument("cotangents must be float32 or float64");
-  switch (kinds * 2 + single) {  // kinds: the inputs (kInputs)
-    case 2: return transpose<double, 1>(pool, args, groups, vertices, rows, static_cast<double*>(out->untyped_data()), elements);
-    case 3: return transpose<float, 1>(pool, args, groups, vertices, rows, static_cast<float*>(out->untyped_data()), elements);
-    case 4: return transpose<double, 2>(pool, args, groups, vertices, rows, static_cast<double*>(out->untyped_data()), elements);
-    case 5: return transpose<float, 2>(pool, args, groups, vertices, rows, static_cast<float*>(out->untyped_data()), elements);
-    case 6: return transpose<double, 3>(pool, args, groups, vertices, rows, static_cast<double*>(out->untyped_data()), elements);
-    case 7: return transpose<float, 3>(pool, args, groups, vertices, rows, static_cast<float*>(out->untyped_data()), elements);
-    default: return ffi::Error::InvalidArgument("a transpose takes 1, 2 or 3 inputs");
+  if ((single ? SUBDIV_JAX_FLOAT_BITS == 64 : SUBDIV_JAX_FLOAT_BITS == 32 || out->element_type() != ffi::DataType::F64))
+    return ffi::Error::InvalidArgument(kDtypes);
+  if (kinds < 1 || kinds > 3) return ffi::Error::InvalidArgument("a transpose takes 1, 2 or 3 inputs");
+#if SUBDIV_JAX_FLOAT_BITS != 32
+  if (!single) {
+    double* x = static_cast<double*>(out->untyped_data());
+    return kinds == 1   ? transpose<double, 1>(pool, args, groups, vertices, rows, x, elements)
+           : kinds == 2 ? transpose<double, 2>(pool, args, groups, vertices, rows, x, elements)
+                        : transpose<double, 3>(pool, args, groups, vertices, rows, x, elements);
   }
+#endif
+#if SUBDIV_JAX_FLOAT_BITS != 64
+  float* x = static_cast<float*>(out->untyped_data());
+  return kinds == 1   ? transpose<float, 1>(pool, args, groups, vertices, rows, x, elements)
+         : kinds == 2 ? transpose<float, 2>(pool, args, groups, vertices, rows, x, elements)
+                      : transpose<float, 3>(pool, args, groups, vertices, rows, x, elements);
+#else
+  return ffi::Error::InvalidArgument(kDtypes);  // (not reached)
+#endif
 }
 
 }  // namespace
 
-// The vector width this build runs (what native resolved to), for reports.
+// The vector width this build runs (what native resolved to), for reports, and its float bits (0: both).
 extern "C" const int subdiv_jax_vector_bytes = kVectorBytes;
+extern "C" const int subdiv_jax_float_bits = SUBDIV_JAX_FLOAT_BITS;
 
 #define SUBDIV_JAX_BIND ffi::Ffi::Bind().Ctx<ffi::ThreadPool>().RemainingArgs().Attr<ffi::Span<const int64_t>>("groups") \
     .Attr<int64_t>("vertices").Attr<int64_t>("rows")
