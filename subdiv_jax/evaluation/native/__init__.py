@@ -255,6 +255,9 @@ _UNNAMED = re.compile(r"products-[0-9a-f]{24}\.so")  # builds from before target
 # Per target and dtype, this process's outcome: (library path, vector bytes), or a NativeUnavailable.
 _state: dict[str, dict[str, tuple[Path, int] | NativeUnavailable]] = {}
 _state_lock = threading.Lock()  # a Surface's builder thread and a trace may load at once
+# The XLA targets this process registered, each with its build's name: XLA takes a name once, and the same
+# build found again (the state reset, another cache directory) runs as registered.
+_registered: dict[str, str] = {}
 
 
 def load(progress: bool = True, dtype=None) -> Path:
@@ -305,8 +308,10 @@ def _register(target: str, dtype: str, progress: bool) -> tuple[Path, int]:
     try:
         path, library = _open(compiler, target, progress, dtype)
         for call, (_, symbol) in _HANDLERS.items():
-            jax.ffi.register_ffi_target(_target_name(call, target, dtype), jax.ffi.pycapsule(getattr(library, symbol)),
-                                        platform="cpu")
+            name = _target_name(call, target, dtype)
+            if _registered.get(name) != path.name:
+                jax.ffi.register_ffi_target(name, jax.ffi.pycapsule(getattr(library, symbol)), platform="cpu")
+                _registered[name] = path.name
         width = ctypes.c_int.in_dll(library, "subdiv_jax_vector_bytes").value
     except (OSError, AttributeError, ValueError, subprocess.SubprocessError) as error:
         raise NativeUnavailable(f"{type(error).__name__}: {error}") from error
