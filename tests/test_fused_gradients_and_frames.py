@@ -145,7 +145,9 @@ def test_frames_run_in_one_fused_call_equal_to_each_frame(x64, monkeypatch, case
     gradient = jax.jit(jax.grad(lambda f: jnp.sum(w * surface.points(f))))
     text = gradient.lower(frames).as_text()
     assert text.count("subdiv_jax_transpose") == 1 and "while" not in text
-    expected = [jax.grad(lambda p, w=w_k: jnp.sum(w * _points(surface.layout, False, p)))(p) for p, w_k in zip(frames, w)]
+    # XLA's gradient of each frame alone, compiled once (run op by op it takes seconds per frame).
+    per_frame = jax.jit(jax.grad(lambda p, w_k: jnp.sum(w_k * _points(surface.layout, False, p))))
+    expected = [per_frame(p, w_k) for p, w_k in zip(frames, w)]
     _assert_close(gradient(frames), np.stack(expected), rtol=1e-12)
 
 
