@@ -57,6 +57,22 @@ def _remesh() -> Cage:
     return load_cage(DATA / "targets" / "spot_remeshed_tri_lowres.obj")
 
 
+def _flipped_cube() -> Cage:
+    """The triangle cube on the unit sphere with two edges flipped: closed, valences 3 to 8,
+    as the Spot remesh's but on 48 faces instead of 1654."""
+    cube = load_cage(DATA / "cages" / "cube_tri_odedstein.obj")
+    faces = [list(face) for face in cube.faces]
+    for a, b in ((5, 9), (8, 9)):
+        (i, f), (j, g) = [(k, face) for k, face in enumerate(faces) if a in face and b in face]
+        c, d = (next(v for v in face if v not in (a, b)) for face in (f, g))
+        first, second = (a, b) if f[(f.index(a) + 1) % 3] == b else (b, a)  # f runs first -> second
+        faces[i], faces[j] = [first, d, c], [d, second, c]
+    vertices = cube.vertices - cube.vertices.mean(axis=0)
+    cage = Cage.from_arrays(vertices / np.linalg.norm(vertices, axis=1)[:, None], faces)
+    assert set(np.bincount(np.ravel(cage.mesh.edges))) == set(range(3, 9)) and not cage.mesh.boundary_vertices
+    return cage
+
+
 def _open_cube() -> Cage:
     """The triangle cube refined once with Loop, three faces taken out: boundaries, valences 4 to 6."""
     return _opened(_split(load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop"), [0, 50, 51])
@@ -125,7 +141,8 @@ CASES = [  # name, cage, scheme, n, whether some faces are matched with arrays
     ("spot, adaptive", lambda: _spot(False), "catmull-clark", np.random.default_rng(1).integers(1, 4, 180), True),
     ("cube", lambda: load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop", 3, True),
     ("book", _book, "catmull-clark", 2, False),
-    ("spot remesh", _remesh, "butterfly", 2, True),
+    ("flipped cube", _flipped_cube, "butterfly", 2, True),
+    ("flipped cube split once", lambda: _split(_flipped_cube(), "loop"), "butterfly", 2, True),
     ("spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_control_mesh.obj")), "kobbelt", 2, True),
     ("open cube", _open_cube, "butterfly", 2, True),
     ("open spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_open_control_mesh.obj")), "kobbelt", 2,
