@@ -20,15 +20,17 @@ CAGES = SHARED / "data" / "cages"
 
 pytestmark = pytest.mark.skipif(shutil.which("g++") is None, reason="the fused products need a C++ compiler")
 
-# Shared tables (separable, with EVs and tangent masks), per-face banks in lanes and one face at a time,
-# refined vertices over levels, creases with corners, and an open cage with boundary corners.
-CASES = [(CAGES / "spot_control_mesh.obj", "catmull-clark", 2, True),
+# Shared tables (separable, turned or not, with EVs and tangent masks: Spot at n = 1 has every shared path
+# of n = 2 in 26 groups instead of 63), per-face banks in lanes and one face at a time, refined vertices over
+# levels, creases with corners, an open cage with boundary corners, and per-face matrices transposed (face rows).
+CASES = [(CAGES / "spot_control_mesh.obj", "catmull-clark", 1, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, True),
          (CAGES / "torus_quad_cgal.off", "catmull-clark", 5, False),
          (SHAPES / "loop_cube.obj", "butterfly", 6, False),
          (SHAPES / "catmark_torus.obj", "kobbelt", 3, True),
          (SHAPES / "catmark_cube_creases1.obj", "catmull-clark", 4, False),
-         (SHAPES / "loop_saddle_edgecorner.obj", "loop", 4, False)]
+         (SHAPES / "loop_saddle_edgecorner.obj", "loop", 4, False),
+         (CAGES / "spot_control_mesh.obj", "catmull-clark", 2, False)]
 
 
 def _surface(monkeypatch, path, scheme, n, share):
@@ -110,7 +112,7 @@ def test_check_grads_through_the_fused_path(x64, monkeypatch):
     check_grads(lambda p: surface.points_and_normals(p)[1], (control,), order=1, modes=("rev",))
 
 
-@pytest.mark.parametrize("case", [CASES[0], CASES[2]], ids=["shared", "per-face"])
+@pytest.mark.parametrize("case", [CASES[0], CASES[7]], ids=["shared", "per-face"])
 def test_fused_gradients_in_float32(monkeypatch, case):
     surface, control = _surface(monkeypatch, *case)
     control = jnp.asarray(control, jnp.float32)
@@ -125,7 +127,7 @@ def _frames(control, count=4):
     return np.stack([control + rng.normal(scale=0.1, size=control.shape) for _ in range(count)])
 
 
-@pytest.mark.parametrize("case", [CASES[0], CASES[3], CASES[4]], ids=["shared", "per-face", "refined"])
+@pytest.mark.parametrize("case", [CASES[0], CASES[7], CASES[4]], ids=["shared", "per-face", "refined"])
 def test_frames_run_in_one_fused_call_equal_to_each_frame(x64, monkeypatch, case):
     surface, control = _surface(monkeypatch, *case)
     frames = jnp.asarray(_frames(control))
