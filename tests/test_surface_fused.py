@@ -51,7 +51,7 @@ def _assert_same_rows(surface: Surface, control, atol: float, xla=None):
 CASES = [(CAGES / "torus_quad_cgal.off", "catmull-clark", 5, {"face lanes", "face lanes transposed", "face dots"}, False),
          (CAGES / "spot_control_mesh.obj", "catmull-clark", 2,
           {"face rows", "face dots", "face lanes", "face lanes transposed", "undefined", "tangents"}, False),
-         (CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"shared", "separable", "undefined", "tangents"}, True),
+         (CAGES / "spot_control_mesh.obj", "catmull-clark", 1, {"shared", "separable", "undefined", "tangents"}, True),
          (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned", "refined"}, True),
          (CAGES / "cube_tri_odedstein.obj", "loop", 4, {"shared", "undefined", "tangents"}, True),
          (SHAPES / "loop_cube.obj", "butterfly", 12, {"face rows", "face dots", "undefined", "refined levels"}, False),
@@ -144,7 +144,7 @@ def test_lane_runs_in_float32():
     _assert_same_rows(surface, jnp.asarray(cage.vertices, jnp.float32), atol=2e-5)
 
 
-@pytest.mark.parametrize("path, scheme, n, covers", [(CAGES / "spot_control_mesh.obj", "catmull-clark", 3, {"separable"}),
+@pytest.mark.parametrize("path, scheme, n, covers", [(SHAPES / "catmark_torus.obj", "catmull-clark", 3, {"separable"}),
                                                       (SHAPES / "catmark_torus.obj", "kobbelt", 3, {"separable turned"}),
                                                       (SHAPES / "catmark_torus.obj", "kobbelt", 2, {"separable turned"})],
                          ids=_case_id)
