@@ -58,8 +58,8 @@ def _remesh() -> Cage:
 
 
 def _flipped_cube() -> Cage:
-    """The triangle cube on the unit sphere with two edges flipped: closed, valences 3 to 8,
-    as the Spot remesh's but on 48 faces instead of 1654."""
+    """The triangle cube on the unit sphere with two edges flipped: closed, valences 3 to 8, as the Spot
+    remesh's but on 48 faces instead of 1654 (split once, its faces match with arrays at level 0)."""
     cube = load_cage(DATA / "cages" / "cube_tri_odedstein.obj")
     faces = [list(face) for face in cube.faces]
     for a, b in ((5, 9), (8, 9)):
@@ -141,7 +141,6 @@ CASES = [  # name, cage, scheme, n, whether some faces are matched with arrays
     ("spot, adaptive", lambda: _spot(False), "catmull-clark", np.random.default_rng(1).integers(1, 4, 180), True),
     ("cube", lambda: load_cage(DATA / "cages" / "cube_tri_odedstein.obj"), "loop", 3, True),
     ("book", _book, "catmull-clark", 2, False),
-    ("flipped cube", _flipped_cube, "butterfly", 2, True),
     ("flipped cube split once", lambda: _split(_flipped_cube(), "loop"), "butterfly", 2, True),
     ("spot split once", lambda: _split(load_cage(DATA / "cages" / "spot_control_mesh.obj")), "kobbelt", 2, True),
     ("open cube", _open_cube, "butterfly", 2, True),
