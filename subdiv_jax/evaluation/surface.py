@@ -177,9 +177,9 @@ class Surface(eqx.Module):
 
         A side's normal is :meth:`points_and_normals`'s rule on that side alone: ``du x dv / |du x dv|``
         of the side's first patch sample; where that has no derivative (the centre of a sector), the
-        side's limit tangent plane ``t1 x t2``, ``t_k = l_k . P`` with the sector's tangent masks
-        (:func:`subdiv_jax.tables.tangents.sector_tangent_masks`), or where it has none the
-        area-weighted normal of the side's triangles. The first ``len(points)`` rows are
+        side's ``t1 x t2``, ``t_k = l_k . P`` with the sector's masks
+        (:func:`subdiv_jax.tables.tangents.sector_normal_masks`), or at the points without any (cone
+        points, valence-2 vertices, non-manifold points) the area-weighted normal of the side's triangles. The first ``len(points)`` rows are
         :meth:`normals`; the positions of every side of a point are that one point's, bit for bit.
         """
         return self._run(_side_normals, self._controls(control, normals=True))
@@ -193,11 +193,12 @@ class Surface(eqx.Module):
         subdominant left eigenvectors of the local subdivision matrix, exact and
         correctly rounded, see
         :func:`subdiv_jax.tables.tangents.ev_tangent_masks`; at the centre of a
-        dart, crease or corner sector those of the sector's matrix), on the side of
-        the surrounding triangles. At other points without derivatives (EVs of
-        Kobbelt's scheme, whose masks span two rings, EVs whose neighbourhood needs refinement, n-gon
-        centres, sectors without a tangent plane from their eigenvectors) and
-        everywhere for C^0 schemes (bilinear), it is the
+        dart, crease or corner sector the sector's masks,
+        :func:`subdiv_jax.tables.tangents.sector_normal_masks`), on the side of
+        the surrounding triangles; points whose configuration has none at the cage (n-gon centres,
+        EVs whose neighbourhood needs refinement) take those of the refined level where they are a
+        vertex with masks. At cone points, valence-2 vertices and non-manifold points (no tangent plane)
+        and everywhere for C^0 schemes (bilinear), it is the
         area-weighted normal of the sample triangles around the point (a float
         estimate). On an infinitely sharp crease every rule takes the owner's
         side only (see :meth:`side_normals`). Along a degenerate edge (v, v) (a face that repeats a
