@@ -24,7 +24,7 @@ from __future__ import annotations
 import warnings
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -170,30 +170,14 @@ class Cage:
     def _cut(self, scheme: SurfaceScheme) -> "ManifoldCover | None":
         """:meth:`manifold_cover`, computed."""
         mesh, faces = self.mesh, self.mesh.faces
-        size = [len(face) for face in faces]
-        first_corner = np.concatenate([[0], np.cumsum(size)])
-        joined = []  # corner pairs one vertex's fan shares across a manifold edge a -> b of f, b -> a of g
-        for e, x in enumerate(mesh.edge_sides):
-            if len(x) == 2 and e not in mesh.non_manifold_edges:
-                (f, c), (g, d) = x
-                joined.append((first_corner[f] + c, first_corner[g] + (d + 1) % size[g]))  # the corners at a
-                joined.append((first_corner[f] + (c + 1) % size[f], first_corner[g] + d))  # at b
-        fan_of_corner = connected_groups(int(first_corner[-1]), joined)
-        fans: dict[tuple[int, int], int] = {}  # (face, corner) -> fan number at its vertex
-        count = np.zeros(len(self.vertices), dtype=np.int64)
-        numbers: dict[int, int] = {}
-        for f, face in enumerate(faces):
-            for c, v in enumerate(face):
-                r = int(fan_of_corner[first_corner[f] + c])
-                if r not in numbers:
-                    numbers[r] = int(count[v])
-                    count[v] += 1
-                fans[(f, c)] = numbers[r]
+        fans = corner_fans(mesh)
+        count = fans.count
         if (count == 1).all():
             return None
         copies = np.concatenate([[0], np.cumsum(count)])
         origin = np.repeat(np.arange(len(self.vertices)), count)
-        cut_faces = [tuple(int(copies[v]) + fans[(f, c)] for c, v in enumerate(face)) for f, face in enumerate(faces)]
+        corners = half_edges(mesh)
+        cut_faces = [tuple(face.tolist()) for face in np.split(copies[corners.vertex] + fans.number, corners.first[1:])]
         for f, (face, cut) in enumerate(zip(faces, cut_faces)):
             if len(set(cut)) != len(cut):
                 v = next(v for v, w in zip(face, cut) if cut.count(w) > 1)
@@ -201,7 +185,7 @@ class Cage:
                                  "corners there); such a non-manifold cage is not evaluated")
         # OpenSubdiv's sharpening of the cage, per edge instance (a cut side has its own edge's) and per vertex.
         sharpened, sharpness = sharpened_edge_instances(mesh, scheme, self.features)
-        edges = {(cut_faces[f][c], cut_faces[f][(c + 1) % size[f]]): sharpness[e]
+        edges = {(cut_faces[f][c], cut_faces[f][(c + 1) % len(cut_faces[f])]): sharpness[e]
                  for e, x in enumerate(mesh.edge_sides) if sharpness[e] > 0 for f, c in x}
         vertices = {int(copy): s for v, s in sharpened.vertices.items() for copy in range(copies[v], copies[v + 1])}
         # A fan is consistently wound, so two sides on one edge in one fan at both ends wind oppositely.
@@ -272,6 +256,16 @@ class Cage:
                 "has no rules for holes, its boundaries follow its own boundary rules: drop the option with "
                 "cage.without_features() (the CLI's --drop-features)"
             )
+        if _closed_fans(self.mesh):
+            # One fan at every vertex, each directed edge once: a ring around each interior vertex, two
+            # boundary edges at each boundary vertex (the ends of its open fan).
+            corners = half_edges(self.mesh)
+            valence = np.bincount(corners.vertex, minlength=len(self.vertices))
+            interior = np.ones(len(self.vertices), dtype=bool)
+            interior[corners.vertex[corners.twin < 0]] = False
+            interior[corners.vertex[corners.following[corners.twin < 0]]] = False
+            if scheme.sharp_features or not (interior & (valence < 3)).any():
+                return  # (else the loop below names the vertex)
         for v in range(len(self.vertices)):
             if v in self.mesh.boundary_vertices:
                 self._check_boundary_fan(v)
@@ -439,6 +433,111 @@ def load_cage(path: str | Path, *, prim: str | None = None) -> Cage:
     if not tags:  # OFF and PLY have no place for features
         return cage
     return replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags[0]), cage.mesh))
+
+
+class HalfEdges(NamedTuple):
+    """A mesh's face sides as arrays, one per corner in face order (the side from that corner to the next).
+
+    Attributes:
+        vertex: (C,) the corner's vertex.
+        sizes: (F,) the face sizes.
+        first: (F,) each face's first corner.
+        following: (C,) the next corner in its face.
+        twin: (C,) the side running the other way (b -> a for a -> b), -1 where none (a boundary); where a
+            directed side repeats (``duplicated``), one of them.
+        face: (C,) the corner's face.
+        duplicated: whether a directed side a -> b occurs twice.
+    """
+
+    vertex: np.ndarray
+    sizes: np.ndarray
+    first: np.ndarray
+    following: np.ndarray
+    twin: np.ndarray
+    face: np.ndarray
+    duplicated: bool
+
+
+def half_edges(mesh: PolygonMesh) -> HalfEdges:
+    """:class:`HalfEdges` of the mesh, kept with it."""
+    found = mesh._cache.get("half edges")
+    if found is None:
+        sizes = np.fromiter(map(len, mesh.faces), dtype=np.int64, count=len(mesh.faces))
+        vertex = np.fromiter((v for face in mesh.faces for v in face), dtype=np.int64, count=int(sizes.sum()))
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        face = np.repeat(np.arange(len(sizes)), sizes)
+        following = np.arange(len(vertex)) + 1
+        following[first + sizes - 1] = first
+        V = mesh.num_vertices
+        code = vertex * V + vertex[following]
+        ranked = np.argsort(code)
+        ordered = code[ranked]
+        back = vertex[following] * V + vertex
+        at = np.minimum(np.searchsorted(ordered, back), len(code) - 1)
+        twin = np.where(ordered[at] == back, ranked[at], -1)
+        found = mesh._cache["half edges"] = HalfEdges(vertex, sizes, first, following, twin, face,
+                                                       bool((ordered[1:] == ordered[:-1]).any()))
+    return found
+
+
+class CornerFans(NamedTuple):
+    """Per corner (:class:`HalfEdges` order), ``number``: its fan among its vertex's fans, numbered in the
+    order of their first corners; ``count`` (V,): each vertex's fans (0 for a vertex in no face)."""
+
+    number: np.ndarray
+    count: np.ndarray
+
+
+def corner_fans(mesh: PolygonMesh) -> CornerFans:
+    """The fans of face corners around each vertex (see :meth:`Cage.manifold_cover`): corners joined
+    through manifold edges (two sides of opposite winding, not in ``mesh.non_manifold_edges``), kept
+    with the mesh."""
+    found = mesh._cache.get("corner fans")
+    if found is not None:
+        return found
+    corners = half_edges(mesh)
+    vertex, following = corners.vertex, corners.following
+    if mesh.has_edge_instances:
+        edge = np.fromiter((e for ids in mesh.face_edges for e in ids), dtype=np.int64, count=len(vertex))
+        bad = np.zeros(len(mesh.edges), dtype=bool)
+        bad[list(mesh.non_manifold_edges)] = True
+    else:
+        ends = np.sort(np.stack([vertex, vertex[following]]), axis=0)
+        _, edge = np.unique(ends[0] * mesh.num_vertices + ends[1], return_inverse=True)
+        edge = edge.reshape(-1)
+        bad = None
+    sides = np.argsort(edge, kind="stable")  # each edge's sides, face by face as ``edge_sides``
+    count = np.bincount(edge)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]])
+    pair = np.flatnonzero(count == 2)
+    h, g = sides[start[pair]], sides[start[pair] + 1]  # a -> b of f, b -> a of g where manifold
+    rising = vertex < vertex[following]
+    manifold = rising[h] != rising[g] if bad is None else ~bad[pair]
+    h, g = h[manifold], g[manifold]
+    # A fan's corners at a: (a of f, a of g); at b: (b of f, b of g).
+    fan = connected_groups(len(vertex), np.concatenate([np.stack([h, following[g]], 1), np.stack([following[h], g], 1)]))
+    _, first = np.unique(fan, return_index=True)  # each fan's first corner (labels are 0 .. L - 1)
+    owner = vertex[first]
+    fans = np.bincount(owner, minlength=mesh.num_vertices)
+    ranked = np.lexsort((first, owner))
+    number = np.empty(len(first), dtype=np.int64)
+    number[ranked] = np.arange(len(first)) - np.concatenate([[0], np.cumsum(fans)[:-1]])[owner[ranked]]
+    found = mesh._cache["corner fans"] = CornerFans(number[fan], fans)
+    return found
+
+
+def _closed_fans(mesh: PolygonMesh) -> bool:
+    """Whether every vertex is in one fan of faces and no directed side repeats: the mesh is a manifold
+    with ``halfedges`` and a ring (or one half disk) at each vertex."""
+    if mesh.has_edge_instances or half_edges(mesh).duplicated or not (corner_fans(mesh).count == 1).all():
+        return False
+    corners = half_edges(mesh)
+    return len(np.unique(corners.face * mesh.num_vertices + corners.vertex)) == len(corners.vertex)  # no repeats
+
+
+def closed_manifold(mesh: PolygonMesh) -> bool:
+    """Whether the mesh is a manifold without boundary (:func:`_closed_fans` and every side has a twin)."""
+    return _closed_fans(mesh) and bool((half_edges(mesh).twin >= 0).all())
 
 
 def connected_groups(count: int, pairs) -> np.ndarray:

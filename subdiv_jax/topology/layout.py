@@ -172,7 +172,8 @@ class SurfaceLayout:
         sample_point: per output sample, its global point.
         point_source: per global point, the output sample it is evaluated from (its owner:
             the first sample of that point).
-        triangles: (T, 3) global point indices, counter-clockwise.
+        triangles: (T, 3) global point indices, counter-clockwise (int32 where sides fit it, see
+            :func:`index_dtype`; ``normal_triangles`` and ``fallback_triangles`` alike).
         triangle_patch: per triangle, its patch.
         groups: the batched products of the owner samples; their valid outputs concatenated,
             in group order, are the global points in order (``point_source`` lists their samples).
@@ -510,6 +511,11 @@ def _patch_sides(faces: list[tuple[int, ...]], patches, size: int) -> np.ndarray
     return sides
 
 
+def index_dtype(count: int):
+    """int32 for indices below ``count`` where it holds them, else int64."""
+    return np.int32 if count <= np.iinfo(np.int32).max else np.int64
+
+
 def _face_levels(cage: Cage, n) -> tuple[int, np.ndarray | None]:
     """Validate n: an integer, or one integer >= 1 per cage face."""
     if isinstance(n, (int, np.integer)) and not isinstance(n, bool):
@@ -749,7 +755,8 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     renumber = np.empty(samples.num_points, dtype=np.int64)
     renumber[owning] = np.arange(len(row_sample))
     sample_point = renumber[old_point]
-    triangles = sample_point[samples.triangles]
+    # Sides number at most points + samples: the narrowest index type for them halves 6 M x 3 triangles.
+    triangles = sample_point.astype(index_dtype(2 * len(sample_point)))[samples.triangles]
     sample_row = np.full(len(sample_point), -1, dtype=np.int64)  # -1: no row (C^0 schemes skip repeats)
     sample_row[row_sample] = np.arange(len(row_sample))
     sample_row[repeat_sample] = len(row_sample) + np.arange(len(repeat_sample))
@@ -923,7 +930,7 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     n, classes, rows = (np.empty(total, dtype=np.int64) for _ in range(3))
     ij = np.empty((total, 2), dtype=np.int64)
     codes = np.full(total, -1, dtype=np.int64)
-    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=np.int64)
+    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=index_dtype(total))
     largest = max(len(face) for face in key_faces)
     coder = _PointCodes(num_vertices, len(key_faces), largest, 2 * int(max(side_counts.max(), resolution.max())),
                         1 + max(max(face) for face in side_instances))

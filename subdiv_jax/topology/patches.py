@@ -24,7 +24,7 @@ disk are few faces' each, wide, and slow to build at large n.
 from __future__ import annotations
 
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import NamedTuple
 from functools import lru_cache
 from fractions import Fraction
@@ -37,10 +37,12 @@ import numpy as np
 from subdiv_jax.exact.extraordinary import EVDisk, SectorKind, _compose, ev_disk
 from subdiv_jax.exact.meshes import PolygonMesh
 from subdiv_jax.exact.refinement import edge_point_index, face_point_index, refine, refine_part, sharpened_features
+from subdiv_jax.rules import bilinear
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
 from subdiv_jax.tables.surfaces import ev_face_table, face_support
+from subdiv_jax.topology.cage import closed_manifold, half_edges
 
 __all__ = ["ArrayMatches", "FaceRows", "Tile", "array_matches", "face_tiles", "mesh_face_rows"]
 
@@ -289,7 +291,14 @@ def _kept(mesh: PolygonMesh, name: str, scheme: SurfaceScheme, features: SharpFe
 
 
 def sharpened(mesh: PolygonMesh, scheme: SurfaceScheme, features: SharpFeatures) -> SharpFeatures:
-    """:func:`~subdiv_jax.exact.refinement.sharpened_features`, kept with the mesh."""
+    """:func:`~subdiv_jax.exact.refinement.sharpened_features`, kept with the mesh.
+
+    A closed manifold mesh without features has nothing to sharpen (no boundary or non-manifold edge, no
+    corner, no non-manifold vertex): only the flag is set, without visiting its vertices.
+    """
+    if (scheme.sharp_features and scheme.name != bilinear.NAME and not features.tagged and not features.sharpened
+            and closed_manifold(mesh)):
+        return _kept(mesh, "sharpened", scheme, features, lambda *_: replace(features, sharpened=True))
     return _kept(mesh, "sharpened", scheme, features, sharpened_features)
 
 
@@ -984,7 +993,7 @@ class ArrayMatches:
                 self._locate(mesh, scheme, features, within)
             return
         size, regular = lattice.face_size, lattice.regular_valence
-        corners, sizes, first, following, twin, face_of = _half_edges(mesh)
+        corners, sizes, first, following, twin, face_of, _ = half_edges(mesh)
         previous = np.empty_like(following)
         previous[following] = np.arange(len(corners))
         V = mesh.num_vertices
@@ -1061,7 +1070,7 @@ class ArrayMatches:
         with ``within``, of the faces within that many rings of an irregular or boundary vertex only."""
         lattice = scheme.lattice
         size, regular = lattice.face_size, lattice.regular_valence
-        corners, sizes, first, following, twin, _ = _half_edges(mesh)
+        corners, sizes, first, following, twin, _, _ = half_edges(mesh)
         if (sizes != size).any():
             return
         self._scheme, self._arrays = scheme, (corners, following, twin)
@@ -1213,24 +1222,6 @@ class ArrayMatches:
 # Rings around the irregular vertices within which a refined level's faces are matched with arrays: the faces
 # refined on the level above see such a vertex within their support (3 rings), their children within 8.
 _ARRAY_RINGS = 8
-
-
-def _half_edges(mesh: PolygonMesh):
-    """The mesh's half-edges as arrays: per half-edge (a face's corner, in face order) its vertex, the
-    face sizes, each face's first half-edge, the next half-edge in the face, the twin (-1 on a boundary)
-    and the face."""
-    sizes = np.array([len(face) for face in mesh.faces], dtype=np.int64)
-    corners = np.concatenate([np.array(face, dtype=np.int64) for face in mesh.faces])
-    first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    face_of = np.repeat(np.arange(len(sizes)), sizes)
-    following = np.arange(len(corners)) + 1
-    following[first + sizes - 1] = first
-    V = mesh.num_vertices
-    code = corners * V + corners[following]
-    ranked = np.argsort(code)
-    at = np.minimum(np.searchsorted(code[ranked], corners[following] * V + corners), len(code) - 1)
-    twin = np.where(code[ranked][at] == corners[following] * V + corners, ranked[at], -1)
-    return corners, sizes, first, following, twin, face_of
 
 
 @lru_cache(maxsize=1024)
