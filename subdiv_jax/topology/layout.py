@@ -608,12 +608,13 @@ class _FaceTiles:
     in this process if asked for again (a cache the workers could not write).
     """
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features, resolutions, calls: list, pool: TablePool):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features, resolutions, calls: list, pool: TablePool,
+                 computed: set):
         self.mesh, self.scheme, self.features, self.resolutions = mesh, scheme, features, resolutions
         self.calls, self.pool = calls, pool
         self.kept: dict = {}
         self.kept_items = 0
-        self.computed: set = set()
+        self.computed = computed  # shared with the look-ahead of the array matches (_tables_ahead)
 
     def _tiles(self, k: int):
         f, s, c = self.calls[k]
@@ -650,6 +651,23 @@ class _FaceTiles:
                     self.kept_items += items
         self.computed.update(missing)
         self.pool.compute(missing)
+
+
+def _tables_ahead(asks, pool: TablePool, computed: set) -> None:
+    """Make each call of ``asks`` (no arguments) within :func:`tables_on_disk` and compute the tables they miss
+    with the pool, in rounds until none is missing (``computed``: as :class:`_FaceTiles`' own)."""
+    while True:
+        missing: dict = {}
+        with tables_on_disk(computed):
+            for ask in asks:
+                try:
+                    ask()
+                except MissingTable as error:
+                    missing[error.request] = None
+        if not missing:
+            return
+        computed.update(missing)
+        pool.compute(missing)
 
 
 def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
@@ -693,26 +711,31 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     fast = np.zeros(len(patches), dtype=bool)
     matches = array_matches(cage.mesh, scheme, hierarchy.features[0])
     grouped = []  # (a group's faces that match at one resolution, their patches, the plain grids there, it)
-    if matches.groups:
-        patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
-        patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
-        rank = {piece: k for k, piece in enumerate(order)}
-        for group in matches.groups:
-            members = patch_of_face[group[0]]
-            keep = samples.template[members]  # plain grids: their samples are the table's at their count
-            resolution = samples.n[samples.offsets[members]]
-            for s in np.unique(resolution[keep]).tolist():
+    with TablePool(progress) as pool:
+        computed: set = set()  # the requests computed once (see _FaceTiles)
+        if matches.groups:
+            patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
+            patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
+            rank = {piece: k for k, piece in enumerate(order)}
+            asked = []  # (group, its faces' patches, which are plain grids, their counts, one of those counts)
+            for group in matches.groups:
+                members = patch_of_face[group[0]]
+                keep = samples.template[members]  # plain grids: their samples are the table's at their count
+                resolution = samples.n[samples.offsets[members]]
+                asked += [(group, members, keep, resolution, s) for s in np.unique(resolution[keep]).tolist()]
+            # The tables that decide the interpolatory groups' matches, computed ahead with the pool's workers.
+            _tables_ahead([lambda group=group, s=s: matches.at(group, s) for group, *_, s in asked], pool, computed)
+            for group, members, keep, resolution, s in asked:
                 matching, matched = matches.at(group, s)
                 at = (keep & (resolution == s))[matching]
                 if at.any():
                     fast[members[matching][at]] = True
                     grouped.append((matched, members[matching], at, s))
-    slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
-    # Every face_tiles call in order, so that the tables they miss in the disk cache are computed ahead, in parallel.
-    calls = [(int(matched[0][0]), s, None) for matched, _, _, s in grouped]
-    calls += [(patches[p][0], s, patches[p][1]) for s, p in (order[position] for position in slow)]
-    with TablePool(progress) as pool:
-        tiles_of = _FaceTiles(cage.mesh, scheme, cage.features, resolutions, calls, pool)
+        slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
+        # Every face_tiles call in order, so that the tables they miss in the disk cache are computed ahead, in parallel.
+        calls = [(int(matched[0][0]), s, None) for matched, _, _, s in grouped]
+        calls += [(patches[p][0], s, patches[p][1]) for s, p in (order[position] for position in slow)]
+        tiles_of = _FaceTiles(cage.mesh, scheme, cage.features, resolutions, calls, pool, computed)
         for k, (matched, members, at, s) in enumerate(grouped):
             tiles, count = tiles_of(k)
             tile = tiles[0]
