@@ -20,9 +20,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
-__all__ = ["PolygonMesh", "Ring"]
+import numpy as np
+
+__all__ = ["HalfEdges", "PolygonMesh", "Ring", "half_edges"]
 
 Edge = tuple[int, int]
 
@@ -268,11 +270,12 @@ class PolygonMesh:
 
     @cached_property
     def vertex_faces(self) -> tuple[tuple[int, ...], ...]:
-        lists: list[list[int]] = [[] for _ in range(self.num_vertices)]
-        for f, face in enumerate(self.faces):
-            for v in face:
-                lists[v].append(f)
-        return tuple(tuple(x) for x in lists)
+        """For each vertex, its faces in face order (a face once per corner there)."""
+        corners = half_edges(self)
+        order = np.argsort(corners.vertex, kind="stable")
+        faces = corners.face[order].tolist()
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(corners.vertex, minlength=self.num_vertices))]).tolist()
+        return tuple(tuple(faces[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
 
     @cached_property
     def vertex_edges(self) -> tuple[tuple[int, ...], ...]:
@@ -288,9 +291,11 @@ class PolygonMesh:
         """The ends of edges of one face side (with edge instances, by ``face_edges``)."""
         if self._instances is not None:
             return frozenset(v for e, sides in enumerate(self.edge_sides) if len(sides) == 1 for v in self.edges[e])
-        return frozenset(a for (a, b) in self.halfedges if (b, a) not in self.halfedges) | frozenset(
-            b for (a, b) in self.halfedges if (b, a) not in self.halfedges
-        )
+        corners = half_edges(self)
+        if corners.duplicated:
+            self.halfedges  # raises: a directed edge twice
+        alone = corners.twin < 0
+        return frozenset(corners.vertex[alone].tolist()) | frozenset(corners.vertex[corners.following[alone]].tolist())
 
     @cached_property
     def has_non_quads(self) -> bool:
@@ -344,6 +349,51 @@ class PolygonMesh:
     def valence(self, v: int) -> int:
         """Number of edges at v (for interior vertices, the number of faces)."""
         return sum(1 for (a, b) in self.edges if v in (a, b)) if v in self.boundary_vertices else len(self.vertex_faces[v])
+
+
+class HalfEdges(NamedTuple):
+    """A mesh's face sides as arrays, one per corner in face order (the side from that corner to the next).
+
+    Attributes:
+        vertex: (C,) the corner's vertex.
+        sizes: (F,) the face sizes.
+        first: (F,) each face's first corner.
+        following: (C,) the next corner in its face.
+        twin: (C,) the side running the other way (b -> a for a -> b), -1 where none (a boundary); where a
+            directed side repeats (``duplicated``), one of them.
+        face: (C,) the corner's face.
+        duplicated: whether a directed side a -> b occurs twice.
+    """
+
+    vertex: np.ndarray
+    sizes: np.ndarray
+    first: np.ndarray
+    following: np.ndarray
+    twin: np.ndarray
+    face: np.ndarray
+    duplicated: bool
+
+
+def half_edges(mesh: PolygonMesh) -> HalfEdges:
+    """:class:`HalfEdges` of the mesh, kept with it."""
+    found = mesh._cache.get("half edges")
+    if found is None:
+        sizes = np.fromiter(map(len, mesh.faces), dtype=np.int64, count=len(mesh.faces))
+        vertex = np.fromiter((v for face in mesh.faces for v in face), dtype=np.int64, count=int(sizes.sum()))
+        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+        face = np.repeat(np.arange(len(sizes)), sizes)
+        following = np.arange(len(vertex)) + 1
+        following[first + sizes - 1] = first
+        V = mesh.num_vertices
+        code = vertex * V + vertex[following]
+        ranked = np.argsort(code)
+        ordered = code[ranked]
+        back = vertex[following] * V + vertex
+        at = np.minimum(np.searchsorted(ordered, back), len(code) - 1)
+        twin = np.where(ordered[at] == back, ranked[at], -1)
+        found = mesh._cache["half edges"] = HalfEdges(vertex, sizes, first, following, twin, face,
+                                                       bool((ordered[1:] == ordered[:-1]).any()))
+    return found
 
 
 def _vtr_edges(faces: tuple[tuple[int, ...], ...]) -> tuple | None:

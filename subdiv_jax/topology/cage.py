@@ -30,7 +30,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from subdiv_jax.exact.meshes import PolygonMesh
+from subdiv_jax.exact.meshes import PolygonMesh, half_edges
 from subdiv_jax.exact.refinement import sharpened_edge_instances, sharpened_features
 from subdiv_jax.rules import bilinear
 from subdiv_jax.rules.sharpness import INFINITELY_SHARP, NO_FEATURES, BoundaryInterpolation, CreaseMethod, SharpFeatures
@@ -433,51 +433,6 @@ def load_cage(path: str | Path, *, prim: str | None = None) -> Cage:
     if not tags:  # OFF and PLY have no place for features
         return cage
     return replace(cage, features=parse_obj_tags(((str(path), n, words) for n, words in tags[0]), cage.mesh))
-
-
-class HalfEdges(NamedTuple):
-    """A mesh's face sides as arrays, one per corner in face order (the side from that corner to the next).
-
-    Attributes:
-        vertex: (C,) the corner's vertex.
-        sizes: (F,) the face sizes.
-        first: (F,) each face's first corner.
-        following: (C,) the next corner in its face.
-        twin: (C,) the side running the other way (b -> a for a -> b), -1 where none (a boundary); where a
-            directed side repeats (``duplicated``), one of them.
-        face: (C,) the corner's face.
-        duplicated: whether a directed side a -> b occurs twice.
-    """
-
-    vertex: np.ndarray
-    sizes: np.ndarray
-    first: np.ndarray
-    following: np.ndarray
-    twin: np.ndarray
-    face: np.ndarray
-    duplicated: bool
-
-
-def half_edges(mesh: PolygonMesh) -> HalfEdges:
-    """:class:`HalfEdges` of the mesh, kept with it."""
-    found = mesh._cache.get("half edges")
-    if found is None:
-        sizes = np.fromiter(map(len, mesh.faces), dtype=np.int64, count=len(mesh.faces))
-        vertex = np.fromiter((v for face in mesh.faces for v in face), dtype=np.int64, count=int(sizes.sum()))
-        first = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-        face = np.repeat(np.arange(len(sizes)), sizes)
-        following = np.arange(len(vertex)) + 1
-        following[first + sizes - 1] = first
-        V = mesh.num_vertices
-        code = vertex * V + vertex[following]
-        ranked = np.argsort(code)
-        ordered = code[ranked]
-        back = vertex[following] * V + vertex
-        at = np.minimum(np.searchsorted(ordered, back), len(code) - 1)
-        twin = np.where(ordered[at] == back, ranked[at], -1)
-        found = mesh._cache["half edges"] = HalfEdges(vertex, sizes, first, following, twin, face,
-                                                       bool((ordered[1:] == ordered[:-1]).any()))
-    return found
 
 
 class CornerFans(NamedTuple):

@@ -775,13 +775,15 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     owning = old_point[row_sample]  # the points of the owner samples, in output order
     if len(row_sample) != samples.num_points or np.bincount(owning, minlength=samples.num_points).max(initial=0) > 1:
         raise AssertionError("every limit point must be evaluated exactly once")
+    output_rows = np.arange(len(row_sample))
     renumber = np.empty(samples.num_points, dtype=np.int64)
-    renumber[owning] = np.arange(len(row_sample))
+    renumber[owning] = output_rows
     sample_point = renumber[old_point]
-    # Sides number at most points + samples: the narrowest index type for them halves 6 M x 3 triangles.
-    triangles = sample_point.astype(index_dtype(2 * len(sample_point)))[samples.triangles]
+    # Sides number at most points + samples: the narrowest index type for them halves 6 M x 3 triangles,
+    # written over the sample triangles (no longer needed).
+    triangles = _take_in_place(sample_point.astype(samples.triangles.dtype), samples.triangles)
     sample_row = np.full(len(sample_point), -1, dtype=np.int64)  # -1: no row (C^0 schemes skip repeats)
-    sample_row[row_sample] = np.arange(len(row_sample))
+    sample_row[row_sample] = output_rows
     sample_row[repeat_sample] = len(row_sample) + np.arange(len(repeat_sample))
     sample_undefined = np.ones(len(sample_point), dtype=bool)
     if derivative:
@@ -820,6 +822,21 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
         side_estimates, tuple(side_groups), side_rows,
     )
+
+
+# Indices per chunk of _take_in_place: its intp copy of them (8 MiB) stays in memory the allocator reuses.
+_TAKEN = 1 << 20
+
+
+def _take_in_place(values: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """``values[indices]`` written over ``indices`` (of values' dtype), chunk by chunk: a take converts its
+    indices to intp first, which for all of 6 M x 3 int32 triangles costs more in fresh pages than the take
+    ("wrap" of indices in range is the identity, and 5x faster than the default "clip" check)."""
+    flat = indices.reshape(-1)
+    for start in range(0, len(flat), _TAKEN):
+        part = flat[start:start + _TAKEN]
+        np.take(values, part, out=part, mode="wrap")
+    return indices
 
 
 def _spread_corners(triangles: np.ndarray, point: np.ndarray, corners: set, joined: dict) -> np.ndarray:
@@ -950,10 +967,11 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     triangle_offsets = np.concatenate([[0], np.cumsum(triangle_sizes)])
     total = int(offsets[-1])
     patch = np.repeat(np.arange(count), sizes)
-    n, classes, rows = (np.empty(total, dtype=np.int64) for _ in range(3))
+    n = np.empty(total, dtype=np.int64)
+    classes, rows = np.empty(total, dtype=np.int8), np.empty(total, dtype=index_dtype(total))  # (internal: narrow)
     ij = np.empty((total, 2), dtype=np.int64)
     codes = np.full(total, -1, dtype=np.int64)
-    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=index_dtype(total))
+    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=index_dtype(2 * total))  # (see surface_layout)
     largest = max(len(face) for face in key_faces)
     coder = _PointCodes(num_vertices, len(key_faces), largest, 2 * int(max(side_counts.max(), resolution.max())),
                         1 + max(max(face) for face in side_instances))
@@ -986,7 +1004,6 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
             members = np.flatnonzero(template & (resolution == r) & (whole == is_whole))
             if not len(members):
                 continue
-            at = offsets[members][:, None] + np.arange(len(grid))
             if len(members) == count:  # every patch: the arrays are (patch, sample) blocks in order
                 n[:] = r
                 classes.reshape(count, -1)[:] = grid_classes
@@ -994,15 +1011,17 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
                 ij.reshape(count, -1, 2)[:] = grid
                 np.add(grid_triangles, offsets[:-1, None, None], out=triangles.reshape(count, -1, 3))
             else:
+                at = offsets[members][:, None] + np.arange(len(grid))
                 n[at], classes[at], rows[at] = r, grid_classes, np.arange(len(grid))
                 ij[at] = grid
                 triangles[triangle_offsets[members][:, None] + np.arange(len(grid_triangles))] = (
                     grid_triangles + offsets[members][:, None, None])
             if is_whole:
                 faces = np.array([key_faces[patches[p][0]] for p in members], dtype=np.int64)
-                codes[at[:, boundary]] = coder.whole(lattice, faces, side_counts[members], instances_of(members), r, i, j)
+                codes[offsets[members][:, None] + boundary] = coder.whole(lattice, faces, side_counts[members],
+                                                                          instances_of(members), r, i, j)
             else:
-                codes[at[:, boundary]] = coder.split(*split_columns(members), r, i, j)
+                codes[offsets[members][:, None] + boundary] = coder.split(*split_columns(members), r, i, j)
     for p, (samples, patch_triangles) in listed.items():
         start = offsets[p]
         position = {sample: k for k, sample in enumerate(samples)}
@@ -1022,11 +1041,10 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
         codes[at] = np.where(inside, -1, found)
     boundary = np.flatnonzero(codes >= 0)
     names, first, inverse = np.unique(codes[boundary], return_index=True, return_inverse=True)
-    point = np.empty(total, dtype=np.int64)
-    point[boundary] = inverse.reshape(-1)
-    interior = np.flatnonzero(codes < 0)
-    point[interior] = len(names) + np.arange(len(interior))
     owned = codes < 0
+    point = np.cumsum(owned)  # interior samples: points of their own after the named ones, in order
+    point += len(names) - 1
+    point[boundary] = inverse.reshape(-1)
     owned[boundary[first]] = True
     vertex, edge = coder.vertex_and_edge(names)
     triangle_patch = np.repeat(np.arange(count), triangle_sizes)
@@ -1046,7 +1064,7 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
                     triangles[at] - offsets[p], point[offsets[p]:offsets[p + 1]],
                     {int(point_of_vertex[origin[v]]) for v in corners}, joined)
     return _LayoutSamples(patch, n, ij, classes, rows, point, owned, offsets, template, triangles, triangle_patch,
-                          vertex, edge, len(names) + len(interior))
+                          vertex, edge, len(names) + total - len(boundary))
 
 
 class _ShareGroups:
@@ -1163,7 +1181,7 @@ def _add_bundles(lattice: Lattice, samples: _LayoutSamples, s: int, batches, own
         tile = same[0][0]
         positions, patches, columns = (np.concatenate([batch[k] for batch in same]) for k in (1, 2, 3))
         positions = positions * _TILES
-        owned = samples.owned[samples.offsets[patches][:, None] + np.arange(len(classes))]
+        owned = np.lib.stride_tricks.sliding_window_view(samples.owned, len(classes))[samples.offsets[patches]]
         _, first, inverse = np.unique(np.packbits(owned, axis=1), axis=0, return_index=True, return_inverse=True)
         inverse = inverse.reshape(-1)
         members_of = np.argsort(inverse, kind="stable")
@@ -1315,15 +1333,16 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     triangles are those whose corner at the point is on that side.
     """
     corners = triangles if corners is None else corners
-    row_of = np.full(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, -1, dtype=np.int64)
-    row_of[undefined] = np.arange(len(undefined))
-    is_row = row_of >= 0
+    ranked = np.argsort(undefined, kind="stable")
+    ordered = undefined[ranked]
+    is_row = np.zeros(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, dtype=bool)
+    is_row[undefined] = True
     found = np.flatnonzero(is_row[corners.ravel()])  # (triangle, corner) pairs at the rows: few
     fallback, owners = [], []
     for corner in range(3):
         hit = found[found % 3 == corner] // 3
         fallback.append(np.roll(triangles[hit], -corner, axis=1))
-        owners.append(row_of[corners[hit, corner]])
+        owners.append(ranked[np.searchsorted(ordered, corners[hit, corner])])
     order = np.argsort(np.concatenate(owners), kind="stable")
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
