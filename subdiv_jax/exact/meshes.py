@@ -222,7 +222,15 @@ class PolygonMesh:
         (two faces may share a directed side) the whole cycle does, and a cycle of two faces is refused.
         """
         if self._instances is None:
-            return self.halfedges[(face[0], face[1])][0]
+            corners = half_edges(self)
+            if corners.duplicated:
+                return self.halfedges[(face[0], face[1])][0]  # raises: a directed edge twice
+            a, b = int(face[0]), int(face[1])
+            at = int(np.searchsorted(corners.codes, a * self.num_vertices + b))
+            if not (0 <= a < self.num_vertices and 0 <= b < self.num_vertices) or at == len(corners.codes) or (
+                    corners.codes[at] != a * self.num_vertices + b):
+                raise KeyError((a, b))
+            return int(corners.face[corners.ranked[at]])
         found = self._cycles.get(_least_rotation(face))
         if found is None:
             raise KeyError(f"no face {tuple(face)}")
@@ -363,6 +371,7 @@ class HalfEdges(NamedTuple):
             directed side repeats (``duplicated``), one of them.
         face: (C,) the corner's face.
         duplicated: whether a directed side a -> b occurs twice.
+        codes: (C,) the sides' codes ``a V + b``, sorted; ``ranked`` (C,) their corners.
     """
 
     vertex: np.ndarray
@@ -372,6 +381,8 @@ class HalfEdges(NamedTuple):
     twin: np.ndarray
     face: np.ndarray
     duplicated: bool
+    codes: np.ndarray
+    ranked: np.ndarray
 
 
 def half_edges(mesh: PolygonMesh) -> HalfEdges:
@@ -392,7 +403,7 @@ def half_edges(mesh: PolygonMesh) -> HalfEdges:
         at = np.minimum(np.searchsorted(ordered, back), len(code) - 1)
         twin = np.where(ordered[at] == back, ranked[at], -1)
         found = mesh._cache["half edges"] = HalfEdges(vertex, sizes, first, following, twin, face,
-                                                       bool((ordered[1:] == ordered[:-1]).any()))
+                                                       bool((ordered[1:] == ordered[:-1]).any()), ordered, ranked)
     return found
 
 

@@ -484,10 +484,13 @@ def corner_fans(mesh: PolygonMesh) -> CornerFans:
 def _closed_fans(mesh: PolygonMesh) -> bool:
     """Whether every vertex is in one fan of faces and no directed side repeats: the mesh is a manifold
     with ``halfedges`` and a ring (or one half disk) at each vertex."""
-    if mesh.has_edge_instances or half_edges(mesh).duplicated or not (corner_fans(mesh).count == 1).all():
-        return False
-    corners = half_edges(mesh)
-    return len(np.unique(corners.face * mesh.num_vertices + corners.vertex)) == len(corners.vertex)  # no repeats
+    found = mesh._cache.get("closed fans")
+    if found is None:
+        corners = half_edges(mesh)
+        found = not (mesh.has_edge_instances or corners.duplicated or not (corner_fans(mesh).count == 1).all()) and (
+            len(np.unique(corners.face * mesh.num_vertices + corners.vertex)) == len(corners.vertex))  # no repeats
+        mesh._cache["closed fans"] = found
+    return found
 
 
 def closed_manifold(mesh: PolygonMesh) -> bool:

@@ -993,15 +993,15 @@ class ArrayMatches:
                 self._locate(mesh, scheme, features, within)
             return
         size, regular = lattice.face_size, lattice.regular_valence
-        corners, sizes, first, following, twin, face_of, _ = half_edges(mesh)
+        corners, sizes, first, following, twin, face_of, *_ = half_edges(mesh)
         previous = np.empty_like(following)
         previous[following] = np.arange(len(corners))
         V = mesh.num_vertices
         # Smooth vertices: one closed fan of faces of the scheme's size, as many edges, no features.
-        valence = np.array([len(f) for f in mesh.vertex_faces], dtype=np.int64)
+        valence = np.bincount(corners, minlength=V)  # faces at each vertex (once per corner)
         smooth = np.zeros(V, dtype=bool)
         smooth[corners] = True
-        smooth &= valence == np.array([len(e) for e in mesh.vertex_edges], dtype=np.int64)
+        smooth &= valence == np.bincount(np.array(mesh.edges, dtype=np.int64).reshape(-1), minlength=V)  # its edges
         smooth[corners[sizes[face_of] != size]] = False
         smooth[[v for edge in features.edges for v in edge]] = False
         smooth[list(features.vertices)] = False
@@ -1070,7 +1070,7 @@ class ArrayMatches:
         with ``within``, of the faces within that many rings of an irregular or boundary vertex only."""
         lattice = scheme.lattice
         size, regular = lattice.face_size, lattice.regular_valence
-        corners, sizes, first, following, twin, _, _ = half_edges(mesh)
+        corners, sizes, first, following, twin, *_ = half_edges(mesh)
         if (sizes != size).any():
             return
         self._scheme, self._arrays = scheme, (corners, following, twin)
