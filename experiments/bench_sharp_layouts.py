@@ -12,8 +12,9 @@ holds ``subdiv_jax/``), so that both meet the same machine load; the exact
 tables come from the disk cache in both (run once before timing to fill it).
 Printed per shape and tree: wall and CPU seconds (the CPU time of the build,
 steadier than the wall time on a shared machine) and a digest of every array
-of the float layout: the two trees must give the same digest (bitwise
-identical layouts) where neither changed a result.
+of the float layout (integer arrays by value, whatever their width): the two
+trees must give the same digest (bitwise identical layouts) where neither
+changed a result.
 """
 
 from __future__ import annotations
@@ -38,6 +39,8 @@ from subdiv_jax.topology.layout import surface_layout
 
 def digest(obj, h):
     if isinstance(obj, np.ndarray):
+        if obj.dtype.kind in "iu":  # integers by value: an index array in int32 is the same layout
+            obj = obj.astype(np.int64)
         h.update(str((obj.dtype, obj.shape)).encode())
         h.update(np.ascontiguousarray(obj).tobytes())
     elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):

@@ -222,15 +222,7 @@ class PolygonMesh:
         (two faces may share a directed side) the whole cycle does, and a cycle of two faces is refused.
         """
         if self._instances is None:
-            corners = half_edges(self)
-            if corners.duplicated:
-                return self.halfedges[(face[0], face[1])][0]  # raises: a directed edge twice
-            a, b = int(face[0]), int(face[1])
-            at = int(np.searchsorted(corners.codes, a * self.num_vertices + b))
-            if not (0 <= a < self.num_vertices and 0 <= b < self.num_vertices) or at == len(corners.codes) or (
-                    corners.codes[at] != a * self.num_vertices + b):
-                raise KeyError((a, b))
-            return int(corners.face[corners.ranked[at]])
+            return self.halfedges[(face[0], face[1])][0]
         found = self._cycles.get(_least_rotation(face))
         if found is None:
             raise KeyError(f"no face {tuple(face)}")
@@ -288,11 +280,11 @@ class PolygonMesh:
     @cached_property
     def vertex_edges(self) -> tuple[tuple[int, ...], ...]:
         """For each vertex, the indices (into ``edges``) of its edges, in ``edges`` order."""
-        lists: list[list[int]] = [[] for _ in range(self.num_vertices)]
-        for e, (a, b) in enumerate(self.edges):
-            lists[a].append(e)
-            lists[b].append(e)
-        return tuple(tuple(x) for x in lists)
+        ends = np.array(self.edges, dtype=np.int64).reshape(-1)  # a, b of each edge in turn
+        order = np.argsort(ends, kind="stable")
+        edges = (order // 2).tolist()
+        bounds = np.concatenate([[0], np.cumsum(np.bincount(ends, minlength=self.num_vertices))]).tolist()
+        return tuple(tuple(edges[a:b]) for a, b in zip(bounds[:-1], bounds[1:]))
 
     @cached_property
     def boundary_vertices(self) -> frozenset[int]:
@@ -371,7 +363,6 @@ class HalfEdges(NamedTuple):
             directed side repeats (``duplicated``), one of them.
         face: (C,) the corner's face.
         duplicated: whether a directed side a -> b occurs twice.
-        codes: (C,) the sides' codes ``a V + b``, sorted; ``ranked`` (C,) their corners.
     """
 
     vertex: np.ndarray
@@ -381,8 +372,6 @@ class HalfEdges(NamedTuple):
     twin: np.ndarray
     face: np.ndarray
     duplicated: bool
-    codes: np.ndarray
-    ranked: np.ndarray
 
 
 def half_edges(mesh: PolygonMesh) -> HalfEdges:
@@ -403,7 +392,7 @@ def half_edges(mesh: PolygonMesh) -> HalfEdges:
         at = np.minimum(np.searchsorted(ordered, back), len(code) - 1)
         twin = np.where(ordered[at] == back, ranked[at], -1)
         found = mesh._cache["half edges"] = HalfEdges(vertex, sizes, first, following, twin, face,
-                                                       bool((ordered[1:] == ordered[:-1]).any()), ordered, ranked)
+                                                       bool((ordered[1:] == ordered[:-1]).any()))
     return found
 
 

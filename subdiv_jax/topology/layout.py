@@ -579,7 +579,7 @@ def _checked_plan(cage: Cage, scheme: SurfaceScheme, nominal: int, levels):
     cover = cage.manifold_cover(scheme)
     cut = cage if cover is None else cover.cage  # evaluated on the cut cage; keys and gathers name the original vertices
     origin = np.arange(len(cut.vertices)) if cover is None else cover.origin
-    key_faces = [tuple(int(origin[v]) for v in face) for face in cut.faces]
+    key_faces = list(cut.faces) if cover is None else [tuple(int(origin[v]) for v in face) for face in cut.faces]
     patches = _patches(cut, scheme, nominal, levels)
     sides = None if levels is None else _patch_sides(key_faces, patches, scheme.lattice.face_size)
     return nominal, levels, cover, cut, origin, key_faces, patches, sides
