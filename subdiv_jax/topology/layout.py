@@ -172,7 +172,8 @@ class SurfaceLayout:
         sample_point: per output sample, its global point.
         point_source: per global point, the output sample it is evaluated from (its owner:
             the first sample of that point).
-        triangles: (T, 3) global point indices, counter-clockwise.
+        triangles: (T, 3) global point indices, counter-clockwise (int32 where sides fit it, see
+            :func:`index_dtype`; ``normal_triangles`` and ``fallback_triangles`` alike).
         triangle_patch: per triangle, its patch.
         groups: the batched products of the owner samples; their valid outputs concatenated,
             in group order, are the global points in order (``point_source`` lists their samples).
@@ -510,6 +511,11 @@ def _patch_sides(faces: list[tuple[int, ...]], patches, size: int) -> np.ndarray
     return sides
 
 
+def index_dtype(count: int):
+    """int32 for indices below ``count`` where it holds them, else int64."""
+    return np.int32 if count <= np.iinfo(np.int32).max else np.int64
+
+
 def _face_levels(cage: Cage, n) -> tuple[int, np.ndarray | None]:
     """Validate n: an integer, or one integer >= 1 per cage face."""
     if isinstance(n, (int, np.integer)) and not isinstance(n, bool):
@@ -573,7 +579,7 @@ def _checked_plan(cage: Cage, scheme: SurfaceScheme, nominal: int, levels):
     cover = cage.manifold_cover(scheme)
     cut = cage if cover is None else cover.cage  # evaluated on the cut cage; keys and gathers name the original vertices
     origin = np.arange(len(cut.vertices)) if cover is None else cover.origin
-    key_faces = [tuple(int(origin[v]) for v in face) for face in cut.faces]
+    key_faces = list(cut.faces) if cover is None else [tuple(int(origin[v]) for v in face) for face in cut.faces]
     patches = _patches(cut, scheme, nominal, levels)
     sides = None if levels is None else _patch_sides(key_faces, patches, scheme.lattice.face_size)
     return nominal, levels, cover, cut, origin, key_faces, patches, sides
@@ -602,12 +608,13 @@ class _FaceTiles:
     in this process if asked for again (a cache the workers could not write).
     """
 
-    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features, resolutions, calls: list, pool: TablePool):
+    def __init__(self, mesh: PolygonMesh, scheme: SurfaceScheme, features, resolutions, calls: list, pool: TablePool,
+                 computed: set):
         self.mesh, self.scheme, self.features, self.resolutions = mesh, scheme, features, resolutions
         self.calls, self.pool = calls, pool
         self.kept: dict = {}
         self.kept_items = 0
-        self.computed: set = set()
+        self.computed = computed  # shared with the look-ahead of the array matches (_tables_ahead)
 
     def _tiles(self, k: int):
         f, s, c = self.calls[k]
@@ -644,6 +651,23 @@ class _FaceTiles:
                     self.kept_items += items
         self.computed.update(missing)
         self.pool.compute(missing)
+
+
+def _tables_ahead(asks, pool: TablePool, computed: set) -> None:
+    """Make each call of ``asks`` (no arguments) within :func:`tables_on_disk` and compute the tables they miss
+    with the pool, in rounds until none is missing (``computed``: as :class:`_FaceTiles`' own)."""
+    while True:
+        missing: dict = {}
+        with tables_on_disk(computed):
+            for ask in asks:
+                try:
+                    ask()
+                except MissingTable as error:
+                    missing[error.request] = None
+        if not missing:
+            return
+        computed.update(missing)
+        pool.compute(missing)
 
 
 def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
@@ -687,26 +711,31 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     fast = np.zeros(len(patches), dtype=bool)
     matches = array_matches(cage.mesh, scheme, hierarchy.features[0])
     grouped = []  # (a group's faces that match at one resolution, their patches, the plain grids there, it)
-    if matches.groups:
-        patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
-        patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
-        rank = {piece: k for k, piece in enumerate(order)}
-        for group in matches.groups:
-            members = patch_of_face[group[0]]
-            keep = samples.template[members]  # plain grids: their samples are the table's at their count
-            resolution = samples.n[samples.offsets[members]]
-            for s in np.unique(resolution[keep]).tolist():
+    with TablePool(progress) as pool:
+        computed: set = set()  # the requests computed once (see _FaceTiles)
+        if matches.groups:
+            patch_of_face = np.full(len(cage.faces), -1, dtype=np.int64)
+            patch_of_face[[f for f, c, _ in patches if c is None]] = np.flatnonzero([c is None for _, c, _ in patches])
+            rank = {piece: k for k, piece in enumerate(order)}
+            asked = []  # (group, its faces' patches, which are plain grids, their counts, one of those counts)
+            for group in matches.groups:
+                members = patch_of_face[group[0]]
+                keep = samples.template[members]  # plain grids: their samples are the table's at their count
+                resolution = samples.n[samples.offsets[members]]
+                asked += [(group, members, keep, resolution, s) for s in np.unique(resolution[keep]).tolist()]
+            # The tables that decide the interpolatory groups' matches, computed ahead with the pool's workers.
+            _tables_ahead([lambda group=group, s=s: matches.at(group, s) for group, *_, s in asked], pool, computed)
+            for group, members, keep, resolution, s in asked:
                 matching, matched = matches.at(group, s)
                 at = (keep & (resolution == s))[matching]
                 if at.any():
                     fast[members[matching][at]] = True
                     grouped.append((matched, members[matching], at, s))
-    slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
-    # Every face_tiles call in order, so that the tables they miss in the disk cache are computed ahead, in parallel.
-    calls = [(int(matched[0][0]), s, None) for matched, _, _, s in grouped]
-    calls += [(patches[p][0], s, patches[p][1]) for s, p in (order[position] for position in slow)]
-    with TablePool(progress) as pool:
-        tiles_of = _FaceTiles(cage.mesh, scheme, cage.features, resolutions, calls, pool)
+        slow = [position for position, (_, p) in enumerate(order) if not fast[p]]
+        # Every face_tiles call in order, so that the tables they miss in the disk cache are computed ahead, in parallel.
+        calls = [(int(matched[0][0]), s, None) for matched, _, _, s in grouped]
+        calls += [(patches[p][0], s, patches[p][1]) for s, p in (order[position] for position in slow)]
+        tiles_of = _FaceTiles(cage.mesh, scheme, cage.features, resolutions, calls, pool, computed)
         for k, (matched, members, at, s) in enumerate(grouped):
             tiles, count = tiles_of(k)
             tile = tiles[0]
@@ -746,12 +775,15 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     owning = old_point[row_sample]  # the points of the owner samples, in output order
     if len(row_sample) != samples.num_points or np.bincount(owning, minlength=samples.num_points).max(initial=0) > 1:
         raise AssertionError("every limit point must be evaluated exactly once")
+    output_rows = np.arange(len(row_sample))
     renumber = np.empty(samples.num_points, dtype=np.int64)
-    renumber[owning] = np.arange(len(row_sample))
+    renumber[owning] = output_rows
     sample_point = renumber[old_point]
-    triangles = sample_point[samples.triangles]
+    # Sides number at most points + samples: the narrowest index type for them halves 6 M x 3 triangles,
+    # written over the sample triangles (no longer needed).
+    triangles = _take_in_place(sample_point.astype(samples.triangles.dtype), samples.triangles)
     sample_row = np.full(len(sample_point), -1, dtype=np.int64)  # -1: no row (C^0 schemes skip repeats)
-    sample_row[row_sample] = np.arange(len(row_sample))
+    sample_row[row_sample] = output_rows
     sample_row[repeat_sample] = len(row_sample) + np.arange(len(repeat_sample))
     sample_undefined = np.ones(len(sample_point), dtype=bool)
     if derivative:
@@ -768,7 +800,8 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     normal_triangles, side_point, side_sample = _sides(
         cage, hierarchy.features[0], vertex_points, edge_points, patch_face, samples.patch, sample_point, row_sample,
         triangles, samples.triangle_patch, origin)
-    fallback, owners = _fallback_triangles(triangles, undefined, normal_triangles)
+    near = _triangles_near(undefined, sample_point, samples.patch, samples.triangle_patch)
+    fallback, owners = _fallback_triangles(triangles[near], undefined, normal_triangles[near])
     on_degenerate = renumber[degenerate]  # (their descendants' masks weigh a collapsed ring)
     tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[undefined], origin,
                             np.isin(undefined, on_degenerate))
@@ -776,7 +809,8 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
     if len(side_point) > len(row_sample):
         rows = len(row_sample) + np.flatnonzero(sample_undefined[side_sample[len(row_sample):]])
         if len(rows):
-            side_fallback, side_owners = _fallback_triangles(triangles, rows, normal_triangles)
+            near = _triangles_near(side_point[rows], sample_point, samples.patch, samples.triangle_patch)
+            side_fallback, side_owners = _fallback_triangles(triangles[near], rows, normal_triangles[near])
             side_tangents = _ev_tangents(scheme, hierarchy, cage, patches, samples, side_sample[rows], origin,
                                          np.isin(side_point[rows], on_degenerate))
             side_estimates = NormalEstimates(rows, side_fallback, side_owners, *side_tangents)
@@ -790,6 +824,21 @@ def surface_layout(cage: Cage, scheme: SchemeLike, n, progress: bool = True,
         fallback, owners, levels is not None, *tangents, *extension, normal_triangles, side_point, side_sample,
         side_estimates, tuple(side_groups), side_rows,
     )
+
+
+# Indices per chunk of _take_in_place: its intp copy of them (8 MiB) stays in memory the allocator reuses.
+_TAKEN = 1 << 20
+
+
+def _take_in_place(values: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    """``values[indices]`` written over ``indices`` (of values' dtype), chunk by chunk: a take converts its
+    indices to intp first, which for all of 6 M x 3 int32 triangles costs more in fresh pages than the take
+    ("wrap" of indices in range is the identity, and 5x faster than the default "clip" check)."""
+    flat = indices.reshape(-1)
+    for start in range(0, len(flat), _TAKEN):
+        part = flat[start:start + _TAKEN]
+        np.take(values, part, out=part, mode="wrap")
+    return indices
 
 
 def _spread_corners(triangles: np.ndarray, point: np.ndarray, corners: set, joined: dict) -> np.ndarray:
@@ -920,10 +969,11 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
     triangle_offsets = np.concatenate([[0], np.cumsum(triangle_sizes)])
     total = int(offsets[-1])
     patch = np.repeat(np.arange(count), sizes)
-    n, classes, rows = (np.empty(total, dtype=np.int64) for _ in range(3))
+    n = np.empty(total, dtype=np.int64)
+    classes, rows = np.empty(total, dtype=np.int8), np.empty(total, dtype=index_dtype(total))  # (internal: narrow)
     ij = np.empty((total, 2), dtype=np.int64)
     codes = np.full(total, -1, dtype=np.int64)
-    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=np.int64)
+    triangles = np.empty((int(triangle_offsets[-1]), 3), dtype=index_dtype(2 * total))  # (see surface_layout)
     largest = max(len(face) for face in key_faces)
     coder = _PointCodes(num_vertices, len(key_faces), largest, 2 * int(max(side_counts.max(), resolution.max())),
                         1 + max(max(face) for face in side_instances))
@@ -956,7 +1006,6 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
             members = np.flatnonzero(template & (resolution == r) & (whole == is_whole))
             if not len(members):
                 continue
-            at = offsets[members][:, None] + np.arange(len(grid))
             if len(members) == count:  # every patch: the arrays are (patch, sample) blocks in order
                 n[:] = r
                 classes.reshape(count, -1)[:] = grid_classes
@@ -964,15 +1013,17 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
                 ij.reshape(count, -1, 2)[:] = grid
                 np.add(grid_triangles, offsets[:-1, None, None], out=triangles.reshape(count, -1, 3))
             else:
+                at = offsets[members][:, None] + np.arange(len(grid))
                 n[at], classes[at], rows[at] = r, grid_classes, np.arange(len(grid))
                 ij[at] = grid
                 triangles[triangle_offsets[members][:, None] + np.arange(len(grid_triangles))] = (
                     grid_triangles + offsets[members][:, None, None])
             if is_whole:
                 faces = np.array([key_faces[patches[p][0]] for p in members], dtype=np.int64)
-                codes[at[:, boundary]] = coder.whole(lattice, faces, side_counts[members], instances_of(members), r, i, j)
+                codes[offsets[members][:, None] + boundary] = coder.whole(lattice, faces, side_counts[members],
+                                                                          instances_of(members), r, i, j)
             else:
-                codes[at[:, boundary]] = coder.split(*split_columns(members), r, i, j)
+                codes[offsets[members][:, None] + boundary] = coder.split(*split_columns(members), r, i, j)
     for p, (samples, patch_triangles) in listed.items():
         start = offsets[p]
         position = {sample: k for k, sample in enumerate(samples)}
@@ -992,11 +1043,11 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
         codes[at] = np.where(inside, -1, found)
     boundary = np.flatnonzero(codes >= 0)
     names, first, inverse = np.unique(codes[boundary], return_index=True, return_inverse=True)
-    point = np.empty(total, dtype=np.int64)
-    point[boundary] = inverse.reshape(-1)
-    interior = np.flatnonzero(codes < 0)
-    point[interior] = len(names) + np.arange(len(interior))
     owned = codes < 0
+    point = owned.astype(np.int64)  # interior samples: points of their own after the named ones, in order
+    np.cumsum(point, out=point)  # (10x faster than a cumsum of the booleans)
+    point += len(names) - 1
+    point[boundary] = inverse.reshape(-1)
     owned[boundary[first]] = True
     vertex, edge = coder.vertex_and_edge(names)
     triangle_patch = np.repeat(np.arange(count), triangle_sizes)
@@ -1016,7 +1067,7 @@ def _layout_samples(cage: Cage, lattice: Lattice, key_faces, patches, sides, num
                     triangles[at] - offsets[p], point[offsets[p]:offsets[p + 1]],
                     {int(point_of_vertex[origin[v]]) for v in corners}, joined)
     return _LayoutSamples(patch, n, ij, classes, rows, point, owned, offsets, template, triangles, triangle_patch,
-                          vertex, edge, len(names) + len(interior))
+                          vertex, edge, len(names) + total - len(boundary))
 
 
 class _ShareGroups:
@@ -1133,7 +1184,7 @@ def _add_bundles(lattice: Lattice, samples: _LayoutSamples, s: int, batches, own
         tile = same[0][0]
         positions, patches, columns = (np.concatenate([batch[k] for batch in same]) for k in (1, 2, 3))
         positions = positions * _TILES
-        owned = samples.owned[samples.offsets[patches][:, None] + np.arange(len(classes))]
+        owned = np.lib.stride_tricks.sliding_window_view(samples.owned, len(classes))[samples.offsets[patches]]
         _, first, inverse = np.unique(np.packbits(owned, axis=1), axis=0, return_index=True, return_inverse=True)
         inverse = inverse.reshape(-1)
         members_of = np.argsort(inverse, kind="stable")
@@ -1277,6 +1328,19 @@ def _nan_rows(groups) -> np.ndarray:
     return np.concatenate(parts)
 
 
+def _triangles_near(points: np.ndarray, sample_point: np.ndarray, sample_patch: np.ndarray,
+                    triangle_patch: np.ndarray) -> np.ndarray:
+    """The triangles (in order) of the patches with a sample at one of ``points``: every triangle with a
+    corner there, found by scanning the samples (one index each) rather than the triangles' corners."""
+    wanted = np.zeros(len(sample_point) and int(sample_point.max()) + 1, dtype=bool)
+    wanted[points] = True
+    patches = np.unique(sample_patch[wanted[sample_point]])
+    start = np.searchsorted(triangle_patch, patches)
+    length = np.searchsorted(triangle_patch, patches, side="right") - start
+    before = np.cumsum(length) - length  # the triangles of the earlier patches in the result
+    return np.repeat(start - before, length) + np.arange(int(length.sum()))
+
+
 def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
                         corners: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Triangles around each undefined row, rotated to start at it, and the row's place in ``undefined``.
@@ -1285,15 +1349,16 @@ def _fallback_triangles(triangles: np.ndarray, undefined: np.ndarray,
     triangles are those whose corner at the point is on that side.
     """
     corners = triangles if corners is None else corners
-    row_of = np.full(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, -1, dtype=np.int64)
-    row_of[undefined] = np.arange(len(undefined))
-    is_row = row_of >= 0
+    ranked = np.argsort(undefined, kind="stable")
+    ordered = undefined[ranked]
+    is_row = np.zeros(max(int(corners.max(initial=-1)), int(undefined.max(initial=-1))) + 1, dtype=bool)
+    is_row[undefined] = True
     found = np.flatnonzero(is_row[corners.ravel()])  # (triangle, corner) pairs at the rows: few
     fallback, owners = [], []
     for corner in range(3):
         hit = found[found % 3 == corner] // 3
         fallback.append(np.roll(triangles[hit], -corner, axis=1))
-        owners.append(row_of[corners[hit, corner]])
+        owners.append(ranked[np.searchsorted(ordered, corners[hit, corner])])
     order = np.argsort(np.concatenate(owners), kind="stable")
     return np.concatenate(fallback).reshape(-1, 3)[order], np.concatenate(owners)[order]
 
