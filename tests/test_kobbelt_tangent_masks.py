@@ -111,6 +111,24 @@ def test_a_product_keeps_the_factor_of_the_root_and_rounds_correctly():
     assert root.field.degree == 2 and root * root == 2
 
 
+def test_elements_meet_field_elements_of_other_cosine_fields_in_the_widening():
+    # lambda = 2 cos(2 pi / 9) over Q(cos 2 pi / 4) = Q; c5 = cos(2 pi / 5) lies in no field E holds: the
+    # product lives in Q(cos 2 pi / 20)(lambda), where lambda keeps the factor of degree 3 (as the refined
+    # masks of a Butterfly boundary sector meet the weights of a valence-5 vertex).
+    E = ExtensionField(field(4), [1, -3, 0, 1], float(2 * mpmath.cos(2 * mpmath.pi / 9)))
+    lam, c5 = E.generator, field(5).generator
+    product = lam * c5
+    assert product.field.base.K == 20 and product.field.origin is E and product.field.degree == 3
+    assert product / c5 == lam and product - lam * c5 == 0 and c5 * lam == product
+    assert (product + lam).field is product.field  # the widening is shared, and E's elements lift into it
+    with mpmath.workdps(DIGITS):
+        exact = 2 * mpmath.cos(2 * mpmath.pi / 9) * mpmath.cos(2 * mpmath.pi / 5)
+        assert float(product.to_float()) == _nearest(exact)
+    other = ExtensionField(field(4), [1, -3, 0, 1], float(2 * mpmath.cos(2 * mpmath.pi / 9))).generator
+    with pytest.raises(ValueError, match="cannot combine"):
+        other + product
+
+
 def test_no_root_near_the_float_is_an_error():
     with pytest.raises(ValueError, match="near"):
         ExtensionField(field(1), [-2, 0, 1], 1.5)

@@ -31,12 +31,13 @@ from __future__ import annotations
 
 import operator
 from fractions import Fraction
+from math import lcm
 from typing import Sequence
 
 import flint
 import numpy as np
 
-from subdiv_jax.exact.fields import CosineField, FieldElement, certified_float
+from subdiv_jax.exact.fields import CosineField, FieldElement, certified_float, field as cosine_field
 
 __all__ = ["ExtensionElement", "ExtensionField"]
 
@@ -56,23 +57,42 @@ class ExtensionField:
         base: F.
         modulus: the minimal polynomial m of lambda over F, monic, constant first (FieldElements).
 
-    Elements of two instances never combine, even for the same m (they may hold different roots).
+    Elements of two instances never combine, even for the same m (they may hold different roots),
+    but those of a field and of its widenings (:meth:`widened`: the same lambda over a larger cosine
+    field) do, in the widening over both bases.
 
     Raises:
         ValueError: if no irreducible factor of ``poly`` over F has a real root near ``approximate``,
             or that root cannot be isolated (a cluster of roots there).
     """
 
-    __slots__ = ("base", "modulus", "_isolating", "_balls")
+    __slots__ = ("base", "modulus", "origin", "_approximate", "_isolating", "_balls", "_widenings")
 
-    def __init__(self, base: CosineField, poly: Sequence, approximate: float) -> None:
+    def __init__(self, base: CosineField, poly: Sequence, approximate: float, *, _origin=None) -> None:
         f = _trim([_in_base(base, a) for a in poly])
         if len(f) < 2:
             raise ValueError(f"need a polynomial of degree >= 1 over {base!r}, got {f!r}")
         self.base = base
         self.modulus = _factor_near(base, f, float(approximate))
+        self.origin = self if _origin is None else _origin  # the field whose lambda this is
+        self._approximate = float(approximate)
         self._isolating = _isolate(self.modulus, float(approximate))  # holds lambda and no other root of m
         self._balls: dict[int, flint.arb] = {}
+        self._widenings: dict[int, ExtensionField] = {}
+
+    def widened(self, base: CosineField) -> "ExtensionField":
+        """``F'(lambda)`` for a cosine field F' containing F (lambda's minimal polynomial over F' is
+        the factor of m holding it); cached on the origin, so widenings of one lambda are shared."""
+        origin = self.origin
+        if base.K % origin.base.K:
+            raise ValueError(f"{base!r} does not contain {origin.base!r}")
+        if base == origin.base:
+            return origin
+        found = origin._widenings.get(base.K)
+        if found is None:
+            found = ExtensionField(base, origin.modulus, origin._approximate, _origin=origin)
+            origin._widenings[base.K] = found
+        return found
 
     def __repr__(self) -> str:
         return f"ExtensionField(K={self.base.K}, {_poly_str(self.modulus)})"
@@ -128,12 +148,33 @@ class ExtensionElement:
     def __setattr__(self, name, value):
         raise AttributeError("ExtensionElement is immutable")
 
+    def lift(self, target: ExtensionField) -> "ExtensionElement":
+        """This element in a widening ``target`` of its field (coefficients lifted, reduced mod its m)."""
+        if target is self.field:
+            return self
+        if target.origin is not self.field.origin:
+            raise ValueError(f"{target!r} is not a widening of {self.field!r}")
+        return target([a.lift(target.base) for a in self.coefficients])
+
+    def _common(self, other) -> "ExtensionElement":
+        """self in the widening that also holds ``other`` (a field element of a cosine field F does not
+        contain, or an element of another widening of the same lambda); self where F holds other."""
+        if isinstance(other, ExtensionElement):
+            if other.field.origin is not self.field.origin:
+                raise ValueError(f"cannot combine elements of {self.field!r} and {other.field!r}")
+            K = other.field.base.K
+        elif isinstance(other, FieldElement):
+            K = other.field.K
+        else:
+            return self
+        if self.field.base.K % K == 0:
+            return self
+        return self.lift(self.field.widened(cosine_field(lcm(self.field.base.K, K))))
+
     def _other(self, other):
         """``other``'s coefficients over F, or None for an unsupported type."""
         if isinstance(other, ExtensionElement):
-            if other.field is not self.field:
-                raise ValueError(f"cannot combine elements of {self.field!r} and {other.field!r}")
-            return list(other.coefficients)
+            return list(other.lift(self.field).coefficients)
         if isinstance(other, (FieldElement, int, Fraction, flint.fmpq, flint.fmpz)) and not isinstance(other, bool):
             return _trim([_in_base(self.field.base, other)])
         return None
@@ -142,12 +183,14 @@ class ExtensionElement:
         return ExtensionElement(self.field, coefficients)
 
     def _combine(self, other, combine):
-        """``combine(self's coefficients, other's)`` as an element, NotImplemented for an unsupported type."""
-        parts = self._other(other)
-        return NotImplemented if parts is None else self._wrap(combine(list(self.coefficients), parts))
+        """``combine(field, self's coefficients, other's)`` as an element (in the widening that holds both),
+        NotImplemented for an unsupported type."""
+        common = self._common(other)
+        parts = common._other(other)
+        return NotImplemented if parts is None else common._wrap(combine(common.field, list(common.coefficients), parts))
 
     def __add__(self, other):
-        return self._combine(other, _add)
+        return self._combine(other, lambda field, p, q: _add(p, q))
 
     __radd__ = __add__
 
@@ -155,18 +198,13 @@ class ExtensionElement:
         return self._wrap([-a for a in self.coefficients])
 
     def __sub__(self, other):
-        return self._combine(other, lambda p, q: _add(p, [-a for a in q]))
+        return self._combine(other, lambda field, p, q: _add(p, [-a for a in q]))
 
     def __rsub__(self, other):
-        return self._combine(other, lambda p, q: _add(q, [-a for a in p]))
-
-    def _times(self, p: list, q: list) -> list:
-        if len(q) <= 1:  # scaling by F, the common case (Krylov combinations, S's weights)
-            return _trim([a * q[0] for a in p]) if q else []
-        return _reduce(_mul(p, q), self.field.modulus)
+        return self._combine(other, lambda field, p, q: _add(q, [-a for a in p]))
 
     def __mul__(self, other):
-        return self._combine(other, self._times)
+        return self._combine(other, _times)
 
     __rmul__ = __mul__
 
@@ -181,16 +219,18 @@ class ExtensionElement:
         return self._wrap(_inverse_mod(list(self.coefficients), self.field.modulus))
 
     def __truediv__(self, other):
-        parts = self._other(other)
+        common = self._common(other)
+        parts = common._other(other)
         if parts is None:
             return NotImplemented
-        return self * self._wrap(parts).inverse()
+        return common * common._wrap(parts).inverse()
 
     def __rtruediv__(self, other):
-        parts = self._other(other)
+        common = self._common(other)
+        parts = common._other(other)
         if parts is None:
             return NotImplemented
-        return self._wrap(parts) * self.inverse()
+        return common._wrap(parts) * common.inverse()
 
     def is_zero(self) -> bool:
         """Exact: the reduced representative is 0 (m is irreducible)."""
@@ -200,10 +240,11 @@ class ExtensionElement:
         return bool(self.coefficients)
 
     def __eq__(self, other) -> bool:
-        parts = self._other(other)
+        common = self._common(other)
+        parts = common._other(other)
         if parts is None:
             return NotImplemented
-        return list(self.coefficients) == parts
+        return list(common.coefficients) == parts
 
     def __hash__(self) -> int:
         # Equal elements have equal representatives, and those round to the same float.
@@ -252,6 +293,12 @@ class ExtensionElement:
 
 
 # -- polynomials over F: lists of FieldElements, constant first, no trailing zeros ----------------------
+
+
+def _times(field: ExtensionField, p: list, q: list) -> list:
+    if len(q) <= 1:  # scaling by F, the common case (Krylov combinations, S's weights)
+        return _trim([a * q[0] for a in p]) if q else []
+    return _reduce(_mul(p, q), field.modulus)
 
 
 def _trim(p: list) -> list:
