@@ -132,5 +132,5 @@ def test_the_array_matches_tables_are_computed_by_the_pool(tmp_path, monkeypatch
         surface_layout(cage, "butterfly", 1, progress=False)
     finally:
         clear_memory_caches()
-    assert any(r.corners is not None for r in computed)  # faces with the EV at corner 1 or 2
+    assert any(r.valence == 5 for r in computed)  # the EVs' tables (turned faces share their corner-0 source)
     assert computed and all(r in pooled for r in computed)
