@@ -315,6 +315,9 @@ def test_normals_exist_off_faces_without_area(name, scheme, x64):
     assert flat
     with_area = np.unique(layout.triangles[~np.isin(layout.patch_face[layout.triangle_patch], flat)])
     assert np.allclose(np.linalg.norm(normals[with_area], axis=1), 1)
+    # Masks whose tangents collapse on these control points keep the estimate, in both formulations.
+    xla = np.asarray(Surface(cage, scheme, 4, progress=False, products="xla").normals(cage.vertices))
+    assert np.allclose(xla[with_area], normals[with_area], atol=1e-5)
     collapsed = [[v for c, v in enumerate(face) if v != face[c - 1]] for face in cage.faces]
     triangles = [f for f, face in enumerate(collapsed) if len(face) == 3 and len(cage.faces[f]) == 4]
     assert len(triangles) >= 3 or scheme == "loop"

@@ -378,7 +378,8 @@ def _points_and_side_normals(layout: SurfaceLayout, fused: bool, control: Array)
 
 def _estimated_normals(estimates: NormalEstimates, control: Array, points: Array, normal: Array) -> Array:
     """``normal`` with the rows without ``du x dv`` set: limit tangents' normals where the
-    estimates have tangent masks, else the area-weighted normal of the triangles around them."""
+    estimates have tangent masks and these span a plane, else the area-weighted normal of the
+    triangles around them."""
     if len(estimates.rows):
         t = estimates.triangles
         cross = _cross(points[t[:, 1]] - points[t[:, 0]], points[t[:, 2]] - points[t[:, 0]])
@@ -387,9 +388,13 @@ def _estimated_normals(estimates: NormalEstimates, control: Array, points: Array
             weights = jnp.asarray(estimates.tangent_weights, control.dtype)
             tangents = jnp.einsum("ukm,umd->ukd", weights, control[estimates.tangent_gather], precision=_HIGHEST)
             limit = _cross(tangents[:, 0], tangents[:, 1])
+            around = estimate[estimates.tangent_rows]
             # The masks fix the plane, not its side: take the side of the surrounding triangles.
-            side = jnp.where(jnp.sum(limit * estimate[estimates.tangent_rows], axis=-1, keepdims=True) < 0, -1, 1)
-            estimate = estimate.at[estimates.tangent_rows].set(side * limit)
+            side = jnp.where(jnp.sum(limit * around, axis=-1, keepdims=True) < 0, -1, 1)
+            # Tangents that span no plane for these control points (a collapsed cage) keep the estimate.
+            spans = jnp.sum(limit * limit, axis=-1, keepdims=True) > (jnp.finfo(limit.dtype).eps ** 2) * (
+                jnp.sum(tangents[:, 0] ** 2, axis=-1, keepdims=True) * jnp.sum(tangents[:, 1] ** 2, axis=-1, keepdims=True))
+            estimate = estimate.at[estimates.tangent_rows].set(jnp.where(spans, side * limit, around))
         normal = normal.at[estimates.rows].set(_unit(estimate, False))
     return normal
 

@@ -54,6 +54,7 @@
 #include <cmath>
 #include <condition_variable>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <type_traits>
@@ -156,6 +157,11 @@ inline void cross(const T* a, const T* b, T* out) {
   out[0] = a[1] * b[2] - a[2] * b[1];
   out[1] = a[2] * b[0] - a[0] * b[2];
   out[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+template <typename T>
+inline T dot(const T* a, const T* b) {
+  return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 }
 
 // n = u x v / |u x v|; where u x v = 0, 0 in safe groups and (0 * inf) NaN elsewhere, as in the XLA formulation.
@@ -586,6 +592,10 @@ void fallback_normals(const Fallback& f, const T* control, const T* points, T* n
     T limit[3];
     cross(tangents[0], tangents[1], limit);
     T* e = estimate.data() + 3 * static_cast<int64_t>(f.tangent_rows[r]);
+    // Tangents that span no plane for these control points (a collapsed cage) keep the estimate.
+    const T eps = std::numeric_limits<T>::epsilon();
+    const T along = dot(limit, limit), first = dot(tangents[0], tangents[0]), second = dot(tangents[1], tangents[1]);
+    if (!(along > eps * eps * first * second)) continue;
     const T sign = limit[0] * e[0] + limit[1] * e[1] + limit[2] * e[2] < 0 ? T(-1) : T(1);
     for (int c = 0; c < 3; ++c) e[c] = sign * limit[c];
   }
