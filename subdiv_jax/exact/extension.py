@@ -69,7 +69,7 @@ class ExtensionField:
     __slots__ = ("base", "modulus", "origin", "_approximate", "_isolating", "_balls", "_widenings")
 
     def __init__(self, base: CosineField, poly: Sequence, approximate: float, *, _origin=None) -> None:
-        f = _trim([_in_base(base, a) for a in poly])
+        f = _trim([base.element(a) for a in poly])
         if len(f) < 2:
             raise ValueError(f"need a polynomial of degree >= 1 over {base!r}, got {f!r}")
         self.base = base
@@ -104,7 +104,7 @@ class ExtensionField:
 
     def __call__(self, coefficients: Sequence) -> "ExtensionElement":
         """``sum_i a_i lambda^i`` for ``a_i`` in F (or rationals), reduced mod m."""
-        return ExtensionElement(self, _reduce([_in_base(self.base, a) for a in coefficients], self.modulus))
+        return ExtensionElement(self, _reduce([self.base.element(a) for a in coefficients], self.modulus))
 
     @property
     def zero(self) -> "ExtensionElement":
@@ -127,13 +127,6 @@ class ExtensionField:
             ball = _newton(self.modulus, self._isolating, prec)
             self._balls[prec] = ball
         return ball
-
-
-def _in_base(base: CosineField, value) -> FieldElement:
-    """``value`` in F: an element of F or of a subfield ``Q(cos 2 pi / k)``, k | K, or a rational."""
-    if isinstance(value, FieldElement):
-        return value.lift(base)
-    return base.element(value)
 
 
 class ExtensionElement:
@@ -176,7 +169,7 @@ class ExtensionElement:
         if isinstance(other, ExtensionElement):
             return list(other.lift(self.field).coefficients)
         if isinstance(other, (FieldElement, int, Fraction, flint.fmpq, flint.fmpz)) and not isinstance(other, bool):
-            return _trim([_in_base(self.field.base, other)])
+            return _trim([self.field.base.element(other)])
         return None
 
     def _wrap(self, coefficients: list) -> "ExtensionElement":

@@ -223,16 +223,15 @@ class CosineField:
     def element(self, value) -> FieldElement:
         """The rational ``value`` (int, Fraction, fmpq or str such as ``"3/8"``) as an element.
 
-        A FieldElement of this field is returned unchanged.
+        A FieldElement of this field is returned unchanged, one of a subfield ``Q(cos 2 pi / k)``,
+        k | K, lifted (:meth:`FieldElement.lift`).
 
         Raises:
-            ValueError: for an unreadable string or an element of another field.
+            ValueError: for an unreadable string or an element of a field this one does not contain.
             TypeError: for inexact input such as floats.
         """
         if isinstance(value, FieldElement):
-            if value._field != self:
-                raise ValueError(f"element of {value._field!r} used in {self!r}")
-            return value
+            return value.lift(self)
         return self._wrap(flint.fmpq_poly([_as_fmpq(value)]))
 
     def from_coefficients(self, coefficients: Sequence) -> FieldElement:

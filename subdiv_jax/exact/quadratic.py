@@ -44,7 +44,7 @@ class QuadraticField:
     __slots__ = ("base", "d")
 
     def __init__(self, base: CosineField, d: FieldElement | Fraction | int) -> None:
-        d = _in_base(base, d)
+        d = base.element(d)
         if d.sign() <= 0:
             raise ValueError(f"the radicand must be positive, got {d!r}")
         self.base = base
@@ -63,7 +63,7 @@ class QuadraticField:
 
     def __call__(self, a, b=0) -> "QuadraticElement":
         """``a + b sqrt(d)`` for a, b in F (or rationals)."""
-        return QuadraticElement(self, _in_base(self.base, a), _in_base(self.base, b))
+        return QuadraticElement(self, self.base.element(a), self.base.element(b))
 
     def element(self, value) -> "QuadraticElement":
         """``value`` (an element of L, of F or a subfield of F, or a rational) as an element of L."""
@@ -87,13 +87,6 @@ class QuadraticField:
         return self(0, 1)
 
 
-def _in_base(base: CosineField, value) -> FieldElement:
-    """``value`` in F: an element of F or of a subfield ``Q(cos 2 pi / k)``, k | K, or a rational."""
-    if isinstance(value, FieldElement):
-        return value.lift(base)
-    return base.element(value)
-
-
 class QuadraticElement:
     """Immutable ``a + b sqrt(d)`` of a :class:`QuadraticField` (build with ``L(a, b)``)."""
 
@@ -114,7 +107,7 @@ class QuadraticElement:
                 raise ValueError(f"cannot combine elements of {self.field!r} and {other.field!r}")
             return other.a, other.b
         if isinstance(other, (FieldElement, int, Fraction, flint.fmpq, flint.fmpz)) and not isinstance(other, bool):
-            return _in_base(self.field.base, other), self.field.base.zero
+            return self.field.base.element(other), self.field.base.zero
         return None
 
     def __add__(self, other):
