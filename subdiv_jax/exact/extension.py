@@ -261,10 +261,7 @@ class ExtensionElement:
         """Ball enclosing ``p(lambda)``, Horner's rule in arb at ``prec`` bits."""
         root = self.field.root_arb(prec)
         with flint.ctx.workprec(prec):
-            total = flint.arb(0)
-            for a in reversed(self.coefficients):
-                total = total * root + a.to_arb(prec)
-        return total
+            return _evaluate([a.to_arb(prec) for a in self.coefficients], root)
 
     def sign(self) -> int:
         """-1, 0 or 1: exact in F, else from balls (a nonzero element's ball leaves 0 as it refines)."""
@@ -420,24 +417,25 @@ def _evaluate(balls: list, x: flint.arb) -> flint.arb:
     return total
 
 
-def _newton_step(m: list, ball: flint.arb, prec: int):
-    """The interval Newton image of ``ball`` at ``prec`` bits, or None where it does not prove a root inside."""
-    coefficients = _balls(m, prec)
+def _newton_step(m: list, slope_of: list, ball: flint.arb, prec: int):
+    """The interval Newton image of ``ball`` at ``prec`` bits, or None where it does not prove a root inside
+    (``m`` and ``slope_of``: the balls of m's and m''s coefficients at ``prec``)."""
     with flint.ctx.workprec(prec):
-        slope = _evaluate(_balls(_derivative(m), prec), ball)
+        slope = _evaluate(slope_of, ball)
         if 0 in slope:
             return None
         middle = ball.mid()
-        image = middle - _evaluate(coefficients, middle) / slope
+        image = middle - _evaluate(m, middle) / slope
         return image if ball.contains_interior(image) else None
 
 
 def _isolate(m: list, approximate: float) -> flint.arb:
     """A ball holding exactly one root of m, that near ``approximate`` (ValueError if none is certified)."""
     radius = 1e-6 * max(1.0, abs(approximate))
+    coefficients, slope_of = _balls(m, 128), _balls(_derivative(m), 128)
     for _ in range(6):  # a ball a thousand times smaller each try: past neighbouring roots, into Newton's reach
         ball = flint.arb(approximate, radius)
-        image = _newton_step(m, ball, 128)
+        image = _newton_step(coefficients, slope_of, ball, 128)
         if image is not None:
             return image
         radius *= 1e-3
@@ -446,8 +444,9 @@ def _isolate(m: list, approximate: float) -> flint.arb:
 
 def _newton(m: list, ball: flint.arb, prec: int) -> flint.arb:
     """``ball`` (holding one root of m) shrunk by interval Newton at ``prec`` bits until it stops shrinking."""
+    coefficients, slope_of = _balls(m, prec), _balls(_derivative(m), prec)
     while True:
-        image = _newton_step(m, ball, prec)
+        image = _newton_step(coefficients, slope_of, ball, prec)
         if image is None or not image.rad() < ball.rad():
             return ball
         ball = image

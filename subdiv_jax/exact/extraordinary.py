@@ -266,10 +266,7 @@ def _ev_disk(scheme: SurfaceScheme, valence: int, rings: int | None, kind: Secto
             raise ValueError(f"internal: disk of {rings} rings too small for {scheme.name!r} (vertex {coordinates[v]})")
         step[v] = row
     vertex_point = {v: as_disk[v] for v in range(len(coordinates)) if v in as_disk}
-    edge_point = {}
-    for e in range(len(mesh.edges)):
-        if edge_point_of(mesh, e) in as_disk:
-            edge_point[e] = as_disk[edge_point_of(mesh, e)]
+    edge_point = {e: as_disk[p] for e in range(len(mesh.edges)) if (p := edge_point_of(mesh, e)) in as_disk}
     face_point = {}
     if not lattice.triangular:
         for f, face in enumerate(faces):

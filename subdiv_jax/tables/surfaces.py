@@ -651,6 +651,8 @@ class _Turned:
 
     def array(self, kind: str, dtype_name: str) -> np.ndarray:
         """The source's correctly rounded matrix permuted: rounding commutes with permutations and with -x."""
+        if kind not in ("values", "du", "dv"):
+            raise ValueError(f"a turned table permutes values, du and dv, not {kind!r}")  # sources carry the rest
         base, sign = ("values", 1) if kind == "values" else _signed_direction(self.mix[0 if kind == "du" else 1])
         out = _ev_array(self.source, base, dtype_name)[np.ix_(self.rows, self.columns)]
         if sign < 0:
@@ -821,8 +823,6 @@ def _build_ev_face_table(scheme: SurfaceScheme, valence: int, n: int, corners, k
     disk = _table_disk(scheme, valence, kind)
     if scheme.boundary_rules and kind is SectorKind.CREASE:
         # A boundary sector of an interpolatory scheme: no phantom points, its own disk and recursion.
-        if corners is not None:
-            _disk_face(disk, corners)  # checks that the corners are a face of the sector
         values, du, dv = boundary_face_rows(scheme, valence, n, samples, regular_rows, regular.support, corners)
     else:
         face = None if corners is None else _disk_face(disk, corners)

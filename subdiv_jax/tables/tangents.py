@@ -275,7 +275,8 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
     members = _sector_members(disk)
     coordinates = tuple(disk.coordinates[v] for v in members)
     position = {c: i for i, c in enumerate(coordinates)}
-    plane = _float_plane(disk, members)
+    matrix = _float_step(disk, members)
+    plane = _float_plane(matrix)
 
     def result(rows, source, cross=None, masks=None):
         rows = tuple(tuple(row) for row in rows)
@@ -306,8 +307,9 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
         return None
     tangent = tangents[0]
     top = None if plane is None else plane[1]
-    if in_plane(tangent) and _frequency_one(disk, members, top[0] if abs(top[1] - 0.5) < 1e-9 else top[1]):
-        exact = _exact_crease_cross(disk, members, tangent, plane[1])
+    cross_eigenvalue = None if top is None else (top[0] if abs(top[1] - 0.5) < 1e-9 else top[1])
+    if in_plane(tangent) and _frequency_one(disk, members, matrix, cross_eigenvalue):
+        exact = _exact_crease_cross(disk, members, tangent, cross_eigenvalue)
         if exact is not None:
             return result([tangent, exact[1]], "eigenvectors", cross=exact[0])
         along = np.array([float(x) for x in tangent])
@@ -317,7 +319,7 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
         cross /= np.linalg.norm(cross)
         return result([tangent, map(Fraction, cross)], "eigenvectors",
                       masks=np.stack([[round_weight(x) for x in tangent], cross]))
-    if faces == 1 and _curve_rules_the_plane(disk, members):
+    if faces == 1 and _curve_rules_the_plane(matrix):
         second = _curve_eigenvectors(disk, members, Fraction(1, 4))
         if len(second) == 1:
             return result([tangent, second[0]], "curve")
@@ -325,15 +327,15 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
         return result(_opensubdiv_crease_rows(scheme.lattice.triangular, faces, position), "opensubdiv")
     if not scheme.boundary_rules:
         return None
-    eigenvalues = np.linalg.eigvals(_float_step(disk, members))
+    eigenvalues = np.linalg.eigvals(matrix)
     below = sorted((x.real for x in eigenvalues if abs(x.imag) < 1e-12 and abs(x) < 1 - 1e-9), key=abs, reverse=True)
-    smooth = next((x for x in below if _frequency_one(disk, members, x)), None)  # the cross of a smooth sector
+    smooth = next((x for x in below if _frequency_one(disk, members, matrix, x)), None)  # the cross of a smooth sector
     if smooth is None:
         return None
     found = crease_cross_eigenvector(disk, members, float(smooth))
     if found is not None:
         return result([tangent, found[1]], "frequency-one", cross=found[0])
-    matrix = _float_step(disk, members)  # smooth's field is not built: its float left eigenvector
+    # smooth's field is not built: its float left eigenvector
     _, singular, vh = np.linalg.svd(matrix.T - smooth * np.eye(len(members)))
     if np.sum(singular < 1e-9 * singular[0]) != 1:
         return None
@@ -342,11 +344,10 @@ def _sector_rows(scheme: SurfaceScheme, kind: SectorKind, faces: int) -> _Sector
                   masks=np.stack([[round_weight(x) for x in tangent], cross]))
 
 
-def _float_plane(disk, members):
-    """``(masks, eigenvalues)``: an orthonormal basis (2, m) of the left eigenvectors of S for its two
-    largest eigenvalues below 1 in modulus, and those two, where they are real, independent and apart
-    from the third; else None."""
-    matrix = _float_step(disk, members)
+def _float_plane(matrix: np.ndarray):
+    """``(masks, eigenvalues)``: an orthonormal basis (2, m) of the left eigenvectors of S (``matrix``) for
+    its two largest eigenvalues below 1 in modulus, and those two, where they are real, independent and
+    apart from the third; else None."""
     eigenvalues, vectors = np.linalg.eig(matrix.T)  # left eigenvectors of S
     below = np.flatnonzero(np.abs(eigenvalues) < 1 - 1e-9)
     order = below[np.argsort(-np.abs(eigenvalues[below]), kind="stable")]
@@ -365,12 +366,11 @@ def _float_plane(disk, members):
     return basis[:, :2].T, eigenvalues[order[:2]].real
 
 
-def _frequency_one(disk, members, eigenvalue: float) -> bool:
+def _frequency_one(disk, members, matrix: np.ndarray, eigenvalue: float) -> bool:
     """Whether S has a right eigenvector for ``eigenvalue`` that vanishes on the sharp curve and has one
     sign on the first vertex of every interior ray (``sin(pi t / k)``'s pattern): the cross component
     of an injective characteristic map. A mode of higher frequency among the top two (Butterfly's
     boundary sectors of 4 to 8 faces) folds the sector: no tangent plane."""
-    matrix = _float_step(disk, members)
     _, singular, vh = np.linalg.svd(matrix - eigenvalue * np.eye(len(members)))
     space = vh[singular < 1e-9 * max(1.0, singular[0])].T  # right eigenvectors
     curve = _curve_block(disk, members)
@@ -422,16 +422,16 @@ def _curve_eigenvectors(disk, members, eigenvalue: Fraction) -> list[list[Fracti
     return found
 
 
-def _curve_rules_the_plane(disk, members) -> bool:
+def _curve_rules_the_plane(matrix: np.ndarray) -> bool:
     """Whether S's eigenvalues below 1 are 1/2 (simple, the curve tangent a), then 1/4 with one left
     eigenvector (the curve's second difference D; simple, or one Jordan chain whose interior mode's
     coefficient grows like ``n 4^-n D``), then the rest below 1/4: the limit normal is then ``a x D``.
     (Butterfly's one-face members are the curve alone; the tests check the face's whole support.)"""
-    eigenvalues = np.linalg.eigvals(_float_step(disk, members))
+    eigenvalues = np.linalg.eigvals(matrix)
     moduli = np.sort(np.abs(eigenvalues[np.abs(eigenvalues) < 1 - 1e-9]))[::-1]
     half, quarter = np.abs(moduli - 0.5) < 1e-6, np.abs(moduli - 0.25) < 1e-6
     rest = moduli[~half & ~quarter]
-    geometric = len(members) - np.linalg.matrix_rank(_float_step(disk, members).T - np.eye(len(members)) / 4, tol=1e-9)
+    geometric = len(matrix) - np.linalg.matrix_rank(matrix.T - np.eye(len(matrix)) / 4, tol=1e-9)
     return half.sum() == 1 and quarter.sum() in (1, 2) and geometric == 1 and bool(np.all(rest < 0.25 - 1e-6))
 
 
@@ -486,10 +486,10 @@ def _simplified(x):
     return Fraction(x) if isinstance(x, int) else x
 
 
-def _exact_crease_cross(disk, members, tangent, top: np.ndarray):
-    """The exact cross eigenvector for the one of the two top eigenvalues that is not the crease's 1/2
-    (1/2 itself where both are), or None; it must not be a multiple of the crease tangent."""
-    cross = top[0] if abs(top[1] - 0.5) < 1e-9 else top[1]
+def _exact_crease_cross(disk, members, tangent, cross: float):
+    """The exact cross eigenvector for the float eigenvalue ``cross`` (of the two top ones, the one that
+    is not the crease's 1/2, or 1/2 itself where both are), or None; it must not be a multiple of the
+    crease tangent."""
     found = crease_cross_eigenvector(disk, members, float(cross))
     if found is None:
         return None

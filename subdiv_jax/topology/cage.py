@@ -262,8 +262,7 @@ class Cage:
             corners = half_edges(self.mesh)
             valence = np.bincount(corners.vertex, minlength=len(self.vertices))
             interior = np.ones(len(self.vertices), dtype=bool)
-            interior[corners.vertex[corners.twin < 0]] = False
-            interior[corners.vertex[corners.following[corners.twin < 0]]] = False
+            interior[list(self.mesh.boundary_vertices)] = False
             if scheme.sharp_features or not (interior & (valence < 3)).any():
                 return  # (else the loop below names the vertex)
         for v in range(len(self.vertices)):

@@ -35,14 +35,15 @@ import math
 import numpy as np
 
 from subdiv_jax.exact.extraordinary import EVDisk, SectorKind, _compose, ev_disk
-from subdiv_jax.exact.meshes import PolygonMesh
+from subdiv_jax.exact.meshes import PolygonMesh, half_edges
 from subdiv_jax.exact.refinement import edge_point_index, edge_point_of, face_point_index, refine, refine_part, sharpened_features
 from subdiv_jax.rules import bilinear
 from subdiv_jax.rules.parameterisation import Lattice
 from subdiv_jax.rules.sharpness import NO_FEATURES, SharpFeatures, is_infinite, is_semi_sharp
 from subdiv_jax.rules.surfaces import SchemeLike, SurfaceScheme, surface_scheme
+from subdiv_jax.tables.rounding import round_weight
 from subdiv_jax.tables.surfaces import ev_face_table, face_support
-from subdiv_jax.topology.cage import closed_manifold, half_edges
+from subdiv_jax.topology.cage import closed_manifold
 
 __all__ = ["ArrayMatches", "FaceRows", "Tile", "array_matches", "face_tiles", "mesh_face_rows"]
 
@@ -267,7 +268,7 @@ class _Hierarchy:
         key = (weight.field.K, str(weight.poly)) if irrational else weight
         value = self._weight_floats.get(key)
         if value is None:
-            value = self._weight_floats[key] = float(weight.to_float()) if irrational else float(weight)
+            value = self._weight_floats[key] = round_weight(weight)
         return value
 
 

@@ -245,13 +245,13 @@ def _build(compiler: str, target: str, library: Path, progress: bool, dtype: str
     write_atomically(_record_path(library), _record(library, data).encode("ascii"))
     for stale in library.parent.glob("products-*.so"):  # this target's builds of other sources or compilers
         name = stale.name
-        if stale != library and (name.startswith(f"products-{target}-{dtype}-") or _UNNAMED.fullmatch(name)
-                                 or re.fullmatch(f"products-{re.escape(target)}-[0-9a-f]{{24}}\\.so", name)):
+        # (also builds from before targets, then dtypes, had names)
+        if stale != library and (name.startswith(f"products-{target}-{dtype}-")
+                                 or re.fullmatch(rf"products-(?:{re.escape(target)}-)?[0-9a-f]{{24}}\.so", name)):
             stale.unlink(missing_ok=True)
             _record_path(stale).unlink(missing_ok=True)
 
 
-_UNNAMED = re.compile(r"products-[0-9a-f]{24}\.so")  # builds from before targets had names
 # Per target and dtype, this process's outcome: (library path, vector bytes), or a NativeUnavailable.
 _state: dict[str, dict[str, tuple[Path, int] | NativeUnavailable]] = {}
 _state_lock = threading.Lock()  # a Surface's builder thread and a trace may load at once
@@ -436,7 +436,7 @@ def _built_group_buffers(groups, dtype, kinds, transposed_banks):
             rows, support = matrix.shape[-2] // len(kinds), matrix.shape[-1]
             separable_rows, u_width, grid = np.zeros((0, 3), np.int32), 0, 0
             columns = _nonzero_columns(matrix, len(kinds))
-            # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per trace).
+            # Faces with many rows run them in SIMD lanes, from the bank's matrices transposed (a copy per layout).
             transposed = transposed_banks and not group.shared and rows >= _TRANSPOSED_ROWS
             if transposed:
                 matrix = np.ascontiguousarray(matrix.transpose(0, 2, 1))
