@@ -365,26 +365,38 @@ def transpose(layout: SurfaceLayout, *cotangents: Float[Array, "..."]) -> Float[
                 vertices=np.int64(layout.num_vertices), rows=np.int64(total), kinds=np.int64(len(cotangents)))
 
 
-# Per layout, the gather's transpose: for each extended control point, the support slots that gather it.
-_TRANSPOSED_GATHERS: weakref.WeakKeyDictionary[SurfaceLayout, tuple[np.ndarray, np.ndarray]] = weakref.WeakKeyDictionary()
-
-
 def _transposed_gather(layout: SurfaceLayout, gathers: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     """The groups' ``gathers`` (as the call takes them: the layout's, the same each time) transposed, as CSR:
     point j's slots (``face * m + k`` past the earlier groups' faces' supports) are
     ``slots[offsets[j]:offsets[j + 1]]``, ascending (cached per layout)."""
-    if layout not in _TRANSPOSED_GATHERS:
+    def build():
         extended = layout.num_vertices + (0 if layout.refined_gather is None else len(layout.refined_gather))
         gathered = np.concatenate([gather.ravel() for gather in gathers]).astype(np.int64)
         offsets = np.concatenate([[0], np.cumsum(np.bincount(gathered, minlength=extended))])
-        _TRANSPOSED_GATHERS[layout] = (_int32(offsets), _int32(np.argsort(gathered, kind="stable")))
-    return _TRANSPOSED_GATHERS[layout]
+        return _int32(offsets), _int32(np.argsort(gathered, kind="stable"))
+
+    return _per_layout(layout, ("transposed gather",), build)
 
 
 def _refined_buffers(layout: SurfaceLayout, dtype) -> list[np.ndarray]:
-    refined = layout.refined_gather is not None
-    return [_int32(layout.refined_gather if refined else np.zeros((0, 1))),
-            np.asarray(layout.refined_weights if refined else np.zeros((0, 1)), dtype)]
+    def build():
+        refined = layout.refined_gather is not None
+        return [_int32(layout.refined_gather if refined else np.zeros((0, 1))),
+                np.asarray(layout.refined_weights if refined else np.zeros((0, 1)), dtype)]
+
+    return _per_layout(layout, ("refined", np.dtype(dtype).name), build)
+
+
+def _fallback_buffers(layout: SurfaceLayout, dtype) -> list[np.ndarray]:
+    """The normals' fallback rows, triangles and tangent masks, as the normals call takes them."""
+    def build():
+        tangents = layout.tangent_rows is not None
+        return [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
+                _int32(layout.tangent_rows if tangents else np.zeros(0)),
+                _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
+                np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), dtype)]
+
+    return _per_layout(layout, ("fallback", np.dtype(dtype).name), build)
 
 
 def _call(layout: SurfaceLayout, control, kind: str):
@@ -395,19 +407,24 @@ def _call(layout: SurfaceLayout, control, kind: str):
     groups, fields, total = _group_buffers(layout, control.dtype, derived)
     buffers = [control, *_refined_buffers(layout, control.dtype), *groups]
     if kind == "normals":  # the fallback normals are filled in the same call: XLA then reuses its output buffers
-        tangents = layout.tangent_rows is not None
-        buffers += [_int32(layout.undefined), _int32(layout.fallback_triangles), _int32(layout.fallback_owner),
-                    _int32(layout.tangent_rows if tangents else np.zeros(0)),
-                    _int32(layout.tangent_gather if tangents else np.zeros((0, 0))),
-                    np.asarray(layout.tangent_weights if tangents else np.zeros((0, 2, 0)), control.dtype)]
+        buffers += _fallback_buffers(layout, control.dtype)
     out = jax.ShapeDtypeStruct((total, 3), control.dtype)
     outs = {"points": out, "normals": (out, out), "derivatives": (out, jax.ShapeDtypeStruct((2, total, 3), control.dtype))}
     call = jax.ffi.ffi_call(_target_name(kind, target, control.dtype), outs[kind], vmap_method="expand_dims")
     return call(*buffers, groups=fields, vertices=np.int64(layout.num_vertices), rows=np.int64(total))
 
 
-# Per layout and (dtype, kinds, transposed banks), the groups' buffers: a grad of normals traces them 3-4 times.
+# Per layout, the call's constant buffers by key (the groups' by dtype, kinds and transposed banks): a grad of
+# normals traces them 3-4 times.
 _GROUP_BUFFERS: weakref.WeakKeyDictionary[SurfaceLayout, dict] = weakref.WeakKeyDictionary()
+
+
+def _per_layout(layout: SurfaceLayout, key: tuple, build):
+    """``build()``, once per layout and key (the arrays are shared by every trace: not to be written)."""
+    cached = _GROUP_BUFFERS.setdefault(layout, {})
+    if key not in cached:
+        cached[key] = build()
+    return cached[key]
 
 
 def _group_buffers(layout: SurfaceLayout, dtype, kinds: tuple[str, ...], transposed_banks: bool = True):
@@ -416,10 +433,7 @@ def _group_buffers(layout: SurfaceLayout, dtype, kinds: tuple[str, ...], transpo
     stacked. Built once per layout and key (the arrays are shared by every trace: not to be written).
     """
     key = (np.dtype(dtype).name, tuple(kinds), bool(transposed_banks))
-    cached = _GROUP_BUFFERS.setdefault(layout, {})
-    if key not in cached:
-        cached[key] = _built_group_buffers(layout.groups, *key)
-    return cached[key]
+    return _per_layout(layout, key, lambda: _built_group_buffers(layout.groups, *key))
 
 
 def _built_group_buffers(groups, dtype, kinds, transposed_banks):
